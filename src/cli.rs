@@ -1,0 +1,379 @@
+//! Command line: what each subcommand takes and does.
+
+use crate::config::{Config, ConfigError, StrategyName};
+use crate::limits::{self, AxisBounds};
+use crate::tracking::{self, Move, TrackingReport, TrackingSpec};
+use clap::{Args, Parser, Subcommand};
+use std::fmt;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "roboevi",
+    version,
+    about = "Operator console for the roboEVI endovascular robot",
+    long_about = "Operator console for the roboEVI endovascular robot: two alternating \
+carts push, pull and turn a guidewire or catheter. Without a subcommand it opens the \
+console on the built-in simulated robot."
+)]
+pub struct Cli {
+    /// Configuration file (TOML), read in place of the built-in one; keys it
+    /// leaves out keep their built-in values
+    #[arg(long, global = true, value_name = "PATH")]
+    pub config: Option<PathBuf>,
+
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Print the velocity bounds of the configured hardware
+    Limits {
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run the paper's motion-tracking protocol on the simulator, headless
+    Sim(SimArgs),
+    /// Print the configuration in force, as TOML
+    Config,
+}
+
+#[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("motion").required(true).multiple(true).args(["trans_mm_s", "rot_deg_s"])))]
+pub struct SimArgs {
+    /// Translation velocity: + inserts, - retracts
+    #[arg(long, value_name = "MM_S", allow_negative_numbers = true, value_parser = finite, requires = "distance_mm")]
+    pub trans_mm_s: Option<f64>,
+    /// Distance to translate
+    #[arg(long, value_name = "MM", value_parser = positive, requires = "trans_mm_s")]
+    pub distance_mm: Option<f64>,
+    /// Rotation velocity, signed
+    #[arg(long, value_name = "DEG_S", allow_negative_numbers = true, value_parser = finite, requires = "angle_deg")]
+    pub rot_deg_s: Option<f64>,
+    /// Angle to rotate
+    #[arg(long, value_name = "DEG", value_parser = positive, requires = "rot_deg_s")]
+    pub angle_deg: Option<f64>,
+    /// Drive strategy (default: the configuration's)
+    #[arg(long, value_enum)]
+    pub strategy: Option<StrategyName>,
+    /// Control period (default: the configuration's)
+    #[arg(long, value_name = "MS", value_parser = finite)]
+    pub control_period_ms: Option<f64>,
+    /// Write the time series as CSV to FILE
+    #[arg(long, value_name = "FILE")]
+    pub csv: Option<PathBuf>,
+    /// Print one JSON object instead of the summary
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("'{s}' is not a finite number"))
+    }
+}
+
+fn positive(s: &str) -> Result<f64, String> {
+    let v = finite(s)?;
+    if v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("'{s}' must be greater than 0"))
+    }
+}
+
+/// Why a command failed.
+#[derive(Debug)]
+pub enum CliError {
+    /// The command line asks for something impossible.
+    Usage(String),
+    Config(ConfigError),
+    /// Something outside the program failed (a file, the terminal, a port).
+    Runtime(String),
+}
+
+impl CliError {
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Usage(_) | CliError::Config(_) => 2,
+            CliError::Runtime(_) => 1,
+        }
+    }
+}
+
+impl fmt::Display for CliError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            CliError::Usage(m) | CliError::Runtime(m) => f.write_str(m),
+            CliError::Config(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl From<ConfigError> for CliError {
+    fn from(e: ConfigError) -> Self {
+        CliError::Config(e)
+    }
+}
+
+pub fn load_config(cli: &Cli) -> Result<Config, CliError> {
+    Ok(Config::load(cli.config.as_deref())?)
+}
+
+/// Runs a subcommand; the console itself is started by the binary.
+pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
+    let config = load_config(cli)?;
+    let io = |e: std::io::Error| CliError::Runtime(format!("cannot write the output: {e}"));
+    match &cli.command {
+        None => Err(CliError::Usage("no subcommand".into())),
+        Some(Command::Config) => out.write_all(config.to_toml().as_bytes()).map_err(io),
+        Some(Command::Limits { json }) => {
+            let text = if *json {
+                limits_json(&config)
+            } else {
+                limits_text(&config)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Sim(args)) => {
+            let (config, strategy, spec) = sim_setup(&config, args)?;
+            let report = match &args.csv {
+                None => tracking::run(&config, strategy, &spec, |_| {}),
+                Some(path) => {
+                    let file = std::fs::File::create(path).map_err(|e| {
+                        CliError::Runtime(format!("cannot create {}: {e}", path.display()))
+                    })?;
+                    let mut w = BufWriter::new(file);
+                    let mut result = writeln!(w, "{}", tracking::CSV_HEADER);
+                    let report = tracking::run(&config, strategy, &spec, |s| {
+                        if result.is_ok() {
+                            result = tracking::write_csv_row(&mut w, s);
+                        }
+                    });
+                    result.and_then(|_| w.flush()).map_err(|e| {
+                        CliError::Runtime(format!("cannot write {}: {e}", path.display()))
+                    })?;
+                    report
+                }
+            };
+            let text = if args.json {
+                serde_json::to_string_pretty(&report).unwrap_or_default()
+            } else {
+                sim_summary(&report)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
+    }
+}
+
+fn sim_setup(
+    config: &Config,
+    args: &SimArgs,
+) -> Result<(Config, StrategyName, TrackingSpec), CliError> {
+    let mut config = config.clone();
+    if let Some(ms) = args.control_period_ms {
+        config.control_period_ms = ms;
+        config
+            .validate("--control-period-ms")
+            .map_err(CliError::Config)?;
+    }
+    let strategy = args.strategy.unwrap_or(config.drive.strategy);
+    let axes = config.axes();
+    let check = |flag: &str, v: f64, limit: f64, unit: &str, key: &str| {
+        if v == 0.0 {
+            Err(CliError::Usage(format!("--{flag} must not be 0")))
+        } else if v.abs() > limit {
+            Err(CliError::Usage(format!(
+                "--{flag} {v}: above the velocity limit of {limit} {unit} ({key}; raise it in a --config file)"
+            )))
+        } else {
+            Ok(())
+        }
+    };
+    let trans = match (args.trans_mm_s, args.distance_mm) {
+        (Some(v), Some(d)) => {
+            check(
+                "trans-mm-s",
+                v,
+                axes.trans.velocity_limit,
+                "mm/s",
+                "translation.velocity_limit_mm_s",
+            )?;
+            Some(Move {
+                velocity: v,
+                distance: d,
+            })
+        }
+        _ => None,
+    };
+    let rot = match (args.rot_deg_s, args.angle_deg) {
+        (Some(v), Some(d)) => {
+            check(
+                "rot-deg-s",
+                v,
+                axes.rot.velocity_limit,
+                "deg/s",
+                "rotation.velocity_limit_deg_s",
+            )?;
+            Some(Move {
+                velocity: v,
+                distance: d,
+            })
+        }
+        _ => None,
+    };
+    const MAX_SIM_S: f64 = 3600.0;
+    for m in [trans, rot].into_iter().flatten() {
+        if m.distance / m.velocity.abs() > MAX_SIM_S {
+            return Err(CliError::Usage(format!(
+                "that run would last {:.0} s of robot time; the simulator runs at most {MAX_SIM_S:.0} s",
+                m.distance / m.velocity.abs()
+            )));
+        }
+    }
+    Ok((config, strategy, TrackingSpec { trans, rot }))
+}
+
+fn sim_summary(r: &TrackingReport) -> String {
+    let mut motion = Vec::new();
+    if let (Some(v), Some(d)) = (r.trans_mm_s, r.distance_mm) {
+        motion.push(format!("translation {v} mm/s over {d} mm"));
+    }
+    if let (Some(v), Some(d)) = (r.rot_deg_s, r.angle_deg) {
+        motion.push(format!("rotation {v} deg/s over {d} deg"));
+    }
+    let mut s = format!(
+        "{} strategy, {} ms control period: {}\n",
+        r.strategy.as_str(),
+        r.control_period_ms,
+        motion.join(" and ")
+    );
+    s += &format!(
+        "  {:.2} s of robot time, {} handovers, {} fault events, fewest clamped grippers {}\n",
+        r.duration_s, r.handovers, r.fault_events, r.min_clamped_grippers
+    );
+    if r.distance_mm.is_some() {
+        s += &format!(
+            "  translation: travelled {:.3} mm, MAE {:.4} mm, max error {:.4} mm\n",
+            r.travel_mm, r.mae_mm, r.max_error_mm
+        );
+    }
+    if r.angle_deg.is_some() {
+        s += &format!(
+            "  rotation: turned {:.3} deg, MAE {:.4} deg, max error {:.4} deg\n",
+            r.travel_deg, r.mae_deg, r.max_error_deg
+        );
+    }
+    s += &format!("  relative tracking error {:.4} %", r.relative_error_pct);
+    if r.guard_interventions > 0 {
+        s += &format!(
+            "\n  the safety guard intervened on {} control steps: this speed is beyond what the strategy holds",
+            r.guard_interventions
+        );
+    }
+    for f in r.faults.iter().take(10) {
+        s += &format!("\n  fault: {f}");
+    }
+    if r.faults.len() > 10 {
+        s += &format!("\n  ... and {} more faults", r.faults.len() - 10);
+    }
+    s
+}
+
+fn limits_text(c: &Config) -> String {
+    let axes = c.axes();
+    let (t, r) = (
+        limits::axis_bounds(&axes.trans),
+        limits::axis_bounds(&axes.rot),
+    );
+    let accel = format!(
+        "{} mm/s^2, {} deg/s^2",
+        c.translation.acceleration_mm_s2, c.rotation.acceleration_deg_s2
+    );
+    let rows: [(String, f64, f64); 6] = [
+        (
+            "paper eq. 5: centre homing, instant acceleration".into(),
+            t.paper_eq5,
+            r.paper_eq5,
+        ),
+        (
+            "whole stroke, instant acceleration".into(),
+            t.whole_stroke,
+            r.whole_stroke,
+        ),
+        (
+            format!("centre homing, {accel}"),
+            t.centre_accel,
+            r.centre_accel,
+        ),
+        (
+            format!("whole stroke, {accel}"),
+            t.whole_stroke_accel,
+            r.whole_stroke_accel,
+        ),
+        (
+            "Algorithm 1 as written (follower starts from rest)".into(),
+            t.algorithm1_accel,
+            r.algorithm1_accel,
+        ),
+        (
+            "velocity limit in force".into(),
+            axes.trans.velocity_limit,
+            axes.rot.velocity_limit,
+        ),
+    ];
+    let mut s = format!(
+        "Velocity bounds of the configured hardware (strategy {}, control period {} ms)\n\
+         stroke {} mm / {} deg, return {} mm/s / {} deg/s, clamp {} ms, release {} ms\n\n",
+        c.drive.strategy.as_str(),
+        c.control_period_ms,
+        axes.trans.stroke,
+        axes.rot.stroke,
+        axes.trans.return_speed,
+        axes.rot.return_speed,
+        c.gripper_clamp_time_s() * 1000.0,
+        c.gripper_release_time_s() * 1000.0,
+    );
+    s += &format!("{:<52} {:>12} {:>13}\n", "bound", "translation", "rotation");
+    for (name, tv, rv) in rows {
+        s += &format!("{:<52} {:>7.1} mm/s {:>7.1} deg/s\n", name, tv, rv);
+    }
+    s.trim_end().to_string()
+}
+
+fn limits_json(c: &Config) -> String {
+    let axes = c.axes();
+    let axis = |b: AxisBounds, limit: f64, suffix: &str| {
+        let mut m = serde_json::Map::new();
+        for (k, v) in [
+            ("paper_eq5", b.paper_eq5),
+            ("whole_stroke", b.whole_stroke),
+            ("centre_accel", b.centre_accel),
+            ("whole_stroke_accel", b.whole_stroke_accel),
+            ("algorithm1_accel", b.algorithm1_accel),
+            ("velocity_limit", limit),
+        ] {
+            m.insert(
+                format!("{k}_{suffix}"),
+                serde_json::json!((v * 1000.0).round() / 1000.0),
+            );
+        }
+        serde_json::Value::Object(m)
+    };
+    let v = serde_json::json!({
+        "strategy": c.drive.strategy.as_str(),
+        "control_period_ms": c.control_period_ms,
+        "translation": axis(limits::axis_bounds(&axes.trans), axes.trans.velocity_limit, "mm_s"),
+        "rotation": axis(limits::axis_bounds(&axes.rot), axes.rot.velocity_limit, "deg_s"),
+    });
+    serde_json::to_string_pretty(&v).unwrap_or_default()
+}

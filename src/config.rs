@@ -1,0 +1,554 @@
+//! The configuration: the robot's parameters and how the console drives it.
+//!
+//! The default file, `assets/roboevi.toml`, is built into the binary. A file
+//! given with `--config` is read in its place: the keys it sets replace the
+//! built-in values, the keys it leaves out keep them, and a key the built-in
+//! file does not have is an error. Every value is checked; each problem is
+//! one line naming the key, the value and the allowed range.
+
+use crate::limits::{self, Homing};
+use crate::robot::PerAxis;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+
+/// The built-in configuration file.
+pub const DEFAULT_TOML: &str = include_str!("../assets/roboevi.toml");
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub control_period_ms: f64,
+    pub drive: DriveConfig,
+    pub translation: TranslationConfig,
+    pub rotation: RotationConfig,
+    pub sim: SimConfig,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum StrategyName {
+    /// The paper's Algorithm 1: follower homes to the centre.
+    Paper,
+}
+
+impl StrategyName {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StrategyName::Paper => "paper",
+        }
+    }
+
+    /// Where this strategy's released follower returns to.
+    pub fn homing(self) -> Homing {
+        match self {
+            StrategyName::Paper => Homing::Centre,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveConfig {
+    pub strategy: StrategyName,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TranslationConfig {
+    pub stroke_mm: f64,
+    pub return_speed_mm_s: f64,
+    pub acceleration_mm_s2: f64,
+    pub clamp_time_ms: f64,
+    pub release_time_ms: f64,
+    pub velocity_limit_mm_s: f64,
+    pub end_margin_mm: f64,
+    pub velocity_match_tolerance_mm_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotationConfig {
+    pub stroke_deg: f64,
+    pub return_speed_deg_s: f64,
+    pub acceleration_deg_s2: f64,
+    pub clamp_time_ms: f64,
+    pub release_time_ms: f64,
+    pub velocity_limit_deg_s: f64,
+    pub end_margin_deg: f64,
+    pub velocity_match_tolerance_deg_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub slip_fraction_a: f64,
+    pub slip_fraction_b: f64,
+    pub fault_velocity_tolerance_mm_s: f64,
+    pub fault_velocity_tolerance_deg_s: f64,
+    pub substep_ms: f64,
+}
+
+/// The parameters of one axis in that axis's unit (mm or deg), times in s.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct AxisParams {
+    pub stroke: f64,
+    pub return_speed: f64,
+    pub acceleration: f64,
+    pub clamp_time_s: f64,
+    pub release_time_s: f64,
+    pub velocity_limit: f64,
+    pub end_margin: f64,
+    pub match_tolerance: f64,
+}
+
+impl AxisParams {
+    /// Distance from home to either hard end.
+    pub fn half_stroke(&self) -> f64 {
+        self.stroke / 2.0
+    }
+
+    /// Time to change velocity by `dv` at the acceleration limit.
+    pub fn time_to_change_s(&self, dv: f64) -> f64 {
+        dv.abs() / self.acceleration
+    }
+
+    /// Distance to come to rest from velocity `v`.
+    pub fn braking_distance(&self, v: f64) -> f64 {
+        v * v / (2.0 * self.acceleration)
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        // The built-in file is checked by a unit test, so this cannot fail in
+        // a released build.
+        Config::from_toml(DEFAULT_TOML, "built-in configuration")
+            .expect("the built-in configuration is valid")
+    }
+}
+
+/// Everything wrong with a configuration, one problem a line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    pub source: String,
+    pub problems: Vec<String>,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, p) in self.problems.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{}: {}", self.source, p)?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+/// One line from a TOML parse error: its message and line number.
+fn syntax_problem(text: &str, err: &toml::de::Error) -> String {
+    let message = err.message().trim().replace('\n', " ");
+    match err.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}: {message}")
+        }
+        None => message,
+    }
+}
+
+impl Config {
+    /// Reads `--config PATH`, or the built-in file when `path` is None.
+    pub fn load(path: Option<&Path>) -> Result<Config, ConfigError> {
+        match path {
+            None => Ok(Config::default()),
+            Some(path) => {
+                let source = path.display().to_string();
+                let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+                    source: source.clone(),
+                    problems: vec![format!("cannot read the configuration file: {e}")],
+                })?;
+                Config::from_toml(&text, &source)
+            }
+        }
+    }
+
+    /// Parses `text` over the built-in values, then checks every value.
+    pub fn from_toml(text: &str, source: &str) -> Result<Config, ConfigError> {
+        let err = |problem: String| ConfigError {
+            source: source.to_string(),
+            problems: vec![problem],
+        };
+        let mut table: toml::Table = toml::from_str(DEFAULT_TOML).map_err(|e| {
+            err(format!(
+                "built-in configuration: {}",
+                syntax_problem(DEFAULT_TOML, &e)
+            ))
+        })?;
+        let user: toml::Table = toml::from_str(text).map_err(|e| err(syntax_problem(text, &e)))?;
+        merge(&mut table, user);
+        let config: Config =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+                let path = e.path().to_string();
+                let inner = e.into_inner().to_string().trim().replace('\n', " ");
+                err(if path == "." || path.is_empty() {
+                    inner
+                } else {
+                    format!("{path}: {inner}")
+                })
+            })?;
+        config.validate(source)?;
+        Ok(config)
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
+        let mut c = Checker::default();
+        c.range("control_period_ms", self.control_period_ms, 0.5, 50.0, "ms");
+        let t = &self.translation;
+        c.range("translation.stroke_mm", t.stroke_mm, 1.0, 200.0, "mm");
+        c.range(
+            "translation.return_speed_mm_s",
+            t.return_speed_mm_s,
+            1.0,
+            1000.0,
+            "mm/s",
+        );
+        c.range(
+            "translation.acceleration_mm_s2",
+            t.acceleration_mm_s2,
+            10.0,
+            100_000.0,
+            "mm/s^2",
+        );
+        c.range(
+            "translation.clamp_time_ms",
+            t.clamp_time_ms,
+            1.0,
+            2000.0,
+            "ms",
+        );
+        c.range(
+            "translation.release_time_ms",
+            t.release_time_ms,
+            1.0,
+            2000.0,
+            "ms",
+        );
+        c.range("translation.end_margin_mm", t.end_margin_mm, 0.0, 5.0, "mm");
+        c.range(
+            "translation.velocity_match_tolerance_mm_s",
+            t.velocity_match_tolerance_mm_s,
+            0.001,
+            5.0,
+            "mm/s",
+        );
+        let r = &self.rotation;
+        c.range("rotation.stroke_deg", r.stroke_deg, 1.0, 360.0, "deg");
+        c.range(
+            "rotation.return_speed_deg_s",
+            r.return_speed_deg_s,
+            1.0,
+            3600.0,
+            "deg/s",
+        );
+        c.range(
+            "rotation.acceleration_deg_s2",
+            r.acceleration_deg_s2,
+            10.0,
+            1_000_000.0,
+            "deg/s^2",
+        );
+        c.range("rotation.clamp_time_ms", r.clamp_time_ms, 1.0, 2000.0, "ms");
+        c.range(
+            "rotation.release_time_ms",
+            r.release_time_ms,
+            1.0,
+            2000.0,
+            "ms",
+        );
+        c.range(
+            "rotation.end_margin_deg",
+            r.end_margin_deg,
+            0.0,
+            20.0,
+            "deg",
+        );
+        c.range(
+            "rotation.velocity_match_tolerance_deg_s",
+            r.velocity_match_tolerance_deg_s,
+            0.001,
+            20.0,
+            "deg/s",
+        );
+        let s = &self.sim;
+        c.range("sim.slip_fraction_a", s.slip_fraction_a, 0.0, 0.5, "");
+        c.range("sim.slip_fraction_b", s.slip_fraction_b, 0.0, 0.5, "");
+        c.range(
+            "sim.fault_velocity_tolerance_mm_s",
+            s.fault_velocity_tolerance_mm_s,
+            0.01,
+            20.0,
+            "mm/s",
+        );
+        c.range(
+            "sim.fault_velocity_tolerance_deg_s",
+            s.fault_velocity_tolerance_deg_s,
+            0.01,
+            60.0,
+            "deg/s",
+        );
+        c.range(
+            "sim.substep_ms",
+            s.substep_ms,
+            0.01,
+            self.control_period_ms.max(0.01),
+            "ms",
+        );
+
+        // The velocity limits are checked against the hardware's bound only
+        // when the parameters that bound depends on are sane.
+        if c.problems.is_empty() {
+            let axes = self.axes();
+            let homing = self.drive.strategy.homing();
+            for (key, unit, p) in [
+                ("translation.velocity_limit_mm_s", "mm/s", axes.trans),
+                ("rotation.velocity_limit_deg_s", "deg/s", axes.rot),
+            ] {
+                let bound = limits::acceleration_bound(&p, homing);
+                let homing_name = match homing {
+                    Homing::Centre => "centre homing",
+                    Homing::WholeStroke => "whole-stroke homing",
+                };
+                if !p.velocity_limit.is_finite()
+                    || p.velocity_limit <= 0.0
+                    || p.velocity_limit > bound
+                {
+                    c.problems.push(format!(
+                        "{key} = {}: must be above 0 and at most {bound:.1} {unit}, the acceleration-aware bound of this hardware with {homing_name} (strategy \"{}\"; see `roboevi limits`)",
+                        fmt_value(p.velocity_limit),
+                        self.drive.strategy.as_str(),
+                    ));
+                }
+            }
+        }
+        if c.problems.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigError {
+                source: source.to_string(),
+                problems: c.problems,
+            })
+        }
+    }
+
+    pub fn control_period_s(&self) -> f64 {
+        self.control_period_ms / 1000.0
+    }
+
+    /// Per-axis parameters in axis units.
+    pub fn axes(&self) -> PerAxis<AxisParams> {
+        let t = &self.translation;
+        let r = &self.rotation;
+        PerAxis {
+            trans: AxisParams {
+                stroke: t.stroke_mm,
+                return_speed: t.return_speed_mm_s,
+                acceleration: t.acceleration_mm_s2,
+                clamp_time_s: t.clamp_time_ms / 1000.0,
+                release_time_s: t.release_time_ms / 1000.0,
+                velocity_limit: t.velocity_limit_mm_s,
+                end_margin: t.end_margin_mm,
+                match_tolerance: t.velocity_match_tolerance_mm_s,
+            },
+            rot: AxisParams {
+                stroke: r.stroke_deg,
+                return_speed: r.return_speed_deg_s,
+                acceleration: r.acceleration_deg_s2,
+                clamp_time_s: r.clamp_time_ms / 1000.0,
+                release_time_s: r.release_time_ms / 1000.0,
+                velocity_limit: r.velocity_limit_deg_s,
+                end_margin: r.end_margin_deg,
+                match_tolerance: r.velocity_match_tolerance_deg_s,
+            },
+        }
+    }
+
+    /// One valve drives the gripper for both axes, so it clamps (releases)
+    /// in the longer of the two axes' clamp (release) times.
+    pub fn gripper_clamp_time_s(&self) -> f64 {
+        self.translation
+            .clamp_time_ms
+            .max(self.rotation.clamp_time_ms)
+            / 1000.0
+    }
+
+    pub fn gripper_release_time_s(&self) -> f64 {
+        self.translation
+            .release_time_ms
+            .max(self.rotation.release_time_ms)
+            / 1000.0
+    }
+
+    /// The configuration as TOML, for `roboevi config`.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# cannot print the configuration: {e}\n"))
+    }
+}
+
+fn fmt_value(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v}")
+    } else {
+        format!("{v}").to_lowercase()
+    }
+}
+
+#[derive(Default)]
+struct Checker {
+    problems: Vec<String>,
+}
+
+impl Checker {
+    fn range(&mut self, key: &str, value: f64, min: f64, max: f64, unit: &str) {
+        if !(value.is_finite() && value >= min && value <= max) {
+            let unit = if unit.is_empty() {
+                String::new()
+            } else {
+                format!(" {unit}")
+            };
+            self.problems.push(format!(
+                "{key} = {}: must be between {min} and {max}{unit}",
+                fmt_value(value)
+            ));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_configuration_is_valid_and_has_the_paper_figures() {
+        let c = Config::from_toml("", "test").unwrap();
+        assert_eq!(c.translation.stroke_mm, 17.5);
+        assert_eq!(c.rotation.stroke_deg, 78.4);
+        assert_eq!(c.translation.return_speed_mm_s, 100.0);
+        assert_eq!(c.rotation.return_speed_deg_s, 180.0);
+        assert_eq!(c.translation.clamp_time_ms, 50.0);
+        assert_eq!(c.translation.velocity_limit_mm_s, 19.0);
+        assert_eq!(c.rotation.velocity_limit_deg_s, 52.0);
+        assert_eq!(c.translation.acceleration_mm_s2, 1000.0);
+        assert_eq!(c.rotation.acceleration_deg_s2, 1000.0);
+        assert_eq!(c.drive.strategy, StrategyName::Paper);
+    }
+
+    #[test]
+    fn a_partial_file_keeps_the_other_built_in_values() {
+        let c = Config::from_toml("[translation]\nvelocity_limit_mm_s = 10.0\n", "t").unwrap();
+        assert_eq!(c.translation.velocity_limit_mm_s, 10.0);
+        assert_eq!(c.translation.stroke_mm, 17.5);
+        assert_eq!(c.rotation.velocity_limit_deg_s, 52.0);
+    }
+
+    #[test]
+    fn printed_configuration_reads_back_identically() {
+        let c = Config::default();
+        assert_eq!(Config::from_toml(&c.to_toml(), "t").unwrap(), c);
+    }
+
+    fn problems(text: &str) -> Vec<String> {
+        Config::from_toml(text, "f.toml").unwrap_err().problems
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_path() {
+        let p = problems("[translation]\nstroke_mn = 3.0\n");
+        assert_eq!(p.len(), 1);
+        assert!(
+            p[0].contains("translation") && p[0].contains("stroke_mn"),
+            "{p:?}"
+        );
+        let p = problems("speed = 3\n");
+        assert!(p[0].contains("unknown field `speed`"), "{p:?}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_key_value_and_range() {
+        let p = problems("[translation]\nstroke_mm = -3.0\n");
+        assert_eq!(
+            p,
+            vec!["translation.stroke_mm = -3: must be between 1 and 200 mm".to_string()]
+        );
+        let p = problems("control_period_ms = nan\n");
+        assert!(
+            p[0].starts_with("control_period_ms = nan: must be between"),
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn every_problem_is_reported_on_its_own_line() {
+        let e = Config::from_toml(
+            "[translation]\nstroke_mm = 0.0\n[rotation]\nclamp_time_ms = 0.0\n",
+            "f.toml",
+        )
+        .unwrap_err();
+        assert_eq!(e.problems.len(), 2, "{e}");
+        assert_eq!(e.to_string().lines().count(), 2);
+        assert!(e.to_string().lines().all(|l| l.starts_with("f.toml: ")));
+    }
+
+    #[test]
+    fn wrong_types_and_syntax_errors_are_one_line() {
+        let p = problems("[translation]\nstroke_mm = \"long\"\n");
+        assert!(p[0].starts_with("translation.stroke_mm: "), "{p:?}");
+        assert!(!p[0].contains('\n'));
+        let p = problems("[translation\nstroke_mm = 1\n");
+        assert!(p[0].starts_with("line 1: "), "{p:?}");
+        assert!(!p[0].contains('\n'));
+        let p = problems("[drive]\nstrategy = \"fast\"\n");
+        assert!(
+            p[0].contains("drive.strategy") && p[0].contains("fast"),
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn a_velocity_limit_above_the_hardware_bound_is_refused() {
+        let p = problems("[translation]\nvelocity_limit_mm_s = 25.0\n");
+        assert_eq!(p.len(), 1);
+        assert!(
+            p[0].starts_with("translation.velocity_limit_mm_s = 25: "),
+            "{p:?}"
+        );
+        assert!(
+            p[0].contains("19.9 mm/s") && p[0].contains("centre homing"),
+            "{p:?}"
+        );
+        // More acceleration raises the bound, so the same limit is accepted.
+        assert!(
+            Config::from_toml(
+                "[translation]\nvelocity_limit_mm_s = 22.0\nacceleration_mm_s2 = 2000.0\n",
+                "t"
+            )
+            .is_ok()
+        );
+    }
+}

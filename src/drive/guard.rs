@@ -1,0 +1,271 @@
+//! The last word before a setpoint leaves the drive. Whatever a strategy
+//! asks for, the guard keeps the safety rules:
+//! - no gripper releases unless the other cart is fully clamped and told to
+//!   stay so: at least one gripper always holds the instrument;
+//! - no released gripper starts to clamp while its cart moves at another
+//!   velocity than the clamped cart;
+//! - carts whose grippers touch the instrument get the same velocity;
+//! - no axis is commanded faster than it can brake before its hard end
+//!   (less the end margin) within the next control period.
+//!
+//! A strategy that works never triggers it; each intervention is reported.
+
+use super::{DriveParams, commanded_velocity};
+use crate::robot::{
+    Axis, AxisCommand, CartId, GripCommand, GripState, PerCart, Setpoint, Telemetry,
+};
+use serde::Serialize;
+
+/// Which rules the guard had to enforce on a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct GuardReport {
+    /// A velocity was cut to keep a cart clear of its hard end.
+    pub envelope: PerCart<bool>,
+    /// Two engaged carts were asked for different velocities.
+    pub unified: bool,
+    /// A gripper command was refused.
+    pub grip_vetoed: PerCart<bool>,
+}
+
+impl GuardReport {
+    pub fn any(&self) -> bool {
+        self.unified
+            || CartId::ALL
+                .iter()
+                .any(|&c| self.envelope[c] || self.grip_vetoed[c])
+    }
+}
+
+/// Highest speed towards an end `room` away that still allows braking to
+/// rest before it after one more control period at that speed.
+fn envelope_speed(room: f64, a: f64, period_s: f64) -> f64 {
+    if room <= 0.0 {
+        0.0
+    } else {
+        a * (-period_s + (period_s * period_s + 2.0 * room / a).sqrt())
+    }
+}
+
+pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, GuardReport) {
+    let mut report = GuardReport::default();
+
+    // Stay clear of the hard ends.
+    for id in CartId::ALL {
+        for axis in Axis::ALL {
+            let p = &d.axes[axis];
+            let limit = p.half_stroke() - p.end_margin;
+            let pos = tel.carts[id].axes[axis].position;
+            let cmd = &mut sp.carts[id].axes[axis];
+            match *cmd {
+                AxisCommand::Velocity(v) => {
+                    let room = limit - v.signum() * pos;
+                    let max = envelope_speed(room, p.acceleration, d.control_period_s);
+                    if v.abs() > max {
+                        *cmd = AxisCommand::Velocity(v.signum() * max);
+                        report.envelope[id] = true;
+                    }
+                }
+                AxisCommand::Position(x) => {
+                    *cmd = AxisCommand::Position(x.clamp(-limit, limit));
+                }
+            }
+        }
+    }
+
+    // Carts that both touch the instrument move alike.
+    let engaged = |c: CartId| tel.carts[c].grip.is_engaged();
+    if engaged(CartId::A) && engaged(CartId::B) {
+        for axis in Axis::ALL {
+            let a = commanded_velocity(sp.carts[CartId::A].axes[axis]);
+            let b = commanded_velocity(sp.carts[CartId::B].axes[axis]);
+            let common = match (a, b) {
+                (Some(a), Some(b)) if a == b => continue,
+                (Some(a), Some(b)) if a.signum() == b.signum() => {
+                    if a.abs() < b.abs() {
+                        a
+                    } else {
+                        b
+                    }
+                }
+                (Some(v), None) | (None, Some(v)) => v,
+                _ => 0.0,
+            };
+            report.unified = true;
+            for id in CartId::ALL {
+                sp.carts[id].axes[axis] = AxisCommand::Velocity(common);
+            }
+        }
+    }
+
+    // Grippers: one always holds; none clamps onto a moving instrument.
+    for id in CartId::ALL {
+        let other = id.other();
+        let other_holds = tel.carts[other].grip == GripState::Clamped
+            && sp.carts[other].grip == GripCommand::Clamp;
+        match sp.carts[id].grip {
+            GripCommand::Release if !other_holds && tel.carts[id].grip != GripState::Released => {
+                sp.carts[id].grip = GripCommand::Clamp;
+                report.grip_vetoed[id] = true;
+            }
+            GripCommand::Clamp
+                if tel.carts[id].grip == GripState::Released
+                    && tel.carts[other].grip == GripState::Clamped =>
+            {
+                let mismatch = Axis::ALL.iter().any(|&axis| {
+                    (tel.carts[id].axes[axis].velocity - tel.carts[other].axes[axis].velocity).abs()
+                        > d.axes[axis].match_tolerance
+                });
+                if mismatch {
+                    sp.carts[id].grip = GripCommand::Release;
+                    report.grip_vetoed[id] = true;
+                }
+            }
+            _ => {}
+        }
+    }
+    (sp, report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::robot::{AxisTelemetry, CartSetpoint, CartTelemetry, PerAxis};
+
+    fn params() -> DriveParams {
+        DriveParams::from_config(&Config::default())
+    }
+
+    fn cart(trans_mm: f64, v_mm_s: f64, grip: GripState) -> CartTelemetry {
+        CartTelemetry {
+            axes: PerAxis::new(
+                AxisTelemetry {
+                    position: trans_mm,
+                    velocity: v_mm_s,
+                },
+                AxisTelemetry::default(),
+            ),
+            grip,
+            grip_since_s: 0.0,
+        }
+    }
+
+    fn tel(a: CartTelemetry, b: CartTelemetry) -> Telemetry {
+        Telemetry {
+            time_s: 0.0,
+            carts: PerCart([a, b]),
+        }
+    }
+
+    fn sp(a: CartSetpoint, b: CartSetpoint) -> Setpoint {
+        Setpoint {
+            carts: PerCart([a, b]),
+        }
+    }
+
+    fn vel(v: f64, grip: GripCommand) -> CartSetpoint {
+        CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Velocity(v), AxisCommand::Velocity(0.0)),
+            grip,
+        }
+    }
+
+    #[test]
+    fn refuses_to_release_the_only_clamped_gripper() {
+        let t = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Clamping),
+        );
+        let (out, r) = apply(
+            sp(vel(0.0, GripCommand::Release), vel(0.0, GripCommand::Clamp)),
+            &t,
+            &params(),
+        );
+        assert_eq!(out.carts[CartId::A].grip, GripCommand::Clamp);
+        assert!(r.grip_vetoed[CartId::A]);
+        // Both asked to release: the first is kept clamped, the second may go.
+        let t = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Clamped),
+        );
+        let (out, _) = apply(
+            sp(
+                vel(0.0, GripCommand::Release),
+                vel(0.0, GripCommand::Release),
+            ),
+            &t,
+            &params(),
+        );
+        assert_eq!(out.carts[CartId::A].grip, GripCommand::Clamp);
+        assert_eq!(out.carts[CartId::B].grip, GripCommand::Release);
+    }
+
+    #[test]
+    fn refuses_to_clamp_at_a_velocity_mismatch() {
+        let t = tel(
+            cart(0.0, 10.0, GripState::Clamped),
+            cart(0.0, 4.0, GripState::Released),
+        );
+        let (out, r) = apply(
+            sp(vel(10.0, GripCommand::Clamp), vel(10.0, GripCommand::Clamp)),
+            &t,
+            &params(),
+        );
+        assert_eq!(out.carts[CartId::B].grip, GripCommand::Release);
+        assert!(r.grip_vetoed[CartId::B] && !r.grip_vetoed[CartId::A]);
+    }
+
+    #[test]
+    fn engaged_carts_get_the_same_velocity() {
+        let t = tel(
+            cart(0.0, 10.0, GripState::Clamped),
+            cart(0.0, 10.0, GripState::Clamping),
+        );
+        let (out, r) = apply(
+            sp(vel(10.0, GripCommand::Clamp), vel(12.0, GripCommand::Clamp)),
+            &t,
+            &params(),
+        );
+        assert_eq!(out.carts[CartId::B].axes.trans, AxisCommand::Velocity(10.0));
+        assert!(r.unified);
+    }
+
+    #[test]
+    fn cuts_speed_near_a_hard_end_so_the_cart_can_still_stop() {
+        let d = params();
+        let t = tel(
+            cart(8.5, 19.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        let (out, r) = apply(
+            sp(
+                vel(19.0, GripCommand::Clamp),
+                vel(0.0, GripCommand::Release),
+            ),
+            &t,
+            &d,
+        );
+        let AxisCommand::Velocity(v) = out.carts[CartId::A].axes.trans else {
+            panic!()
+        };
+        let room = 8.75 - 0.1 - 8.5;
+        assert!(v < 19.0 && v > 0.0);
+        let travel = v * d.control_period_s + v * v / (2.0 * 1000.0);
+        assert!((travel - room).abs() < 1e-9, "{travel} vs {room}");
+        assert!(r.envelope[CartId::A]);
+        // Moving away from the end is not limited.
+        let (out, r) = apply(
+            sp(
+                vel(-19.0, GripCommand::Clamp),
+                vel(0.0, GripCommand::Release),
+            ),
+            &t,
+            &d,
+        );
+        assert_eq!(
+            out.carts[CartId::A].axes.trans,
+            AxisCommand::Velocity(-19.0)
+        );
+        assert!(!r.any());
+    }
+}

@@ -1,0 +1,13 @@
+//! roboevi: the operator console for the roboEVI endovascular robot.
+//!
+//! Data flows one way: operator input -> intent -> drive (alternating grip
+//! control) -> link (simulator or serial firmware) -> telemetry -> model ->
+//! screen. The drive and the simulator are pure: time is passed in.
+
+pub mod cli;
+pub mod config;
+pub mod drive;
+pub mod limits;
+pub mod robot;
+pub mod sim;
+pub mod tracking;

@@ -1,0 +1,221 @@
+//! How fast two alternating carts can move an instrument continuously.
+//!
+//! One cycle of a cart, instrument at V: clamping (t_c), fully clamped while
+//! the other cart releases (t_r), sole leader (T_s), fully clamped while the
+//! other clamps (t_c), releasing (t_r), free return (R). The other cart runs
+//! the same cycle half a period later, so continuous holding needs T_s >= R,
+//! and the travel while moving with the instrument, V (2 t_c + 2 t_r + R),
+//! must fit the part of the stroke the homing leaves for it.
+//!
+//! With instant acceleration this gives the paper's eq. 5 (half the stroke,
+//! follower homes to the centre) and its whole-stroke variant. With an
+//! acceleration limit a, the free return must brake from +V, travel back and
+//! reach +V again before clamping, and each end of the travel overshoots by
+//! V^2 / (2a); the bound is then found by bisection on V.
+
+use crate::config::AxisParams;
+use serde::Serialize;
+
+/// Where a released follower returns to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Homing {
+    /// The centre of the stroke (the paper's home, (0, 0)): each cart drives
+    /// over half its stroke per cycle, in either direction.
+    Centre,
+    /// The rear end of the stroke for the current direction: each cart drives
+    /// over its whole stroke per cycle.
+    WholeStroke,
+}
+
+/// Paper eq. 5 and its whole-stroke variant: instant acceleration.
+pub fn instant_bound(p: &AxisParams, homing: Homing) -> f64 {
+    let span = match homing {
+        Homing::Centre => p.stroke / 2.0,
+        Homing::WholeStroke => p.stroke,
+    };
+    span / (2.0 * p.clamp_time_s + 2.0 * p.release_time_s + span / p.return_speed)
+}
+
+/// Shortest rest-to-rest move over `distance` with acceleration `a` and top
+/// speed `v_max` (a bang-bang profile, with a cruise when there is room).
+pub fn rest_to_rest_time_s(distance: f64, a: f64, v_max: f64) -> f64 {
+    let distance = distance.abs();
+    if distance * a < v_max * v_max {
+        2.0 * (distance / a).sqrt()
+    } else {
+        distance / v_max + v_max / a
+    }
+}
+
+/// Whether instrument velocity `v` can be held continuously with the given
+/// homing, accounting for the acceleration limit.
+fn feasible_with_acceleration(p: &AxisParams, homing: Homing, v: f64) -> bool {
+    let a = p.acceleration;
+    let overshoot = v * v / (2.0 * a);
+    // Travel while moving with the instrument. With centre homing the
+    // follower approaches home from the other half of the stroke, so only
+    // the braking overshoot past the far end has to fit in the half stroke.
+    let travel = match homing {
+        Homing::Centre => p.stroke / 2.0 - overshoot,
+        Homing::WholeStroke => p.stroke - 2.0 * overshoot,
+    };
+    if travel <= 0.0 {
+        return false;
+    }
+    // Free phase: brake from +V, return (rest to rest) over the travel and
+    // both overshoots, accelerate to +V.
+    let free_s = 2.0 * v / a + rest_to_rest_time_s(travel + 2.0 * overshoot, a, p.return_speed);
+    v * (2.0 * p.clamp_time_s + 2.0 * p.release_time_s + free_s) <= travel
+}
+
+/// Whether Algorithm 1 as written holds `v`: the follower waits at rest at
+/// home and starts to match the velocity only when the leader reaches its
+/// stroke end, so its acceleration time is spent out of the leader's stroke.
+fn feasible_algorithm1(p: &AxisParams, v: f64) -> bool {
+    let a = p.acceleration;
+    let half = p.stroke / 2.0;
+    // Travel from home (at rest) to rest past the far end:
+    //   v^2/2a (accelerate) + v (t_c + t_r + T_s + v/a + t_c + t_r) + v^2/2a (brake)
+    // with the sole-leader time T_s at least the free phase v/a + return.
+    let sole_s = v / a + rest_to_rest_time_s(half, a, p.return_speed);
+    let travel = v * v / a + v * (2.0 * p.clamp_time_s + 2.0 * p.release_time_s + v / a + sole_s);
+    travel <= half
+}
+
+fn bisect(mut feasible: impl FnMut(f64) -> bool, upper: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0_f64, upper);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if feasible(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
+/// Acceleration-aware bound for the given homing.
+pub fn acceleration_bound(p: &AxisParams, homing: Homing) -> f64 {
+    bisect(
+        |v| feasible_with_acceleration(p, homing, v),
+        instant_bound(p, homing),
+    )
+}
+
+/// Acceleration-aware bound of Algorithm 1 exactly as the paper writes it
+/// (reactive handover), in continuous time: no control-period delays.
+pub fn algorithm1_bound(p: &AxisParams) -> f64 {
+    bisect(
+        |v| feasible_algorithm1(p, v),
+        instant_bound(p, Homing::Centre),
+    )
+}
+
+/// All bounds of one axis, in that axis's velocity unit.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct AxisBounds {
+    /// Paper eq. 5: centre homing, instant acceleration.
+    pub paper_eq5: f64,
+    /// Whole stroke, instant acceleration.
+    pub whole_stroke: f64,
+    /// Centre homing with the configured acceleration.
+    pub centre_accel: f64,
+    /// Whole stroke with the configured acceleration.
+    pub whole_stroke_accel: f64,
+    /// Algorithm 1 as written, with the configured acceleration.
+    pub algorithm1_accel: f64,
+}
+
+pub fn axis_bounds(p: &AxisParams) -> AxisBounds {
+    AxisBounds {
+        paper_eq5: instant_bound(p, Homing::Centre),
+        whole_stroke: instant_bound(p, Homing::WholeStroke),
+        centre_accel: acceleration_bound(p, Homing::Centre),
+        whole_stroke_accel: acceleration_bound(p, Homing::WholeStroke),
+        algorithm1_accel: algorithm1_bound(p),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn close(a: f64, b: f64, tol: f64) -> bool {
+        (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn paper_figures_for_the_default_hardware() {
+        let axes = Config::default().axes();
+        let t = axis_bounds(&axes.trans);
+        let r = axis_bounds(&axes.rot);
+        // Paper eq. 5 and drive-limits.md.
+        assert!(close(t.paper_eq5, 30.43, 0.01), "{t:?}");
+        assert!(close(r.paper_eq5, 93.83, 0.01), "{r:?}");
+        assert!(close(t.whole_stroke, 46.67, 0.01), "{t:?}");
+        assert!(close(r.whole_stroke, 123.36, 0.01), "{r:?}");
+        assert!(close(t.centre_accel, 19.9, 0.1), "{t:?}");
+        assert!(close(t.whole_stroke_accel, 30.8, 0.1), "{t:?}");
+        assert!(close(r.centre_accel, 53.1, 0.1), "{r:?}");
+        assert!(close(r.whole_stroke_accel, 75.3, 0.1), "{r:?}");
+    }
+
+    #[test]
+    fn acceleration_bound_tends_to_the_instant_bound() {
+        let mut p = Config::default().axes().trans;
+        p.acceleration = 1e9;
+        for homing in [Homing::Centre, Homing::WholeStroke] {
+            let instant = instant_bound(&p, homing);
+            let accel = acceleration_bound(&p, homing);
+            assert!(
+                close(instant, accel, 0.01),
+                "{homing:?}: {instant} vs {accel}"
+            );
+        }
+    }
+
+    #[test]
+    fn more_acceleration_raises_the_bound() {
+        let mut p = Config::default().axes().trans;
+        let at_1000 = acceleration_bound(&p, Homing::Centre);
+        p.acceleration = 2000.0;
+        let at_2000 = acceleration_bound(&p, Homing::Centre);
+        assert!(at_2000 > at_1000);
+        // drive-limits.md gives ~23.5 mm/s here; this model (the follower at
+        // V when it reaches home) gives 23.7, Algorithm 1's reactive model
+        // 23.5: the note's approximate figure lies within 1.5 %.
+        assert!((at_2000 - 23.5).abs() / 23.5 < 0.015, "{at_2000}");
+        assert!(close(algorithm1_bound(&p), 23.5, 0.05));
+        assert!(close(
+            acceleration_bound(&p, Homing::WholeStroke),
+            36.5,
+            0.05
+        ));
+    }
+
+    #[test]
+    fn algorithm1_is_below_the_centre_homing_bound() {
+        let axes = Config::default().axes();
+        for p in [axes.trans, axes.rot] {
+            assert!(algorithm1_bound(&p) < acceleration_bound(&p, Homing::Centre));
+        }
+    }
+
+    #[test]
+    fn rest_to_rest_triangle_and_trapezoid() {
+        // 8.75 mm at 1000 mm/s^2 never reaches 100 mm/s: triangle.
+        assert!(close(
+            rest_to_rest_time_s(8.75, 1000.0, 100.0),
+            2.0 * 0.00875_f64.sqrt(),
+            1e-12
+        ));
+        // 40 deg at 1000 deg/s^2 reaches 180 deg/s: trapezoid.
+        assert!(close(
+            rest_to_rest_time_s(40.0, 1000.0, 180.0),
+            40.0 / 180.0 + 0.18,
+            1e-12
+        ));
+    }
+}

@@ -1,0 +1,240 @@
+//! The vocabulary shared by the drive, the link and the simulator: carts,
+//! axes, grippers, setpoints (host to robot) and telemetry (robot to host).
+//!
+//! Per-axis values are in the axis's own unit: millimetres (and mm/s) for
+//! translation, degrees (and deg/s) for rotation. `PerAxis` names its fields
+//! `trans` and `rot` so the unit is never in doubt.
+
+use serde::Serialize;
+use std::fmt;
+use std::ops::{Index, IndexMut};
+
+/// One of the two carts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum CartId {
+    A,
+    B,
+}
+
+impl CartId {
+    pub const ALL: [CartId; 2] = [CartId::A, CartId::B];
+
+    pub fn other(self) -> CartId {
+        match self {
+            CartId::A => CartId::B,
+            CartId::B => CartId::A,
+        }
+    }
+
+    pub fn index(self) -> usize {
+        match self {
+            CartId::A => 0,
+            CartId::B => 1,
+        }
+    }
+}
+
+impl fmt::Display for CartId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            CartId::A => "A",
+            CartId::B => "B",
+        })
+    }
+}
+
+/// The two axes of a cart.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum Axis {
+    Translation,
+    Rotation,
+}
+
+impl Axis {
+    pub const ALL: [Axis; 2] = [Axis::Translation, Axis::Rotation];
+
+    /// Unit of a position on this axis.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Axis::Translation => "mm",
+            Axis::Rotation => "deg",
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Axis::Translation => "translation",
+            Axis::Rotation => "rotation",
+        }
+    }
+}
+
+/// A value for each axis: `trans` in mm (or mm/s ...), `rot` in deg.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PerAxis<T> {
+    pub trans: T,
+    pub rot: T,
+}
+
+impl<T> PerAxis<T> {
+    pub const fn new(trans: T, rot: T) -> Self {
+        PerAxis { trans, rot }
+    }
+
+    pub fn map<U>(self, mut f: impl FnMut(Axis, T) -> U) -> PerAxis<U> {
+        PerAxis {
+            trans: f(Axis::Translation, self.trans),
+            rot: f(Axis::Rotation, self.rot),
+        }
+    }
+
+    pub fn zip<U>(self, other: PerAxis<U>) -> PerAxis<(T, U)> {
+        PerAxis {
+            trans: (self.trans, other.trans),
+            rot: (self.rot, other.rot),
+        }
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (Axis, &T)> {
+        [
+            (Axis::Translation, &self.trans),
+            (Axis::Rotation, &self.rot),
+        ]
+        .into_iter()
+    }
+}
+
+impl<T> Index<Axis> for PerAxis<T> {
+    type Output = T;
+    fn index(&self, axis: Axis) -> &T {
+        match axis {
+            Axis::Translation => &self.trans,
+            Axis::Rotation => &self.rot,
+        }
+    }
+}
+
+impl<T> IndexMut<Axis> for PerAxis<T> {
+    fn index_mut(&mut self, axis: Axis) -> &mut T {
+        match axis {
+            Axis::Translation => &mut self.trans,
+            Axis::Rotation => &mut self.rot,
+        }
+    }
+}
+
+/// A value for each cart, indexed by `CartId`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct PerCart<T>(pub [T; 2]);
+
+impl<T> Index<CartId> for PerCart<T> {
+    type Output = T;
+    fn index(&self, cart: CartId) -> &T {
+        &self.0[cart.index()]
+    }
+}
+
+impl<T> IndexMut<CartId> for PerCart<T> {
+    fn index_mut(&mut self, cart: CartId) -> &mut T {
+        &mut self.0[cart.index()]
+    }
+}
+
+/// State of a membrane gripper, as the robot reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum GripState {
+    Released,
+    Clamping,
+    Clamped,
+    Releasing,
+}
+
+impl GripState {
+    pub fn label(self) -> &'static str {
+        match self {
+            GripState::Released => "RELEASED",
+            GripState::Clamping => "CLAMPING",
+            GripState::Clamped => "CLAMPED",
+            GripState::Releasing => "RELEASING",
+        }
+    }
+
+    /// True while the membrane touches the instrument at all: the cart must
+    /// then move with the instrument.
+    pub fn is_engaged(self) -> bool {
+        self != GripState::Released
+    }
+}
+
+/// What the host asks a gripper to do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum GripCommand {
+    Clamp,
+    Release,
+}
+
+/// What the host asks an axis to do: hold a velocity (axis units per second)
+/// or go to a position (axis units) at the return speed.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum AxisCommand {
+    Velocity(f64),
+    Position(f64),
+}
+
+/// Desired state of one cart.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CartSetpoint {
+    pub axes: PerAxis<AxisCommand>,
+    pub grip: GripCommand,
+}
+
+impl CartSetpoint {
+    /// Both axes to rest, gripper as given.
+    pub fn rest(grip: GripCommand) -> Self {
+        CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0)),
+            grip,
+        }
+    }
+}
+
+/// Desired state of the whole robot for one control period.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Setpoint {
+    pub carts: PerCart<CartSetpoint>,
+}
+
+/// Measured state of one axis.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct AxisTelemetry {
+    /// Axis units (mm or deg), 0 at home, the centre of the stroke.
+    pub position: f64,
+    /// Axis units per second.
+    pub velocity: f64,
+}
+
+/// Measured state of one cart.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CartTelemetry {
+    pub axes: PerAxis<AxisTelemetry>,
+    pub grip: GripState,
+    /// Robot time at which `grip` was entered.
+    pub grip_since_s: f64,
+}
+
+/// Measured state of the robot at one instant.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Telemetry {
+    /// Robot time of the measurement.
+    pub time_s: f64,
+    pub carts: PerCart<CartTelemetry>,
+}
+
+impl Telemetry {
+    pub fn clamped_count(&self) -> usize {
+        CartId::ALL
+            .iter()
+            .filter(|&&c| self.carts[c].grip == GripState::Clamped)
+            .count()
+    }
+}

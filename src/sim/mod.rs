@@ -1,0 +1,683 @@
+//! The simulated robot: pure and deterministic, stepped with time passed in.
+//!
+//! Per cart, two axes with an acceleration limit and hard stroke ends, and a
+//! membrane gripper that moves the instrument only when fully clamped. The
+//! simulator never resolves a mistake silently: a clamp or release while the
+//! cart and the instrument move at different speeds, two clamped carts moving
+//! apart, an instrument that no gripper holds, and a cart at a hard stroke
+//! end are each recorded as a fault event with its time and magnitude.
+
+use crate::config::{AxisParams, Config};
+use crate::robot::{
+    Axis, AxisCommand, AxisTelemetry, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState,
+    PerAxis, PerCart, Setpoint, Telemetry,
+};
+use serde::Serialize;
+use std::fmt;
+
+/// What the simulator needs to know about the robot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimParams {
+    pub axes: PerAxis<AxisParams>,
+    pub clamp_time_s: f64,
+    pub release_time_s: f64,
+    /// Fraction of a gripper's motion lost to slip, per cart.
+    pub slip: PerCart<f64>,
+    /// Velocity differences above these are faults (axis units per second).
+    pub fault_tolerance: PerAxis<f64>,
+    pub substep_s: f64,
+}
+
+impl SimParams {
+    pub fn from_config(c: &Config) -> Self {
+        SimParams {
+            axes: c.axes(),
+            clamp_time_s: c.gripper_clamp_time_s(),
+            release_time_s: c.gripper_release_time_s(),
+            slip: PerCart([c.sim.slip_fraction_a, c.sim.slip_fraction_b]),
+            fault_tolerance: PerAxis::new(
+                c.sim.fault_velocity_tolerance_mm_s,
+                c.sim.fault_velocity_tolerance_deg_s,
+            ),
+            substep_s: c.sim.substep_ms / 1000.0,
+        }
+    }
+}
+
+/// Kinds of fault the simulator detects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+pub enum FaultKind {
+    /// A gripper clamped while its cart and the instrument moved at
+    /// different velocities.
+    ClampMismatch,
+    /// A gripper released while its cart and the instrument moved at
+    /// different velocities.
+    ReleaseMismatch,
+    /// Both grippers clamped while the carts moved at different velocities.
+    ClampedCartsDiffer,
+    /// No gripper held the instrument.
+    InstrumentUnheld,
+    /// A cart reached a hard stroke end.
+    HardEnd,
+}
+
+impl FaultKind {
+    const ALL: [FaultKind; 5] = [
+        FaultKind::ClampMismatch,
+        FaultKind::ReleaseMismatch,
+        FaultKind::ClampedCartsDiffer,
+        FaultKind::InstrumentUnheld,
+        FaultKind::HardEnd,
+    ];
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            FaultKind::ClampMismatch => "clamp at a velocity mismatch",
+            FaultKind::ReleaseMismatch => "release at a velocity mismatch",
+            FaultKind::ClampedCartsDiffer => "clamped carts moving differently",
+            FaultKind::InstrumentUnheld => "instrument held by no gripper",
+            FaultKind::HardEnd => "cart at a hard stroke end",
+        }
+    }
+}
+
+/// One fault episode: from the first substep the condition held to the
+/// last, with its largest magnitude (a velocity difference in axis units per
+/// second, or for `HardEnd` the speed at which the cart reached the end).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct FaultEvent {
+    pub kind: FaultKind,
+    pub cart: Option<CartId>,
+    pub axis: Option<Axis>,
+    pub start_s: f64,
+    pub end_s: f64,
+    pub magnitude: f64,
+}
+
+impl fmt::Display for FaultEvent {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:.3} s: {}", self.start_s, self.kind.describe())?;
+        if let Some(cart) = self.cart {
+            write!(f, ", cart {cart}")?;
+        }
+        if let Some(axis) = self.axis {
+            write!(
+                f,
+                ", {} ({:.3} {}{})",
+                axis.name(),
+                self.magnitude,
+                axis.unit(),
+                if self.kind == FaultKind::HardEnd {
+                    "/s at impact"
+                } else {
+                    "/s"
+                }
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// A membrane gripper. Its engagement runs from 0 (released) to 1 (clamped)
+/// over the clamp time, and back over the release time; a new command in
+/// mid-transition turns it around from where it is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Gripper {
+    command: GripCommand,
+    /// Engagement when `command` was given.
+    from: f64,
+    since_s: f64,
+    state: GripState,
+    state_since_s: f64,
+}
+
+impl Gripper {
+    fn clamped(time_s: f64) -> Self {
+        Gripper {
+            command: GripCommand::Clamp,
+            from: 1.0,
+            since_s: time_s,
+            state: GripState::Clamped,
+            state_since_s: time_s,
+        }
+    }
+
+    /// Time at which the current command completes.
+    fn completes_at_s(&self, p: &SimParams) -> f64 {
+        match self.command {
+            GripCommand::Clamp => self.since_s + (1.0 - self.from) * p.clamp_time_s,
+            GripCommand::Release => self.since_s + self.from * p.release_time_s,
+        }
+    }
+
+    fn engagement(&self, t: f64, p: &SimParams) -> f64 {
+        let dt = t - self.since_s;
+        match self.command {
+            GripCommand::Clamp => (self.from + dt / p.clamp_time_s).min(1.0),
+            GripCommand::Release => (self.from - dt / p.release_time_s).max(0.0),
+        }
+    }
+
+    fn command(&mut self, command: GripCommand, t: f64, p: &SimParams) {
+        if command == self.command {
+            return;
+        }
+        self.from = self.engagement(t, p);
+        self.command = command;
+        self.since_s = t;
+        self.update_state(t, p);
+    }
+
+    /// Brings `state` up to time `t`. A tiny slack absorbs rounding in the
+    /// accumulated time, so a 50 ms clamp reads as done at a tick 50 ms on.
+    fn update_state(&mut self, t: f64, p: &SimParams) {
+        let done = t + 1e-9 >= self.completes_at_s(p);
+        let state = match (self.command, done) {
+            (GripCommand::Clamp, true) => GripState::Clamped,
+            (GripCommand::Clamp, false) => GripState::Clamping,
+            (GripCommand::Release, true) => GripState::Released,
+            (GripCommand::Release, false) => GripState::Releasing,
+        };
+        if state != self.state {
+            self.state_since_s = if done {
+                self.completes_at_s(p).min(t)
+            } else {
+                t
+            };
+            self.state = state;
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct SimCart {
+    axes: PerAxis<AxisTelemetry>,
+    gripper: Gripper,
+    command: CartSetpoint,
+}
+
+/// Advances one axis by `h` towards `target` velocity at acceleration `a`,
+/// exactly (constant acceleration, then constant velocity).
+fn integrate(s: &mut AxisTelemetry, target: f64, a: f64, h: f64) {
+    let dv = target - s.velocity;
+    let t_acc = dv.abs() / a;
+    if t_acc >= h {
+        let v1 = s.velocity + dv.signum() * a * h;
+        s.position += 0.5 * (s.velocity + v1) * h;
+        s.velocity = v1;
+    } else {
+        s.position += 0.5 * (s.velocity + target) * t_acc + target * (h - t_acc);
+        s.velocity = target;
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Holders {
+    None,
+    One(CartId),
+    Both,
+}
+
+/// The simulated robot.
+#[derive(Clone, Debug)]
+pub struct SimRobot {
+    params: SimParams,
+    time_s: f64,
+    carts: PerCart<SimCart>,
+    instrument: PerAxis<AxisTelemetry>,
+    /// True while no instrument is loaded or an exchange is under way: an
+    /// unheld instrument is then expected, not a fault.
+    exchange: bool,
+    faults: Vec<FaultEvent>,
+    /// Index into `faults` of each open episode, by `slot()`.
+    open: [Option<usize>; 20],
+    min_clamped: usize,
+}
+
+fn slot(kind: FaultKind, cart: Option<CartId>, axis: Option<Axis>) -> usize {
+    let k = FaultKind::ALL.iter().position(|&x| x == kind).unwrap_or(0);
+    let c = cart.map_or(0, CartId::index);
+    let a = match axis {
+        Some(Axis::Rotation) => 1,
+        _ => 0,
+    };
+    k * 4 + c * 2 + a
+}
+
+impl SimRobot {
+    /// Both carts at home with the instrument clamped by both grippers.
+    pub fn new(params: SimParams) -> Self {
+        let cart = SimCart {
+            axes: PerAxis::default(),
+            gripper: Gripper::clamped(0.0),
+            command: CartSetpoint::rest(GripCommand::Clamp),
+        };
+        SimRobot {
+            params,
+            time_s: 0.0,
+            carts: PerCart([cart, cart]),
+            instrument: PerAxis::default(),
+            exchange: false,
+            faults: Vec::new(),
+            open: [None; 20],
+            min_clamped: 2,
+        }
+    }
+
+    pub fn from_config(c: &Config) -> Self {
+        SimRobot::new(SimParams::from_config(c))
+    }
+
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// The instrument's true insertion depth (mm) and rotation (deg),
+    /// cumulative, with their velocities.
+    pub fn instrument(&self) -> PerAxis<AxisTelemetry> {
+        self.instrument
+    }
+
+    pub fn faults(&self) -> &[FaultEvent] {
+        &self.faults
+    }
+
+    /// Fewest fully clamped grippers seen at any substep so far.
+    pub fn min_clamped(&self) -> usize {
+        self.min_clamped
+    }
+
+    /// Allows (or forbids again) an instrument that no gripper holds.
+    pub fn set_exchange(&mut self, exchange: bool) {
+        self.exchange = exchange;
+    }
+
+    /// Places a cart, for tests and snapshots. Its gripper keeps its state.
+    pub fn place_cart(&mut self, cart: CartId, trans_mm: f64, rot_deg: f64) {
+        let c = &mut self.carts[cart];
+        c.axes.trans = AxisTelemetry {
+            position: trans_mm,
+            velocity: 0.0,
+        };
+        c.axes.rot = AxisTelemetry {
+            position: rot_deg,
+            velocity: 0.0,
+        };
+    }
+
+    pub fn telemetry(&self) -> Telemetry {
+        let cart = |c: &SimCart| CartTelemetry {
+            axes: c.axes,
+            grip: c.gripper.state,
+            grip_since_s: c.gripper.state_since_s,
+        };
+        Telemetry {
+            time_s: self.time_s,
+            carts: PerCart([cart(&self.carts.0[0]), cart(&self.carts.0[1])]),
+        }
+    }
+
+    /// Applies `setpoint` for `duration_s` of robot time.
+    pub fn step(&mut self, setpoint: &Setpoint, duration_s: f64) {
+        if !(duration_s.is_finite() && duration_s > 0.0) {
+            return;
+        }
+        for id in CartId::ALL {
+            let (params, cart) = (&self.params, &mut self.carts[id]);
+            cart.command = setpoint.carts[id];
+            cart.gripper
+                .command(setpoint.carts[id].grip, self.time_s, params);
+        }
+        let n = (duration_s / self.params.substep_s).ceil().max(1.0) as usize;
+        let h = duration_s / n as f64;
+        let start = self.time_s;
+        for i in 0..n {
+            self.substep(h, start + (i + 1) as f64 * h);
+        }
+    }
+
+    fn substep(&mut self, h: f64, t1: f64) {
+        let p = &self.params;
+        let clamped_at_start: PerCart<bool> =
+            PerCart([0, 1].map(|i| self.carts.0[i].gripper.state == GripState::Clamped));
+        let transitioning: PerCart<bool> = PerCart([0, 1].map(|i| {
+            matches!(
+                self.carts.0[i].gripper.state,
+                GripState::Clamping | GripState::Releasing
+            )
+        }));
+
+        // Axes.
+        let mut mean_velocity: PerCart<PerAxis<f64>> = PerCart::default();
+        let mut hit_end: [[Option<f64>; 2]; 2] = [[None; 2]; 2];
+        for id in CartId::ALL {
+            let cart = &mut self.carts[id];
+            for axis in Axis::ALL {
+                let ap = &p.axes[axis];
+                let s = &mut cart.axes[axis];
+                let before = s.position;
+                let target = match cart.command.axes[axis] {
+                    AxisCommand::Velocity(v) => v.clamp(-ap.return_speed, ap.return_speed),
+                    AxisCommand::Position(x) => {
+                        let e = x - s.position;
+                        let a = ap.acceleration;
+                        // Within a micrometre (a fraction of a microstep) and
+                        // slow enough to stop in two substeps: arrived.
+                        if e.abs() < 1e-3 && s.velocity.abs() <= 2.0 * a * h {
+                            s.position = x;
+                            s.velocity = 0.0;
+                            0.0
+                        } else {
+                            // Fastest speed from which braking in steps of h
+                            // still stops at the target.
+                            let brake = a * (-0.5 * h + (0.25 * h * h + 2.0 * e.abs() / a).sqrt());
+                            e.signum() * ap.return_speed.min(brake)
+                        }
+                    }
+                };
+                if s.velocity != 0.0 || target != 0.0 {
+                    integrate(s, target, ap.acceleration, h);
+                }
+                let half = ap.half_stroke();
+                if s.position.abs() >= half - 1e-9 {
+                    let speed = s.velocity.abs();
+                    s.position = s.position.clamp(-half, half);
+                    if s.velocity * s.position > 0.0 {
+                        s.velocity = 0.0;
+                    }
+                    hit_end[id.index()][axis as usize] = Some(speed);
+                }
+                mean_velocity[id][axis] = (s.position - before) / h;
+            }
+        }
+
+        // The instrument moves with the fully clamped cart(s).
+        let mut fault_now: [(FaultKind, Option<CartId>, Option<Axis>, f64); 12] =
+            [(FaultKind::HardEnd, None, None, 0.0); 12];
+        let mut n_faults = 0;
+        let mut flag = |k, c, a, m| {
+            if n_faults < fault_now.len() {
+                fault_now[n_faults] = (k, c, a, m);
+                n_faults += 1;
+            }
+        };
+        let holders = match (clamped_at_start[CartId::A], clamped_at_start[CartId::B]) {
+            (true, true) => Holders::Both,
+            (true, false) => Holders::One(CartId::A),
+            (false, true) => Holders::One(CartId::B),
+            (false, false) => Holders::None,
+        };
+        let mut inst_v = PerAxis::new(0.0, 0.0);
+        for axis in Axis::ALL {
+            let tol = p.fault_tolerance[axis];
+            inst_v[axis] = match holders {
+                Holders::One(c) => mean_velocity[c][axis] * (1.0 - p.slip[c]),
+                Holders::Both => {
+                    let (va, vb) = (
+                        mean_velocity[CartId::A][axis],
+                        mean_velocity[CartId::B][axis],
+                    );
+                    if (va - vb).abs() > tol {
+                        flag(
+                            FaultKind::ClampedCartsDiffer,
+                            None,
+                            Some(axis),
+                            (va - vb).abs(),
+                        );
+                    }
+                    0.5 * (va + vb) * (1.0 - 0.5 * (p.slip[CartId::A] + p.slip[CartId::B]))
+                }
+                Holders::None => 0.0,
+            };
+            for id in CartId::ALL {
+                if transitioning[id] {
+                    let diff = (mean_velocity[id][axis] - inst_v[axis]).abs();
+                    if diff > tol {
+                        let kind = if self.carts[id].gripper.command == GripCommand::Clamp {
+                            FaultKind::ClampMismatch
+                        } else {
+                            FaultKind::ReleaseMismatch
+                        };
+                        flag(kind, Some(id), Some(axis), diff);
+                    }
+                }
+                if let Some(speed) = hit_end[id.index()][axis as usize] {
+                    flag(FaultKind::HardEnd, Some(id), Some(axis), speed);
+                }
+            }
+        }
+        if holders == Holders::None && !self.exchange {
+            flag(FaultKind::InstrumentUnheld, None, None, 0.0);
+        }
+        for axis in Axis::ALL {
+            let s = &mut self.instrument[axis];
+            s.position += inst_v[axis] * h;
+            s.velocity = inst_v[axis];
+        }
+
+        // Grippers advance to the end of the substep.
+        self.time_s = t1;
+        for id in CartId::ALL {
+            let params = &self.params;
+            self.carts[id].gripper.update_state(t1, params);
+        }
+        let clamped = CartId::ALL
+            .iter()
+            .filter(|&&c| self.carts[c].gripper.state == GripState::Clamped)
+            .count();
+        // An exchange frees the instrument on purpose; count only the time an
+        // instrument is meant to be held.
+        if !self.exchange {
+            self.min_clamped = self.min_clamped.min(clamped);
+        }
+
+        // Fault episodes: open new ones, extend continuing ones, close the rest.
+        let mut still_open = [false; 20];
+        for &(kind, cart, axis, magnitude) in &fault_now[..n_faults] {
+            let s = slot(kind, cart, axis);
+            still_open[s] = true;
+            match self.open[s] {
+                Some(i) => {
+                    let e = &mut self.faults[i];
+                    e.end_s = t1;
+                    e.magnitude = e.magnitude.max(magnitude);
+                }
+                None => {
+                    self.open[s] = Some(self.faults.len());
+                    self.faults.push(FaultEvent {
+                        kind,
+                        cart,
+                        axis,
+                        start_s: t1 - h,
+                        end_s: t1,
+                        magnitude,
+                    });
+                }
+            }
+        }
+        for (s, open) in self.open.iter_mut().enumerate() {
+            if !still_open[s] {
+                *open = None;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim() -> SimRobot {
+        SimRobot::from_config(&Config::default())
+    }
+
+    fn setpoint(a: CartSetpoint, b: CartSetpoint) -> Setpoint {
+        Setpoint {
+            carts: PerCart([a, b]),
+        }
+    }
+
+    fn vel(trans: f64, rot: f64, grip: GripCommand) -> CartSetpoint {
+        CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Velocity(trans), AxisCommand::Velocity(rot)),
+            grip,
+        }
+    }
+
+    #[test]
+    fn gripper_takes_the_clamp_time_to_release_and_clamp() {
+        let mut s = sim();
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(&setpoint(hold, release), 0.049);
+        assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Releasing);
+        s.step(&setpoint(hold, release), 0.001);
+        let t = s.telemetry();
+        assert_eq!(t.carts[CartId::B].grip, GripState::Released);
+        assert!((t.carts[CartId::B].grip_since_s - 0.050).abs() < 1e-9);
+        s.step(&setpoint(hold, hold), 0.030);
+        assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Clamping);
+        s.step(&setpoint(hold, hold), 0.020);
+        assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Clamped);
+        assert!(s.faults().is_empty(), "{:?}", s.faults());
+        assert_eq!(s.min_clamped(), 1);
+    }
+
+    #[test]
+    fn reversing_a_clamp_midway_releases_from_where_it_was() {
+        let mut s = sim();
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(&setpoint(hold, release), 0.050);
+        s.step(&setpoint(hold, hold), 0.020); // 40 % engaged
+        s.step(&setpoint(hold, release), 0.019);
+        assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Releasing);
+        s.step(&setpoint(hold, release), 0.001);
+        assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Released);
+    }
+
+    #[test]
+    fn axis_reaches_velocity_at_the_acceleration_limit_exactly() {
+        let mut s = sim();
+        let go = vel(10.0, 0.0, GripCommand::Clamp);
+        s.step(&setpoint(go, go), 0.020);
+        let t = s.telemetry();
+        assert!((t.carts[CartId::A].axes.trans.velocity - 10.0).abs() < 1e-12);
+        // 10 ms of acceleration (0.05 mm) then 10 ms at 10 mm/s.
+        assert!((t.carts[CartId::A].axes.trans.position - 0.15).abs() < 1e-9);
+        // Two clamped carts moving alike carry the instrument, no fault.
+        assert!((s.instrument().trans.position - 0.15).abs() < 1e-9);
+        assert!(s.faults().is_empty());
+    }
+
+    #[test]
+    fn two_clamped_carts_moving_apart_is_a_fault() {
+        let mut s = sim();
+        s.step(
+            &setpoint(
+                vel(5.0, 0.0, GripCommand::Clamp),
+                vel(0.0, 0.0, GripCommand::Clamp),
+            ),
+            0.1,
+        );
+        let f = s.faults();
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert_eq!(f[0].kind, FaultKind::ClampedCartsDiffer);
+        assert!((f[0].magnitude - 5.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn releasing_while_moving_against_the_instrument_is_a_fault() {
+        let mut s = sim();
+        s.step(
+            &setpoint(
+                vel(5.0, 0.0, GripCommand::Clamp),
+                vel(-5.0, 0.0, GripCommand::Release),
+            ),
+            0.1,
+        );
+        let kinds: Vec<_> = s.faults().iter().map(|f| (f.kind, f.cart)).collect();
+        assert!(
+            kinds.contains(&(FaultKind::ReleaseMismatch, Some(CartId::B))),
+            "{kinds:?}"
+        );
+    }
+
+    #[test]
+    fn an_unheld_instrument_is_a_fault_except_in_an_exchange() {
+        let mut s = sim();
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(&setpoint(release, release), 0.2);
+        assert!(
+            s.faults()
+                .iter()
+                .any(|f| f.kind == FaultKind::InstrumentUnheld)
+        );
+        assert_eq!(s.min_clamped(), 0);
+
+        let mut s = sim();
+        s.set_exchange(true);
+        s.step(&setpoint(release, release), 0.2);
+        assert!(s.faults().is_empty());
+    }
+
+    #[test]
+    fn a_cart_stops_at_its_hard_end_and_it_is_a_fault() {
+        let mut s = sim();
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(&setpoint(hold, release), 0.05);
+        s.step(&setpoint(hold, vel(50.0, 0.0, GripCommand::Release)), 1.0);
+        let t = s.telemetry();
+        assert_eq!(t.carts[CartId::B].axes.trans.position, 8.75);
+        let ends: Vec<_> = s
+            .faults()
+            .iter()
+            .filter(|f| f.kind == FaultKind::HardEnd)
+            .collect();
+        assert_eq!(ends.len(), 1, "one episode, however long: {:?}", s.faults());
+        assert!(ends[0].magnitude > 40.0);
+    }
+
+    #[test]
+    fn position_command_arrives_at_rest() {
+        let mut s = sim();
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        s.step(&setpoint(hold, vel(0.0, 0.0, GripCommand::Release)), 0.05);
+        let goto = CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Position(-6.0), AxisCommand::Position(30.0)),
+            grip: GripCommand::Release,
+        };
+        s.step(&setpoint(hold, goto), 1.0);
+        let b = s.telemetry().carts[CartId::B];
+        assert!((b.axes.trans.position + 6.0).abs() < 1e-4, "{b:?}");
+        assert!((b.axes.rot.position - 30.0).abs() < 1e-3, "{b:?}");
+        assert!(
+            b.axes.trans.velocity.abs() < 1e-6 && b.axes.rot.velocity.abs() < 1e-6,
+            "{b:?}"
+        );
+        assert!(s.faults().is_empty());
+    }
+
+    #[test]
+    fn slip_loses_the_configured_fraction() {
+        let mut c = Config::default();
+        c.sim.slip_fraction_a = 0.1;
+        let mut s = SimRobot::from_config(&c);
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        s.step(&setpoint(hold, vel(0.0, 0.0, GripCommand::Release)), 0.05);
+        s.step(
+            &setpoint(
+                vel(5.0, 0.0, GripCommand::Clamp),
+                vel(0.0, 0.0, GripCommand::Release),
+            ),
+            1.0,
+        );
+        let a = s.telemetry().carts[CartId::A].axes.trans.position;
+        assert!((s.instrument().trans.position - 0.9 * a).abs() < 1e-9);
+    }
+}
