@@ -48,19 +48,19 @@ pub struct SimArgs {
     #[arg(long, value_name = "MM_S", allow_negative_numbers = true, value_parser = finite, requires = "distance_mm")]
     pub trans_mm_s: Option<f64>,
     /// Distance to translate
-    #[arg(long, value_name = "MM", value_parser = positive, requires = "trans_mm_s")]
+    #[arg(long, value_name = "MM", allow_negative_numbers = true, value_parser = positive, requires = "trans_mm_s")]
     pub distance_mm: Option<f64>,
     /// Rotation velocity, signed
     #[arg(long, value_name = "DEG_S", allow_negative_numbers = true, value_parser = finite, requires = "angle_deg")]
     pub rot_deg_s: Option<f64>,
     /// Angle to rotate
-    #[arg(long, value_name = "DEG", value_parser = positive, requires = "rot_deg_s")]
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = positive, requires = "rot_deg_s")]
     pub angle_deg: Option<f64>,
     /// Drive strategy (default: the configuration's)
     #[arg(long, value_enum)]
     pub strategy: Option<StrategyName>,
     /// Control period (default: the configuration's)
-    #[arg(long, value_name = "MS", value_parser = finite)]
+    #[arg(long, value_name = "MS", allow_negative_numbers = true, value_parser = finite)]
     pub control_period_ms: Option<f64>,
     /// Write the time series as CSV to FILE
     #[arg(long, value_name = "FILE")]
@@ -274,9 +274,15 @@ fn sim_summary(r: &TrackingReport) -> String {
         );
     }
     s += &format!("  relative tracking error {:.4} %", r.relative_error_pct);
+    if r.shortfall_steps > 0 {
+        s += &format!(
+            "\n  on {} control steps the stroke ran short and the instrument was slowed: this speed is beyond what the strategy holds",
+            r.shortfall_steps
+        );
+    }
     if r.guard_interventions > 0 {
         s += &format!(
-            "\n  the safety guard intervened on {} control steps: this speed is beyond what the strategy holds",
+            "\n  the drive's safety guard corrected the strategy on {} control steps",
             r.guard_interventions
         );
     }

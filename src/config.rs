@@ -313,13 +313,7 @@ impl Config {
             60.0,
             "deg/s",
         );
-        c.range(
-            "sim.substep_ms",
-            s.substep_ms,
-            0.01,
-            self.control_period_ms.max(0.01),
-            "ms",
-        );
+        c.range("sim.substep_ms", s.substep_ms, 0.01, 1.0, "ms");
 
         // The velocity limits are checked against the hardware's bound only
         // when the parameters that bound depends on are sane.

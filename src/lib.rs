@@ -4,6 +4,7 @@
 //! control) -> link (simulator or serial firmware) -> telemetry -> model ->
 //! screen. The drive and the simulator are pure: time is passed in.
 
+pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod drive;

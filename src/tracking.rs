@@ -41,6 +41,8 @@ pub struct Sample {
     pub leader: CartId,
     pub handover: bool,
     pub guard: bool,
+    /// The instrument was told to move slower than commanded.
+    pub short: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -71,6 +73,9 @@ pub struct TrackingReport {
     pub min_clamped_grippers: usize,
     /// Control steps on which the drive's guard had to intervene.
     pub guard_interventions: u64,
+    /// Control steps on which the instrument was told to move slower than
+    /// commanded because a cart's stroke ran short.
+    pub shortfall_steps: u64,
     pub duration_s: f64,
     /// Instrument travel actually achieved.
     pub travel_mm: f64,
@@ -99,6 +104,7 @@ pub fn run(
     let mut max_err = PerAxis::new(0.0_f64, 0.0_f64);
     let mut samples = 0u64;
     let mut guard_interventions = 0;
+    let mut shortfall_steps = 0;
     let mut t = 0.0;
     while t < end_s - 1e-12 {
         let telemetry = sim.telemetry();
@@ -134,6 +140,9 @@ pub fn run(
         if out.guard.any() {
             guard_interventions += 1;
         }
+        if out.fell_short() {
+            shortfall_steps += 1;
+        }
         let tel = sim.telemetry();
         let cart = |c: CartId| CartSample {
             trans_mm: tel.carts[c].axes.trans.position,
@@ -149,6 +158,7 @@ pub fn run(
             leader: out.leader,
             handover: out.handover,
             guard: out.guard.any(),
+            short: out.fell_short(),
         });
     }
     let n = samples.max(1) as f64;
@@ -175,6 +185,7 @@ pub fn run(
         faults: sim.faults().to_vec(),
         min_clamped_grippers: sim.min_clamped(),
         guard_interventions,
+        shortfall_steps,
         duration_s: t,
         travel_mm: inst.trans.position,
         travel_deg: inst.rot.position,
@@ -191,6 +202,8 @@ pub fn write_csv_row(w: &mut impl Write, s: &Sample) -> io::Result<()> {
         "handover"
     } else if s.guard {
         "guard"
+    } else if s.short {
+        "short"
     } else {
         ""
     };

@@ -11,6 +11,7 @@
 //! A strategy that works never triggers it; each intervention is reported.
 
 use super::{DriveParams, commanded_velocity};
+use crate::config::AxisParams;
 use crate::robot::{
     Axis, AxisCommand, CartId, GripCommand, GripState, PerCart, Setpoint, Telemetry,
 };
@@ -46,6 +47,14 @@ fn envelope_speed(room: f64, a: f64, period_s: f64) -> f64 {
     }
 }
 
+/// `v` cut, if need be, so that an axis at `position` can still stop clear
+/// of the hard end it moves towards (less the end margin).
+pub fn envelope(v: f64, position: f64, p: &AxisParams, period_s: f64) -> f64 {
+    let room = p.half_stroke() - p.end_margin - v.signum() * position;
+    let max = envelope_speed(room, p.acceleration, period_s);
+    if v.abs() > max { v.signum() * max } else { v }
+}
+
 pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, GuardReport) {
     let mut report = GuardReport::default();
 
@@ -58,41 +67,15 @@ pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, G
             let cmd = &mut sp.carts[id].axes[axis];
             match *cmd {
                 AxisCommand::Velocity(v) => {
-                    let room = limit - v.signum() * pos;
-                    let max = envelope_speed(room, p.acceleration, d.control_period_s);
-                    if v.abs() > max {
-                        *cmd = AxisCommand::Velocity(v.signum() * max);
+                    let cut = envelope(v, pos, p, d.control_period_s);
+                    if cut != v {
+                        *cmd = AxisCommand::Velocity(cut);
                         report.envelope[id] = true;
                     }
                 }
                 AxisCommand::Position(x) => {
                     *cmd = AxisCommand::Position(x.clamp(-limit, limit));
                 }
-            }
-        }
-    }
-
-    // Carts that both touch the instrument move alike.
-    let engaged = |c: CartId| tel.carts[c].grip.is_engaged();
-    if engaged(CartId::A) && engaged(CartId::B) {
-        for axis in Axis::ALL {
-            let a = commanded_velocity(sp.carts[CartId::A].axes[axis]);
-            let b = commanded_velocity(sp.carts[CartId::B].axes[axis]);
-            let common = match (a, b) {
-                (Some(a), Some(b)) if a == b => continue,
-                (Some(a), Some(b)) if a.signum() == b.signum() => {
-                    if a.abs() < b.abs() {
-                        a
-                    } else {
-                        b
-                    }
-                }
-                (Some(v), None) | (None, Some(v)) => v,
-                _ => 0.0,
-            };
-            report.unified = true;
-            for id in CartId::ALL {
-                sp.carts[id].axes[axis] = AxisCommand::Velocity(common);
             }
         }
     }
@@ -123,6 +106,34 @@ pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, G
             _ => {}
         }
     }
+    // Carts that both touch the instrument, or are about to, move alike. (A
+    // cart that starts to clamp while the envelope trims the other one must
+    // be trimmed with it.)
+    let engaged =
+        |c: CartId| tel.carts[c].grip.is_engaged() || sp.carts[c].grip == GripCommand::Clamp;
+    if engaged(CartId::A) && engaged(CartId::B) {
+        for axis in Axis::ALL {
+            let a = commanded_velocity(sp.carts[CartId::A].axes[axis]);
+            let b = commanded_velocity(sp.carts[CartId::B].axes[axis]);
+            let common = match (a, b) {
+                (Some(a), Some(b)) if a == b => continue,
+                (Some(a), Some(b)) if a.signum() == b.signum() => {
+                    if a.abs() < b.abs() {
+                        a
+                    } else {
+                        b
+                    }
+                }
+                (Some(v), None) | (None, Some(v)) => v,
+                _ => 0.0,
+            };
+            report.unified = true;
+            for id in CartId::ALL {
+                sp.carts[id].axes[axis] = AxisCommand::Velocity(common);
+            }
+        }
+    }
+
     (sp, report)
 }
 

@@ -5,7 +5,7 @@
 //! follower returns) and then a guard that every strategy's output passes
 //! through: the safety rules hold whatever a strategy asks for.
 
-mod guard;
+pub mod guard;
 mod paper;
 
 pub use guard::GuardReport;
@@ -136,7 +136,18 @@ pub struct DriveOutput {
     /// The roles swapped on this step.
     pub handover: bool,
     pub usable_end: PerAxis<Option<f64>>,
+    /// How much slower than commanded the leader was told to move, per axis
+    /// (axis units per second, >= 0): the stroke ran short. Zero while the
+    /// strategy keeps up.
+    pub shortfall: PerAxis<f64>,
     pub guard: GuardReport,
+}
+
+impl DriveOutput {
+    /// The instrument was told to move slower than the operator asked.
+    pub fn fell_short(&self) -> bool {
+        Axis::ALL.iter().any(|&a| self.shortfall[a] > 1e-9)
+    }
 }
 
 /// A strategy behind the safety guard.
@@ -188,6 +199,14 @@ impl Drive {
             (self.strategy.step(v, telemetry, &self.params), v)
         };
         let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params);
+        let shortfall = commanded.map(|axis, c| {
+            let told = commanded_velocity(setpoint.carts[step.leader].axes[axis]).unwrap_or(0.0);
+            if c.signum() == told.signum() || told == 0.0 {
+                (c.abs() - told.abs()).max(0.0)
+            } else {
+                c.abs()
+            }
+        });
         if step.swapped {
             self.handovers += 1;
         }
@@ -199,6 +218,7 @@ impl Drive {
             commanded,
             handover: step.swapped,
             usable_end: step.usable_end,
+            shortfall,
             guard,
         }
     }

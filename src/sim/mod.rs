@@ -198,7 +198,7 @@ struct SimCart {
 
 /// Advances one axis by `h` towards `target` velocity at acceleration `a`,
 /// exactly (constant acceleration, then constant velocity).
-fn integrate(s: &mut AxisTelemetry, target: f64, a: f64, h: f64) {
+pub fn integrate(s: &mut AxisTelemetry, target: f64, a: f64, h: f64) {
     let dv = target - s.velocity;
     let t_acc = dv.abs() / a;
     if t_acc >= h {

@@ -1,0 +1,288 @@
+//! The binary as a user runs it: the paper's protocol through `roboevi sim`,
+//! the bounds through `roboevi limits`, and bad input on purpose.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn roboevi(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    assert!(o.status.success(), "exit {:?}: {}", o.status, stderr(o));
+    serde_json::from_slice(&o.stdout).expect("valid JSON")
+}
+
+fn temp_file(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("roboevi-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A failure that is one line on stderr, names `needle` and exits 2.
+fn assert_one_line_error(o: &Output, needle: &str) {
+    let err = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    assert_eq!(err.lines().count(), 1, "one line expected: {err}");
+    assert!(err.starts_with("roboevi: "), "{err}");
+    assert!(err.contains(needle), "{needle:?} not in {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn paper_protocol_translation_velocities_track_within_one_percent() {
+    for v in ["5", "10", "15", "19", "-5", "-10", "-15", "-19"] {
+        let r = json(&roboevi(&[
+            "sim",
+            "--json",
+            "--trans-mm-s",
+            v,
+            "--distance-mm",
+            "200",
+        ]));
+        assert_eq!(r["fault_events"], 0, "{v}: {r}");
+        assert!(r["min_clamped_grippers"].as_u64().unwrap() >= 1, "{v}: {r}");
+        assert!(r["relative_error_pct"].as_f64().unwrap() < 1.0, "{v}: {r}");
+        // Each handover moves the instrument by less than a half stroke
+        // (8.75 mm) and, at these speeds, by more than half of it.
+        let h = r["handovers"].as_f64().unwrap();
+        assert!(
+            h > 200.0 / 8.75 - 1.0 && h < 200.0 / 4.375,
+            "{v}: {h} handovers"
+        );
+        let travel = r["travel_mm"].as_f64().unwrap();
+        assert!(
+            (travel.abs() - 200.0).abs() < 0.1,
+            "{v}: travelled {travel}"
+        );
+        assert_eq!(travel.signum(), v.parse::<f64>().unwrap().signum());
+    }
+}
+
+#[test]
+fn paper_protocol_rotation_velocities_track_within_one_percent() {
+    for v in ["5", "20", "35", "52", "-5", "-20", "-35", "-52"] {
+        let r = json(&roboevi(&[
+            "sim",
+            "--json",
+            "--rot-deg-s",
+            v,
+            "--angle-deg",
+            "360",
+        ]));
+        assert_eq!(r["fault_events"], 0, "{v}: {r}");
+        assert!(r["min_clamped_grippers"].as_u64().unwrap() >= 1, "{v}: {r}");
+        assert!(r["relative_error_pct"].as_f64().unwrap() < 1.0, "{v}: {r}");
+        let h = r["handovers"].as_f64().unwrap();
+        assert!(
+            h > 360.0 / 39.2 - 1.0 && h < 360.0 / 19.6,
+            "{v}: {h} handovers"
+        );
+    }
+}
+
+#[test]
+fn sim_reports_every_required_field_and_a_human_summary() {
+    let r = json(&roboevi(&[
+        "sim",
+        "--json",
+        "--trans-mm-s",
+        "10",
+        "--distance-mm",
+        "20",
+    ]));
+    for key in [
+        "mae_mm",
+        "mae_deg",
+        "relative_error_pct",
+        "handovers",
+        "fault_events",
+        "min_clamped_grippers",
+        "duration_s",
+    ] {
+        assert!(r.get(key).is_some(), "{key} missing: {r}");
+    }
+    let o = roboevi(&["sim", "--trans-mm-s", "10", "--distance-mm", "20"]);
+    assert!(o.status.success());
+    let text = stdout(&o);
+    assert!(
+        text.contains("handovers") && text.contains("relative tracking error"),
+        "{text}"
+    );
+}
+
+#[test]
+fn sim_writes_a_csv_time_series_with_handovers() {
+    let path = temp_file("run.csv", "");
+    let o = roboevi(&[
+        "sim",
+        "--trans-mm-s",
+        "15",
+        "--distance-mm",
+        "50",
+        "--rot-deg-s",
+        "10",
+        "--angle-deg",
+        "40",
+        "--csv",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let csv = std::fs::read_to_string(&path).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[0], "time_s");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == header.len()));
+    let handovers = rows
+        .iter()
+        .filter(|r| r.last() == Some(&"handover"))
+        .count();
+    assert!(handovers >= 5, "{handovers} handovers in the CSV");
+    let last = rows.last().unwrap();
+    let actual_mm: f64 = last[4].parse().unwrap();
+    assert!((actual_mm - 50.0).abs() < 0.1, "{actual_mm}");
+}
+
+#[test]
+fn limits_print_the_paper_bounds_and_the_acceleration_aware_ones() {
+    let o = roboevi(&["limits"]);
+    assert!(o.status.success());
+    let text = stdout(&o);
+    for figure in [
+        "30.4 mm/s",
+        "93.8 deg/s",
+        "46.7 mm/s",
+        "123.4 deg/s",
+        "19.9 mm/s",
+        "53.1 deg/s",
+        "30.8 mm/s",
+        "75.3 deg/s",
+    ] {
+        assert!(text.contains(figure), "{figure} missing:\n{text}");
+    }
+    let j = json(&roboevi(&["limits", "--json"]));
+    assert_eq!(
+        j["translation"]["paper_eq5_mm_s"]
+            .as_f64()
+            .unwrap()
+            .to_string(),
+        "30.435"
+    );
+    assert!((j["rotation"]["paper_eq5_deg_s"].as_f64().unwrap() - 93.83).abs() < 0.01);
+    assert!((j["rotation"]["whole_stroke_deg_s"].as_f64().unwrap() - 123.36).abs() < 0.01);
+}
+
+#[test]
+fn limits_follow_the_configuration() {
+    let cfg = temp_file("accel.toml", "[translation]\nacceleration_mm_s2 = 2000.0\n");
+    let j = json(&roboevi(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "limits",
+        "--json",
+    ]));
+    let centre = j["translation"]["centre_accel_mm_s"].as_f64().unwrap();
+    assert!(centre > 23.0 && centre < 24.0, "{centre}");
+    // Eq. 5 ignores acceleration.
+    assert!((j["translation"]["paper_eq5_mm_s"].as_f64().unwrap() - 30.435).abs() < 0.001);
+}
+
+#[test]
+fn bad_configuration_is_one_line_naming_the_problem() {
+    let unknown = temp_file("unknown.toml", "[translation]\nstroke_mn = 17.5\n");
+    assert_one_line_error(
+        &roboevi(&["--config", unknown.to_str().unwrap(), "limits"]),
+        "stroke_mn",
+    );
+
+    let range = temp_file("range.toml", "control_period_ms = 0\n");
+    let o = roboevi(&["--config", range.to_str().unwrap(), "limits"]);
+    assert_one_line_error(&o, "control_period_ms = 0: must be between 0.5 and 50 ms");
+
+    let fast = temp_file("fast.toml", "[rotation]\nvelocity_limit_deg_s = 60.0\n");
+    let o = roboevi(&[
+        "--config",
+        fast.to_str().unwrap(),
+        "sim",
+        "--rot-deg-s",
+        "5",
+        "--angle-deg",
+        "10",
+    ]);
+    assert_one_line_error(&o, "rotation.velocity_limit_deg_s = 60");
+
+    let syntax = temp_file("syntax.toml", "[translation\n");
+    assert_one_line_error(
+        &roboevi(&["--config", syntax.to_str().unwrap(), "limits"]),
+        "line 1",
+    );
+
+    let o = roboevi(&["--config", "/nonexistent/roboevi.toml", "limits"]);
+    assert_one_line_error(&o, "cannot read the configuration file");
+}
+
+#[test]
+fn bad_arguments_are_one_line_and_never_run() {
+    assert_one_line_error(
+        &roboevi(&["sim", "--trans-mm-s", "fast", "--distance-mm", "1"]),
+        "'fast' is not a number",
+    );
+    assert_one_line_error(
+        &roboevi(&["sim", "--trans-mm-s", "5", "--distance-mm", "-1"]),
+        "must be greater than 0",
+    );
+    assert_one_line_error(&roboevi(&["sim", "--trans-mm-s", "5"]), "--distance-mm");
+    assert_one_line_error(&roboevi(&["sim"]), "required");
+    assert_one_line_error(
+        &roboevi(&["sim", "--trans-mm-s", "25", "--distance-mm", "1"]),
+        "above the velocity limit of 19 mm/s",
+    );
+    assert_one_line_error(
+        &roboevi(&["sim", "--trans-mm-s", "0", "--distance-mm", "1"]),
+        "must not be 0",
+    );
+    assert_one_line_error(
+        &roboevi(&["sim", "--trans-mm-s", "inf", "--distance-mm", "1"]),
+        "not a finite number",
+    );
+    assert_one_line_error(
+        &roboevi(&[
+            "sim",
+            "--trans-mm-s",
+            "5",
+            "--distance-mm",
+            "1",
+            "--control-period-ms",
+            "90",
+        ]),
+        "control_period_ms = 90",
+    );
+    assert_one_line_error(&roboevi(&["frobnicate"]), "frobnicate");
+    assert_one_line_error(
+        &roboevi(&["sim", "--rot-deg-s", "1", "--angle-deg", "1e9"]),
+        "at most 3600 s",
+    );
+}
+
+#[test]
+fn printed_configuration_is_a_valid_configuration_file() {
+    let o = roboevi(&["config"]);
+    assert!(o.status.success());
+    let path = temp_file("printed.toml", &stdout(&o));
+    let again = roboevi(&["--config", path.to_str().unwrap(), "config"]);
+    assert_eq!(stdout(&o), stdout(&again));
+}
