@@ -23,6 +23,11 @@ pub struct Cli {
     #[arg(long, global = true, value_name = "PATH")]
     pub config: Option<PathBuf>,
 
+    /// How the console detects key releases: ask the terminal (auto), or
+    /// force release events (native) or the repeat timeout (repeat)
+    #[arg(long, value_enum, default_value = "auto")]
+    pub key_release: crate::console::terminal::KeyRelease,
+
     #[command(subcommand)]
     pub command: Option<Command>,
 }

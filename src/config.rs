@@ -6,6 +6,7 @@
 //! file does not have is an error. Every value is checked; each problem is
 //! one line naming the key, the value and the allowed range.
 
+use crate::console::keys::{Action, KeyMap};
 use crate::limits::{self, Homing};
 use crate::robot::PerAxis;
 use serde::{Deserialize, Serialize};
@@ -23,6 +24,58 @@ pub struct Config {
     pub translation: TranslationConfig,
     pub rotation: RotationConfig,
     pub sim: SimConfig,
+    pub console: ConsoleConfig,
+    pub keys: KeysConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConsoleConfig {
+    pub jog_step_mm: f64,
+    pub jog_step_deg: f64,
+    pub repeat_timeout_ms: f64,
+    pub speed_presets_pct: Vec<f64>,
+    pub speed_step_pct: f64,
+    pub max_fps: f64,
+}
+
+/// Key names per action (see `console::keys`).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeysConfig {
+    pub insert: Vec<String>,
+    pub retract: Vec<String>,
+    pub rotate_positive: Vec<String>,
+    pub rotate_negative: Vec<String>,
+    pub speed_preset: Vec<String>,
+    pub speed_up: Vec<String>,
+    pub speed_down: Vec<String>,
+    pub stop: Vec<String>,
+    pub hold: Vec<String>,
+    pub estop: Vec<String>,
+    pub reset: Vec<String>,
+    pub help: Vec<String>,
+    pub quit: Vec<String>,
+}
+
+impl KeysConfig {
+    pub fn names(&self, action: Action) -> &[String] {
+        match action {
+            Action::Insert => &self.insert,
+            Action::Retract => &self.retract,
+            Action::RotatePositive => &self.rotate_positive,
+            Action::RotateNegative => &self.rotate_negative,
+            Action::SpeedPreset => &self.speed_preset,
+            Action::SpeedUp => &self.speed_up,
+            Action::SpeedDown => &self.speed_down,
+            Action::Stop => &self.stop,
+            Action::Hold => &self.hold,
+            Action::EStop => &self.estop,
+            Action::Reset => &self.reset,
+            Action::Help => &self.help,
+            Action::Quit => &self.quit,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
@@ -314,6 +367,36 @@ impl Config {
             "deg/s",
         );
         c.range("sim.substep_ms", s.substep_ms, 0.01, 1.0, "ms");
+        let k = &self.console;
+        c.range("console.jog_step_mm", k.jog_step_mm, 0.01, 20.0, "mm");
+        c.range("console.jog_step_deg", k.jog_step_deg, 0.1, 90.0, "deg");
+        c.range(
+            "console.repeat_timeout_ms",
+            k.repeat_timeout_ms,
+            50.0,
+            150.0,
+            "ms",
+        );
+        c.range("console.speed_step_pct", k.speed_step_pct, 1.0, 50.0, "%");
+        c.range("console.max_fps", k.max_fps, 1.0, 120.0, "frames/s");
+        if k.speed_presets_pct.is_empty() || k.speed_presets_pct.len() > 9 {
+            c.problems.push(format!(
+                "console.speed_presets_pct = {:?}: must list 1 to 9 presets",
+                k.speed_presets_pct
+            ));
+        }
+        for (i, &p) in k.speed_presets_pct.iter().enumerate() {
+            c.range(
+                &format!("console.speed_presets_pct[{i}]"),
+                p,
+                1.0,
+                100.0,
+                "%",
+            );
+        }
+        if let Err(problems) = self.keymap() {
+            c.problems.extend(problems);
+        }
 
         // The velocity limits are checked against the hardware's bound only
         // when the parameters that bound depends on are sane.
@@ -349,6 +432,11 @@ impl Config {
                 problems: c.problems,
             })
         }
+    }
+
+    /// The key bindings.
+    pub fn keymap(&self) -> Result<KeyMap, Vec<String>> {
+        KeyMap::from_names(|a| self.keys.names(a).to_vec())
     }
 
     pub fn control_period_s(&self) -> f64 {

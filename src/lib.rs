@@ -7,8 +7,11 @@
 pub mod bench;
 pub mod cli;
 pub mod config;
+pub mod console;
+pub mod control;
 pub mod drive;
 pub mod limits;
+pub mod link;
 pub mod robot;
 pub mod sim;
 pub mod tracking;

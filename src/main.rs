@@ -9,10 +9,7 @@ fn main() -> ExitCode {
         Err(e) => return clap_error(e),
     };
     if cli.command.is_none() {
-        // The console is not built yet: say what there is.
-        use clap::CommandFactory;
-        let _ = Cli::command().print_help();
-        return ExitCode::SUCCESS;
+        return console(&cli);
     }
     let mut stdout = std::io::stdout().lock();
     match cli::run(&cli, &mut stdout) {
@@ -47,6 +44,35 @@ fn clap_error(e: clap::Error) -> ExitCode {
             let message = message.strip_prefix("error: ").unwrap_or(&message);
             eprintln!("roboevi: {message} (see 'roboevi --help')");
             ExitCode::from(2)
+        }
+    }
+}
+
+/// The console on the simulated robot.
+fn console(cli: &Cli) -> ExitCode {
+    // Installed before the terminal is set up, so that the console's own
+    // panic hook (halt the robot, restore the terminal) runs first.
+    let _ = color_eyre::install();
+    let config = match cli::load_config(cli) {
+        Ok(c) => c,
+        Err(e) => {
+            for line in e.to_string().lines() {
+                eprintln!("roboevi: {line}");
+            }
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    match roboevi::console::terminal::run_console(&config, cli.key_release) {
+        Ok(s) => {
+            println!(
+                "roboevi: session ended at depth {:+.2} mm, angle {:+.1} deg, {} handovers, {} faults",
+                s.depth_mm, s.angle_deg, s.handovers, s.faults
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("roboevi: {e}");
+            ExitCode::from(1)
         }
     }
 }

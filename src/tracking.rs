@@ -5,7 +5,7 @@
 //! simulated time, much faster than real time.
 
 use crate::config::{Config, StrategyName};
-use crate::drive::{Drive, Intent};
+use crate::drive::{Drive, Intent, last_period_velocity};
 use crate::robot::{Axis, CartId, GripState, PerAxis};
 use crate::sim::{FaultEvent, SimRobot};
 use serde::Serialize;
@@ -108,15 +108,23 @@ pub fn run(
     let mut t = 0.0;
     while t < end_s - 1e-12 {
         let telemetry = sim.telemetry();
-        // Each axis moves until its ideal profile has covered its distance.
-        let velocity = moves.map(|axis, m| match m {
+        // Each axis moves until its ideal profile has covered its distance:
+        // a step profile, the last period shortened to end exactly on it.
+        let fraction = moves.map(|axis, m| match m {
             Some(m) if ideal[axis].abs() < m.distance - 1e-9 => {
-                let remaining_s = (m.distance - ideal[axis].abs()) / m.velocity.abs();
-                // The last tick is shortened so that the ideal ends exactly
-                // on the distance: the command is a plain step profile.
-                m.velocity * (remaining_s / period).min(1.0)
+                ((m.distance - ideal[axis].abs()) / (m.velocity.abs() * period)).min(1.0)
             }
             _ => 0.0,
+        });
+        let velocity = moves.map(|axis, m| {
+            let (f, v) = (fraction[axis], m.map_or(0.0, |m| m.velocity));
+            if f >= 1.0 {
+                v
+            } else if f <= 0.0 {
+                0.0
+            } else {
+                last_period_velocity(v, f, config.axes()[axis].acceleration, period)
+            }
         });
         let out = drive.step(
             &Intent {
@@ -128,7 +136,9 @@ pub fn run(
         sim.step(&out.setpoint, period);
         t += period;
         for axis in Axis::ALL {
-            ideal[axis] += out.commanded[axis] * period;
+            let v = moves[axis].map_or(0.0, |m| m.velocity);
+            ideal[axis] +=
+                drive.params().clamp_velocity(PerAxis::new(v, v))[axis] * fraction[axis] * period;
         }
         let inst = sim.instrument();
         for axis in Axis::ALL {

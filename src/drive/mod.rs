@@ -118,6 +118,36 @@ pub trait Strategy: Send {
     fn leader(&self) -> CartId;
 }
 
+/// Velocity to command for the last control period of a motion at `v`, so
+/// that an axis limited to acceleration `a` covers `fraction` of a period's
+/// travel more than it would stopping now, with the start-up lag given back.
+///
+/// Moving at V and commanded c < V for one period T, then 0, the axis covers
+/// V^2/2a + cT - c(V - c)/a for c > V - aT (and V^2/2a for smaller c: the
+/// rest is lost in braking). Asking for V^2/2a + f V T gives
+/// c = ((V - aT) + sqrt((V - aT)^2 + 4 f V T a)) / 2, which lies in
+/// [max(0, V - aT), V]. A plain f V would lose the fraction whenever braking
+/// takes longer than a period.
+pub fn last_period_velocity(v: f64, fraction: f64, a: f64, period_s: f64) -> f64 {
+    let speed = v.abs();
+    let f = fraction.clamp(0.0, 1.0);
+    let b = speed - a * period_s;
+    let c = 0.5 * (b + (b * b + 4.0 * f * speed * period_s * a).sqrt());
+    v.signum() * c.clamp(0.0, speed)
+}
+
+/// Where the usable stroke ends (distance from home) at `speed` on `axis`
+/// for the given strategy, with the follower ready at home; None where the
+/// strategy has no fixed end.
+pub fn usable_end_at(name: StrategyName, d: &DriveParams, axis: Axis, speed: f64) -> Option<f64> {
+    match name {
+        StrategyName::Paper => {
+            let p = &d.axes[axis];
+            Some(paper::usable_end(p, d, speed, p.time_to_change_s(speed)))
+        }
+    }
+}
+
 pub fn strategy(name: StrategyName) -> Box<dyn Strategy> {
     match name {
         StrategyName::Paper => Box::new(paper::Paper::new()),
@@ -244,5 +274,40 @@ pub(crate) fn commanded_velocity(c: AxisCommand) -> Option<f64> {
     match c {
         AxisCommand::Velocity(v) => Some(v),
         AxisCommand::Position(_) => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::AxisTelemetry;
+    use crate::sim::integrate;
+
+    /// An axis at V, commanded `last_period_velocity` for one period and then
+    /// 0, ends exactly f V T beyond where it would have ended stopping now.
+    #[test]
+    fn the_last_period_delivers_its_fraction_exactly() {
+        let (a, period) = (1000.0, 0.005);
+        for v in [2.0, 5.0, 10.0, 19.0, -19.0, 52.0] {
+            for f in [0.05, 0.3, 0.5, 0.77, 0.99] {
+                let run = |first: f64| {
+                    let mut s = AxisTelemetry {
+                        position: 0.0,
+                        velocity: v,
+                    };
+                    integrate(&mut s, first, a, period);
+                    integrate(&mut s, 0.0, a, 10.0);
+                    s.position
+                };
+                let stop_now = run(0.0);
+                let with = run(last_period_velocity(v, f, a, period));
+                let want = f * v * period;
+                assert!(
+                    (with - stop_now - want).abs() < 1e-9,
+                    "v {v} f {f}: {} vs {want}",
+                    with - stop_now
+                );
+            }
+        }
     }
 }

@@ -1,0 +1,284 @@
+//! Key bindings: the actions of the console and the keys that trigger them,
+//! read from the configuration. The help overlay is generated from the same
+//! map, so it can never disagree with it.
+
+use crossterm::event::{KeyCode, KeyModifiers};
+use std::fmt;
+
+/// Everything a key can do.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Action {
+    Insert,
+    Retract,
+    RotatePositive,
+    RotateNegative,
+    SpeedPreset,
+    SpeedUp,
+    SpeedDown,
+    Stop,
+    Hold,
+    EStop,
+    Reset,
+    Help,
+    Quit,
+}
+
+impl Action {
+    pub const ALL: [Action; 13] = [
+        Action::Insert,
+        Action::Retract,
+        Action::RotatePositive,
+        Action::RotateNegative,
+        Action::SpeedPreset,
+        Action::SpeedUp,
+        Action::SpeedDown,
+        Action::Stop,
+        Action::Hold,
+        Action::EStop,
+        Action::Reset,
+        Action::Help,
+        Action::Quit,
+    ];
+
+    /// Key of the action in the `[keys]` table of the configuration.
+    pub fn config_key(self) -> &'static str {
+        match self {
+            Action::Insert => "insert",
+            Action::Retract => "retract",
+            Action::RotatePositive => "rotate_positive",
+            Action::RotateNegative => "rotate_negative",
+            Action::SpeedPreset => "speed_preset",
+            Action::SpeedUp => "speed_up",
+            Action::SpeedDown => "speed_down",
+            Action::Stop => "stop",
+            Action::Hold => "hold",
+            Action::EStop => "estop",
+            Action::Reset => "reset",
+            Action::Help => "help",
+            Action::Quit => "quit",
+        }
+    }
+
+    pub fn describe(self) -> &'static str {
+        match self {
+            Action::Insert => "insert (translate +)",
+            Action::Retract => "retract (translate -)",
+            Action::RotatePositive => "rotate +",
+            Action::RotateNegative => "rotate -",
+            Action::SpeedPreset => "next speed preset",
+            Action::SpeedUp => "speed up one step",
+            Action::SpeedDown => "speed down one step",
+            Action::Stop => "stop motion (grips kept)",
+            Action::Hold => "hold / resume",
+            Action::EStop => "E-STOP (controlled stop, latched)",
+            Action::Reset => "reset E-STOP",
+            Action::Help => "this help",
+            Action::Quit => "quit (stops motion first)",
+        }
+    }
+}
+
+/// A key with its modifiers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Chord {
+    pub code: KeyCode,
+    pub ctrl: bool,
+    pub alt: bool,
+}
+
+const NAMED: [(&str, KeyCode); 18] = [
+    ("Up", KeyCode::Up),
+    ("Down", KeyCode::Down),
+    ("Left", KeyCode::Left),
+    ("Right", KeyCode::Right),
+    ("Space", KeyCode::Char(' ')),
+    ("Esc", KeyCode::Esc),
+    ("Enter", KeyCode::Enter),
+    ("Tab", KeyCode::Tab),
+    ("Backspace", KeyCode::Backspace),
+    ("Home", KeyCode::Home),
+    ("End", KeyCode::End),
+    ("PageUp", KeyCode::PageUp),
+    ("PageDown", KeyCode::PageDown),
+    ("Insert", KeyCode::Insert),
+    ("Delete", KeyCode::Delete),
+    ("F1", KeyCode::F(1)),
+    ("F2", KeyCode::F(2)),
+    ("F12", KeyCode::F(12)),
+];
+
+impl Chord {
+    /// Parses "w", "Up", "Space", "ctrl+c", "alt+Left", "F1".
+    pub fn parse(s: &str) -> Result<Chord, String> {
+        let mut ctrl = false;
+        let mut alt = false;
+        let mut rest = s.trim();
+        loop {
+            let lower = rest.to_ascii_lowercase();
+            if let Some(r) = lower.strip_prefix("ctrl+") {
+                ctrl = true;
+                rest = &rest[rest.len() - r.len()..];
+            } else if let Some(r) = lower.strip_prefix("alt+") {
+                alt = true;
+                rest = &rest[rest.len() - r.len()..];
+            } else {
+                break;
+            }
+        }
+        let mut chars = rest.chars();
+        let code = match (chars.next(), chars.next()) {
+            (Some(c), None) if !c.is_control() => KeyCode::Char(c),
+            _ => match NAMED.iter().find(|(n, _)| n.eq_ignore_ascii_case(rest)) {
+                Some(&(_, code)) => code,
+                None => {
+                    return Err(format!(
+                        "unknown key \"{s}\": use one character or one of {} (with ctrl+ or alt+ if wanted)",
+                        NAMED.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+                    ));
+                }
+            },
+        };
+        Ok(Chord { code, ctrl, alt })
+    }
+
+    /// Shift is not compared: terminals report shifted characters as the
+    /// character itself (`?`, `+`), some with SHIFT set and some without.
+    pub fn matches(&self, code: KeyCode, modifiers: KeyModifiers) -> bool {
+        code == self.code
+            && modifiers.contains(KeyModifiers::CONTROL) == self.ctrl
+            && modifiers.contains(KeyModifiers::ALT) == self.alt
+    }
+}
+
+impl fmt::Display for Chord {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.ctrl {
+            f.write_str("ctrl+")?;
+        }
+        if self.alt {
+            f.write_str("alt+")?;
+        }
+        match self.code {
+            KeyCode::Char(' ') => f.write_str("Space"),
+            KeyCode::Char(c) => write!(f, "{c}"),
+            other => match NAMED.iter().find(|(_, c)| *c == other) {
+                Some((n, _)) => f.write_str(n),
+                None => write!(f, "{other:?}"),
+            },
+        }
+    }
+}
+
+/// Actions and their keys, in the order of `Action::ALL`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeyMap {
+    bindings: Vec<(Action, Vec<Chord>)>,
+}
+
+impl KeyMap {
+    /// Builds the map from the `[keys]` table: `lookup(action)` gives that
+    /// action's key names. Every problem is one line naming the key.
+    pub fn from_names(lookup: impl Fn(Action) -> Vec<String>) -> Result<KeyMap, Vec<String>> {
+        let mut problems = Vec::new();
+        let mut bindings = Vec::new();
+        for action in Action::ALL {
+            let mut chords = Vec::new();
+            for name in lookup(action) {
+                match Chord::parse(&name) {
+                    Ok(c) => chords.push(c),
+                    Err(e) => problems.push(format!("keys.{}: {e}", action.config_key())),
+                }
+            }
+            if chords.is_empty() && matches!(action, Action::EStop | Action::Quit | Action::Stop) {
+                problems.push(format!(
+                    "keys.{}: needs at least one key",
+                    action.config_key()
+                ));
+            }
+            bindings.push((action, chords));
+        }
+        for (i, (a, chords)) in bindings.iter().enumerate() {
+            for c in chords {
+                for (b, other) in &bindings[i + 1..] {
+                    if other.contains(c) {
+                        problems.push(format!(
+                            "keys: \"{c}\" is bound to both {} and {}",
+                            a.config_key(),
+                            b.config_key()
+                        ));
+                    }
+                }
+            }
+        }
+        if problems.is_empty() {
+            Ok(KeyMap { bindings })
+        } else {
+            Err(problems)
+        }
+    }
+
+    pub fn action(&self, code: KeyCode, modifiers: KeyModifiers) -> Option<Action> {
+        self.bindings
+            .iter()
+            .find(|(_, chords)| chords.iter().any(|c| c.matches(code, modifiers)))
+            .map(|(a, _)| *a)
+    }
+
+    pub fn keys(&self, action: Action) -> &[Chord] {
+        self.bindings
+            .iter()
+            .find(|(a, _)| *a == action)
+            .map_or(&[], |(_, c)| c.as_slice())
+    }
+
+    /// "Up/w" for the footer and the help.
+    pub fn label(&self, action: Action) -> String {
+        let keys: Vec<String> = self.keys(action).iter().map(|c| c.to_string()).collect();
+        if keys.is_empty() {
+            "(unbound)".into()
+        } else {
+            keys.join("/")
+        }
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (Action, &[Chord])> {
+        self.bindings.iter().map(|(a, c)| (*a, c.as_slice()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_characters_names_and_modifiers() {
+        assert_eq!(Chord::parse("w").unwrap().code, KeyCode::Char('w'));
+        assert_eq!(Chord::parse("up").unwrap().code, KeyCode::Up);
+        assert_eq!(Chord::parse("Space").unwrap().code, KeyCode::Char(' '));
+        let c = Chord::parse("Ctrl+c").unwrap();
+        assert!(c.ctrl && c.code == KeyCode::Char('c'));
+        assert_eq!(c.to_string(), "ctrl+c");
+        assert!(
+            Chord::parse("Uup")
+                .unwrap_err()
+                .contains("unknown key \"Uup\"")
+        );
+    }
+
+    #[test]
+    fn duplicate_bindings_are_refused() {
+        let e = KeyMap::from_names(|a| match a {
+            Action::Insert | Action::Retract => vec!["w".into()],
+            _ => vec![
+                "F2".into(),
+                a.config_key().chars().next().map(String::from).unwrap(),
+            ],
+        })
+        .unwrap_err();
+        assert!(
+            e.iter()
+                .any(|p| p.contains("\"w\" is bound to both insert and retract")),
+            "{e:?}"
+        );
+    }
+}

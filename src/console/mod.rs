@@ -1,0 +1,12 @@
+//! The operator console: model, update, view and the event loop around them.
+
+pub mod jog;
+pub mod keys;
+pub mod model;
+pub mod runtime;
+pub mod terminal;
+pub mod theme;
+pub mod view;
+
+pub use model::{Input, KeyKind, Mode, Model, Msg};
+pub use runtime::{Harness, Runtime, run};

@@ -1,0 +1,413 @@
+//! The screen, a pure function of the model.
+
+use super::keys::Action;
+use super::model::{CHART_WINDOW_S, Model};
+use crate::drive;
+use crate::robot::{Axis, AxisCommand, CartId, GripState, PerAxis};
+use ratatui::buffer::Buffer;
+use ratatui::layout::{Alignment, Constraint, Layout, Rect};
+use ratatui::style::Style;
+use ratatui::symbols::Marker;
+use ratatui::text::{Line, Span};
+use ratatui::widgets::{
+    Axis as ChartAxis, Block, Chart, Clear, Dataset, GraphType, Paragraph, Widget, Wrap,
+};
+
+pub const MIN_WIDTH: u16 = 80;
+pub const MIN_HEIGHT: u16 = 24;
+
+impl Widget for &Model {
+    fn render(self, area: Rect, buf: &mut Buffer) {
+        if area.width < MIN_WIDTH || area.height < MIN_HEIGHT {
+            too_small(area, buf);
+            return;
+        }
+        let mid_h = ((area.height - 9) / 3).max(7);
+        let [status, carts, mid, chart, footer] = Layout::vertical([
+            Constraint::Length(1),
+            Constraint::Length(7),
+            Constraint::Length(mid_h),
+            Constraint::Min(6),
+            Constraint::Length(1),
+        ])
+        .areas(area);
+        status_bar(self, status, buf);
+        let [a, b] =
+            Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(carts);
+        cart_panel(self, CartId::A, a, buf);
+        cart_panel(self, CartId::B, b, buf);
+        let [inst, log] =
+            Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(mid);
+        instrument_panel(self, inst, buf);
+        event_log(self, log, buf);
+        let [depth, angle] =
+            Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(chart);
+        chart_panel(self, Axis::Translation, depth, buf);
+        chart_panel(self, Axis::Rotation, angle, buf);
+        footer_bar(self, footer, buf);
+        if self.help {
+            help_overlay(self, area, buf);
+        }
+    }
+}
+
+fn too_small(area: Rect, buf: &mut Buffer) {
+    let text = format!(
+        "terminal too small: need {MIN_WIDTH}x{MIN_HEIGHT}, have {}x{}",
+        area.width, area.height
+    );
+    let y = area.height / 2;
+    Paragraph::new(text)
+        .alignment(Alignment::Center)
+        .wrap(Wrap { trim: true })
+        .render(
+            Rect {
+                y: area.y + y.saturating_sub(1),
+                height: area.height - y.saturating_sub(1),
+                ..area
+            },
+            buf,
+        );
+}
+
+fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let mode = m.mode();
+    let (rate, worst) = m
+        .report
+        .as_ref()
+        .map_or((0.0, 0.0), |r| (r.rate_hz, r.worst_period_s * 1000.0));
+    let mut spans = vec![
+        Span::styled(format!(" {} ", mode.label()), t.mode(mode)),
+        Span::raw(" "),
+        Span::styled(format!(" {} ", m.link_name), t.title()),
+        Span::raw(format!(" keyboard, {} ", m.jog.mode().describe())),
+        Span::raw(format!(" loop {rate:.0} Hz, worst {worst:.1} ms ")),
+        Span::raw(format!(" {} ", m.settings.strategy.as_str())),
+    ];
+    if m.report.as_ref().is_some_and(|r| r.stale_command) {
+        spans.push(Span::styled(" INPUT STALE ", t.alarm()));
+    }
+    if let Some(e) = m.report.as_ref().and_then(|r| r.link_error.as_ref()) {
+        spans.push(Span::styled(format!(" {e} "), t.alarm()));
+    }
+    Paragraph::new(Line::from(spans)).render(area, buf);
+}
+
+/// A stroke drawn as text: `|` hard ends, `+` home, `:` usable ends, `#`
+/// the cart.
+fn stroke_bar(width: usize, half: f64, usable: Option<f64>, pos: f64) -> String {
+    if width < 5 {
+        return String::new();
+    }
+    let col = |x: f64| -> usize {
+        let f = ((x + half) / (2.0 * half)).clamp(0.0, 1.0);
+        (f * (width - 1) as f64).round() as usize
+    };
+    let mut cells = vec!['-'; width];
+    cells[0] = '|';
+    cells[width - 1] = '|';
+    if let Some(u) = usable {
+        let u = u.abs().min(half);
+        cells[col(-u)] = ':';
+        cells[col(u)] = ':';
+    }
+    cells[col(0.0)] = '+';
+    cells[col(pos)] = '#';
+    cells.into_iter().collect()
+}
+
+fn fmt_command(c: Option<AxisCommand>) -> String {
+    match c {
+        Some(AxisCommand::Velocity(v)) => format!("{v:+6.1}"),
+        Some(AxisCommand::Position(0.0)) => "  home".into(),
+        Some(AxisCommand::Position(x)) => format!("to{x:+4.0}"),
+        None => "     -".into(),
+    }
+}
+
+fn cart_panel(m: &Model, cart: CartId, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let report = m.report.as_ref();
+    let leader = report
+        .and_then(|r| r.drive)
+        .map(|d| d.leader)
+        .unwrap_or(CartId::A);
+    let role = if leader == cart {
+        Span::styled(" LEADER ", t.leader())
+    } else {
+        Span::styled(" FOLLOWER ", t.follower())
+    };
+    let block = Block::bordered().title(Line::from(vec![
+        Span::styled(format!(" Cart {cart} "), t.title()),
+        role,
+    ]));
+    let inner = block.inner(area);
+    block.render(area, buf);
+
+    let tel = report.and_then(|r| r.telemetry).map(|tel| tel.carts[cart]);
+    let setpoint = report.and_then(|r| r.drive).map(|d| d.setpoint.carts[cart]);
+    let Some(c) = tel else {
+        Paragraph::new("no telemetry").render(inner, buf);
+        return;
+    };
+    let grip_for = (m.now_s - c.grip_since_s).max(0.0);
+    let bar_w = (inner.width as usize).saturating_sub(14);
+    let usable = |axis: Axis| -> Option<f64> {
+        report
+            .and_then(|r| r.drive)
+            .and_then(|d| d.usable_end[axis])
+            .or_else(|| {
+                let speed = m.speed()[axis];
+                drive::usable_end_at(m.settings.strategy, &m.settings.drive, axis, speed)
+            })
+    };
+    let mut lines = vec![Line::from(vec![
+        Span::raw("grip "),
+        Span::styled(format!("{:<9}", c.grip.label()), t.grip(c.grip)),
+        Span::raw(format!(" {grip_for:6.1} s")),
+    ])];
+    for axis in Axis::ALL {
+        let p = &m.settings.axes[axis];
+        let (name, unit, prec) = match axis {
+            Axis::Translation => ("T ", "mm ", 2),
+            Axis::Rotation => ("R ", "deg", 1),
+        };
+        lines.push(Line::from(format!(
+            "{name}{} {:+7.prec$} {unit}",
+            stroke_bar(bar_w, p.half_stroke(), usable(axis), c.axes[axis].position),
+            c.axes[axis].position,
+        )));
+    }
+    for axis in Axis::ALL {
+        let (name, unit) = match axis {
+            Axis::Translation => ("T", "mm/s"),
+            Axis::Rotation => ("R", "deg/s"),
+        };
+        lines.push(Line::from(format!(
+            "{name} cmd {} act {:+6.1} {unit}",
+            fmt_command(setpoint.map(|s| s.axes[axis])),
+            c.axes[axis].velocity
+        )));
+    }
+    Paragraph::new(lines).render(inner, buf);
+}
+
+fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let block = Block::bordered().title(Span::styled(" Instrument ", t.title()));
+    let inner = block.inner(area);
+    block.render(area, buf);
+    let Some(r) = &m.report else {
+        Paragraph::new("waiting for the robot").render(inner, buf);
+        return;
+    };
+    let commanded = r.drive.map(|d| d.commanded).unwrap_or_default();
+    let lim = m.settings.axes.map(|_, p| p.velocity_limit);
+    let mut lines = vec![
+        Line::from(format!(
+            "depth {:+9.2} mm    angle {:+8.1} deg",
+            r.instrument.trans, r.instrument.rot
+        )),
+        Line::from(format!(
+            "T cmd {:+6.1} act {:+6.1} mm/s",
+            commanded.trans, r.instrument_velocity.trans
+        )),
+        Line::from(format!(
+            "R cmd {:+6.1} act {:+6.1} deg/s",
+            commanded.rot, r.instrument_velocity.rot
+        )),
+        Line::from(format!(
+            "limits {} mm/s {} deg/s, speed {}",
+            lim.trans,
+            lim.rot,
+            m.speed_name()
+        )),
+    ];
+    let faults = Span::styled(
+        format!("faults {}", m.fault_count),
+        if m.fault_count > 0 {
+            t.alarm()
+        } else {
+            Style::new()
+        },
+    );
+    lines.push(Line::from(vec![
+        Span::raw(format!("handovers {}  ", r.handovers)),
+        faults,
+    ]));
+    let no_grip = r.telemetry.is_some_and(|tel| {
+        CartId::ALL
+            .iter()
+            .all(|&c| tel.carts[c].grip != GripState::Clamped)
+    });
+    if no_grip {
+        lines.insert(
+            0,
+            Line::from(Span::styled(" NO GRIPPER HOLDS THE INSTRUMENT ", t.alarm())),
+        );
+    }
+    Paragraph::new(lines).render(inner, buf);
+}
+
+fn event_log(m: &Model, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let block = Block::bordered().title(Span::styled(" Events ", t.title()));
+    let inner = block.inner(area);
+    block.render(area, buf);
+    let n = inner.height as usize;
+    let lines: Vec<Line> = m
+        .log
+        .iter()
+        .skip(m.log.len().saturating_sub(n))
+        .map(|e| {
+            Line::from(Span::styled(
+                format!("{:8.2} {}", e.time_s, e.text),
+                t.severity(e.severity),
+            ))
+        })
+        .collect();
+    Paragraph::new(lines).render(inner, buf);
+}
+
+fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let now = m.report.as_ref().map_or(m.now_s, |r| r.time_s);
+    let x0 = now - CHART_WINDOW_S;
+    let pick = |v: PerAxis<f64>| v[axis];
+    let ideal: Vec<(f64, f64)> = m
+        .history
+        .iter()
+        .map(|s| (s.time_s - now, pick(s.ideal)))
+        .collect();
+    let actual: Vec<(f64, f64)> = m
+        .history
+        .iter()
+        .map(|s| (s.time_s - now, pick(s.actual)))
+        .collect();
+    let marks: Vec<(f64, f64)> = m
+        .handover_marks
+        .iter()
+        .filter(|(h, _)| *h >= x0)
+        .map(|(h, v)| (h - now, pick(*v)))
+        .collect();
+    let (lo, hi) = ideal
+        .iter()
+        .chain(actual.iter())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, y)| {
+            (lo.min(y), hi.max(y))
+        });
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 0.0) };
+    let pad = ((hi - lo) * 0.1).max(match axis {
+        Axis::Translation => 1.0,
+        Axis::Rotation => 5.0,
+    });
+    let (lo, hi) = (lo - pad, hi + pad);
+    let (title, unit) = match axis {
+        Axis::Translation => (" Depth: ideal . actual | handover # ", "mm"),
+        Axis::Rotation => (" Angle: ideal . actual | handover # ", "deg"),
+    };
+    let datasets = vec![
+        Dataset::default()
+            .name("ideal")
+            .marker(Marker::Dot)
+            .graph_type(GraphType::Scatter)
+            .style(t.ideal())
+            .data(&ideal),
+        Dataset::default()
+            .name("actual")
+            .marker(Marker::Braille)
+            .graph_type(GraphType::Line)
+            .style(t.actual())
+            .data(&actual),
+        Dataset::default()
+            .name("handover")
+            .marker(Marker::Block)
+            .graph_type(GraphType::Scatter)
+            .style(t.handover())
+            .data(&marks),
+    ];
+    Chart::new(datasets)
+        .block(Block::bordered().title(Span::styled(title, t.title())))
+        .legend_position(None)
+        .x_axis(ChartAxis::default().bounds([-CHART_WINDOW_S, 0.0]).labels([
+            Line::from(format!("-{CHART_WINDOW_S:.0} s")),
+            Line::from("now"),
+        ]))
+        .y_axis(ChartAxis::default().bounds([lo, hi]).labels([
+            Line::from(format!("{lo:.0}")),
+            Line::from(format!("{hi:.0} {unit}")),
+        ]))
+        .render(area, buf);
+}
+
+fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
+    let k = &m.keymap;
+    let items = [
+        (Action::Insert, "insert"),
+        (Action::Retract, "retract"),
+        (Action::RotatePositive, "rot+"),
+        (Action::RotateNegative, "rot-"),
+        (Action::Stop, "stop"),
+        (Action::Hold, "hold"),
+        (Action::EStop, "E-STOP"),
+        (Action::Reset, "reset"),
+        (Action::SpeedPreset, "speed"),
+        (Action::Help, "help"),
+        (Action::Quit, "quit"),
+    ];
+    let mut spans = Vec::new();
+    for (a, name) in items {
+        spans.push(Span::styled(format!(" {}", k.label(a)), m.theme.title()));
+        spans.push(Span::raw(format!(" {name} ")));
+    }
+    Paragraph::new(Line::from(spans)).render(area, buf);
+}
+
+fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let mut lines: Vec<Line> = m
+        .keymap
+        .iter()
+        .map(|(action, _)| {
+            Line::from(vec![
+                Span::styled(format!("{:<16}", m.keymap.label(action)), t.title()),
+                Span::raw(action.describe()),
+            ])
+        })
+        .collect();
+    lines.push(Line::from(""));
+    lines.push(Line::from(format!("keyboard: {}", m.jog.mode().describe())));
+    let step = m.settings.step;
+    lines.push(Line::from(match m.jog.mode() {
+        super::jog::ReleaseMode::Native => "motion lasts while a key is held".to_string(),
+        super::jog::ReleaseMode::RepeatTimeout { .. } => {
+            format!(
+                "one press: {} mm / {} deg; hold for continuous motion",
+                step.trans, step.rot
+            )
+        }
+    }));
+    let presets: Vec<String> = m
+        .settings
+        .presets_pct
+        .iter()
+        .map(|p| format!("{p:.0}%"))
+        .collect();
+    lines.push(Line::from(format!(
+        "speed presets {} of the limits",
+        presets.join(", ")
+    )));
+    let w = 64.min(area.width);
+    let h = (lines.len() as u16 + 2).min(area.height);
+    let r = Rect {
+        x: area.x + (area.width - w) / 2,
+        y: area.y + (area.height - h) / 2,
+        width: w,
+        height: h,
+    };
+    Clear.render(r, buf);
+    Paragraph::new(lines)
+        .block(Block::bordered().title(Span::styled(" Keys (? closes) ", t.title())))
+        .render(r, buf);
+}

@@ -1,0 +1,466 @@
+//! The control loop: every control period, read telemetry from the link,
+//! turn the operator's command into an intent, run the drive, write the
+//! setpoint. It keeps its own fixed period on its own thread, independent of
+//! rendering; tests call `ControlLoop::tick` directly in virtual time.
+//!
+//! Motion needs a live command stream: every axis of an operator command
+//! moves only until its own deadline, and a command older than
+//! `COMMAND_TTL_S` halts the robot. A UI that stalls therefore stops the
+//! instrument within one deadline, without any help from the UI.
+
+use crate::config::{Config, StrategyName};
+use crate::drive::{Drive, DriveOutput, Intent};
+use crate::link::{Link, LinkError};
+use crate::robot::{Axis, CartId, GripState, PerAxis, Telemetry};
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// An operator command older than this halts the robot.
+pub const COMMAND_TTL_S: f64 = 0.25;
+
+/// One axis of a jog: move at `velocity` (axis units per second) until
+/// console time `until_s`, then stop.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AxisJog {
+    pub velocity: f64,
+    pub until_s: f64,
+}
+
+/// What the operator asks of the control loop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OperatorCommand {
+    pub jog: PerAxis<AxisJog>,
+    /// Every axis to rest, every gripper as it is: stop, hold, E-STOP, quit.
+    pub halt: bool,
+    /// Console time of issue.
+    pub issued_s: f64,
+}
+
+impl OperatorCommand {
+    pub fn halt(now_s: f64) -> Self {
+        OperatorCommand {
+            jog: PerAxis::default(),
+            halt: true,
+            issued_s: now_s,
+        }
+    }
+
+    /// The ideal velocity over the control period that starts at `now_s`:
+    /// an axis whose deadline falls inside the period moves for the part of
+    /// the period before it, so a step's ideal covers exactly its distance.
+    pub fn velocity_at(&self, now_s: f64, period_s: f64) -> PerAxis<f64> {
+        self.jog
+            .map(|_, j| j.velocity * self.fraction(j, now_s, period_s))
+    }
+
+    /// The velocity to command for that period so that an axis limited to
+    /// `acceleration` really covers the ideal distance (see
+    /// `drive::last_period_velocity`).
+    pub fn command_at(
+        &self,
+        now_s: f64,
+        period_s: f64,
+        acceleration: PerAxis<f64>,
+    ) -> PerAxis<f64> {
+        self.jog.map(|axis, j| {
+            let f = self.fraction(j, now_s, period_s);
+            if f >= 1.0 || f <= 0.0 {
+                j.velocity * f
+            } else {
+                crate::drive::last_period_velocity(j.velocity, f, acceleration[axis], period_s)
+            }
+        })
+    }
+
+    fn fraction(&self, j: AxisJog, now_s: f64, period_s: f64) -> f64 {
+        (j.until_s - now_s).clamp(0.0, period_s) / period_s
+    }
+}
+
+/// A console clock: seconds since the console started.
+#[derive(Clone, Copy, Debug)]
+pub struct Clock {
+    start: Instant,
+}
+
+impl Clock {
+    pub fn start() -> Self {
+        Clock {
+            start: Instant::now(),
+        }
+    }
+
+    pub fn now_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+}
+
+impl Default for Clock {
+    fn default() -> Self {
+        Clock::start()
+    }
+}
+
+/// What one control step did, for the console model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControlReport {
+    pub time_s: f64,
+    pub telemetry: Option<Telemetry>,
+    pub drive: Option<DriveOutput>,
+    pub link_error: Option<LinkError>,
+    /// The operator command had expired (stale input).
+    pub stale_command: bool,
+    /// The instrument's depth (mm) and angle (deg): the link's truth where it
+    /// has one (simulator), else integrated from the clamped carts' motion.
+    pub instrument: PerAxis<f64>,
+    /// The integral of the commanded velocity.
+    pub ideal: PerAxis<f64>,
+    /// Instrument velocity: of the clamped cart(s).
+    pub instrument_velocity: PerAxis<f64>,
+    pub handovers: u64,
+    pub strategy: StrategyName,
+    /// Fault events the robot reported on this step.
+    pub faults: Vec<String>,
+    /// Control steps per second over the last second.
+    pub rate_hz: f64,
+    /// Longest period between two steps over the last five seconds.
+    pub worst_period_s: f64,
+    /// Every axis of both carts at rest.
+    pub at_rest: bool,
+}
+
+pub struct ControlLoop {
+    drive: Drive,
+    link: Box<dyn Link>,
+    period_s: f64,
+    last_tick_s: Option<f64>,
+    /// (time, period) of the steps over the last few seconds.
+    periods: VecDeque<(f64, f64)>,
+    last_telemetry: Option<Telemetry>,
+    odometry: PerAxis<f64>,
+    ideal: PerAxis<f64>,
+}
+
+const WORST_WINDOW_S: f64 = 5.0;
+
+impl ControlLoop {
+    pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
+        ControlLoop {
+            drive: Drive::new(config),
+            link,
+            period_s: config.control_period_s(),
+            last_tick_s: None,
+            periods: VecDeque::with_capacity(2048),
+            last_telemetry: None,
+            odometry: PerAxis::default(),
+            ideal: PerAxis::default(),
+        }
+    }
+
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    pub fn link_name(&self) -> String {
+        self.link.name()
+    }
+
+    pub fn link(&self) -> &dyn Link {
+        self.link.as_ref()
+    }
+
+    pub fn link_mut(&mut self) -> &mut dyn Link {
+        self.link.as_mut()
+    }
+
+    /// One control step at console time `now_s`.
+    pub fn tick(&mut self, now_s: f64, command: &OperatorCommand) -> ControlReport {
+        let dt = self.last_tick_s.map_or(self.period_s, |t| now_s - t);
+        self.last_tick_s = Some(now_s);
+        self.periods.push_back((now_s, dt));
+        while self
+            .periods
+            .front()
+            .is_some_and(|&(t, _)| t < now_s - WORST_WINDOW_S)
+        {
+            self.periods.pop_front();
+        }
+        let rate_hz = self
+            .periods
+            .iter()
+            .filter(|&&(t, _)| t > now_s - 1.0)
+            .count() as f64
+            / now_s.clamp(self.period_s, 1.0);
+        let worst_period_s = self.periods.iter().map(|&(_, p)| p).fold(0.0, f64::max);
+
+        let stale_command = now_s - command.issued_s > COMMAND_TTL_S;
+        let read = self.link.read(now_s);
+        let (telemetry, link_error) = match read {
+            Ok(t) => (Some(t), None),
+            Err(e) => (None, Some(e)),
+        };
+        let mut drive_out = None;
+        if let Some(tel) = &telemetry {
+            let halt = command.halt || stale_command;
+            let accel = self.drive.params().axes.map(|_, p| p.acceleration);
+            let intent = if halt {
+                Intent::HALT
+            } else {
+                Intent {
+                    velocity: command.command_at(now_s, self.period_s, accel),
+                    halt: false,
+                }
+            };
+            let out = self.drive.step(&intent, tel);
+            // A write that fails shows up as a link error on the next read.
+            let _ = self.link.write(&out.setpoint, now_s);
+            if !halt {
+                let ideal = self
+                    .drive
+                    .params()
+                    .clamp_velocity(command.velocity_at(now_s, self.period_s));
+                for axis in Axis::ALL {
+                    self.ideal[axis] += ideal[axis] * self.period_s;
+                }
+            }
+            drive_out = Some(out);
+        }
+
+        // The instrument moves with the cart(s) clamped over the whole step.
+        let mut velocity = PerAxis::new(0.0, 0.0);
+        if let (Some(tel), Some(prev)) = (&telemetry, &self.last_telemetry) {
+            let held = |c: CartId| {
+                tel.carts[c].grip == GripState::Clamped && prev.carts[c].grip == GripState::Clamped
+            };
+            let n = CartId::ALL.iter().filter(|&&c| held(c)).count();
+            if n > 0 {
+                for axis in Axis::ALL {
+                    let (mut moved, mut v) = (0.0, 0.0);
+                    for c in CartId::ALL.into_iter().filter(|&c| held(c)) {
+                        moved +=
+                            tel.carts[c].axes[axis].position - prev.carts[c].axes[axis].position;
+                        v += tel.carts[c].axes[axis].velocity;
+                    }
+                    self.odometry[axis] += moved / n as f64;
+                    velocity[axis] = v / n as f64;
+                }
+            }
+        }
+        if telemetry.is_some() {
+            self.last_telemetry = telemetry;
+        }
+        let at_rest = telemetry.as_ref().is_some_and(|t| {
+            CartId::ALL.iter().all(|&c| {
+                Axis::ALL
+                    .iter()
+                    .all(|&a| t.carts[c].axes[a].velocity.abs() < 1e-6)
+            })
+        });
+        ControlReport {
+            time_s: now_s,
+            telemetry,
+            drive: drive_out,
+            link_error,
+            stale_command,
+            instrument: self.link.instrument_truth().unwrap_or(self.odometry),
+            ideal: self.ideal,
+            instrument_velocity: velocity,
+            handovers: self.drive.handovers(),
+            strategy: self.drive.strategy_name(),
+            faults: self.link.take_faults(),
+            rate_hz,
+            worst_period_s,
+            at_rest,
+        }
+    }
+}
+
+/// The control loop on its own thread, at its own period.
+pub struct ControlThread {
+    pub command: Arc<Mutex<OperatorCommand>>,
+    pub stop: Arc<AtomicBool>,
+    pub handle: std::thread::JoinHandle<()>,
+}
+
+/// Set by a panic anywhere in the console: the control loop halts the robot.
+pub static PANIC_HALT: AtomicBool = AtomicBool::new(false);
+
+impl ControlThread {
+    /// Starts `control` stepping every period, handing each report to
+    /// `deliver` (false: nobody listens any more). It ends when `stop` is set
+    /// or nobody listens, halting the robot first.
+    pub fn spawn(
+        mut control: ControlLoop,
+        clock: Clock,
+        mut deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
+    ) -> Self {
+        let command = Arc::new(Mutex::new(OperatorCommand::halt(clock.now_s())));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (cmd, stop_flag) = (command.clone(), stop.clone());
+        let period = Duration::from_secs_f64(control.period_s());
+        let handle = std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || {
+                let mut next = Instant::now();
+                let mut halting_since: Option<f64> = None;
+                loop {
+                    next += period;
+                    let now = clock.now_s();
+                    let stopping = stop_flag.load(Ordering::Relaxed);
+                    let mut command = match cmd.lock() {
+                        Ok(c) => *c,
+                        Err(p) => *p.into_inner(),
+                    };
+                    if stopping || PANIC_HALT.load(Ordering::Relaxed) {
+                        command = OperatorCommand::halt(now);
+                    }
+                    let report = control.tick(now, &command);
+                    let at_rest = report.at_rest;
+                    if !deliver(report) && !stopping {
+                        // The console is gone: halt the robot, then end.
+                        stop_flag.store(true, Ordering::Relaxed);
+                    }
+                    if stopping {
+                        let since = *halting_since.get_or_insert(now);
+                        if at_rest || now - since > 2.0 {
+                            break;
+                        }
+                    }
+                    let sleep = next.saturating_duration_since(Instant::now());
+                    if sleep.is_zero() {
+                        // Fell behind: start the schedule afresh.
+                        next = Instant::now();
+                    } else {
+                        std::thread::sleep(sleep);
+                    }
+                }
+            })
+            .expect("the control thread starts");
+        ControlThread {
+            command,
+            stop,
+            handle,
+        }
+    }
+
+    pub fn send(&self, command: OperatorCommand) {
+        match self.command.lock() {
+            Ok(mut c) => *c = command,
+            Err(p) => *p.into_inner() = command,
+        }
+    }
+
+    /// Halts the robot and waits for the thread to end.
+    pub fn shutdown(self) {
+        self.stop.store(true, Ordering::Relaxed);
+        let _ = self.handle.join();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::SimLink;
+
+    fn control() -> ControlLoop {
+        let c = Config::default();
+        ControlLoop::new(&c, Box::new(SimLink::new(&c)))
+    }
+
+    fn jog(trans_mm_s: f64, until_s: f64, now_s: f64) -> OperatorCommand {
+        OperatorCommand {
+            jog: PerAxis::new(
+                AxisJog {
+                    velocity: trans_mm_s,
+                    until_s,
+                },
+                AxisJog::default(),
+            ),
+            halt: false,
+            issued_s: now_s,
+        }
+    }
+
+    #[test]
+    fn a_step_covers_exactly_its_distance() {
+        let mut c = control();
+        // 1 mm at 10 mm/s: 100 ms, deadline inside a period on purpose.
+        let cmd = jog(10.0, 0.1023, 0.0);
+        let mut t = 0.0;
+        let mut last = None;
+        while t < 0.5 {
+            let mut cmd = cmd;
+            cmd.issued_s = t;
+            last = Some(c.tick(t, &cmd));
+            t += 0.005;
+        }
+        let r = last.unwrap();
+        assert!((r.ideal.trans - 1.023).abs() < 1e-9, "{:?}", r.ideal);
+        assert!(
+            (r.instrument.trans - 1.023).abs() < 1e-6,
+            "{:?}",
+            r.instrument
+        );
+        assert!(r.at_rest);
+    }
+
+    #[test]
+    fn a_stale_command_halts_the_robot() {
+        let mut c = control();
+        let cmd = jog(10.0, 100.0, 0.0);
+        let mut t = 0.0;
+        let mut stale_seen = false;
+        let mut moved_after_stale = 0.0;
+        let mut at_stale = None;
+        while t < 1.0 {
+            let r = c.tick(t, &cmd);
+            if r.stale_command {
+                stale_seen = true;
+                let pos = r.instrument.trans;
+                let start = *at_stale.get_or_insert(pos);
+                moved_after_stale = pos - start;
+                assert_eq!(r.drive.unwrap().phase, crate::drive::Phase::Halted);
+            }
+            t += 0.005;
+        }
+        assert!(stale_seen);
+        // From 10 mm/s it brakes within 0.05 mm at 1000 mm/s^2.
+        assert!(moved_after_stale < 0.06, "{moved_after_stale}");
+    }
+
+    #[test]
+    fn odometry_follows_the_clamped_carts_through_handovers() {
+        let c = Config::default();
+        let mut ctl = ControlLoop::new(&c, Box::new(SimLink::new(&c)));
+        let mut odo = 0.0;
+        let mut t = 0.0;
+        let mut prev: Option<Telemetry> = None;
+        while t < 3.0 {
+            let cmd = jog(15.0, t + 1.0, t);
+            let r = ctl.tick(t, &cmd);
+            // Recompute odometry independently from the telemetry.
+            if let (Some(tel), Some(p)) = (r.telemetry, prev) {
+                let held: Vec<_> = CartId::ALL
+                    .into_iter()
+                    .filter(|&k| {
+                        tel.carts[k].grip == GripState::Clamped
+                            && p.carts[k].grip == GripState::Clamped
+                    })
+                    .collect();
+                if let Some(&k) = held.first() {
+                    odo += tel.carts[k].axes.trans.position - p.carts[k].axes.trans.position;
+                }
+            }
+            prev = r.telemetry;
+            t += 0.005;
+        }
+        let truth = ctl.link().instrument_truth().unwrap().trans;
+        assert!(ctl.drive.handovers() >= 3);
+        assert!(
+            (odo - truth).abs() < 0.05,
+            "odometry {odo} vs truth {truth}"
+        );
+    }
+}

@@ -1,0 +1,48 @@
+//! The link to the robot: the read/write half of the control cycle. Each
+//! control period the control loop reads telemetry, computes setpoints and
+//! writes them. The robot behind the link is the in-process simulator or,
+//! later, the firmware over serial.
+
+mod sim_link;
+
+pub use sim_link::SimLink;
+
+use crate::robot::{PerAxis, Setpoint, Telemetry};
+use std::fmt;
+
+/// Why the link cannot deliver telemetry.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkError {
+    /// No valid telemetry for too long.
+    Stale { age_s: f64 },
+    /// The robot went away (port closed, device unplugged).
+    Lost(String),
+}
+
+impl fmt::Display for LinkError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            LinkError::Stale { age_s } => write!(f, "no telemetry for {:.0} ms", age_s * 1000.0),
+            LinkError::Lost(why) => write!(f, "link lost: {why}"),
+        }
+    }
+}
+
+/// A robot the control loop can drive.
+pub trait Link: Send {
+    /// Short name for the status bar: "SIM", or the serial port.
+    fn name(&self) -> String;
+    /// The latest telemetry at console time `now_s`.
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError>;
+    /// The setpoint to hold until the next write.
+    fn write(&mut self, setpoint: &Setpoint, now_s: f64) -> Result<(), LinkError>;
+    /// The instrument's true depth (mm) and angle (deg), where the link can
+    /// know it (the simulator); a real robot cannot.
+    fn instrument_truth(&self) -> Option<PerAxis<f64>> {
+        None
+    }
+    /// Fault events the robot detected since the last call, as text.
+    fn take_faults(&mut self) -> Vec<String> {
+        Vec::new()
+    }
+}
