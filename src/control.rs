@@ -21,11 +21,15 @@ use std::time::{Duration, Instant};
 pub const COMMAND_TTL_S: f64 = 0.25;
 
 /// One axis of a jog: move at `velocity` (axis units per second) until
-/// console time `until_s`, then stop.
+/// console time `until_s`, then stop. `since_s` is when the jog began (a
+/// key press); the control loop starts it at its first step after that and
+/// moves the deadline by the same delay, so that a step covers its whole
+/// distance. Extending a jog (auto-repeat) keeps its `since_s`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AxisJog {
     pub velocity: f64,
     pub until_s: f64,
+    pub since_s: f64,
 }
 
 /// What the operator asks of the control loop.
@@ -141,6 +145,9 @@ pub struct ControlLoop {
     last_telemetry: Option<Telemetry>,
     odometry: PerAxis<f64>,
     ideal: PerAxis<f64>,
+    /// Per axis, the jog seen last (its `since_s`) and how much later than
+    /// its press it started.
+    jog_start: PerAxis<(f64, f64)>,
 }
 
 const WORST_WINDOW_S: f64 = 5.0;
@@ -156,7 +163,24 @@ impl ControlLoop {
             last_telemetry: None,
             odometry: PerAxis::default(),
             ideal: PerAxis::default(),
+            jog_start: PerAxis::new((f64::NAN, 0.0), (f64::NAN, 0.0)),
         }
+    }
+
+    /// The command with each jog's deadline moved by the delay between its
+    /// press and the step that started it.
+    fn started(&mut self, now_s: f64, command: &OperatorCommand) -> OperatorCommand {
+        let mut c = *command;
+        for axis in Axis::ALL {
+            let j = &mut c.jog[axis];
+            let (seen, delay) = &mut self.jog_start[axis];
+            if j.since_s != *seen {
+                *seen = j.since_s;
+                *delay = (now_s - j.since_s).clamp(0.0, self.period_s);
+            }
+            j.until_s += *delay;
+        }
+        c
     }
 
     pub fn period_s(&self) -> f64 {
@@ -187,15 +211,18 @@ impl ControlLoop {
         {
             self.periods.pop_front();
         }
-        let rate_hz = self
-            .periods
-            .iter()
-            .filter(|&&(t, _)| t > now_s - 1.0)
-            .count() as f64
-            / now_s.clamp(self.period_s, 1.0);
+        // Steps per second over the last second, from the span they cover.
+        let recent = self.periods.iter().filter(|&&(t, _)| t > now_s - 1.0);
+        let (n, first) = recent.fold((0usize, now_s), |(n, first), &(t, _)| (n + 1, first.min(t)));
+        let rate_hz = if n > 1 && now_s > first {
+            (n - 1) as f64 / (now_s - first)
+        } else {
+            0.0
+        };
         let worst_period_s = self.periods.iter().map(|&(_, p)| p).fold(0.0, f64::max);
 
         let stale_command = now_s - command.issued_s > COMMAND_TTL_S;
+        let command = &self.started(now_s, command);
         let read = self.link.read(now_s);
         let (telemetry, link_error) = match read {
             Ok(t) => (Some(t), None),
@@ -375,6 +402,7 @@ mod tests {
                 AxisJog {
                     velocity: trans_mm_s,
                     until_s,
+                    since_s: 0.0,
                 },
                 AxisJog::default(),
             ),

@@ -25,9 +25,9 @@ pub enum ReleaseMode {
 impl ReleaseMode {
     pub fn describe(&self) -> String {
         match self {
-            ReleaseMode::Native => "key release: native".into(),
+            ReleaseMode::Native => "release: native".into(),
             ReleaseMode::RepeatTimeout { timeout_s } => {
-                format!("key release: repeat timeout {:.0} ms", timeout_s * 1000.0)
+                format!("release: repeat {:.0} ms", timeout_s * 1000.0)
             }
         }
     }
@@ -69,10 +69,13 @@ impl Jog {
         let j = &mut self.axes[axis];
         match self.mode {
             ReleaseMode::Native => {
+                let same = self.held[axis].is_some_and(|(d, _)| d == dir) && now_s < j.until_s;
+                let since_s = if same { j.since_s } else { now_s };
                 self.held[axis] = Some((dir, now_s));
                 *j = AxisJog {
                     velocity: dir * speed,
                     until_s: now_s + HELD_DEADLINE_S,
+                    since_s,
                 };
             }
             ReleaseMode::RepeatTimeout { timeout_s } => {
@@ -84,6 +87,7 @@ impl Jog {
                     *j = AxisJog {
                         velocity: dir * speed,
                         until_s: now_s + step / speed,
+                        since_s: now_s,
                     };
                 }
             }
@@ -93,10 +97,14 @@ impl Jog {
     /// A repeat event, reported as such (native mode only).
     pub fn repeat(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
         if self.mode == ReleaseMode::Native {
+            let j = &mut self.axes[axis];
+            let same = self.held[axis].is_some_and(|(d, _)| d == dir) && now_s < j.until_s;
+            let since_s = if same { j.since_s } else { now_s };
             self.held[axis] = Some((dir, now_s));
-            self.axes[axis] = AxisJog {
+            *j = AxisJog {
                 velocity: dir * speed,
                 until_s: now_s + HELD_DEADLINE_S,
+                since_s,
             };
         }
     }
@@ -122,10 +130,9 @@ impl Jog {
         for axis in Axis::ALL {
             if let Some((dir, last_s)) = self.held[axis] {
                 if now_s - last_s < HELD_SILENCE_S {
-                    self.axes[axis] = AxisJog {
-                        velocity: dir * speed[axis],
-                        until_s: now_s + HELD_DEADLINE_S,
-                    };
+                    let j = &mut self.axes[axis];
+                    j.velocity = dir * speed[axis];
+                    j.until_s = now_s + HELD_DEADLINE_S;
                 } else {
                     self.held[axis] = None;
                 }

@@ -259,7 +259,7 @@ impl Model {
             .iter()
             .position(|&p| (p - self.speed_pct).abs() < 1e-9)
         {
-            Some(i) => format!("preset {} {:.0}%", i + 1, self.speed_pct),
+            Some(i) => format!("P{} {:.0}%", i + 1, self.speed_pct),
             None => format!("{:.0}%", self.speed_pct),
         }
     }

@@ -94,13 +94,13 @@ impl Harness {
     /// Queues an input at virtual time `at_s` (in order).
     pub fn input(&mut self, at_s: f64, input: super::model::Input) -> &mut Self {
         self.script.push_back((at_s, input));
-        self.end_s = self.end_s.max(at_s);
         self
     }
 
-    /// Runs until virtual time `end_s` (at least).
+    /// The next `run` ends at virtual time `end_s`; inputs queued for later
+    /// wait for a later run.
     pub fn until(&mut self, end_s: f64) -> &mut Self {
-        self.end_s = self.end_s.max(end_s);
+        self.end_s = end_s;
         self
     }
 }

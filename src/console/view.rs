@@ -82,7 +82,7 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         Span::raw(" "),
         Span::styled(format!(" {} ", m.link_name), t.title()),
         Span::raw(format!(" keyboard, {} ", m.jog.mode().describe())),
-        Span::raw(format!(" loop {rate:.0} Hz, worst {worst:.1} ms ")),
+        Span::raw(format!(" loop {rate:.0} Hz worst {worst:.1} ms ")),
         Span::raw(format!(" {} ", m.settings.strategy.as_str())),
     ];
     if m.report.as_ref().is_some_and(|r| r.stale_command) {
@@ -206,7 +206,7 @@ fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
     let lim = m.settings.axes.map(|_, p| p.velocity_limit);
     let mut lines = vec![
         Line::from(format!(
-            "depth {:+9.2} mm    angle {:+8.1} deg",
+            "depth {:+8.2} mm  angle {:+7.1} deg",
             r.instrument.trans, r.instrument.rot
         )),
         Line::from(format!(
@@ -218,10 +218,10 @@ fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
             commanded.rot, r.instrument_velocity.rot
         )),
         Line::from(format!(
-            "limits {} mm/s {} deg/s, speed {}",
+            "speed {} of {} mm/s, {} deg/s",
+            m.speed_name(),
             lim.trans,
-            lim.rot,
-            m.speed_name()
+            lim.rot
         )),
     ];
     let faults = Span::styled(
@@ -341,24 +341,39 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
         .render(area, buf);
 }
 
+/// The main keys, most important first; as many as fit.
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     let k = &m.keymap;
     let items = [
-        (Action::Insert, "insert"),
-        (Action::Retract, "retract"),
-        (Action::RotatePositive, "rot+"),
-        (Action::RotateNegative, "rot-"),
-        (Action::Stop, "stop"),
-        (Action::Hold, "hold"),
-        (Action::EStop, "E-STOP"),
-        (Action::Reset, "reset"),
-        (Action::SpeedPreset, "speed"),
-        (Action::Help, "help"),
-        (Action::Quit, "quit"),
+        (format!("{}", k.label(Action::EStop)), "E-STOP"),
+        (k.label(Action::Stop), "stop"),
+        (k.label(Action::Hold), "hold"),
+        (k.label(Action::Help), "help"),
+        (k.label(Action::Quit), "quit"),
+        (
+            format!("{} {}", k.label(Action::Insert), k.label(Action::Retract)),
+            "in/out",
+        ),
+        (
+            format!(
+                "{} {}",
+                k.label(Action::RotatePositive),
+                k.label(Action::RotateNegative)
+            ),
+            "rotate +/-",
+        ),
+        (k.label(Action::SpeedPreset), "speed"),
+        (k.label(Action::Reset), "reset"),
     ];
     let mut spans = Vec::new();
-    for (a, name) in items {
-        spans.push(Span::styled(format!(" {}", k.label(a)), m.theme.title()));
+    let mut used = 0usize;
+    for (keys, name) in items {
+        let w = keys.chars().count() + name.len() + 3;
+        if used + w > area.width as usize {
+            break;
+        }
+        used += w;
+        spans.push(Span::styled(format!(" {keys}"), m.theme.title()));
         spans.push(Span::raw(format!(" {name} ")));
     }
     Paragraph::new(Line::from(spans)).render(area, buf);

@@ -1,0 +1,491 @@
+//! The whole console driven through the same event loop as in real use, on
+//! ratatui's `TestBackend`, with the deterministic simulator and a virtual
+//! clock: snapshots of each screen, the styles that carry safety meaning,
+//! and behaviour through key presses.
+
+use crossterm::event::KeyCode;
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use ratatui::buffer::Buffer;
+use ratatui::style::{Color, Modifier};
+use roboevi::config::Config;
+use roboevi::console::jog::ReleaseMode;
+use roboevi::console::theme::Theme;
+use roboevi::console::{Harness, Input, KeyKind, Mode, Model, run};
+use roboevi::control::ControlLoop;
+use roboevi::drive::Phase;
+use roboevi::link::SimLink;
+use roboevi::robot::{CartId, GripState};
+
+struct App {
+    model: Model,
+    harness: Harness,
+    terminal: Terminal<TestBackend>,
+    now: f64,
+}
+
+impl App {
+    fn new(width: u16, height: u16, mode: ReleaseMode, theme: Theme) -> App {
+        let config = Config::default();
+        let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+        let model = Model::new(
+            &config,
+            config.keymap().unwrap(),
+            mode,
+            theme,
+            control.link_name(),
+        );
+        App {
+            model,
+            harness: Harness::new(control),
+            terminal: Terminal::new(TestBackend::new(width, height)).unwrap(),
+            now: 0.0,
+        }
+    }
+
+    fn repeat_mode() -> App {
+        App::new(
+            80,
+            24,
+            ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+            Theme::COLOR,
+        )
+    }
+
+    /// Runs the console up to virtual time `t`.
+    fn run_to(&mut self, t: f64) -> &mut Self {
+        self.harness.until(t);
+        run(&mut self.terminal, &mut self.model, &mut self.harness).unwrap();
+        self.now = t;
+        self
+    }
+
+    fn key(&mut self, code: KeyCode) -> &mut Self {
+        let t = self.now + 1e-4;
+        self.harness.input(t, Input::press(code));
+        self.run_to(t)
+    }
+
+    /// Holds a key as auto-repeat does (no release events): presses every
+    /// 33 ms for `duration_s`.
+    fn hold_key(&mut self, code: KeyCode, duration_s: f64) -> &mut Self {
+        let end = self.now + duration_s;
+        let mut t = self.now;
+        while t < end {
+            t += 1.0 / 30.0;
+            self.harness.input(t, Input::press(code));
+        }
+        self.run_to(end)
+    }
+
+    /// Runs in 5 ms steps until `done` holds (at most `max_s`).
+    fn run_until(&mut self, max_s: f64, done: impl Fn(&Model) -> bool) -> &mut Self {
+        let end = self.now + max_s;
+        while self.now < end {
+            let t = self.now + 0.005;
+            self.run_to(t);
+            if done(&self.model) {
+                return self;
+            }
+        }
+        panic!("condition not reached within {max_s} s");
+    }
+
+    fn render(&mut self, width: u16, height: u16) -> Terminal<TestBackend> {
+        let mut t = Terminal::new(TestBackend::new(width, height)).unwrap();
+        t.draw(|f| f.render_widget(&self.model, f.area())).unwrap();
+        t
+    }
+
+    fn depth(&self) -> f64 {
+        self.model.report.as_ref().unwrap().instrument.trans
+    }
+
+    fn angle(&self) -> f64 {
+        self.model.report.as_ref().unwrap().instrument.rot
+    }
+}
+
+fn text(buf: &Buffer) -> String {
+    let area = buf.area;
+    (0..area.height)
+        .map(|y| {
+            (0..area.width)
+                .map(|x| buf[(x, y)].symbol())
+                .collect::<String>()
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Position of the first cell where `needle` starts.
+fn find(buf: &Buffer, needle: &str) -> Option<(u16, u16)> {
+    let area = buf.area;
+    for y in 0..area.height {
+        let row: String = (0..area.width).map(|x| buf[(x, y)].symbol()).collect();
+        if let Some(i) = row.find(needle) {
+            return Some((row[..i].chars().count() as u16, y));
+        }
+    }
+    None
+}
+
+fn snapshot_both(app: &mut App, name: &str) {
+    for (w, h) in [(80, 24), (160, 48)] {
+        let t = app.render(w, h);
+        insta::assert_snapshot!(format!("{name}_{w}x{h}"), t.backend());
+    }
+}
+
+#[test]
+fn ready_screen() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.5);
+    assert_eq!(app.model.mode(), Mode::Ready);
+    snapshot_both(&mut app, "ready");
+}
+
+#[test]
+fn running_with_a_leading_mid_stroke() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 0.4);
+    let r = app.model.report.as_ref().unwrap();
+    let tel = r.telemetry.unwrap();
+    assert_eq!(r.drive.unwrap().leader, CartId::A);
+    let a = tel.carts[CartId::A].axes.trans.position;
+    assert!(a > 2.0 && a < 6.0, "cart A at {a} mm");
+    assert_eq!(app.model.mode(), Mode::Run);
+    snapshot_both(&mut app, "running");
+}
+
+#[test]
+fn handover_in_progress() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab);
+    let mut t = app.now;
+    for _ in 0..90 {
+        t += 1.0 / 30.0;
+        app.harness.input(t, Input::press(KeyCode::Up));
+    }
+    app.run_until(3.0, |m| {
+        let r = m.report.as_ref().unwrap();
+        r.drive.is_some_and(|d| d.phase == Phase::Handover)
+            && r.telemetry.unwrap().carts[CartId::B].grip == GripState::Clamping
+    });
+    snapshot_both(&mut app, "handover");
+}
+
+#[test]
+fn hold_screen_and_motion_refused_while_held() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2)
+        .hold_key(KeyCode::Up, 0.3)
+        .key(KeyCode::Char('h'));
+    app.run_to(app.now + 0.3);
+    assert_eq!(app.model.mode(), Mode::Hold);
+    let before = app.depth();
+    app.hold_key(KeyCode::Up, 0.5);
+    assert_eq!(app.depth(), before, "no motion in HOLD");
+    snapshot_both(&mut app, "hold");
+    app.key(KeyCode::Char('h')).hold_key(KeyCode::Up, 0.3);
+    assert!(app.depth() > before, "motion again after resume");
+}
+
+#[test]
+fn estop_stops_keeps_grips_and_needs_a_reset() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 0.6);
+    let grips_before = app
+        .model
+        .report
+        .as_ref()
+        .unwrap()
+        .telemetry
+        .unwrap()
+        .carts
+        .0
+        .map(|c| c.grip);
+    app.key(KeyCode::Esc);
+    app.run_to(app.now + 0.2);
+    assert_eq!(app.model.mode(), Mode::EStop);
+    let r = app.model.report.as_ref().unwrap();
+    assert_eq!(r.drive.unwrap().phase, Phase::Halted);
+    // A returning follower at up to 180 deg/s brakes within 180 ms.
+    assert!(r.at_rest, "every axis at rest 200 ms after E-STOP");
+    // Grips as they were (a gripper in mid-transition finishes it, never reverses).
+    let grips = r.telemetry.unwrap().carts.0.map(|c| c.grip);
+    for (b, a) in grips_before.iter().zip(grips.iter()) {
+        let same_way = b == a
+            || (*b == GripState::Clamping && *a == GripState::Clamped)
+            || (*b == GripState::Releasing && *a == GripState::Released);
+        assert!(same_way, "{grips_before:?} -> {grips:?}");
+    }
+    app.run_to(app.now + 0.25);
+    snapshot_both(&mut app, "estop");
+    let depth = app.depth();
+    app.hold_key(KeyCode::Up, 0.5);
+    assert_eq!(app.depth(), depth, "motion refused while E-STOP is latched");
+    app.key(KeyCode::Char('r'));
+    assert_eq!(app.model.mode(), Mode::Ready);
+    app.hold_key(KeyCode::Up, 0.3);
+    assert!(app.depth() > depth);
+}
+
+#[test]
+fn help_overlay_lists_the_live_key_map() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.1).key(KeyCode::Char('?'));
+    snapshot_both(&mut app, "help");
+    let t = app.render(80, 24);
+    let screen = text(t.backend().buffer());
+    for (action, _) in app.model.keymap.iter() {
+        assert!(screen.contains(action.describe()), "{action:?} missing");
+        assert!(
+            screen.contains(&app.model.keymap.label(action)),
+            "{action:?} keys missing"
+        );
+    }
+}
+
+#[test]
+fn help_follows_a_rebound_key() {
+    let mut config = Config::default();
+    config.keys.estop = vec!["F2".into(), "Esc".into()];
+    config.validate("t").unwrap();
+    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+    let mut model = Model::new(
+        &config,
+        config.keymap().unwrap(),
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::COLOR,
+        "SIM".into(),
+    );
+    model.help = true;
+    let mut t = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let mut h = Harness::new(control);
+    h.until(0.05);
+    run(&mut t, &mut model, &mut h).unwrap();
+    assert!(text(t.backend().buffer()).contains("F2/Esc"));
+}
+
+#[test]
+fn too_small_says_what_it_needs() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.1);
+    for (w, h) in [(79, 24), (80, 23), (40, 10)] {
+        let t = app.render(w, h);
+        // The message may wrap on a very small terminal.
+        let screen: String = text(t.backend().buffer())
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(" ");
+        assert!(
+            screen.contains(&format!("need 80x24, have {w}x{h}")),
+            "{screen}"
+        );
+    }
+    let t = app.render(79, 23);
+    insta::assert_snapshot!("too_small_79x23", t.backend());
+}
+
+#[test]
+fn safety_styles_are_unmistakable_in_colour_and_without() {
+    for theme in [Theme::COLOR, Theme::MONO] {
+        let mut app = App::new(
+            80,
+            24,
+            ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+            theme,
+        );
+        app.run_to(0.2).hold_key(KeyCode::Up, 0.2).key(KeyCode::Esc);
+        app.run_to(app.now + 0.1);
+        let t = app.render(80, 24);
+        let buf = t.backend().buffer();
+        let (x, y) = find(buf, "E-STOP").expect("E-STOP shown");
+        let estop = buf[(x, y)].style();
+        let (lx, ly) = find(buf, "LEADER").expect("leader shown");
+        let leader = buf[(lx, ly)].style();
+        let (cx, cy) = find(buf, "CLAMPED").expect("clamped shown");
+        let clamped = buf[(cx, cy)].style();
+        let (fx, fy) = find(buf, "FOLLOWER").expect("follower shown");
+        let follower = buf[(fx, fy)].style();
+        assert!(estop.add_modifier.contains(Modifier::BOLD));
+        assert!(leader.add_modifier.contains(Modifier::BOLD));
+        assert!(clamped.add_modifier.contains(Modifier::BOLD));
+        assert_ne!(leader, follower, "leader and follower look different");
+        if theme == Theme::COLOR {
+            assert_eq!(estop.bg, Some(Color::Red));
+        } else {
+            // Without colour the emphasis stays: reversed and bold, no colour.
+            assert!(estop.add_modifier.contains(Modifier::REVERSED));
+            assert!(leader.add_modifier.contains(Modifier::REVERSED));
+            assert!(
+                estop.fg.is_none_or(|c| c == Color::Reset)
+                    && estop.bg.is_none_or(|c| c == Color::Reset)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_single_press_moves_one_step_without_release_events() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Up);
+    app.run_to(1.5);
+    assert!((app.depth() - 1.0).abs() < 1e-6, "depth {}", app.depth());
+    app.key(KeyCode::Left);
+    app.run_to(4.0);
+    assert!((app.angle() - 15.0).abs() < 1e-6, "angle {}", app.angle());
+    app.key(KeyCode::Char('s'));
+    app.run_to(5.5);
+    assert!(app.depth().abs() < 1e-6, "depth {}", app.depth());
+}
+
+#[test]
+fn held_keys_without_release_events_stop_within_150_ms_of_the_last_repeat() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2);
+    let mut t = 0.2;
+    for _ in 0..40 {
+        t += 1.0 / 30.0;
+        app.harness.input(t, Input::press(KeyCode::Up));
+    }
+    let last = t;
+    app.run_to(last + 0.005);
+    assert_eq!(app.model.mode(), Mode::Run);
+    // The instrument is at rest within 150 ms of the last repeat.
+    app.run_until(0.3, |m| {
+        let r = m.report.as_ref().unwrap();
+        r.drive.unwrap().commanded.trans == 0.0 && r.instrument_velocity.trans == 0.0
+    });
+    assert!(
+        app.now - last <= 0.150,
+        "at rest {} s after the last repeat",
+        app.now - last
+    );
+}
+
+#[test]
+fn native_release_stops_motion_and_focus_loss_stops_it_too() {
+    let mut app = App::new(80, 24, ReleaseMode::Native, Theme::COLOR);
+    app.run_to(0.2);
+    let press = Input::press(KeyCode::Up);
+    app.harness.input(0.21, press);
+    // The terminal repeats the held key.
+    let mut t = 0.21 + 0.5;
+    while t < 1.5 {
+        app.harness.input(
+            t,
+            Input::Key {
+                code: KeyCode::Up,
+                modifiers: crossterm::event::KeyModifiers::NONE,
+                kind: KeyKind::Repeat,
+            },
+        );
+        t += 1.0 / 30.0;
+    }
+    app.run_to(1.5);
+    assert_eq!(app.model.mode(), Mode::Run);
+    let d = app.depth();
+    assert!(d > 4.0, "moved {d} mm while held");
+    app.harness.input(1.5001, Input::release(KeyCode::Up));
+    app.run_to(1.505);
+    assert_eq!(
+        app.model
+            .report
+            .as_ref()
+            .unwrap()
+            .drive
+            .unwrap()
+            .commanded
+            .trans,
+        0.0
+    );
+    // Focus loss while holding a key stops motion.
+    app.harness.input(2.0, press);
+    app.harness.input(2.3, Input::Focus(false));
+    app.run_to(2.31);
+    assert_eq!(
+        app.model
+            .report
+            .as_ref()
+            .unwrap()
+            .drive
+            .unwrap()
+            .commanded
+            .trans,
+        0.0
+    );
+    assert!(app.model.log.iter().any(|e| e.text.contains("focus lost")));
+}
+
+#[test]
+fn stop_key_halts_until_the_next_motion_key() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 0.5).key(KeyCode::Char(' '));
+    app.run_to(app.now + 0.1);
+    let r = app.model.report.as_ref().unwrap();
+    assert_eq!(r.drive.unwrap().phase, Phase::Halted);
+    assert!(r.at_rest);
+    app.hold_key(KeyCode::Up, 0.3);
+    assert_ne!(
+        app.model.report.as_ref().unwrap().drive.unwrap().phase,
+        Phase::Halted
+    );
+}
+
+#[test]
+fn quit_stops_motion_first_then_ends() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+    let mut t = app.now;
+    for _ in 0..30 {
+        t += 1.0 / 30.0;
+        app.harness.input(t, Input::press(KeyCode::Up));
+    }
+    app.harness
+        .input(t + 0.001, Input::press(KeyCode::Char('q')));
+    // The loop ends by itself once the robot is at rest.
+    app.harness.until(t + 5.0);
+    run(&mut app.terminal, &mut app.model, &mut app.harness).unwrap();
+    assert!(app.model.quit_done);
+    let r = app.model.report.as_ref().unwrap();
+    assert!(r.at_rest);
+    assert!(r.time_s < t + 0.2, "quit took {} s", r.time_s - t);
+}
+
+#[test]
+fn speed_presets_and_steps_change_the_jog_speed() {
+    let mut app = App::repeat_mode();
+    assert_eq!(app.model.speed().trans, 19.0 * 0.25);
+    app.key(KeyCode::Tab);
+    assert_eq!(app.model.speed().trans, 19.0 * 0.5);
+    app.key(KeyCode::Char('+'));
+    assert!((app.model.speed().trans - 19.0 * 0.55).abs() < 1e-9);
+    app.key(KeyCode::Tab).key(KeyCode::Tab);
+    assert_eq!(app.model.speed().trans, 19.0 * 0.25);
+    for _ in 0..30 {
+        app.key(KeyCode::Char('-'));
+    }
+    assert_eq!(app.model.speed_pct, 1.0);
+}
+
+#[test]
+fn a_long_jog_hands_over_and_the_screen_shows_it() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 3.0);
+    let handovers = app.model.report.as_ref().unwrap().handovers;
+    assert!(handovers >= 4, "{handovers} handovers");
+    assert!(app.model.fault_count == 0);
+    let t = app.render(80, 24);
+    let screen = text(t.backend().buffer());
+    assert!(
+        screen.contains(&format!("handovers {handovers}")),
+        "{screen}"
+    );
+    assert!(screen.contains("handover: cart"));
+}
