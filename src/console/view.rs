@@ -345,7 +345,7 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     let k = &m.keymap;
     let items = [
-        (format!("{}", k.label(Action::EStop)), "E-STOP"),
+        (k.label(Action::EStop), "E-STOP"),
         (k.label(Action::Stop), "stop"),
         (k.label(Action::Hold), "hold"),
         (k.label(Action::Help), "help"),
