@@ -77,9 +77,7 @@ fn set_up_terminal(push_flags: bool) -> io::Result<Terminal<CrosstermBackend<Std
         )?;
         FLAGS_PUSHED.store(true, Ordering::SeqCst);
     }
-    let mut t = Terminal::new(CrosstermBackend::new(io::stdout()))?;
-    t.clear()?;
-    Ok(t)
+    Terminal::new(CrosstermBackend::new(io::stdout()))
 }
 
 /// Every panic halts the robot and restores the terminal before the report

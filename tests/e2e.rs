@@ -1,0 +1,190 @@
+//! The real binary in a pseudo-terminal, its screen read through a terminal
+//! emulator: jog the instrument with keys, see it move and hand over, quit,
+//! and find the terminal restored.
+
+use portable_pty::{CommandBuilder, PtySize, native_pty_system};
+use std::io::{Read, Write};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+const ROWS: u16 = 30;
+const COLS: u16 = 100;
+
+struct Console {
+    parser: vt100::Parser,
+    raw: Vec<u8>,
+    rx: mpsc::Receiver<Vec<u8>>,
+    writer: Box<dyn Write + Send>,
+    child: Box<dyn portable_pty::Child + Send + Sync>,
+}
+
+impl Console {
+    /// Starts `sh -c '<roboevi> ARGS; stty -a'` so that the terminal's
+    /// settings after the console exits end up on screen.
+    fn start(args: &str) -> Console {
+        let pty = native_pty_system()
+            .openpty(PtySize {
+                rows: ROWS,
+                cols: COLS,
+                pixel_width: 0,
+                pixel_height: 0,
+            })
+            .expect("a pseudo-terminal");
+        let script = format!(
+            "\"$0\" {args}; code=$?; echo; echo \"roboevi exited $code\"; stty -a; sleep 1; exit $code"
+        );
+        let mut cmd = CommandBuilder::new("sh");
+        cmd.args(["-c", &script, env!("CARGO_BIN_EXE_roboevi")]);
+        cmd.env("TERM", "xterm-256color");
+        cmd.env_remove("NO_COLOR");
+        let child = pty.slave.spawn_command(cmd).expect("the console starts");
+        drop(pty.slave);
+        let mut reader = pty.master.try_clone_reader().unwrap();
+        let writer = pty.master.take_writer().unwrap();
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 8192];
+            while let Ok(n) = reader.read(&mut buf) {
+                if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                    break;
+                }
+            }
+        });
+        // Keep the master alive as long as the console runs.
+        std::mem::forget(pty.master);
+        Console {
+            parser: vt100::Parser::new(
+                std::num::NonZero::new(ROWS).unwrap(),
+                std::num::NonZero::new(COLS).unwrap(),
+                0,
+            ),
+            raw: Vec::new(),
+            rx,
+            writer,
+            child,
+        }
+    }
+
+    fn pump(&mut self, wait: Duration) {
+        let end = Instant::now() + wait;
+        while let Ok(bytes) = self
+            .rx
+            .recv_timeout(end.saturating_duration_since(Instant::now()))
+        {
+            self.parser.process(&bytes);
+            self.raw.extend_from_slice(&bytes);
+            if Instant::now() >= end {
+                break;
+            }
+        }
+    }
+
+    fn screen(&self) -> String {
+        self.parser.screen().contents()
+    }
+
+    fn wait_for(&mut self, what: &str, timeout: Duration) -> String {
+        let end = Instant::now() + timeout;
+        loop {
+            self.pump(Duration::from_millis(50));
+            let s = self.screen();
+            if s.contains(what) {
+                return s;
+            }
+            assert!(
+                Instant::now() < end,
+                "{what:?} not on screen within {timeout:?}:\n{s}"
+            );
+        }
+    }
+
+    fn send(&mut self, bytes: &[u8]) {
+        self.writer.write_all(bytes).unwrap();
+        self.writer.flush().unwrap();
+    }
+
+    /// Number after `label` on screen, e.g. "depth" -> +12.34.
+    fn number_after(&self, label: &str) -> f64 {
+        let s = self.screen();
+        let i = s
+            .find(label)
+            .unwrap_or_else(|| panic!("{label} not on screen:\n{s}"));
+        let rest = s[i + label.len()..].trim_start();
+        let n: String = rest
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || "+-.".contains(*c))
+            .collect();
+        n.parse()
+            .unwrap_or_else(|_| panic!("no number after {label}: {rest:?}"))
+    }
+}
+
+#[test]
+fn jog_hand_over_quit_and_the_terminal_is_restored() {
+    let mut c = Console::start("--key-release repeat");
+    c.wait_for("READY", Duration::from_secs(20));
+    assert!(c.screen().contains("release: repeat 120 ms"));
+    assert_eq!(c.number_after("depth"), 0.0);
+
+    // Full speed, then hold "w" as auto-repeat does, for 2 s.
+    c.send(b"\t\t");
+    c.wait_for("P3 100%", Duration::from_secs(5));
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(2) {
+        c.send(b"w");
+        c.pump(Duration::from_millis(30));
+    }
+    c.wait_for("handover: cart", Duration::from_secs(5));
+    c.pump(Duration::from_millis(500));
+    let depth = c.number_after("depth");
+    assert!(depth > 20.0, "moved only {depth} mm:\n{}", c.screen());
+    assert!(c.number_after("handovers") >= 1.0);
+    assert_eq!(c.number_after("faults"), 0.0);
+    assert!(
+        c.screen().contains("READY"),
+        "at rest after the key stops:\n{}",
+        c.screen()
+    );
+
+    // E-STOP blocks motion until reset.
+    c.send(b"\x1b");
+    c.wait_for("E-STOP", Duration::from_secs(5));
+    for _ in 0..10 {
+        c.send(b"w");
+        c.pump(Duration::from_millis(30));
+    }
+    c.wait_for("motion refused", Duration::from_secs(5));
+    assert_eq!(c.number_after("depth"), depth);
+    c.send(b"r");
+    c.wait_for("E-STOP reset", Duration::from_secs(5));
+
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+    assert!(after.contains("session ended at depth"), "{after}");
+    // Raw mode is off again: canonical input and echo.
+    assert!(
+        after.contains(" icanon") && after.contains(" echo "),
+        "{after}"
+    );
+    assert!(!after.contains("-icanon"), "{after}");
+    // The alternate screen was left and the cursor shown, after it was entered.
+    let raw = String::from_utf8_lossy(&c.raw);
+    let entered = raw.find("\x1b[?1049h").expect("alternate screen entered");
+    let left = raw.rfind("\x1b[?1049l").expect("alternate screen left");
+    assert!(left > entered);
+    assert!(raw[left..].contains("\x1b[?25h") || raw[entered..left].contains("\x1b[?25h"));
+    let _ = c.child.wait();
+}
+
+#[test]
+fn without_a_terminal_the_console_says_so() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("the console needs a terminal"), "{err}");
+    assert_eq!(err.lines().count(), 1);
+}
