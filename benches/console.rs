@@ -1,0 +1,226 @@
+//! Console benchmarks: `cargo bench --bench console`. Figures, not pass/fail.
+//!
+//! - full-frame render time at 160x48 and 240x70 (TestBackend, charts full);
+//! - key event to setpoint latency through the real control thread;
+//! - CPU of the running console (release binary in a pseudo-terminal), idle
+//!   and while jogging, from /proc.
+
+use crossterm::event::KeyCode;
+use portable_pty::{CommandBuilder, PtySize, native_pty_system};
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use roboevi::config::Config;
+use roboevi::console::jog::ReleaseMode;
+use roboevi::console::theme::Theme;
+use roboevi::console::{Harness, Input, Model, Msg, run};
+use roboevi::control::{Clock, ControlLoop, ControlThread};
+use roboevi::link::{Link, LinkError, SimLink};
+use roboevi::robot::{AxisCommand, Setpoint, Telemetry};
+use std::io::{Read, Write};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn busy_model(config: &Config) -> Model {
+    let control = ControlLoop::new(config, Box::new(SimLink::new(config)));
+    let mut model = Model::new(
+        config,
+        config.keymap().unwrap(),
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::COLOR,
+        "SIM".into(),
+    );
+    let mut h = Harness::new(control);
+    let mut t = 0.1;
+    h.input(t, Input::press(KeyCode::Tab));
+    while t < 12.0 {
+        t += 1.0 / 30.0;
+        h.input(t, Input::press(KeyCode::Up));
+        h.input(t + 0.001, Input::press(KeyCode::Left));
+    }
+    h.until(12.0);
+    let mut term = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    run(&mut term, &mut model, &mut h).unwrap();
+    model
+}
+
+fn bench_render(config: &Config) {
+    let model = busy_model(config);
+    for (w, h) in [(80u16, 24u16), (160, 48), (240, 70)] {
+        let mut term = Terminal::new(TestBackend::new(w, h)).unwrap();
+        let mut times = Vec::new();
+        for i in 0..600 {
+            // Force a full redraw every frame: the worst case.
+            term.clear().unwrap();
+            let t0 = Instant::now();
+            term.draw(|f| f.render_widget(&model, f.area())).unwrap();
+            if i >= 100 {
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "render {w}x{h}: median {:.3} ms, p99 {:.3} ms ({} frames, history {} samples)",
+            percentile(&times, 0.5),
+            percentile(&times, 0.99),
+            times.len(),
+            model.history.len()
+        );
+    }
+}
+
+/// SimLink that notes when the first moving setpoint is written.
+struct Recording {
+    inner: SimLink,
+    first_motion: Arc<Mutex<Option<Instant>>>,
+}
+
+impl Link for Recording {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
+        self.inner.read(now_s)
+    }
+    fn write(&mut self, setpoint: &Setpoint, now_s: f64) -> Result<(), LinkError> {
+        let moving = setpoint
+            .carts
+            .0
+            .iter()
+            .any(|c| matches!(c.axes.trans, AxisCommand::Velocity(v) if v > 0.0));
+        if moving {
+            let mut m = self.first_motion.lock().unwrap();
+            if m.is_none() {
+                *m = Some(Instant::now());
+            }
+        }
+        self.inner.write(setpoint, now_s)
+    }
+}
+
+fn bench_latency(config: &Config) {
+    let first = Arc::new(Mutex::new(None));
+    let link = Recording {
+        inner: SimLink::new(config),
+        first_motion: first.clone(),
+    };
+    let clock = Clock::start();
+    let control = ControlThread::spawn(ControlLoop::new(config, Box::new(link)), clock, |_| true);
+    let mut model = Model::new(
+        config,
+        config.keymap().unwrap(),
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::COLOR,
+        "SIM".into(),
+    );
+    let mut lat = Vec::new();
+    let mut seed = 12345u64;
+    for _ in 0..150 {
+        *first.lock().unwrap() = None;
+        // A random phase against the control period.
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        std::thread::sleep(Duration::from_micros(100_000 + (seed >> 33) % 10_000));
+        let t0 = Instant::now();
+        let now = clock.now_s();
+        model.update(Msg::Input(Input::press(KeyCode::Up)), now);
+        control.send(model.command(now));
+        while first.lock().unwrap().is_none() {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        let at = first.lock().unwrap().unwrap();
+        lat.push((at - t0).as_secs_f64() * 1e3);
+        // Stop, and let the carts come to rest before the next press.
+        let now = clock.now_s();
+        model.update(Msg::Input(Input::press(KeyCode::Char(' '))), now);
+        control.send(model.command(now));
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    control.shutdown();
+    lat.sort_by(f64::total_cmp);
+    println!(
+        "key to setpoint: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms over {} presses (control period {} ms)",
+        percentile(&lat, 0.5),
+        percentile(&lat, 0.99),
+        lat.last().unwrap(),
+        lat.len(),
+        config.control_period_ms
+    );
+}
+
+/// utime + stime of a process in seconds.
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks: f64 = f.get(11).and_then(|s| s.parse().ok()).unwrap_or(0.0)
+        + f.get(12).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    // USER_HZ is 100 on Linux.
+    ticks / 100.0
+}
+
+fn bench_cpu() {
+    let pty = native_pty_system()
+        .openpty(PtySize {
+            rows: 48,
+            cols: 160,
+            pixel_width: 0,
+            pixel_height: 0,
+        })
+        .unwrap();
+    let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_roboevi"));
+    cmd.args(["--key-release", "repeat"]);
+    cmd.env("TERM", "xterm-256color");
+    let mut child = pty.slave.spawn_command(cmd).unwrap();
+    let pid = child.process_id().unwrap();
+    let mut reader = pty.master.try_clone_reader().unwrap();
+    let mut writer = pty.master.take_writer().unwrap();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 65536];
+        while let Ok(n) = reader.read(&mut buf) {
+            if n == 0 {
+                break;
+            }
+        }
+    });
+    std::thread::sleep(Duration::from_secs(2));
+    let window = Duration::from_secs(10);
+    let (c0, t0) = (cpu_s(pid), Instant::now());
+    std::thread::sleep(window);
+    let idle = (cpu_s(pid) - c0) / t0.elapsed().as_secs_f64() * 100.0;
+    writer.write_all(b"\t\t").unwrap();
+    let (c0, t0) = (cpu_s(pid), Instant::now());
+    while t0.elapsed() < window {
+        writer.write_all(b"wa").unwrap();
+        writer.flush().unwrap();
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let moving = (cpu_s(pid) - c0) / t0.elapsed().as_secs_f64() * 100.0;
+    writer.write_all(b"q").unwrap();
+    let _ = child.wait();
+    println!(
+        "console CPU (release, 160x48 pseudo-terminal, {} s each): idle {idle:.1} % of one core, jogging both axes {moving:.1} %",
+        window.as_secs()
+    );
+}
+
+fn main() {
+    // `cargo bench` passes --bench; a name filter may follow.
+    let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
+    let want = |name: &str| filter.as_deref().is_none_or(|f| name.contains(f));
+    let config = Config::default();
+    if want("render") {
+        bench_render(&config);
+    }
+    if want("latency") {
+        bench_latency(&config);
+    }
+    if want("cpu") {
+        bench_cpu();
+    }
+}
