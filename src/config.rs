@@ -7,6 +7,7 @@
 //! one line naming the key, the value and the allowed range.
 
 use crate::console::keys::{Action, KeyMap};
+use crate::console::pad::{PadButton, PadMapping};
 use crate::limits::{self, Homing};
 use crate::robot::PerAxis;
 use serde::{Deserialize, Serialize};
@@ -26,6 +27,25 @@ pub struct Config {
     pub sim: SimConfig,
     pub console: ConsoleConfig,
     pub keys: KeysConfig,
+    pub gamepad: GamepadConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GamepadConfig {
+    pub enabled: bool,
+    pub deadzone: f64,
+    pub expo: f64,
+    pub enable_button: String,
+    pub stop_button: String,
+    pub hold_button: String,
+    pub speed_preset_button: String,
+    pub estop_button: String,
+    pub reset_buttons: [String; 2],
+    pub step_insert_button: String,
+    pub step_retract_button: String,
+    pub step_rotate_positive_button: String,
+    pub step_rotate_negative_button: String,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -397,6 +417,12 @@ impl Config {
         if let Err(problems) = self.keymap() {
             c.problems.extend(problems);
         }
+        let g = &self.gamepad;
+        c.range("gamepad.deadzone", g.deadzone, 0.0, 0.5, "");
+        c.range("gamepad.expo", g.expo, 0.0, 1.0, "");
+        if let Err(problems) = self.pad_mapping() {
+            c.problems.extend(problems);
+        }
 
         // The velocity limits are checked against the hardware's bound only
         // when the parameters that bound depends on are sane.
@@ -431,6 +457,76 @@ impl Config {
                 source: source.to_string(),
                 problems: c.problems,
             })
+        }
+    }
+
+    /// The gamepad mapping; every problem one line naming its key.
+    pub fn pad_mapping(&self) -> Result<PadMapping, Vec<String>> {
+        let g = &self.gamepad;
+        let mut problems = Vec::new();
+        let names: Vec<String> = PadButton::ALL
+            .iter()
+            .map(|b| b.name().to_string())
+            .collect();
+        let mut parse = |key: &str, value: &str| match PadButton::parse(value) {
+            Some(b) => b,
+            None => {
+                problems.push(format!(
+                    "gamepad.{key} = \"{value}\": not a button; use one of {}",
+                    names.join(", ")
+                ));
+                PadButton::Mode
+            }
+        };
+        let m = PadMapping {
+            deadzone: g.deadzone,
+            expo: g.expo,
+            enable: parse("enable_button", &g.enable_button),
+            stop: parse("stop_button", &g.stop_button),
+            hold: parse("hold_button", &g.hold_button),
+            speed_preset: parse("speed_preset_button", &g.speed_preset_button),
+            estop: parse("estop_button", &g.estop_button),
+            reset: [
+                parse("reset_buttons[0]", &g.reset_buttons[0]),
+                parse("reset_buttons[1]", &g.reset_buttons[1]),
+            ],
+            step_insert: parse("step_insert_button", &g.step_insert_button),
+            step_retract: parse("step_retract_button", &g.step_retract_button),
+            step_rotate_positive: parse(
+                "step_rotate_positive_button",
+                &g.step_rotate_positive_button,
+            ),
+            step_rotate_negative: parse(
+                "step_rotate_negative_button",
+                &g.step_rotate_negative_button,
+            ),
+        };
+        if problems.is_empty() {
+            let used = [
+                ("enable_button", m.enable),
+                ("stop_button", m.stop),
+                ("hold_button", m.hold),
+                ("speed_preset_button", m.speed_preset),
+                ("estop_button", m.estop),
+                ("reset_buttons[0]", m.reset[0]),
+                ("reset_buttons[1]", m.reset[1]),
+                ("step_insert_button", m.step_insert),
+                ("step_retract_button", m.step_retract),
+                ("step_rotate_positive_button", m.step_rotate_positive),
+                ("step_rotate_negative_button", m.step_rotate_negative),
+            ];
+            for (i, (a, b)) in used.iter().enumerate() {
+                for (c, d) in &used[i + 1..] {
+                    if b == d {
+                        problems.push(format!("gamepad: {} is both {a} and {c}", b.name()));
+                    }
+                }
+            }
+        }
+        if problems.is_empty() {
+            Ok(m)
+        } else {
+            Err(problems)
         }
     }
 

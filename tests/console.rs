@@ -489,3 +489,232 @@ fn a_long_jog_hands_over_and_the_screen_shows_it() {
     );
     assert!(screen.contains("handover: cart"));
 }
+
+mod gamepad {
+    use super::*;
+    use roboevi::console::pad::{PadButton, PadEvent, PadStick};
+
+    fn connect(app: &mut App, at: f64) {
+        app.harness.pad(
+            at,
+            PadEvent::Connected {
+                id: 0,
+                name: "Xbox Wireless Controller".into(),
+            },
+        );
+    }
+
+    fn stick(app: &mut App, at: f64, x: f64, y: f64) {
+        app.harness.pad(
+            at,
+            PadEvent::Stick {
+                id: 0,
+                stick: PadStick::LeftX,
+                value: x,
+            },
+        );
+        app.harness.pad(
+            at,
+            PadEvent::Stick {
+                id: 0,
+                stick: PadStick::LeftY,
+                value: y,
+            },
+        );
+    }
+
+    fn button(app: &mut App, at: f64, button: PadButton, pressed: bool) {
+        app.harness.pad(
+            at,
+            PadEvent::Button {
+                id: 0,
+                button,
+                pressed,
+            },
+        );
+    }
+
+    /// Heartbeats as the gamepad thread sends them, every 50 ms.
+    fn heartbeats(app: &mut App, from: f64, to: f64) {
+        let mut t = from;
+        while t < to {
+            app.harness.pad(t, PadEvent::Heartbeat);
+            t += 0.05;
+        }
+    }
+
+    fn commanded(app: &App) -> f64 {
+        app.model
+            .report
+            .as_ref()
+            .unwrap()
+            .drive
+            .unwrap()
+            .commanded
+            .trans
+    }
+
+    #[test]
+    fn the_stick_drives_while_enabled_and_stops_within_one_period_of_release() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 3.0);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        button(&mut app, 0.2, PadButton::LeftTrigger, true);
+        stick(&mut app, 0.3, 0.0, 1.0);
+        app.run_to(1.3);
+        // Full deflection = the active speed (first preset, 25 % of 19 mm/s).
+        assert_eq!(commanded(&app), 19.0 * 0.25);
+        assert!(app.depth() > 4.0, "{}", app.depth());
+        assert_eq!(app.model.mode(), Mode::Run);
+        snapshot_both(&mut app, "pad_enabled");
+        button(&mut app, 1.3001, PadButton::LeftTrigger, false);
+        app.run_to(1.3001 + 0.005);
+        assert_eq!(commanded(&app), 0.0, "stopped at the next control step");
+        snapshot_both(&mut app, "pad_connected");
+    }
+
+    #[test]
+    fn no_motion_on_connect_from_a_deflected_stick() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 2.0);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.8);
+        button(&mut app, 0.2, PadButton::LeftTrigger, true);
+        app.run_to(1.0);
+        assert_eq!(app.depth(), 0.0);
+        assert!(
+            app.model
+                .log
+                .iter()
+                .any(|e| e.text.contains("centre the stick"))
+        );
+        stick(&mut app, 1.0, 0.0, 0.0);
+        stick(&mut app, 1.1, 0.0, 0.8);
+        app.run_to(1.8);
+        assert!(app.depth() > 0.5);
+    }
+
+    #[test]
+    fn disconnect_during_motion_stops_at_once_and_reconnect_does_not_resume() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 3.0);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        button(&mut app, 0.2, PadButton::LeftTrigger, true);
+        stick(&mut app, 0.3, 0.0, 1.0);
+        app.run_to(1.0);
+        assert!(commanded(&app) > 0.0);
+        app.harness.pad(1.0001, PadEvent::Disconnected { id: 0 });
+        app.run_to(1.0001 + 0.005);
+        assert_eq!(commanded(&app), 0.0);
+        assert!(
+            app.model
+                .log
+                .iter()
+                .any(|e| e.text.contains("disconnected during motion"))
+        );
+        snapshot_both(&mut app, "pad_disconnected");
+        // At rest, then back with the trigger still held and the stick
+        // deflected: nothing.
+        app.run_to(1.4);
+        let d = app.depth();
+        connect(&mut app, 1.5);
+        button(&mut app, 1.5, PadButton::LeftTrigger, true);
+        stick(&mut app, 1.5, 0.0, 1.0);
+        app.run_to(2.5);
+        assert_eq!(app.depth(), d);
+    }
+
+    #[test]
+    fn a_silent_gamepad_thread_stops_motion() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 1.0);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        button(&mut app, 0.2, PadButton::LeftTrigger, true);
+        stick(&mut app, 0.3, 0.0, 1.0);
+        app.run_to(0.9);
+        assert!(commanded(&app) > 0.0);
+        // No more events after 1.0 s: stopped 0.2 s later at the latest.
+        app.run_to(1.25);
+        assert_eq!(commanded(&app), 0.0);
+        assert!(
+            app.model
+                .log
+                .iter()
+                .any(|e| e.text.contains("gamepad silent"))
+        );
+    }
+
+    #[test]
+    fn keyboard_and_gamepad_at_once_stop_and_say_why() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 3.0);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        button(&mut app, 0.2, PadButton::LeftTrigger, true);
+        stick(&mut app, 0.3, 0.0, 1.0);
+        app.run_to(0.8);
+        app.key(KeyCode::Left);
+        app.run_to(0.85);
+        assert_eq!(commanded(&app), 0.0);
+        let r = app.model.report.as_ref().unwrap().drive.unwrap().commanded;
+        assert_eq!(r.rot, 0.0);
+        assert!(
+            app.model
+                .log
+                .iter()
+                .any(|e| e.text.contains("keyboard and gamepad at once"))
+        );
+    }
+
+    #[test]
+    fn gamepad_estop_wins_and_reset_needs_the_two_button_gesture() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 3.0);
+        connect(&mut app, 0.1);
+        app.run_to(0.2).hold_key(KeyCode::Up, 0.3);
+        let t = app.now + 0.001;
+        button(&mut app, t, PadButton::East, true);
+        app.run_to(app.now + 0.01);
+        assert_eq!(app.model.mode(), Mode::EStop);
+        let t = app.now + 0.001;
+        button(&mut app, t, PadButton::Start, true);
+        app.run_to(app.now + 0.01);
+        assert_eq!(app.model.mode(), Mode::EStop, "one button does not reset");
+        let t = app.now + 0.001;
+        button(&mut app, t, PadButton::Select, true);
+        app.run_to(app.now + 0.01);
+        assert_ne!(app.model.mode(), Mode::EStop);
+    }
+
+    #[test]
+    fn dpad_steps_need_the_enabling_button() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 4.0);
+        connect(&mut app, 0.1);
+        button(&mut app, 0.2, PadButton::DPadUp, true);
+        app.run_to(1.0);
+        assert_eq!(app.depth(), 0.0);
+        button(&mut app, 1.0, PadButton::LeftTrigger, true);
+        button(&mut app, 1.1, PadButton::DPadUp, true);
+        app.run_to(2.0);
+        assert!((app.depth() - 1.0).abs() < 1e-6, "{}", app.depth());
+    }
+
+    #[test]
+    fn help_shows_the_pad_mapping() {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 0.5);
+        connect(&mut app, 0.1);
+        app.run_to(0.3).key(KeyCode::Char('?'));
+        let t = app.render(80, 24);
+        let screen = text(t.backend().buffer());
+        assert!(
+            screen.contains("pad LB held") && screen.contains("B E-STOP"),
+            "{screen}"
+        );
+        snapshot_both(&mut app, "pad_help");
+    }
+}

@@ -123,7 +123,7 @@ impl Console {
 fn jog_hand_over_quit_and_the_terminal_is_restored() {
     let mut c = Console::start("--key-release repeat");
     c.wait_for("READY", Duration::from_secs(20));
-    assert!(c.screen().contains("release: repeat 120 ms"));
+    assert!(c.screen().contains("keys: repeat 120 ms"));
     assert_eq!(c.number_after("depth"), 0.0);
 
     // Full speed, then hold "w" as auto-repeat does, for 2 s.

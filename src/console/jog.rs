@@ -25,9 +25,9 @@ pub enum ReleaseMode {
 impl ReleaseMode {
     pub fn describe(&self) -> String {
         match self {
-            ReleaseMode::Native => "release: native".into(),
+            ReleaseMode::Native => "native release".into(),
             ReleaseMode::RepeatTimeout { timeout_s } => {
-                format!("release: repeat {:.0} ms", timeout_s * 1000.0)
+                format!("repeat timeout {:.0} ms", timeout_s * 1000.0)
             }
         }
     }
@@ -92,6 +92,16 @@ impl Jog {
                 }
             }
         }
+    }
+
+    /// Exactly one step, whatever the mode (a gamepad's D-pad).
+    pub fn step(&mut self, axis: Axis, dir: f64, speed: f64, step: f64, now_s: f64) {
+        self.held[axis] = None;
+        self.axes[axis] = AxisJog {
+            velocity: dir * speed,
+            until_s: now_s + step / speed,
+            since_s: now_s,
+        };
     }
 
     /// A repeat event, reported as such (native mode only).

@@ -1,8 +1,10 @@
 //! The operator console: model, update, view and the event loop around them.
 
+pub mod gamepad;
 pub mod jog;
 pub mod keys;
 pub mod model;
+pub mod pad;
 pub mod runtime;
 pub mod terminal;
 pub mod theme;

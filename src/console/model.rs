@@ -3,9 +3,10 @@
 
 use super::jog::{Jog, ReleaseMode};
 use super::keys::{Action, KeyMap};
+use super::pad::{PadAction, PadEvent, PadNotice, Pads};
 use super::theme::Theme;
 use crate::config::{AxisParams, Config, StrategyName};
-use crate::control::{ControlReport, OperatorCommand};
+use crate::control::{AxisJog, ControlReport, OperatorCommand};
 use crate::drive::{DriveParams, Phase};
 use crate::robot::{Axis, CartId, GripState, PerAxis, PerCart};
 use crossterm::event::{KeyCode, KeyModifiers};
@@ -71,6 +72,9 @@ impl Input {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Msg {
     Input(Input),
+    Pad(PadEvent),
+    /// Gamepads cannot be read on this machine (why).
+    PadUnavailable(String),
     Control(Box<ControlReport>),
     /// Regular UI tick: refresh held keys, check time-outs.
     Tick,
@@ -125,6 +129,17 @@ impl Settings {
     }
 }
 
+/// Whether the console reads gamepads.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PadSupport {
+    Off,
+    On,
+    Unavailable(String),
+}
+
+/// A gamepad command lasts this long unless refreshed (every UI update).
+pub const PAD_DEADLINE_S: f64 = 0.1;
+
 /// Seconds of history on the chart.
 pub const CHART_WINDOW_S: f64 = 10.0;
 const CHART_SAMPLE_S: f64 = 0.02;
@@ -158,6 +173,11 @@ pub struct Model {
     pub handover_marks: VecDeque<(f64, PerAxis<f64>)>,
     pub log: VecDeque<LogEntry>,
     pub fault_count: usize,
+    pub pads: Pads,
+    pub pad_support: PadSupport,
+    /// When the gamepad's current motion began.
+    pad_since_s: f64,
+    pad_moving: bool,
     /// Something on screen changed since the last draw.
     pub dirty: bool,
     last_grips: Option<PerCart<GripState>>,
@@ -177,6 +197,12 @@ impl Model {
         link_name: String,
     ) -> Self {
         let settings = Settings::from_config(config);
+        // The configuration is validated before a model is built.
+        let mapping = config.pad_mapping().unwrap_or_else(|_| {
+            Config::default()
+                .pad_mapping()
+                .expect("the built-in gamepad mapping is valid")
+        });
         let speed_pct = settings.presets_pct.first().copied().unwrap_or(25.0);
         let mut m = Model {
             settings,
@@ -199,6 +225,14 @@ impl Model {
             handover_marks: VecDeque::new(),
             log: VecDeque::with_capacity(LOG_LINES),
             fault_count: 0,
+            pads: Pads::new(mapping),
+            pad_support: if config.gamepad.enabled {
+                PadSupport::On
+            } else {
+                PadSupport::Off
+            },
+            pad_since_s: 0.0,
+            pad_moving: false,
             dirty: true,
             last_grips: None,
             last_stale: false,
@@ -232,7 +266,7 @@ impl Model {
     }
 
     fn moving(&self) -> bool {
-        if self.jog.active(self.now_s) {
+        if self.jog.active(self.now_s) || self.pad_moving {
             return true;
         }
         self.report
@@ -264,12 +298,159 @@ impl Model {
         }
     }
 
-    /// The command for the control loop at `now_s`.
+    /// What the gamepad commands now, axis units per second.
+    pub fn pad_velocity(&self, now_s: f64) -> PerAxis<f64> {
+        if self.pad_support != PadSupport::On {
+            return PerAxis::new(0.0, 0.0);
+        }
+        let f = self.pads.command(now_s);
+        let speed = self.speed();
+        PerAxis::new(f.trans * speed.trans, f.rot * speed.rot)
+    }
+
+    /// The command for the control loop at `now_s`: the gamepad's while it
+    /// commands motion, else the keyboard's.
     pub fn command(&self, now_s: f64) -> OperatorCommand {
+        let halt = self.estop || self.hold || self.stopped || self.quitting.is_some();
+        let jog = if self.pad_moving {
+            let v = self.pad_velocity(now_s);
+            v.map(|_, v| AxisJog {
+                velocity: v,
+                until_s: now_s + PAD_DEADLINE_S,
+                since_s: self.pad_since_s,
+            })
+        } else {
+            self.jog.axes()
+        };
         OperatorCommand {
-            jog: self.jog.axes(),
-            halt: self.estop || self.hold || self.stopped || self.quitting.is_some(),
+            jog,
+            halt,
             issued_s: now_s,
+        }
+    }
+
+    /// Keeps the gamepad's motion state and the rule that keyboard and
+    /// gamepad never command together.
+    fn arbitrate(&mut self, now_s: f64) {
+        let v = self.pad_velocity(now_s);
+        let pad_cmd = v.trans != 0.0 || v.rot != 0.0;
+        if pad_cmd && self.jog.active(now_s) {
+            self.jog.stop_all(now_s);
+            self.pads.disarm();
+            self.pad_moving = false;
+            self.log(
+                now_s,
+                Severity::Warning,
+                "keyboard and gamepad at once: motion stopped; centre the stick".into(),
+            );
+            return;
+        }
+        if pad_cmd && !self.pad_moving {
+            self.pad_since_s = now_s;
+            self.stopped = false;
+        }
+        if !pad_cmd && self.pad_moving && !self.pads.alive(now_s) {
+            self.log(
+                now_s,
+                Severity::Warning,
+                "gamepad silent: motion stopped".into(),
+            );
+        }
+        self.pad_moving = pad_cmd;
+    }
+
+    fn pad(&mut self, ev: PadEvent, now_s: f64) {
+        let (action, notice) = self.pads.event(ev, now_s);
+        if let Some(n) = notice {
+            self.dirty = true;
+            match n {
+                PadNotice::Connected(name) => {
+                    self.log(now_s, Severity::Info, format!("gamepad connected: {name}"))
+                }
+                PadNotice::Disconnected { name, moving } => {
+                    let text = if moving {
+                        format!("gamepad disconnected during motion: {name}; motion stopped")
+                    } else {
+                        format!("gamepad disconnected: {name}")
+                    };
+                    self.log(now_s, Severity::Warning, text);
+                }
+                PadNotice::Active(name) => {
+                    self.log(now_s, Severity::Info, format!("gamepad active: {name}"))
+                }
+                PadNotice::WaitingForCentre => self.log(
+                    now_s,
+                    Severity::Warning,
+                    "gamepad: centre the stick to enable motion".into(),
+                ),
+            }
+        }
+        if let Some(a) = action {
+            self.dirty = true;
+            match a {
+                PadAction::EStop => self.key(Action::EStop, KeyKind::Press, now_s),
+                PadAction::Reset => self.key(Action::Reset, KeyKind::Press, now_s),
+                PadAction::Stop => self.key(Action::Stop, KeyKind::Press, now_s),
+                PadAction::Hold => self.key(Action::Hold, KeyKind::Press, now_s),
+                PadAction::SpeedPreset => self.key(Action::SpeedPreset, KeyKind::Press, now_s),
+                PadAction::Step { translation, dir } => {
+                    if !self.pads.enabled() {
+                        self.log(
+                            now_s,
+                            Severity::Warning,
+                            format!(
+                                "gamepad step refused: hold {} to enable",
+                                self.pads.mapping.enable
+                            ),
+                        );
+                    } else if let Some(why) = self.motion_refusal() {
+                        self.refuse(why, now_s);
+                    } else {
+                        let axis = if translation {
+                            Axis::Translation
+                        } else {
+                            Axis::Rotation
+                        };
+                        self.stopped = false;
+                        let speed = self.speed()[axis];
+                        self.jog
+                            .step(axis, dir, speed, self.settings.step[axis], now_s);
+                    }
+                }
+            }
+            // Any stop ends the stick's motion until it is centred again.
+            if matches!(a, PadAction::EStop | PadAction::Stop | PadAction::Hold) {
+                self.pads.disarm();
+            }
+        }
+        if self.pad_moving || self.pads.deflected() {
+            self.dirty = true;
+        }
+    }
+
+    fn motion_refusal(&self) -> Option<String> {
+        if self.estop {
+            Some(format!(
+                "E-STOP is latched: press {} to reset",
+                self.keymap.label(Action::Reset)
+            ))
+        } else if self.hold {
+            Some(format!(
+                "HOLD: press {} to resume",
+                self.keymap.label(Action::Hold)
+            ))
+        } else if self.quitting.is_some() {
+            Some("quitting".to_string())
+        } else {
+            None
+        }
+    }
+
+    fn refuse(&mut self, why: String, now_s: f64) {
+        // Once a second at most, however fast the key repeats.
+        if now_s - self.last_refusal_s > 1.0 {
+            self.last_refusal_s = now_s;
+            self.log(now_s, Severity::Warning, format!("motion refused: {why}"));
         }
     }
 
@@ -287,12 +468,26 @@ impl Model {
 
     pub fn update(&mut self, msg: Msg, now_s: f64) {
         self.now_s = now_s;
+        self.update_inner(msg, now_s);
+        self.arbitrate(now_s);
+    }
+
+    fn update_inner(&mut self, msg: Msg, now_s: f64) {
         match msg {
             Msg::Input(input) => {
                 self.dirty = true;
                 self.input(input, now_s);
             }
             Msg::Control(report) => self.control(*report, now_s),
+            Msg::Pad(ev) => self.pad(ev, now_s),
+            Msg::PadUnavailable(why) => {
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    format!("gamepads unavailable: {why}"),
+                );
+                self.pad_support = PadSupport::Unavailable(why);
+            }
             Msg::Tick => {
                 let speed = self.speed();
                 self.jog.refresh(speed, now_s);

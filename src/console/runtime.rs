@@ -39,7 +39,7 @@ pub fn run<B: Backend>(
         match event {
             AppEvent::End => break,
             AppEvent::Msg(msg) => {
-                let is_input = matches!(msg, Msg::Input(_));
+                let is_input = matches!(msg, Msg::Input(_) | Msg::Pad(_));
                 model.update(msg, now);
                 rt.send(model.command(now));
                 // Input is drawn at once; the rest at the frame cap.
@@ -67,7 +67,7 @@ pub struct Harness {
     next_control_s: f64,
     next_tick_s: f64,
     ui_tick_s: f64,
-    script: std::collections::VecDeque<(f64, super::model::Input)>,
+    script: std::collections::VecDeque<(f64, Msg)>,
     end_s: f64,
     command: OperatorCommand,
     /// Times at which each command was sent, with the command.
@@ -93,7 +93,22 @@ impl Harness {
 
     /// Queues an input at virtual time `at_s` (in order).
     pub fn input(&mut self, at_s: f64, input: super::model::Input) -> &mut Self {
-        self.script.push_back((at_s, input));
+        self.message(at_s, Msg::Input(input))
+    }
+
+    /// Queues a gamepad event at virtual time `at_s` (in order).
+    pub fn pad(&mut self, at_s: f64, event: super::pad::PadEvent) -> &mut Self {
+        self.message(at_s, Msg::Pad(event))
+    }
+
+    fn message(&mut self, at_s: f64, msg: Msg) -> &mut Self {
+        // Keep the script in time order.
+        let i = self
+            .script
+            .iter()
+            .position(|(t, _)| *t > at_s)
+            .unwrap_or(self.script.len());
+        self.script.insert(i, (at_s, msg));
         self
     }
 
@@ -118,8 +133,8 @@ impl Runtime for Harness {
         }
         self.now_s = t;
         if next_input <= t {
-            let (_, input) = self.script.pop_front().expect("an input is due");
-            return AppEvent::Msg(Msg::Input(input));
+            let (_, msg) = self.script.pop_front().expect("an input is due");
+            return AppEvent::Msg(msg);
         }
         if self.next_control_s <= t {
             self.next_control_s += self.control.period_s();

@@ -211,6 +211,9 @@ pub fn run_console(config: &Config, release: KeyRelease) -> Result<Session, Stri
             return Err(format!("cannot set up the terminal: {e}"));
         }
     };
+    if config.gamepad.enabled {
+        super::gamepad::spawn(tx.clone());
+    }
     spawn_input_thread(tx);
     let mut model = Model::new(config, keymap, mode, Theme::from_env(), link_name);
     let mut rt = TerminalRuntime {

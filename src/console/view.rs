@@ -22,7 +22,7 @@ impl Widget for &Model {
             too_small(area, buf);
             return;
         }
-        let mid_h = ((area.height - 9) / 3).max(7);
+        let mid_h = ((area.height - 9) / 3).max(8);
         let [status, carts, mid, chart, footer] = Layout::vertical([
             Constraint::Length(1),
             Constraint::Length(7),
@@ -77,13 +77,34 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         .report
         .as_ref()
         .map_or((0.0, 0.0), |r| (r.rate_hz, r.worst_period_s * 1000.0));
+    // The input commanding motion now is emphasised. Short forms when the
+    // terminal is narrow, so that every field stays visible.
+    let wide = area.width >= 110;
+    let keys_active = m.jog.active(m.now_s);
+    let release = match (m.jog.mode(), wide) {
+        (super::jog::ReleaseMode::RepeatTimeout { timeout_s }, false) => {
+            format!("repeat {:.0} ms", timeout_s * 1000.0)
+        }
+        (mode, _) => mode.describe(),
+    };
     let mut spans = vec![
         Span::styled(format!(" {} ", mode.label()), t.mode(mode)),
         Span::raw(" "),
         Span::styled(format!(" {} ", m.link_name), t.title()),
-        Span::raw(format!(" keyboard, {} ", m.jog.mode().describe())),
-        Span::raw(format!(" loop {rate:.0} Hz worst {worst:.1} ms ")),
-        Span::raw(format!(" {} ", m.settings.strategy.as_str())),
+        Span::styled(
+            format!(" keys: {release} "),
+            if keys_active {
+                t.leader()
+            } else {
+                Style::new()
+            },
+        ),
+        pad_status(m, if wide { 24 } else { 10 }),
+        Span::raw(if wide {
+            format!(" control loop {rate:.0} Hz, worst period {worst:.1} ms ")
+        } else {
+            format!(" {rate:.0} Hz, worst {worst:.1} ms ")
+        }),
     ];
     if m.report.as_ref().is_some_and(|r| r.stale_command) {
         spans.push(Span::styled(" INPUT STALE ", t.alarm()));
@@ -92,6 +113,35 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         spans.push(Span::styled(format!(" {e} "), t.alarm()));
     }
     Paragraph::new(Line::from(spans)).render(area, buf);
+}
+
+/// The gamepad in a few words: which, and whether it may command motion.
+fn pad_status(m: &Model, name_chars: usize) -> Span<'static> {
+    use super::model::PadSupport;
+    let t = &m.theme;
+    match &m.pad_support {
+        PadSupport::Off => Span::raw(" pad off "),
+        PadSupport::Unavailable(_) => Span::styled(" pad unavailable ", t.dim()),
+        PadSupport::On => match m.pads.active_name() {
+            None => Span::raw(" pad none "),
+            Some(name) => {
+                let name: String = name.chars().take(name_chars).collect();
+                let state = if !m.pads.enabled() {
+                    "disabled"
+                } else if !m.pads.armed() {
+                    "CENTRE STICK"
+                } else {
+                    "ENABLED"
+                };
+                let style = if m.pad_velocity(m.now_s) != crate::robot::PerAxis::new(0.0, 0.0) {
+                    t.leader()
+                } else {
+                    Style::new()
+                };
+                Span::styled(format!(" pad {name} {state} "), style)
+            }
+        },
+    }
 }
 
 /// A stroke drawn as text: `|` hard ends, `+` home, `:` usable ends, `#`
@@ -195,7 +245,10 @@ fn cart_panel(m: &Model, cart: CartId, area: Rect, buf: &mut Buffer) {
 
 fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
     let t = &m.theme;
-    let block = Block::bordered().title(Span::styled(" Instrument ", t.title()));
+    let block = Block::bordered().title(Span::styled(
+        format!(" Instrument, {} strategy ", m.settings.strategy.as_str()),
+        t.title(),
+    ));
     let inner = block.inner(area);
     block.render(area, buf);
     let Some(r) = &m.report else {
@@ -236,6 +289,14 @@ fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
         Span::raw(format!("handovers {}  ", r.handovers)),
         faults,
     ]));
+    if m.pads.active_name().is_some() {
+        let (x, y) = m.pads.stick();
+        let v = m.pad_velocity(m.now_s);
+        lines.push(Line::from(format!(
+            "pad x {x:+.2} y {y:+.2} -> T {:+.1} R {:+.1}",
+            v.trans, v.rot
+        )));
+    }
     let no_grip = r.telemetry.is_some_and(|tel| {
         CartId::ALL
             .iter()
@@ -403,6 +464,20 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
             )
         }
     }));
+    if m.pad_support == super::model::PadSupport::On {
+        let p = &m.pads.mapping;
+        lines.push(Line::from(vec![
+            Span::styled(
+                format!("{:<16}", format!("pad {} held", p.enable)),
+                t.title(),
+            ),
+            Span::raw("enables the left stick: Y in/out, X rotate"),
+        ]));
+        lines.push(Line::from(format!(
+            "pad {} stop, {} hold, {} speed, {} E-STOP, {}+{} reset, D-pad steps",
+            p.stop, p.hold, p.speed_preset, p.estop, p.reset[0], p.reset[1]
+        )));
+    }
     let presets: Vec<String> = m
         .settings
         .presets_pct
@@ -413,7 +488,7 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
         "speed presets {} of the limits",
         presets.join(", ")
     )));
-    let w = 64.min(area.width);
+    let w = 72.min(area.width);
     let h = (lines.len() as u16 + 2).min(area.height);
     let r = Rect {
         x: area.x + (area.width - w) / 2,
