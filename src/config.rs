@@ -103,12 +103,15 @@ impl KeysConfig {
 pub enum StrategyName {
     /// The paper's Algorithm 1: follower homes to the centre.
     Paper,
+    /// Predictive handover, follower homes towards the rear end.
+    Adaptive,
 }
 
 impl StrategyName {
     pub fn as_str(self) -> &'static str {
         match self {
             StrategyName::Paper => "paper",
+            StrategyName::Adaptive => "adaptive",
         }
     }
 
@@ -116,6 +119,7 @@ impl StrategyName {
     pub fn homing(self) -> Homing {
         match self {
             StrategyName::Paper => Homing::Centre,
+            StrategyName::Adaptive => Homing::WholeStroke,
         }
     }
 }
@@ -706,6 +710,29 @@ mod tests {
             p[0].contains("drive.strategy") && p[0].contains("fast"),
             "{p:?}"
         );
+    }
+
+    #[test]
+    fn bad_buttons_and_keys_are_named() {
+        let p = problems("[gamepad]\nestop_button = \"Red\"\n");
+        assert!(
+            p[0].starts_with("gamepad.estop_button = \"Red\": not a button; use one of South"),
+            "{p:?}"
+        );
+        let p = problems("[gamepad]\nstop_button = \"LeftTrigger\"\n");
+        assert_eq!(
+            p,
+            vec!["gamepad: LeftTrigger is both enable_button and stop_button".to_string()]
+        );
+        let p = problems("[gamepad]\ndeadzone = 0.9\n");
+        assert_eq!(
+            p,
+            vec!["gamepad.deadzone = 0.9: must be between 0 and 0.5".to_string()]
+        );
+        let p = problems("[keys]\nestop = []\n");
+        assert_eq!(p, vec!["keys.estop: needs at least one key".to_string()]);
+        let p = problems("[keys]\nhold = [\"Uup\"]\n");
+        assert!(p[0].starts_with("keys.hold: unknown key \"Uup\""), "{p:?}");
     }
 
     #[test]

@@ -15,6 +15,11 @@ use std::io::{self, Write};
 /// the error figures.
 pub const SETTLE_S: f64 = 0.5;
 
+/// Time at rest before the motion starts, as a console idles before the
+/// operator moves: the follower reaches where the strategy keeps it. Not
+/// part of the error figures or the reported duration.
+pub const PRE_ROLL_S: f64 = 0.5;
+
 /// One axis of a run: a velocity held over a distance (its magnitude).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Move {
@@ -105,6 +110,14 @@ pub fn run(
     let mut samples = 0u64;
     let mut guard_interventions = 0;
     let mut shortfall_steps = 0;
+    // Idle first, commanding nothing.
+    let mut pre = 0.0;
+    while pre < PRE_ROLL_S - 1e-12 {
+        let out = drive.step(&Intent::velocity(0.0, 0.0), &sim.telemetry());
+        sim.step(&out.setpoint, period);
+        pre += period;
+    }
+    let handovers_before = drive.handovers();
     let mut t = 0.0;
     while t < end_s - 1e-12 {
         let telemetry = sim.telemetry();
@@ -190,7 +203,7 @@ pub fn run(
         max_error_mm: max_err.trans,
         max_error_deg: max_err.rot,
         relative_error_pct: relative,
-        handovers: drive.handovers(),
+        handovers: drive.handovers() - handovers_before,
         fault_events: sim.faults().len(),
         faults: sim.faults().to_vec(),
         min_clamped_grippers: sim.min_clamped(),

@@ -251,3 +251,4 @@ macro_rules! invariants_for {
 }
 
 invariants_for!(paper, StrategyName::Paper);
+invariants_for!(adaptive, StrategyName::Adaptive);

@@ -5,6 +5,7 @@
 //! follower returns) and then a guard that every strategy's output passes
 //! through: the safety rules hold whatever a strategy asks for.
 
+mod adaptive;
 pub mod guard;
 mod paper;
 
@@ -59,6 +60,9 @@ pub struct DriveParams {
     pub control_period_s: f64,
     pub clamp_time_s: f64,
     pub release_time_s: f64,
+    /// Delay from a setpoint leaving the console to it acting on the robot:
+    /// 0 on the simulator; a real link measures it.
+    pub latency_s: f64,
 }
 
 impl DriveParams {
@@ -68,6 +72,7 @@ impl DriveParams {
             control_period_s: c.control_period_s(),
             clamp_time_s: c.gripper_clamp_time_s(),
             release_time_s: c.gripper_release_time_s(),
+            latency_s: 0.0,
         }
     }
 
@@ -145,12 +150,14 @@ pub fn usable_end_at(name: StrategyName, d: &DriveParams, axis: Axis, speed: f64
             let p = &d.axes[axis];
             Some(paper::usable_end(p, d, speed, p.time_to_change_s(speed)))
         }
+        StrategyName::Adaptive => Some(adaptive::release_point(&d.axes[axis], d, speed)),
     }
 }
 
 pub fn strategy(name: StrategyName) -> Box<dyn Strategy> {
     match name {
         StrategyName::Paper => Box::new(paper::Paper::new()),
+        StrategyName::Adaptive => Box::new(adaptive::Adaptive::new()),
     }
 }
 
@@ -267,6 +274,59 @@ impl Drive {
             usable_end: PerAxis::new(None, None),
         }
     }
+}
+
+/// Both axes at the given velocities, gripper as given.
+pub(crate) fn velocities(v: PerAxis<f64>, grip: GripCommand) -> CartSetpoint {
+    CartSetpoint {
+        axes: v.map(|_, v| AxisCommand::Velocity(v)),
+        grip,
+    }
+}
+
+/// The velocity the leader is told: the command, cut only where the leader
+/// (or a follower whose gripper still touches the instrument, which moves
+/// with it) would otherwise run out of stroke before it could stop. The
+/// follower matches this, the instrument's velocity, not the raw command.
+pub(crate) fn instrument_velocity(
+    v: PerAxis<f64>,
+    tel: &PerCart<CartTelemetry>,
+    leader: CartId,
+    d: &DriveParams,
+) -> PerAxis<f64> {
+    let f = leader.other();
+    v.map(|a, va| {
+        let cut = |c: CartId| {
+            guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.control_period_s)
+        };
+        let lead = cut(leader);
+        if tel[f].grip.is_engaged() {
+            let follow = cut(f);
+            if follow.abs() < lead.abs() {
+                follow
+            } else {
+                lead
+            }
+        } else {
+            lead
+        }
+    })
+}
+
+/// Whether `follower` moves with the leader and at `lead_v` on every axis:
+/// the condition for its gripper to clamp.
+pub(crate) fn moves_with_leader(
+    tel: &PerCart<CartTelemetry>,
+    leader: CartId,
+    lead_v: PerAxis<f64>,
+    d: &DriveParams,
+) -> bool {
+    let f = leader.other();
+    Axis::ALL.iter().all(|&a| {
+        let vf = tel[f].axes[a].velocity;
+        let tol = d.axes[a].match_tolerance;
+        (vf - lead_v[a]).abs() <= tol && (vf - tel[leader].axes[a].velocity).abs() <= tol
+    })
 }
 
 /// Velocity part of an axis command, if it is one.

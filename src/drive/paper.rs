@@ -21,7 +21,9 @@
 //!   (possible after reversals) cannot take over: it is not swapped in, and
 //!   it releases and returns home instead of matching the velocity.
 
-use super::{DriveParams, Phase, Strategy, StrategyStep, guard};
+use super::{
+    DriveParams, Phase, Strategy, StrategyStep, instrument_velocity, moves_with_leader, velocities,
+};
 use crate::config::{AxisParams, StrategyName};
 use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState, PerAxis,
@@ -95,13 +97,6 @@ fn stroke_end_reached(
     })
 }
 
-fn velocities(v: PerAxis<f64>, grip: GripCommand) -> CartSetpoint {
-    CartSetpoint {
-        axes: v.map(|_, v| AxisCommand::Velocity(v)),
-        grip,
-    }
-}
-
 impl Strategy for Paper {
     fn name(&self) -> StrategyName {
         StrategyName::Paper
@@ -140,36 +135,10 @@ impl Strategy for Paper {
         let handover = at_end(l, self) && can_lead(f);
         self.handover_for = handover.then_some(v);
 
-        // The leader follows the command, cut only where it would otherwise
-        // run out of stroke before it could stop (a speed-up close to an end,
-        // or a follower that is late); the follower matches what the leader
-        // is actually told, which is the instrument's velocity.
-        // A follower whose gripper still touches the instrument moves with it,
-        // so its own stroke bounds the common velocity too.
-        let lead_v = v.map(|a, va| {
-            let cut = |c: CartId| {
-                guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.control_period_s)
-            };
-            let lead = cut(l);
-            if tel[f].grip.is_engaged() {
-                let follow = cut(f);
-                if follow.abs() < lead.abs() {
-                    follow
-                } else {
-                    lead
-                }
-            } else {
-                lead
-            }
-        });
+        let lead_v = instrument_velocity(v, tel, l, d);
         let mut carts = PerCart([velocities(lead_v, GripCommand::Clamp); 2]);
         carts[f] = if handover {
-            let moves_with_leader = Axis::ALL.iter().all(|&a| {
-                let vf = tel[f].axes[a].velocity;
-                let tol = d.axes[a].match_tolerance;
-                (vf - lead_v[a]).abs() <= tol && (vf - tel[l].axes[a].velocity).abs() <= tol
-            });
-            let grip = if moves_with_leader {
+            let grip = if moves_with_leader(tel, l, lead_v, d) {
                 GripCommand::Clamp
             } else {
                 GripCommand::Release
