@@ -122,3 +122,256 @@ pub fn max_held_scale(
     }
     Some((lo, lo_report))
 }
+
+/// The paper's protocol velocities, per axis.
+pub const PROTOCOL_MM_S: [f64; 4] = [5.0, 10.0, 15.0, 19.0];
+pub const PROTOCOL_DEG_S: [f64; 4] = [5.0, 20.0, 35.0, 52.0];
+
+/// The bound a strategy aims at, per axis (mm/s, deg/s).
+pub fn strategy_bound(config: &Config, strategy: StrategyName) -> (f64, f64) {
+    let axes = config.axes();
+    let homing = strategy.homing();
+    (
+        crate::limits::acceleration_bound(&axes.trans, homing),
+        crate::limits::acceleration_bound(&axes.rot, homing),
+    )
+}
+
+/// One row of the drive benchmark: what a strategy holds for a motion at a
+/// control period.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct HeldRow {
+    pub motion: Motion,
+    pub control_period_ms: f64,
+    pub strategy: StrategyName,
+    /// Highest velocity held (translation mm/s, rotation deg/s; both for
+    /// combined motion), 0 if none.
+    pub held_mm_s: Option<f64>,
+    pub held_deg_s: Option<f64>,
+    pub bound_mm_s: Option<f64>,
+    pub bound_deg_s: Option<f64>,
+    /// Held velocity over the bound, percent (the lower of the two axes).
+    pub pct_of_bound: f64,
+    /// Handovers per 200 mm or per 360 deg at the held velocity.
+    pub handovers_per_200_mm: Option<f64>,
+    pub handovers_per_360_deg: Option<f64>,
+    pub worst_dip_pct: f64,
+    pub relative_error_pct: f64,
+}
+
+/// Tracking at one of the paper's protocol velocities.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ProtocolRow {
+    pub strategy: StrategyName,
+    pub axis: crate::robot::Axis,
+    /// mm/s or deg/s.
+    pub velocity: f64,
+    pub handovers_per_200_mm: Option<f64>,
+    pub handovers_per_360_deg: Option<f64>,
+    pub relative_error_pct: f64,
+    pub worst_dip_pct: f64,
+    pub fault_events: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DriveBench {
+    pub held: Vec<HeldRow>,
+    /// adaptive / paper, per motion and period, from `held`.
+    pub ratios: Vec<(Motion, f64, f64)>,
+    pub protocol: Vec<ProtocolRow>,
+}
+
+pub const BENCH_PERIODS_MS: [f64; 3] = [13.0, 5.0, 1.0];
+
+/// Runs the whole drive benchmark on `config`'s robot.
+pub fn drive(config: &Config) -> DriveBench {
+    let mut held = Vec::new();
+    let mut ratios = Vec::new();
+    for motion in [Motion::Translation, Motion::Rotation, Motion::Combined] {
+        for period in BENCH_PERIODS_MS {
+            let mut c = config.clone();
+            c.control_period_ms = period;
+            let mut pct = [0.0; 2];
+            for (i, strategy) in [StrategyName::Paper, StrategyName::Adaptive]
+                .into_iter()
+                .enumerate()
+            {
+                let bound = strategy_bound(&c, strategy);
+                // Search in fractions of the strategy's own bound.
+                let found = max_held_scale(&c, strategy, motion, bound, 0.01, 1.2);
+                let (scale, report) = match found {
+                    Some((s, r)) => (s, Some(r)),
+                    None => (0.0, None),
+                };
+                let per = |distance: Option<f64>, norm: f64| {
+                    report
+                        .as_ref()
+                        .and(distance)
+                        .map(|d| report.as_ref().map_or(0.0, |r| r.handovers as f64) * norm / d)
+                };
+                let (t, r) = match motion {
+                    Motion::Translation => (true, false),
+                    Motion::Rotation => (false, true),
+                    Motion::Combined => (true, true),
+                };
+                pct[i] = 100.0 * scale;
+                held.push(HeldRow {
+                    motion,
+                    control_period_ms: period,
+                    strategy,
+                    held_mm_s: t.then_some(scale * bound.0),
+                    held_deg_s: r.then_some(scale * bound.1),
+                    bound_mm_s: t.then_some(bound.0),
+                    bound_deg_s: r.then_some(bound.1),
+                    pct_of_bound: 100.0 * scale,
+                    handovers_per_200_mm: if t && !r {
+                        per(Some(TRANSLATION_MM), 200.0)
+                    } else {
+                        None
+                    },
+                    handovers_per_360_deg: if r && !t {
+                        per(Some(ROTATION_DEG), 360.0)
+                    } else {
+                        None
+                    },
+                    worst_dip_pct: report.as_ref().map_or(0.0, |r| r.worst_dip_pct),
+                    relative_error_pct: report.as_ref().map_or(0.0, |r| r.relative_error_pct),
+                });
+            }
+            // Same units: the fractions are of different bounds.
+            let paper = strategy_bound(&c, StrategyName::Paper);
+            let adaptive = strategy_bound(&c, StrategyName::Adaptive);
+            let ratio = |p: f64, a: f64, pb: f64, ab: f64| {
+                if p > 0.0 {
+                    (a * ab) / (p * pb)
+                } else {
+                    f64::INFINITY
+                }
+            };
+            let r = match motion {
+                Motion::Rotation => ratio(pct[0], pct[1], paper.1, adaptive.1),
+                _ => ratio(pct[0], pct[1], paper.0, adaptive.0),
+            };
+            ratios.push((motion, period, r));
+        }
+    }
+    let mut protocol = Vec::new();
+    for strategy in [StrategyName::Paper, StrategyName::Adaptive] {
+        for (axis, velocities) in [
+            (crate::robot::Axis::Translation, PROTOCOL_MM_S),
+            (crate::robot::Axis::Rotation, PROTOCOL_DEG_S),
+        ] {
+            for v in velocities {
+                let spec = match axis {
+                    crate::robot::Axis::Translation => TrackingSpec {
+                        trans: Some(Move {
+                            velocity: v,
+                            distance: TRANSLATION_MM,
+                        }),
+                        rot: None,
+                    },
+                    crate::robot::Axis::Rotation => TrackingSpec {
+                        trans: None,
+                        rot: Some(Move {
+                            velocity: v,
+                            distance: 360.0,
+                        }),
+                    },
+                };
+                let r = tracking::run(&unlimited(config), strategy, &spec, |_| {});
+                protocol.push(ProtocolRow {
+                    strategy,
+                    axis,
+                    velocity: v,
+                    handovers_per_200_mm: (axis == crate::robot::Axis::Translation)
+                        .then_some(r.handovers as f64),
+                    handovers_per_360_deg: (axis == crate::robot::Axis::Rotation)
+                        .then_some(r.handovers as f64),
+                    relative_error_pct: r.relative_error_pct,
+                    worst_dip_pct: r.worst_dip_pct,
+                    fault_events: r.fault_events,
+                });
+            }
+        }
+    }
+    DriveBench {
+        held,
+        ratios,
+        protocol,
+    }
+}
+
+fn motion_name(m: Motion) -> &'static str {
+    match m {
+        Motion::Translation => "translation 200 mm",
+        Motion::Rotation => "rotation 720 deg",
+        Motion::Combined => "combined",
+    }
+}
+
+/// The benchmark as text tables.
+pub fn drive_text(b: &DriveBench) -> String {
+    let mut s = String::from(
+        "Highest velocity held (relative tracking error < 1 %, no fault event, a gripper clamped\n\
+         at every instant, the instrument never slowed), found by search on the simulator:\n\n",
+    );
+    s += &format!(
+        "{:<19} {:>6}  {:<9} {:>24}  {:>24}  {:>7}  {:>10}  {:>6}\n",
+        "motion", "period", "strategy", "held", "bound", "% bound", "handovers", "dip"
+    );
+    let fmt_pair = |t: Option<f64>, r: Option<f64>| match (t, r) {
+        (Some(t), Some(r)) => format!("{t:.1} mm/s + {r:.1} deg/s"),
+        (Some(t), None) => format!("{t:.1} mm/s"),
+        (None, Some(r)) => format!("{r:.1} deg/s"),
+        (None, None) => "-".into(),
+    };
+    for h in &b.held {
+        let handovers = match (h.handovers_per_200_mm, h.handovers_per_360_deg) {
+            (Some(n), _) => format!("{n:.1}/200mm"),
+            (_, Some(n)) => format!("{n:.1}/360deg"),
+            _ => "-".into(),
+        };
+        s += &format!(
+            "{:<19} {:>3} ms  {:<9} {:>24}  {:>24}  {:>6.1}%  {:>10}  {:>5.2}%\n",
+            motion_name(h.motion),
+            h.control_period_ms,
+            h.strategy.as_str(),
+            fmt_pair(h.held_mm_s, h.held_deg_s),
+            fmt_pair(h.bound_mm_s, h.bound_deg_s),
+            h.pct_of_bound,
+            handovers,
+            h.worst_dip_pct
+        );
+    }
+    s += "\nadaptive / paper, held velocity, same run:\n";
+    for (m, p, r) in &b.ratios {
+        s += &format!("  {:<19} {:>3} ms  {:.2}x\n", motion_name(*m), p, r);
+    }
+    s += "\nAt the paper's protocol velocities (200 mm, 360 deg):\n";
+    s += &format!(
+        "{:<9} {:>12}  {:>10}  {:>10}  {:>7}  {:>6}\n",
+        "strategy", "velocity", "handovers", "rel. error", "dip", "faults"
+    );
+    for p in &b.protocol {
+        let (v, n) = match p.axis {
+            crate::robot::Axis::Translation => (
+                format!("{} mm/s", p.velocity),
+                p.handovers_per_200_mm.unwrap_or(0.0),
+            ),
+            crate::robot::Axis::Rotation => (
+                format!("{} deg/s", p.velocity),
+                p.handovers_per_360_deg.unwrap_or(0.0),
+            ),
+        };
+        s += &format!(
+            "{:<9} {:>12}  {:>10.0}  {:>9.3}%  {:>6.2}%  {:>6}\n",
+            p.strategy.as_str(),
+            v,
+            n,
+            p.relative_error_pct,
+            p.worst_dip_pct,
+            p.fault_events
+        );
+    }
+    s.trim_end().to_string()
+}

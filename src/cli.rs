@@ -44,6 +44,21 @@ pub enum Command {
     Sim(SimArgs),
     /// Print the configuration in force, as TOML
     Config,
+    /// Benchmarks on the simulator
+    Bench {
+        #[command(subcommand)]
+        which: BenchCommand,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// The highest velocity each strategy holds, per control period and motion
+    Drive {
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -141,6 +156,17 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
     match &cli.command {
         None => Err(CliError::Usage("no subcommand".into())),
         Some(Command::Config) => out.write_all(config.to_toml().as_bytes()).map_err(io),
+        Some(Command::Bench {
+            which: BenchCommand::Drive { json },
+        }) => {
+            let b = crate::bench::drive(&config);
+            let text = if *json {
+                serde_json::to_string_pretty(&b).unwrap_or_default()
+            } else {
+                crate::bench::drive_text(&b)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
         Some(Command::Limits { json }) => {
             let text = if *json {
                 limits_json(&config)

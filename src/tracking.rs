@@ -81,6 +81,10 @@ pub struct TrackingReport {
     /// Control steps on which the instrument was told to move slower than
     /// commanded because a cart's stroke ran short.
     pub shortfall_steps: u64,
+    /// Worst drop of the instrument's velocity below a steady command, in
+    /// percent of the command (0 when the strategy keeps up): handovers
+    /// that do not hold the velocity show here.
+    pub worst_dip_pct: f64,
     pub duration_s: f64,
     /// Instrument travel actually achieved.
     pub travel_mm: f64,
@@ -118,6 +122,10 @@ pub fn run(
         pre += period;
     }
     let handovers_before = drive.handovers();
+    let mut worst_dip_pct: f64 = 0.0;
+    let mut steady_since = PerAxis::new(f64::INFINITY, f64::INFINITY);
+    let mut last_cmd = PerAxis::new(f64::NAN, f64::NAN);
+    let mut last_pos = sim.instrument().map(|_, s| s.position);
     let mut t = 0.0;
     while t < end_s - 1e-12 {
         let telemetry = sim.telemetry();
@@ -154,6 +162,21 @@ pub fn run(
                 drive.params().clamp_velocity(PerAxis::new(v, v))[axis] * fraction[axis] * period;
         }
         let inst = sim.instrument();
+        // Dips: once a command has been steady for longer than the axis takes
+        // to reach it, the instrument should move at it.
+        for axis in Axis::ALL {
+            let c = out.commanded[axis];
+            if c != last_cmd[axis] {
+                steady_since[axis] = t;
+                last_cmd[axis] = c;
+            }
+            let a = config.axes()[axis].acceleration;
+            let v = (inst[axis].position - last_pos[axis]) / period;
+            if c != 0.0 && t - steady_since[axis] > c.abs() / a + 2.0 * period {
+                worst_dip_pct = worst_dip_pct.max(100.0 * (c.abs() - v * c.signum()) / c.abs());
+            }
+            last_pos[axis] = inst[axis].position;
+        }
         for axis in Axis::ALL {
             let e = (inst[axis].position - ideal[axis]).abs();
             abs_err_sum[axis] += e;
@@ -209,6 +232,7 @@ pub fn run(
         min_clamped_grippers: sim.min_clamped(),
         guard_interventions,
         shortfall_steps,
+        worst_dip_pct,
         duration_s: t,
         travel_mm: inst.trans.position,
         travel_deg: inst.rot.position,

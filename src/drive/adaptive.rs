@@ -108,6 +108,22 @@ fn at_rest(cart: &CartTelemetry) -> CartTelemetry {
     c
 }
 
+/// How long a leader must be able to go on after taking over: the other
+/// cart releases, brakes, returns across its whole stroke, ramps up and
+/// clamps, with two steps of slack.
+fn cycle_demand_s(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
+    d.release_time_s
+        + 2.0 * p.time_to_change_s(speed)
+        + crate::limits::rest_to_rest_time_s(
+            p.stroke - 2.0 * p.end_margin,
+            p.acceleration,
+            p.return_speed,
+        )
+        + d.clamp_time_s
+        + 2.0 * d.control_period_s
+        + d.latency_s
+}
+
 /// The rear end of the stroke for `dir`, less the end margin.
 fn rear(p: &AxisParams, dir: f64) -> f64 {
     -dir * (p.half_stroke() - p.end_margin)
@@ -202,15 +218,24 @@ impl Strategy for Adaptive {
         // Where the follower will be once ramped up and clamped: it must have
         // room to lead from there, or it does not launch (and a launch that
         // a new command has made pointless is called off).
-        let can_lead_after_clamp = {
-            let mut at_clamp = tel[f];
-            for a in Axis::ALL {
-                let (s, p) = (tel[f].axes[a], &d.axes[a]);
-                let ramp = (lead_v[a] * lead_v[a].abs() - s.velocity * s.velocity.abs())
-                    / (2.0 * p.acceleration);
-                at_clamp.axes[a].position = s.position + ramp + lead_v[a] * d.clamp_time_s;
-            }
-            steps_left(&at_clamp, v, d).is_none_or(|left| left > 2.0)
+        let mut at_clamp = tel[f];
+        for a in Axis::ALL {
+            let (s, p) = (tel[f].axes[a], &d.axes[a]);
+            let ramp = (lead_v[a] * lead_v[a].abs() - s.velocity * s.velocity.abs())
+                / (2.0 * p.acceleration);
+            at_clamp.axes[a].position = s.position + ramp + lead_v[a] * d.clamp_time_s;
+        }
+        let can_lead_after_clamp = steps_left(&at_clamp, v, d).is_none_or(|left| left > 2.0);
+        // Room ahead, from a cart's position, for the next cycle's demand.
+        let roomy = |cart: &CartTelemetry| {
+            Axis::ALL.iter().all(|&a| {
+                let speed = v[a].abs();
+                speed <= MOVING || {
+                    let room =
+                        release_point(&d.axes[a], d, speed) - v[a].signum() * cart.axes[a].position;
+                    room >= speed * cycle_demand_s(&d.axes[a], d, speed)
+                }
+            })
         };
         if self.launched.is_some() && tel[f].grip == GripState::Released && !can_lead_after_clamp {
             self.launched = None;
@@ -223,9 +248,14 @@ impl Strategy for Adaptive {
             });
             // Counted on the command: a leader already slowed at its end has
             // no time left at all.
-            let due = steps_left(&tel[l], v, d)
-                .is_some_and(|left| left <= steps_needed(&at_rest(&tel[f]), v, d) + 1.0);
-            if settled && due {
+            let left = steps_left(&tel[l], v, d);
+            let due_from_rest =
+                left.is_some_and(|left| left <= steps_needed(&at_rest(&tel[f]), v, d) + 1.0);
+            let due_from_here = left.is_some_and(|left| left <= steps_needed(&tel[f], v, d) + 1.0);
+            // Settled at home, or (after a new command moved home further
+            // away) still on the way but with room enough from where it will
+            // clamp: then its ramp from where it is counts.
+            if (settled && due_from_rest) || (due_from_here && roomy(&at_clamp)) {
                 self.launched = Some(signs(v));
             }
         }
