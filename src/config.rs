@@ -638,7 +638,7 @@ mod tests {
         assert_eq!(c.rotation.velocity_limit_deg_s, 52.0);
         assert_eq!(c.translation.acceleration_mm_s2, 1000.0);
         assert_eq!(c.rotation.acceleration_deg_s2, 1000.0);
-        assert_eq!(c.drive.strategy, StrategyName::Paper);
+        assert_eq!(c.drive.strategy, StrategyName::Adaptive);
     }
 
     #[test]
@@ -737,7 +737,16 @@ mod tests {
 
     #[test]
     fn a_velocity_limit_above_the_hardware_bound_is_refused() {
-        let p = problems("[translation]\nvelocity_limit_mm_s = 25.0\n");
+        // The bound depends on the strategy's homing: whole stroke for
+        // adaptive (30.8 mm/s), centre for paper (19.9 mm/s).
+        assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 25.0\n", "t").is_ok());
+        let p = problems("[translation]\nvelocity_limit_mm_s = 31.0\n");
+        assert!(
+            p[0].contains("30.8 mm/s") && p[0].contains("whole-stroke homing"),
+            "{p:?}"
+        );
+        let p =
+            problems("[drive]\nstrategy = \"paper\"\n[translation]\nvelocity_limit_mm_s = 25.0\n");
         assert_eq!(p.len(), 1);
         assert!(
             p[0].starts_with("translation.velocity_limit_mm_s = 25: "),

@@ -431,7 +431,9 @@ mod tests {
             "{:?}",
             r.instrument
         );
-        assert!(r.at_rest);
+        // The instrument is at rest (the follower may still be on its way
+        // to where the strategy keeps it).
+        assert_eq!(r.instrument_velocity, PerAxis::new(0.0, 0.0));
     }
 
     #[test]

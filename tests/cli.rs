@@ -48,6 +48,8 @@ fn paper_protocol_translation_velocities_track_within_one_percent() {
         let r = json(&roboevi(&[
             "sim",
             "--json",
+            "--strategy",
+            "paper",
             "--trans-mm-s",
             v,
             "--distance-mm",
@@ -78,6 +80,8 @@ fn paper_protocol_rotation_velocities_track_within_one_percent() {
         let r = json(&roboevi(&[
             "sim",
             "--json",
+            "--strategy",
+            "paper",
             "--rot-deg-s",
             v,
             "--angle-deg",
@@ -91,6 +95,50 @@ fn paper_protocol_rotation_velocities_track_within_one_percent() {
             h > 360.0 / 39.2 - 1.0 && h < 360.0 / 19.6,
             "{v}: {h} handovers"
         );
+    }
+}
+
+#[test]
+fn adaptive_tracks_the_protocol_within_half_a_percent_with_whole_stroke_handovers() {
+    let velocities = ["5", "10", "15", "19", "-5", "-10", "-15", "-19"];
+    let angular = ["5", "20", "35", "52", "-5", "-20", "-35", "-52"];
+    let runs = [
+        ("--trans-mm-s", "--distance-mm", velocities, 200.0, 17.3),
+        ("--rot-deg-s", "--angle-deg", angular, 360.0, 77.4),
+    ];
+    for (flag, dist_flag, vs, distance, usable_stroke) in runs {
+        for v in vs {
+            let d = distance.to_string();
+            let r = json(&roboevi(&[
+                "sim",
+                "--json",
+                "--strategy",
+                "adaptive",
+                flag,
+                v,
+                dist_flag,
+                &d,
+            ]));
+            assert_eq!(r["fault_events"], 0, "{v}: {r}");
+            assert!(r["min_clamped_grippers"].as_u64().unwrap() >= 1, "{v}: {r}");
+            assert!(r["relative_error_pct"].as_f64().unwrap() < 0.5, "{v}: {r}");
+            // Before any motion the follower waits at the rear for insertion
+            // and positive rotation: a fast start the other way can fall short
+            // in its first cycle only (a cycle lasts at least 0.25 s, 50 steps).
+            let short = r["shortfall_steps"].as_u64().unwrap();
+            if v.starts_with('-') {
+                assert!(short <= 50, "{v}: {short} steps short");
+            } else {
+                assert_eq!(short, 0, "{v}: {r}");
+            }
+            // Each handover moves the instrument by less than the whole
+            // usable stroke and more than half of it.
+            let h = r["handovers"].as_f64().unwrap();
+            assert!(
+                h >= distance / usable_stroke - 1.0 && h <= 2.0 * distance / usable_stroke,
+                "{v}: {h} handovers"
+            );
+        }
     }
 }
 
@@ -139,8 +187,9 @@ fn sim_writes_a_csv_time_series_with_handovers() {
         "40",
         "--csv",
         path.to_str().unwrap(),
+        "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let report = json(&o);
     let csv = std::fs::read_to_string(&path).unwrap();
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -151,7 +200,8 @@ fn sim_writes_a_csv_time_series_with_handovers() {
         .iter()
         .filter(|r| r.last() == Some(&"handover"))
         .count();
-    assert!(handovers >= 5, "{handovers} handovers in the CSV");
+    assert!(handovers >= 2, "{handovers} handovers in the CSV");
+    assert_eq!(handovers as u64, report["handovers"].as_u64().unwrap());
     let last = rows.last().unwrap();
     let actual_mm: f64 = last[4].parse().unwrap();
     assert!((actual_mm - 50.0).abs() < 0.1, "{actual_mm}");
@@ -213,7 +263,18 @@ fn bad_configuration_is_one_line_naming_the_problem() {
     let o = roboevi(&["--config", range.to_str().unwrap(), "limits"]);
     assert_one_line_error(&o, "control_period_ms = 0: must be between 0.5 and 50 ms");
 
-    let fast = temp_file("fast.toml", "[rotation]\nvelocity_limit_deg_s = 60.0\n");
+    // The bound follows the strategy: 60 deg/s is fine for adaptive (75.3),
+    // not for paper (53.1).
+    let paper = temp_file(
+        "paper60.toml",
+        "[drive]\nstrategy = \"paper\"\n[rotation]\nvelocity_limit_deg_s = 60.0\n",
+    );
+    let o = roboevi(&["--config", paper.to_str().unwrap(), "limits"]);
+    assert_one_line_error(
+        &o,
+        "53.1 deg/s, the acceleration-aware bound of this hardware with centre homing",
+    );
+    let fast = temp_file("fast.toml", "[rotation]\nvelocity_limit_deg_s = 80.0\n");
     let o = roboevi(&[
         "--config",
         fast.to_str().unwrap(),
@@ -223,7 +284,7 @@ fn bad_configuration_is_one_line_naming_the_problem() {
         "--angle-deg",
         "10",
     ]);
-    assert_one_line_error(&o, "rotation.velocity_limit_deg_s = 60");
+    assert_one_line_error(&o, "rotation.velocity_limit_deg_s = 80");
 
     let syntax = temp_file("syntax.toml", "[translation\n");
     assert_one_line_error(

@@ -252,3 +252,39 @@ macro_rules! invariants_for {
 
 invariants_for!(paper, StrategyName::Paper);
 invariants_for!(adaptive, StrategyName::Adaptive);
+
+/// The adaptive follower waits at rest at the rear for the last direction:
+/// after a short slow retraction and a pause, a fast retraction from
+/// standstill is held from its first cycle; without that retraction (the
+/// follower waiting for insertion) the same start falls short at first.
+#[test]
+fn adaptive_waits_for_the_last_direction() {
+    let mut config = config();
+    config.translation.velocity_limit_mm_s = 29.0;
+    config.validate("test").unwrap();
+    let period = config.control_period_s();
+    let short_in_fast_start = |retract_first: bool| {
+        let mut robot = SimRobot::from_config(&config);
+        let mut drive = Drive::with_strategy(&config, StrategyName::Adaptive);
+        let mut short = 0;
+        let slow = if retract_first { -5.0 } else { 0.0 };
+        for (intent, duration_s, fast) in [
+            (Intent::velocity(slow, 0.0), 0.4, false),
+            (Intent::velocity(0.0, 0.0), 1.0, false),
+            (Intent::velocity(-29.0, 0.0), 4.0, true),
+        ] {
+            for _ in 0..(duration_s / period) as usize {
+                let o = drive.step(&intent, &robot.telemetry());
+                robot.step(&o.setpoint, period);
+                if fast && o.fell_short() {
+                    short += 1;
+                }
+            }
+        }
+        assert!(robot.faults().is_empty());
+        assert!(drive.handovers() >= 5, "{} handovers", drive.handovers());
+        short
+    };
+    assert_eq!(short_in_fast_start(true), 0);
+    assert!(short_in_fast_start(false) > 0);
+}

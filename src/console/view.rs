@@ -145,14 +145,15 @@ fn pad_status(m: &Model, name_chars: usize) -> Span<'static> {
 }
 
 /// A stroke drawn as text: `|` hard ends, `+` home, `:` usable ends, `#`
-/// the cart.
+/// the cart. The hard ends always show; marks that would fall on them are
+/// drawn one cell inside.
 fn stroke_bar(width: usize, half: f64, usable: Option<f64>, pos: f64) -> String {
     if width < 5 {
         return String::new();
     }
     let col = |x: f64| -> usize {
         let f = ((x + half) / (2.0 * half)).clamp(0.0, 1.0);
-        (f * (width - 1) as f64).round() as usize
+        ((f * (width - 1) as f64).round() as usize).clamp(1, width - 2)
     };
     let mut cells = vec!['-'; width];
     cells[0] = '|';

@@ -5,9 +5,10 @@
 //!   for the direction of motion, so the next time it leads it drives over
 //!   the whole stroke. At rest, and on an axis that is not commanded, it
 //!   waits at the rear for that axis's last direction (insertion and
-//!   positive rotation before any motion): from the centre, a start at more
-//!   than the centre-homing bound could not be held, since its first cycle
-//!   would only have half a stroke. At low speeds the follower reaches
+//!   positive rotation before any motion): from the centre, a start much
+//!   faster than the centre-homing bound could not be held, since its first
+//!   cycle would only have half a stroke. The price: the first fast start of
+//!   a session against that direction falls short in its first cycle. At low speeds the follower reaches
 //!   either end long before it is needed, so the rear costs no readiness for
 //!   a reversal and halves the handovers.
 //! - **Predictive handover**: each control step it counts the steps left
