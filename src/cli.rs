@@ -348,12 +348,12 @@ fn limits_text(c: &Config) -> String {
             r.whole_stroke,
         ),
         (
-            format!("centre homing, {accel}"),
+            format!("centre homing, {accel} (paper)"),
             t.centre_accel,
             r.centre_accel,
         ),
         (
-            format!("whole stroke, {accel}"),
+            format!("whole stroke, {accel} (adaptive aims here)"),
             t.whole_stroke_accel,
             r.whole_stroke_accel,
         ),
@@ -380,9 +380,9 @@ fn limits_text(c: &Config) -> String {
         c.gripper_clamp_time_s() * 1000.0,
         c.gripper_release_time_s() * 1000.0,
     );
-    s += &format!("{:<52} {:>12} {:>13}\n", "bound", "translation", "rotation");
+    s += &format!("{:<63} {:>12} {:>13}\n", "bound", "translation", "rotation");
     for (name, tv, rv) in rows {
-        s += &format!("{:<52} {:>7.1} mm/s {:>7.1} deg/s\n", name, tv, rv);
+        s += &format!("{:<63} {:>7.1} mm/s {:>7.1} deg/s\n", name, tv, rv);
     }
     s.trim_end().to_string()
 }
