@@ -28,6 +28,57 @@ pub struct Config {
     pub console: ConsoleConfig,
     pub keys: KeysConfig,
     pub gamepad: GamepadConfig,
+    pub instruments: Vec<InstrumentProfile>,
+    pub assists: AssistsConfig,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InstrumentKind {
+    Guidewire,
+    Catheter,
+}
+
+/// An instrument the robot can be loaded with.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct InstrumentProfile {
+    pub name: String,
+    pub kind: InstrumentKind,
+    pub diameter_mm: f64,
+    pub velocity_limit_mm_s: f64,
+    pub velocity_limit_deg_s: f64,
+    pub step_mm: f64,
+    pub step_deg: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub length_mm: Option<f64>,
+    #[serde(default = "default_reserve_mm")]
+    pub reserve_mm: f64,
+}
+
+fn default_reserve_mm() -> f64 {
+    50.0
+}
+
+impl InstrumentProfile {
+    /// Longest travel from where it was loaded, when its length is known.
+    pub fn max_travel_mm(&self) -> Option<f64> {
+        self.length_mm.map(|l| l - self.reserve_mm)
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct AssistsConfig {
+    pub step_mm: f64,
+    pub step_deg: f64,
+    pub cruise_mm_s: f64,
+    pub rotate_on_retract_deg_s: f64,
+    pub wiggle_amplitude_deg: f64,
+    pub wiggle_frequency_hz: f64,
+    pub spin_deg_s: f64,
+    pub return_mm_s: f64,
+    pub return_deg_s: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -51,8 +102,6 @@ pub struct GamepadConfig {
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct ConsoleConfig {
-    pub jog_step_mm: f64,
-    pub jog_step_deg: f64,
     pub repeat_timeout_ms: f64,
     pub speed_presets_pct: Vec<f64>,
     pub speed_step_pct: f64,
@@ -76,6 +125,20 @@ pub struct KeysConfig {
     pub reset: Vec<String>,
     pub help: Vec<String>,
     pub quit: Vec<String>,
+    pub exchange: Vec<String>,
+    pub confirm: Vec<String>,
+    pub cancel: Vec<String>,
+    pub zero: Vec<String>,
+    pub cruise: Vec<String>,
+    pub rotate_on_retract: Vec<String>,
+    pub wiggle: Vec<String>,
+    pub spin: Vec<String>,
+    pub step_in: Vec<String>,
+    pub step_out: Vec<String>,
+    pub step_rotate_positive: Vec<String>,
+    pub step_rotate_negative: Vec<String>,
+    pub mark: Vec<String>,
+    pub go_to: Vec<String>,
 }
 
 impl KeysConfig {
@@ -94,6 +157,20 @@ impl KeysConfig {
             Action::Reset => &self.reset,
             Action::Help => &self.help,
             Action::Quit => &self.quit,
+            Action::Exchange => &self.exchange,
+            Action::Confirm => &self.confirm,
+            Action::Cancel => &self.cancel,
+            Action::Zero => &self.zero,
+            Action::Cruise => &self.cruise,
+            Action::RotateOnRetract => &self.rotate_on_retract,
+            Action::Wiggle => &self.wiggle,
+            Action::Spin => &self.spin,
+            Action::StepIn => &self.step_in,
+            Action::StepOut => &self.step_out,
+            Action::StepRotatePositive => &self.step_rotate_positive,
+            Action::StepRotateNegative => &self.step_rotate_negative,
+            Action::Mark => &self.mark,
+            Action::GoTo => &self.go_to,
         }
     }
 }
@@ -154,6 +231,7 @@ pub struct RotationConfig {
     pub velocity_limit_deg_s: f64,
     pub end_margin_deg: f64,
     pub velocity_match_tolerance_deg_s: f64,
+    pub loading_angle_deg: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -392,8 +470,6 @@ impl Config {
         );
         c.range("sim.substep_ms", s.substep_ms, 0.01, 1.0, "ms");
         let k = &self.console;
-        c.range("console.jog_step_mm", k.jog_step_mm, 0.01, 20.0, "mm");
-        c.range("console.jog_step_deg", k.jog_step_deg, 0.1, 90.0, "deg");
         c.range(
             "console.repeat_timeout_ms",
             k.repeat_timeout_ms,
@@ -420,6 +496,97 @@ impl Config {
         }
         if let Err(problems) = self.keymap() {
             c.problems.extend(problems);
+        }
+        if self.instruments.is_empty() {
+            c.problems
+                .push("instruments: at least one instrument profile is needed".into());
+        }
+        for (i, p) in self.instruments.iter().enumerate() {
+            let key = |k: &str| format!("instruments[{i}].{k}");
+            if p.name.trim().is_empty() {
+                c.problems
+                    .push(format!("{}: must not be empty", key("name")));
+            }
+            c.range(&key("diameter_mm"), p.diameter_mm, 0.1, 5.0, "mm");
+            c.range(
+                &key("velocity_limit_mm_s"),
+                p.velocity_limit_mm_s,
+                0.1,
+                1000.0,
+                "mm/s",
+            );
+            c.range(
+                &key("velocity_limit_deg_s"),
+                p.velocity_limit_deg_s,
+                0.1,
+                3600.0,
+                "deg/s",
+            );
+            c.range(&key("step_mm"), p.step_mm, 0.01, 20.0, "mm");
+            c.range(&key("step_deg"), p.step_deg, 0.1, 90.0, "deg");
+            c.range(&key("reserve_mm"), p.reserve_mm, 0.0, 500.0, "mm");
+            if let Some(l) = p.length_mm {
+                c.range(&key("length_mm"), l, p.reserve_mm + 1.0, 5000.0, "mm");
+            }
+        }
+        let a = &self.assists;
+        c.range("assists.step_mm", a.step_mm, 0.1, 200.0, "mm");
+        c.range("assists.step_deg", a.step_deg, 1.0, 720.0, "deg");
+        c.range(
+            "assists.cruise_mm_s",
+            a.cruise_mm_s,
+            0.1,
+            t.velocity_limit_mm_s,
+            "mm/s",
+        );
+        c.range(
+            "assists.rotate_on_retract_deg_s",
+            a.rotate_on_retract_deg_s,
+            -r.velocity_limit_deg_s,
+            r.velocity_limit_deg_s,
+            "deg/s",
+        );
+        c.range(
+            "assists.wiggle_amplitude_deg",
+            a.wiggle_amplitude_deg,
+            1.0,
+            180.0,
+            "deg",
+        );
+        c.range(
+            "assists.wiggle_frequency_hz",
+            a.wiggle_frequency_hz,
+            0.05,
+            5.0,
+            "Hz",
+        );
+        c.range(
+            "assists.spin_deg_s",
+            a.spin_deg_s,
+            -r.velocity_limit_deg_s,
+            r.velocity_limit_deg_s,
+            "deg/s",
+        );
+        c.range(
+            "assists.return_mm_s",
+            a.return_mm_s,
+            0.1,
+            t.velocity_limit_mm_s,
+            "mm/s",
+        );
+        c.range(
+            "assists.return_deg_s",
+            a.return_deg_s,
+            0.1,
+            r.velocity_limit_deg_s,
+            "deg/s",
+        );
+        let peak = 2.0 * std::f64::consts::PI * a.wiggle_frequency_hz * a.wiggle_amplitude_deg;
+        if peak.is_finite() && peak > r.velocity_limit_deg_s {
+            c.problems.push(format!(
+                "assists.wiggle_amplitude_deg = {} with assists.wiggle_frequency_hz = {}: peak rotation 2 pi f A = {peak:.1} deg/s is above rotation.velocity_limit_deg_s = {}",
+                a.wiggle_amplitude_deg, a.wiggle_frequency_hz, r.velocity_limit_deg_s
+            ));
         }
         let g = &self.gamepad;
         c.range("gamepad.deadzone", g.deadzone, 0.0, 0.5, "");

@@ -8,8 +8,9 @@
 //! `COMMAND_TTL_S` halts the robot. A UI that stalls therefore stops the
 //! instrument within one deadline, without any help from the UI.
 
+use crate::config::InstrumentProfile;
 use crate::config::{Config, StrategyName};
-use crate::drive::{Drive, DriveOutput, Intent};
+use crate::drive::{Drive, DriveOutput, ExchangePhase, ExchangeRequest, Intent};
 use crate::link::{Link, LinkError};
 use crate::robot::{Axis, CartId, GripState, PerAxis, Telemetry};
 use std::collections::VecDeque;
@@ -32,6 +33,22 @@ pub struct AxisJog {
     pub since_s: f64,
 }
 
+/// A rotation oscillating as A sin(2 pi f (t - since)), added to the command.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Wiggle {
+    pub amplitude_deg: f64,
+    pub frequency_hz: f64,
+    pub since_s: f64,
+}
+
+impl Wiggle {
+    /// Rotation velocity at time `t_s`, deg/s.
+    pub fn velocity_deg_s(&self, t_s: f64) -> f64 {
+        let w = 2.0 * std::f64::consts::PI * self.frequency_hz;
+        self.amplitude_deg * w * (w * (t_s - self.since_s)).cos()
+    }
+}
+
 /// What the operator asks of the control loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OperatorCommand {
@@ -40,6 +57,13 @@ pub struct OperatorCommand {
     pub halt: bool,
     /// Console time of issue.
     pub issued_s: f64,
+    pub exchange: ExchangeRequest,
+    /// The loaded instrument: an index into the configured profiles.
+    pub instrument: usize,
+    /// A new value zeroes the loaded instrument's depth and angle.
+    pub zero_seq: u64,
+    /// Rotation oscillation added to the command while set.
+    pub wiggle: Option<Wiggle>,
 }
 
 impl OperatorCommand {
@@ -48,6 +72,10 @@ impl OperatorCommand {
             jog: PerAxis::default(),
             halt: true,
             issued_s: now_s,
+            exchange: ExchangeRequest::None,
+            instrument: 0,
+            zero_seq: 0,
+            wiggle: None,
         }
     }
 
@@ -116,9 +144,16 @@ pub struct ControlReport {
     pub link_error: Option<LinkError>,
     /// The operator command had expired (stale input).
     pub stale_command: bool,
-    /// The instrument's depth (mm) and angle (deg): the link's truth where it
-    /// has one (simulator), else integrated from the clamped carts' motion.
+    /// The loaded instrument's depth (mm) and angle (deg), integrated from
+    /// the clamped carts' motion, from its zero.
     pub instrument: PerAxis<f64>,
+    /// The instrument's true depth and angle where the link knows them (the
+    /// simulator), for checks; never shown as the measurement.
+    pub truth: Option<PerAxis<f64>>,
+    /// The loaded instrument (profile index).
+    pub instrument_index: usize,
+    /// The exchange in progress.
+    pub exchange: Option<ExchangePhase>,
     /// The integral of the commanded velocity.
     pub ideal: PerAxis<f64>,
     /// Instrument velocity: of the clamped cart(s).
@@ -143,7 +178,12 @@ pub struct ControlLoop {
     /// (time, period) of the steps over the last few seconds.
     periods: VecDeque<(f64, f64)>,
     last_telemetry: Option<Telemetry>,
-    odometry: PerAxis<f64>,
+    /// Per instrument: travel since it was first loaded (mm, deg), and the
+    /// reading of its zero.
+    instruments: Vec<(PerAxis<f64>, PerAxis<f64>)>,
+    active: usize,
+    zero_seq: u64,
+    profiles: Vec<InstrumentProfile>,
     ideal: PerAxis<f64>,
     /// Per axis, the jog seen last (its `since_s`) and how much later than
     /// its press it started.
@@ -161,7 +201,13 @@ impl ControlLoop {
             last_tick_s: None,
             periods: VecDeque::with_capacity(2048),
             last_telemetry: None,
-            odometry: PerAxis::default(),
+            instruments: vec![
+                (PerAxis::default(), PerAxis::default());
+                config.instruments.len().max(1)
+            ],
+            active: 0,
+            zero_seq: 0,
+            profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
             jog_start: PerAxis::new((f64::NAN, 0.0), (f64::NAN, 0.0)),
         }
@@ -199,6 +245,35 @@ impl ControlLoop {
         self.link.as_mut()
     }
 
+    /// The command within the loaded instrument's velocity limits, and
+    /// translation kept inside its depth window (braking to stop at its ends).
+    fn instrument_limits(&self, v: PerAxis<f64>) -> PerAxis<f64> {
+        let Some(p) = self.profiles.get(self.active) else {
+            return v;
+        };
+        let lim = PerAxis::new(p.velocity_limit_mm_s, p.velocity_limit_deg_s);
+        let mut out = v.map(|a, x| x.clamp(-lim[a], lim[a]));
+        let travel = self.instruments[self.active].0.trans;
+        if let Some(max) = p.max_travel_mm() {
+            let params = &self.drive.params().axes.trans;
+            // The depth window as a stroke: centre and half-width.
+            let (lo, hi) = (0.0, max);
+            let half = 0.5 * (hi - lo);
+            let window = crate::config::AxisParams {
+                stroke: 2.0 * half,
+                end_margin: 0.0,
+                ..*params
+            };
+            out.trans = crate::drive::guard::envelope(
+                out.trans,
+                travel - (lo + half),
+                &window,
+                self.period_s,
+            );
+        }
+        out
+    }
+
     /// One control step at console time `now_s`.
     pub fn tick(&mut self, now_s: f64, command: &OperatorCommand) -> ControlReport {
         let dt = self.last_tick_s.map_or(self.period_s, |t| now_s - t);
@@ -223,6 +298,24 @@ impl ControlLoop {
 
         let stale_command = now_s - command.issued_s > COMMAND_TTL_S;
         let command = &self.started(now_s, command);
+        if command.instrument != self.active && command.instrument < self.instruments.len() {
+            // A new instrument: its own depth and angle; the chart's ideal
+            // starts from where it stands.
+            self.active = command.instrument;
+            let (t, z) = self.instruments[self.active];
+            self.ideal = t.zip(z).map(|_, (t, z)| t - z);
+        }
+        if command.zero_seq != self.zero_seq {
+            self.zero_seq = command.zero_seq;
+            let entry = &mut self.instruments[self.active];
+            entry.1 = entry.0;
+            self.ideal = PerAxis::default();
+        }
+        let free = self
+            .drive
+            .exchange_phase()
+            .is_some_and(|p| p.instrument_free());
+        self.link.set_exchange(free);
         let read = self.link.read(now_s);
         let (telemetry, link_error) = match read {
             Ok(t) => (Some(t), None),
@@ -235,9 +328,14 @@ impl ControlLoop {
             let intent = if halt {
                 Intent::HALT
             } else {
+                let mut velocity = command.command_at(now_s, self.period_s, accel);
+                if let Some(w) = command.wiggle {
+                    velocity.rot += w.velocity_deg_s(now_s + 0.5 * self.period_s);
+                }
                 Intent {
-                    velocity: command.command_at(now_s, self.period_s, accel),
+                    velocity: self.instrument_limits(velocity),
                     halt: false,
+                    exchange: command.exchange,
                 }
             };
             let out = self.drive.step(&intent, tel);
@@ -270,7 +368,7 @@ impl ControlLoop {
                             tel.carts[c].axes[axis].position - prev.carts[c].axes[axis].position;
                         v += tel.carts[c].axes[axis].velocity;
                     }
-                    self.odometry[axis] += moved / n as f64;
+                    self.instruments[self.active].0[axis] += moved / n as f64;
                     velocity[axis] = v / n as f64;
                 }
             }
@@ -285,13 +383,17 @@ impl ControlLoop {
                     .all(|&a| t.carts[c].axes[a].velocity.abs() < 1e-6)
             })
         });
+        let (travel, zero) = self.instruments[self.active];
         ControlReport {
             time_s: now_s,
             telemetry,
             drive: drive_out,
             link_error,
             stale_command,
-            instrument: self.link.instrument_truth().unwrap_or(self.odometry),
+            instrument: travel.zip(zero).map(|_, (t, z)| t - z),
+            truth: self.link.instrument_truth(),
+            instrument_index: self.active,
+            exchange: drive_out.and_then(|d| d.exchange),
             ideal: self.ideal,
             instrument_velocity: velocity,
             handovers: self.drive.handovers(),
@@ -341,7 +443,10 @@ impl ControlThread {
                         Err(p) => *p.into_inner(),
                     };
                     if stopping || PANIC_HALT.load(Ordering::Relaxed) {
-                        command = OperatorCommand::halt(now);
+                        // Halt, keeping what the command says of the loaded
+                        // instrument and of an exchange.
+                        command.halt = true;
+                        command.issued_s = now;
                     }
                     let report = control.tick(now, &command);
                     let at_rest = report.at_rest;
@@ -408,6 +513,7 @@ mod tests {
             ),
             halt: false,
             issued_s: now_s,
+            ..OperatorCommand::halt(now_s)
         }
     }
 

@@ -150,7 +150,7 @@ pub fn run(
         let out = drive.step(
             &Intent {
                 velocity,
-                halt: false,
+                ..Intent::velocity(0.0, 0.0)
             },
             &telemetry,
         );

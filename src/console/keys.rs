@@ -21,10 +21,24 @@ pub enum Action {
     Reset,
     Help,
     Quit,
+    Exchange,
+    Confirm,
+    Cancel,
+    Zero,
+    Cruise,
+    RotateOnRetract,
+    Wiggle,
+    Spin,
+    StepIn,
+    StepOut,
+    StepRotatePositive,
+    StepRotateNegative,
+    Mark,
+    GoTo,
 }
 
 impl Action {
-    pub const ALL: [Action; 13] = [
+    pub const ALL: [Action; 27] = [
         Action::Insert,
         Action::Retract,
         Action::RotatePositive,
@@ -38,6 +52,20 @@ impl Action {
         Action::Reset,
         Action::Help,
         Action::Quit,
+        Action::Exchange,
+        Action::Confirm,
+        Action::Cancel,
+        Action::Zero,
+        Action::Cruise,
+        Action::RotateOnRetract,
+        Action::Wiggle,
+        Action::Spin,
+        Action::StepIn,
+        Action::StepOut,
+        Action::StepRotatePositive,
+        Action::StepRotateNegative,
+        Action::Mark,
+        Action::GoTo,
     ];
 
     /// Key of the action in the `[keys]` table of the configuration.
@@ -56,6 +84,20 @@ impl Action {
             Action::Reset => "reset",
             Action::Help => "help",
             Action::Quit => "quit",
+            Action::Exchange => "exchange",
+            Action::Confirm => "confirm",
+            Action::Cancel => "cancel",
+            Action::Zero => "zero",
+            Action::Cruise => "cruise",
+            Action::RotateOnRetract => "rotate_on_retract",
+            Action::Wiggle => "wiggle",
+            Action::Spin => "spin",
+            Action::StepIn => "step_in",
+            Action::StepOut => "step_out",
+            Action::StepRotatePositive => "step_rotate_positive",
+            Action::StepRotateNegative => "step_rotate_negative",
+            Action::Mark => "mark",
+            Action::GoTo => "go_to",
         }
     }
 
@@ -70,10 +112,24 @@ impl Action {
             Action::SpeedDown => "speed down one step",
             Action::Stop => "stop motion (grips kept)",
             Action::Hold => "hold / resume",
-            Action::EStop => "E-STOP (controlled stop, latched)",
+            Action::EStop => "E-STOP: stop, grips kept",
             Action::Reset => "reset E-STOP",
             Action::Help => "this help",
             Action::Quit => "quit (stops motion first)",
+            Action::Exchange => "instrument exchange",
+            Action::Confirm => "confirm",
+            Action::Cancel => "cancel exchange (re-clamp)",
+            Action::Zero => "zero depth and angle",
+            Action::Cruise => "assist: cruise",
+            Action::RotateOnRetract => "assist: rotate on retract",
+            Action::Wiggle => "assist: wiggle",
+            Action::Spin => "assist: spin",
+            Action::StepIn => "assist: step in",
+            Action::StepOut => "assist: step out",
+            Action::StepRotatePositive => "assist: step rotate +",
+            Action::StepRotateNegative => "assist: step rotate -",
+            Action::Mark => "mark position (then 1-4)",
+            Action::GoTo => "go to position (then 1-4)",
         }
     }
 }

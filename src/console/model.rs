@@ -5,9 +5,11 @@ use super::jog::{Jog, ReleaseMode};
 use super::keys::{Action, KeyMap};
 use super::pad::{PadAction, PadEvent, PadNotice, Pads};
 use super::theme::Theme;
-use crate::config::{AxisParams, Config, StrategyName};
+use crate::config::{AssistsConfig, AxisParams, Config, InstrumentProfile, StrategyName};
+use crate::control::Wiggle;
 use crate::control::{AxisJog, ControlReport, OperatorCommand};
 use crate::drive::{DriveParams, Phase};
+use crate::drive::{ExchangePhase, ExchangeRequest};
 use crate::robot::{Axis, CartId, GripState, PerAxis, PerCart};
 use crossterm::event::{KeyCode, KeyModifiers};
 use std::collections::VecDeque;
@@ -19,6 +21,7 @@ pub enum Mode {
     Run,
     Hold,
     EStop,
+    Exchange,
 }
 
 impl Mode {
@@ -28,9 +31,62 @@ impl Mode {
             Mode::Run => "RUN",
             Mode::Hold => "HOLD",
             Mode::EStop => "E-STOP",
+            Mode::Exchange => "EXCHANGE",
         }
     }
 }
+
+/// A prompt waiting for the operator.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pending {
+    /// Confirm to start an instrument exchange.
+    StartExchange,
+    /// Confirm to zero depth and angle.
+    Zero,
+    /// A digit 1-4 names the slot to mark.
+    Mark,
+    /// A digit 1-4 names the slot to go to.
+    GoTo,
+}
+
+impl Pending {
+    pub fn prompt(self) -> &'static str {
+        match self {
+            Pending::StartExchange => {
+                "Start an instrument exchange? Both grippers will open. Enter confirms, any other key cancels"
+            }
+            Pending::Zero => {
+                "Zero the instrument's depth and angle here? Enter confirms, any other key cancels"
+            }
+            Pending::Mark => "Mark this position as 1, 2, 3 or 4?",
+            Pending::GoTo => "Go to stored position 1, 2, 3 or 4?",
+        }
+    }
+}
+
+/// An instrument exchange, as the console runs it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExchangeUi {
+    pub started_s: f64,
+    /// The profile to load.
+    pub selected: usize,
+    pub request: ExchangeRequest,
+    pub cancelled: bool,
+    /// The phase the drive last reported.
+    pub phase: Option<ExchangePhase>,
+}
+
+/// A motion assist that generates motion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Assist {
+    Cruise { since_s: f64 },
+    Spin { since_s: f64 },
+    Step,
+    GoTo { slot: usize },
+}
+
+/// Positions the operator can store and return to.
+pub const SLOTS: usize = 4;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KeyKind {
@@ -107,7 +163,8 @@ pub struct Settings {
     pub axes: PerAxis<AxisParams>,
     pub drive: DriveParams,
     pub strategy: StrategyName,
-    pub step: PerAxis<f64>,
+    pub profiles: Vec<InstrumentProfile>,
+    pub assists: AssistsConfig,
     pub presets_pct: Vec<f64>,
     pub speed_step_pct: f64,
     pub max_fps: f64,
@@ -120,7 +177,8 @@ impl Settings {
             axes: c.axes(),
             drive: DriveParams::from_config(c),
             strategy: c.drive.strategy,
-            step: PerAxis::new(c.console.jog_step_mm, c.console.jog_step_deg),
+            profiles: c.instruments.clone(),
+            assists: c.assists.clone(),
             presets_pct: c.console.speed_presets_pct.clone(),
             speed_step_pct: c.console.speed_step_pct,
             max_fps: c.console.max_fps,
@@ -175,6 +233,17 @@ pub struct Model {
     pub fault_count: usize,
     pub pads: Pads,
     pub pad_support: PadSupport,
+    /// The loaded instrument: index into the profiles.
+    pub instrument: usize,
+    zero_seq: u64,
+    pub pending: Option<Pending>,
+    pub exchange: Option<ExchangeUi>,
+    pub assist: Option<Assist>,
+    pub rotate_on_retract: bool,
+    /// Wiggle on, since when.
+    pub wiggle: Option<f64>,
+    /// Stored (depth mm, angle deg), per instrument.
+    pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
     /// When the gamepad's current motion began.
     pad_since_s: f64,
     pad_moving: bool,
@@ -226,6 +295,14 @@ impl Model {
             log: VecDeque::with_capacity(LOG_LINES),
             fault_count: 0,
             pads: Pads::new(mapping),
+            instrument: 0,
+            zero_seq: 0,
+            pending: None,
+            exchange: None,
+            assist: None,
+            rotate_on_retract: false,
+            wiggle: None,
+            stored: vec![[None; SLOTS]; config.instruments.len().max(1)],
             pad_support: if config.gamepad.enabled {
                 PadSupport::On
             } else {
@@ -256,6 +333,8 @@ impl Model {
     pub fn mode(&self) -> Mode {
         if self.estop {
             Mode::EStop
+        } else if self.exchange.is_some() {
+            Mode::Exchange
         } else if self.hold || self.quitting.is_some() {
             Mode::Hold
         } else if self.moving() {
@@ -281,9 +360,88 @@ impl Model {
 
     /// Jog speed per axis, in axis units per second.
     pub fn speed(&self) -> PerAxis<f64> {
-        self.settings
-            .axes
-            .map(|_, p| p.velocity_limit * self.speed_pct / 100.0)
+        self.limits().map(|_, l| l * self.speed_pct / 100.0)
+    }
+
+    pub fn profile(&self) -> &InstrumentProfile {
+        &self.settings.profiles[self.instrument.min(self.settings.profiles.len() - 1)]
+    }
+
+    /// The loaded instrument's velocity limits (mm/s, deg/s).
+    /// The loaded instrument's limits, never above the axes'.
+    pub fn limits(&self) -> PerAxis<f64> {
+        let p = self.profile();
+        let axes = &self.settings.axes;
+        PerAxis::new(
+            p.velocity_limit_mm_s.min(axes.trans.velocity_limit),
+            p.velocity_limit_deg_s.min(axes.rot.velocity_limit),
+        )
+    }
+
+    /// A single press's step (mm, deg), the loaded instrument's.
+    pub fn step(&self) -> PerAxis<f64> {
+        let p = self.profile();
+        PerAxis::new(p.step_mm, p.step_deg)
+    }
+
+    /// The instrument's depth and angle as last reported.
+    pub fn position(&self) -> PerAxis<f64> {
+        self.report
+            .as_ref()
+            .map_or(PerAxis::default(), |r| r.instrument)
+    }
+
+    /// What the active assists do, for the screen.
+    pub fn assist_label(&self) -> Option<String> {
+        let a = &self.settings.assists;
+        let mut parts = Vec::new();
+        match self.assist {
+            Some(Assist::Cruise { .. }) => {
+                parts.push(format!("cruise {} mm/s", self.cruise_mm_s()))
+            }
+            Some(Assist::Spin { .. }) => parts.push(format!("spin {} deg/s", a.spin_deg_s)),
+            Some(Assist::Step) => parts.push("step".to_string()),
+            Some(Assist::GoTo { slot }) => parts.push(format!("to position {}", slot + 1)),
+            None => {}
+        }
+        if self.rotate_on_retract {
+            parts.push(format!(
+                "rotate on retract {} deg/s",
+                a.rotate_on_retract_deg_s
+            ));
+        }
+        if self.wiggle.is_some() {
+            parts.push(format!(
+                "wiggle {} deg {} Hz",
+                a.wiggle_amplitude_deg, a.wiggle_frequency_hz
+            ));
+        }
+        (!parts.is_empty()).then(|| parts.join(", "))
+    }
+
+    fn cruise_mm_s(&self) -> f64 {
+        self.settings.assists.cruise_mm_s.min(self.limits().trans)
+    }
+
+    /// Ends the assists that generate motion (and their motion).
+    fn cancel_assist(&mut self, now_s: f64, why: &str) {
+        if self.assist.take().is_some() {
+            self.jog.stop_all(now_s);
+            self.log(now_s, Severity::Info, format!("assist cancelled: {why}"));
+        }
+    }
+
+    /// Ends the assists that add rotation.
+    fn cancel_modifiers(&mut self, now_s: f64, why: &str) {
+        if self.rotate_on_retract || self.wiggle.is_some() {
+            self.rotate_on_retract = false;
+            self.wiggle = None;
+            self.log(
+                now_s,
+                Severity::Info,
+                format!("rotation assist cancelled: {why}"),
+            );
+        }
     }
 
     pub fn speed_name(&self) -> String {
@@ -312,7 +470,7 @@ impl Model {
     /// commands motion, else the keyboard's.
     pub fn command(&self, now_s: f64) -> OperatorCommand {
         let halt = self.estop || self.hold || self.stopped || self.quitting.is_some();
-        let jog = if self.pad_moving {
+        let mut jog = if self.pad_moving {
             let v = self.pad_velocity(now_s);
             v.map(|_, v| AxisJog {
                 velocity: v,
@@ -322,10 +480,54 @@ impl Model {
         } else {
             self.jog.axes()
         };
+        let a = &self.settings.assists;
+        match self.assist {
+            Some(Assist::Cruise { since_s }) => {
+                jog.trans = AxisJog {
+                    velocity: self.cruise_mm_s(),
+                    until_s: now_s + PAD_DEADLINE_S,
+                    since_s,
+                };
+            }
+            Some(Assist::Spin { since_s }) => {
+                let v = a.spin_deg_s.clamp(-self.limits().rot, self.limits().rot);
+                jog.rot = AxisJog {
+                    velocity: v,
+                    until_s: now_s + PAD_DEADLINE_S,
+                    since_s,
+                };
+            }
+            _ => {}
+        }
+        let trans_v = if now_s < jog.trans.until_s {
+            jog.trans.velocity
+        } else {
+            0.0
+        };
+        let rot_idle = now_s >= jog.rot.until_s || jog.rot.velocity == 0.0;
+        if self.rotate_on_retract && trans_v < 0.0 && rot_idle {
+            jog.rot = AxisJog {
+                velocity: a.rotate_on_retract_deg_s,
+                until_s: jog.trans.until_s,
+                since_s: jog.trans.since_s,
+            };
+        }
+        let wiggle = match self.wiggle {
+            Some(since_s) if trans_v > 0.0 && rot_idle => Some(Wiggle {
+                amplitude_deg: a.wiggle_amplitude_deg,
+                frequency_hz: a.wiggle_frequency_hz,
+                since_s,
+            }),
+            _ => None,
+        };
         OperatorCommand {
             jog,
             halt,
             issued_s: now_s,
+            exchange: self.exchange.map_or(ExchangeRequest::None, |e| e.request),
+            instrument: self.instrument,
+            zero_seq: self.zero_seq,
+            wiggle,
         }
     }
 
@@ -348,6 +550,10 @@ impl Model {
         if pad_cmd && !self.pad_moving {
             self.pad_since_s = now_s;
             self.stopped = false;
+            self.cancel_assist(now_s, "gamepad motion");
+            if v.rot != 0.0 {
+                self.cancel_modifiers(now_s, "gamepad rotation");
+            }
         }
         if !pad_cmd && self.pad_moving && !self.pads.alive(now_s) {
             self.log(
@@ -413,8 +619,8 @@ impl Model {
                         };
                         self.stopped = false;
                         let speed = self.speed()[axis];
-                        self.jog
-                            .step(axis, dir, speed, self.settings.step[axis], now_s);
+                        let step = self.step()[axis];
+                        self.jog.step(axis, dir, speed, step, now_s);
                     }
                 }
             }
@@ -429,7 +635,9 @@ impl Model {
     }
 
     fn motion_refusal(&self) -> Option<String> {
-        if self.estop {
+        if self.exchange.is_some() {
+            Some("instrument exchange in progress".to_string())
+        } else if self.estop {
             Some(format!(
                 "E-STOP is latched: press {} to reset",
                 self.keymap.label(Action::Reset)
@@ -490,7 +698,13 @@ impl Model {
             }
             Msg::Tick => {
                 let speed = self.speed();
-                self.jog.refresh(speed, now_s);
+                if matches!(self.assist, Some(Assist::Step | Assist::GoTo { .. })) {
+                    if !self.jog.active(now_s) {
+                        self.assist = None;
+                    }
+                } else {
+                    self.jog.refresh(speed, now_s);
+                }
                 if let Some(since) = self.quitting {
                     if now_s - since > QUIT_TIMEOUT_S {
                         self.quit_done = true;
@@ -524,11 +738,132 @@ impl Model {
                 modifiers,
                 kind,
             } => {
-                let Some(action) = self.keymap.action(code, modifiers) else {
-                    return;
-                };
+                if kind == KeyKind::Press {
+                    if let KeyCode::Char(c @ '1'..='9') = code {
+                        if self.digit(c as usize - '1' as usize, now_s) {
+                            return;
+                        }
+                    }
+                }
+                let action = self.keymap.action(code, modifiers);
+                // A prompt waits for its answer; any other key drops it (and
+                // still does what it does: E-STOP always works).
+                if let (Some(p), KeyKind::Press) = (self.pending, kind) {
+                    if action == Some(Action::Confirm) {
+                        self.pending = None;
+                        self.confirm(p, now_s);
+                        return;
+                    }
+                    self.pending = None;
+                    self.log(now_s, Severity::Info, "prompt cancelled".into());
+                }
+                let Some(action) = action else { return };
                 self.key(action, kind, now_s);
             }
+        }
+    }
+
+    /// A digit: a slot for a pending mark or go-to, or a profile during an
+    /// exchange. True if it was used.
+    fn digit(&mut self, i: usize, now_s: f64) -> bool {
+        match self.pending {
+            Some(Pending::Mark) if i < SLOTS => {
+                self.pending = None;
+                let at = self.position();
+                self.stored[self.instrument][i] = Some(at);
+                self.log(
+                    now_s,
+                    Severity::Info,
+                    format!(
+                        "position {} marked: depth {:+.2} mm, angle {:+.1} deg",
+                        i + 1,
+                        at.trans,
+                        at.rot
+                    ),
+                );
+                return true;
+            }
+            Some(Pending::GoTo) if i < SLOTS => {
+                self.pending = None;
+                self.go_to(i, now_s);
+                return true;
+            }
+            _ => {}
+        }
+        if let Some(e) = &mut self.exchange {
+            if i < self.settings.profiles.len() && e.request == ExchangeRequest::Open {
+                e.selected = i;
+                let name = self.settings.profiles[i].name.clone();
+                self.log(now_s, Severity::Info, format!("exchange: {name} selected"));
+                return true;
+            }
+        }
+        false
+    }
+
+    fn go_to(&mut self, slot: usize, now_s: f64) {
+        let Some(target) = self.stored[self.instrument][slot] else {
+            self.log(
+                now_s,
+                Severity::Warning,
+                format!("position {} is not marked", slot + 1),
+            );
+            return;
+        };
+        if let Some(why) = self.motion_refusal() {
+            self.refuse(why, now_s);
+            return;
+        }
+        self.cancel_assist(now_s, "new assist");
+        let here = self.position();
+        let speed = PerAxis::new(
+            self.settings.assists.return_mm_s.min(self.limits().trans),
+            self.settings.assists.return_deg_s.min(self.limits().rot),
+        );
+        for axis in Axis::ALL {
+            let d = target[axis] - here[axis];
+            if d.abs() > 1e-6 {
+                self.jog.step(axis, d.signum(), speed[axis], d.abs(), now_s);
+            }
+        }
+        self.stopped = false;
+        self.assist = Some(Assist::GoTo { slot });
+        self.log(
+            now_s,
+            Severity::Info,
+            format!("returning to position {}", slot + 1),
+        );
+    }
+
+    fn confirm(&mut self, p: Pending, now_s: f64) {
+        match p {
+            Pending::StartExchange => {
+                self.jog.stop_all(now_s);
+                self.cancel_assist(now_s, "exchange");
+                self.cancel_modifiers(now_s, "exchange");
+                self.exchange = Some(ExchangeUi {
+                    started_s: now_s,
+                    selected: self.instrument,
+                    request: ExchangeRequest::Open,
+                    cancelled: false,
+                    phase: None,
+                });
+                self.stopped = false;
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "EXCHANGE: carts to the loading pose, then both grippers open".into(),
+                );
+            }
+            Pending::Zero => {
+                self.zero_seq += 1;
+                self.log(
+                    now_s,
+                    Severity::Info,
+                    format!("{}: depth and angle zeroed here", self.profile().name),
+                );
+            }
+            Pending::Mark | Pending::GoTo => {}
         }
     }
 
@@ -548,36 +883,24 @@ impl Model {
                 self.jog.release(axis, dir, now_s);
                 return;
             }
-            let refused = if self.estop {
-                Some(format!(
-                    "E-STOP is latched: press {} to reset",
-                    self.keymap.label(Action::Reset)
-                ))
-            } else if self.hold {
-                Some(format!(
-                    "HOLD: press {} to resume",
-                    self.keymap.label(Action::Hold)
-                ))
-            } else if self.quitting.is_some() {
-                Some("quitting".to_string())
-            } else {
-                None
-            };
-            if let Some(why) = refused {
-                // Once a second at most, however fast the key repeats.
-                if now_s - self.last_refusal_s > 1.0 {
-                    self.last_refusal_s = now_s;
-                    self.log(now_s, Severity::Warning, format!("motion refused: {why}"));
-                }
+            if let Some(why) = self.motion_refusal() {
+                self.refuse(why, now_s);
                 return;
+            }
+            // Operator motion input ends the assists that generate motion,
+            // and rotation input those that add rotation.
+            self.cancel_assist(now_s, "operator motion input");
+            if axis == Axis::Rotation {
+                self.cancel_modifiers(now_s, "operator rotation input");
             }
             self.stopped = false;
             let speed = self.speed()[axis];
             match kind {
                 KeyKind::Repeat => self.jog.repeat(axis, dir, speed, now_s),
-                _ => self
-                    .jog
-                    .press(axis, dir, speed, self.settings.step[axis], now_s),
+                _ => {
+                    let step = self.step()[axis];
+                    self.jog.press(axis, dir, speed, step, now_s)
+                }
             }
             return;
         }
@@ -587,6 +910,8 @@ impl Model {
         }
         match action {
             Action::Stop => {
+                self.cancel_assist(now_s, "stop");
+                self.cancel_modifiers(now_s, "stop");
                 self.jog.stop_all(now_s);
                 self.stopped = true;
                 self.log(
@@ -600,6 +925,8 @@ impl Model {
                     return;
                 }
                 self.hold = !self.hold;
+                self.cancel_assist(now_s, "hold");
+                self.cancel_modifiers(now_s, "hold");
                 self.jog.stop_all(now_s);
                 let text = if self.hold {
                     "HOLD: axes to rest, grips kept"
@@ -609,6 +936,8 @@ impl Model {
                 self.log(now_s, Severity::Info, text.into());
             }
             Action::EStop => {
+                self.cancel_assist(now_s, "E-STOP");
+                self.cancel_modifiers(now_s, "E-STOP");
                 self.jog.stop_all(now_s);
                 if !self.estop {
                     self.estop = true;
@@ -658,6 +987,115 @@ impl Model {
                     self.quitting = Some(now_s);
                     self.log(now_s, Severity::Info, "quit: stopping motion".into());
                 }
+            }
+            Action::Exchange => {
+                if self.exchange.is_some() {
+                    return;
+                }
+                if let Some(why) = self.motion_refusal() {
+                    self.refuse(why, now_s);
+                } else if self.mode() != Mode::Ready {
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "exchange refused: only from rest".into(),
+                    );
+                } else {
+                    self.pending = Some(Pending::StartExchange);
+                }
+            }
+            Action::Confirm => {
+                if let Some(e) = &mut self.exchange {
+                    if e.request == ExchangeRequest::Open && e.phase == Some(ExchangePhase::Free) {
+                        e.request = ExchangeRequest::Close;
+                        self.instrument = e.selected;
+                        let name = self.settings.profiles[e.selected].name.clone();
+                        self.log(now_s, Severity::Info, format!("exchange: clamping {name}"));
+                    } else if e.request == ExchangeRequest::Open {
+                        self.log(
+                            now_s,
+                            Severity::Warning,
+                            "exchange: wait until both grippers are open".into(),
+                        );
+                    }
+                }
+            }
+            Action::Cancel => {
+                if let Some(e) = &mut self.exchange {
+                    if e.request == ExchangeRequest::Open {
+                        e.request = ExchangeRequest::Close;
+                        e.cancelled = true;
+                        self.log(
+                            now_s,
+                            Severity::Info,
+                            "exchange cancelled: clamping again".into(),
+                        );
+                    }
+                }
+            }
+            Action::Zero => {
+                if self.exchange.is_none() {
+                    self.pending = Some(Pending::Zero);
+                }
+            }
+            Action::Mark => self.pending = Some(Pending::Mark),
+            Action::GoTo => self.pending = Some(Pending::GoTo),
+            Action::Cruise
+            | Action::Spin
+            | Action::StepIn
+            | Action::StepOut
+            | Action::StepRotatePositive
+            | Action::StepRotateNegative => {
+                let toggling_off = matches!(
+                    (action, self.assist),
+                    (Action::Cruise, Some(Assist::Cruise { .. }))
+                        | (Action::Spin, Some(Assist::Spin { .. }))
+                );
+                self.cancel_assist(now_s, "new assist");
+                if toggling_off {
+                    return;
+                }
+                if let Some(why) = self.motion_refusal() {
+                    self.refuse(why, now_s);
+                    return;
+                }
+                self.stopped = false;
+                let a = self.settings.assists.clone();
+                self.assist = Some(match action {
+                    Action::Cruise => Assist::Cruise { since_s: now_s },
+                    Action::Spin => {
+                        self.cancel_modifiers(now_s, "spin");
+                        Assist::Spin { since_s: now_s }
+                    }
+                    _ => {
+                        let (axis, dir, dist) = match action {
+                            Action::StepIn => (Axis::Translation, 1.0, a.step_mm),
+                            Action::StepOut => (Axis::Translation, -1.0, a.step_mm),
+                            Action::StepRotatePositive => (Axis::Rotation, 1.0, a.step_deg),
+                            _ => (Axis::Rotation, -1.0, a.step_deg),
+                        };
+                        let speed = self.speed()[axis];
+                        self.jog.step(axis, dir, speed, dist, now_s);
+                        Assist::Step
+                    }
+                });
+                if let Some(label) = self.assist_label() {
+                    self.log(now_s, Severity::Info, format!("assist: {label}"));
+                }
+            }
+            Action::RotateOnRetract => {
+                self.rotate_on_retract = !self.rotate_on_retract;
+                let s = if self.rotate_on_retract { "on" } else { "off" };
+                self.log(now_s, Severity::Info, format!("rotate on retract {s}"));
+            }
+            Action::Wiggle => {
+                self.wiggle = if self.wiggle.is_some() {
+                    None
+                } else {
+                    Some(now_s)
+                };
+                let s = if self.wiggle.is_some() { "on" } else { "off" };
+                self.log(now_s, Severity::Info, format!("wiggle {s}"));
             }
             Action::Insert | Action::Retract | Action::RotatePositive | Action::RotateNegative => {}
         }
@@ -734,6 +1172,43 @@ impl Model {
             .is_some_and(|&(h, _)| h < t - CHART_WINDOW_S)
         {
             self.handover_marks.pop_front();
+        }
+        if let Some(e) = &mut self.exchange {
+            if r.exchange != e.phase {
+                if let Some(p) = r.exchange {
+                    if p != ExchangePhase::Done {
+                        let text = format!("exchange: {}", p.describe());
+                        e.phase = Some(p);
+                        let sev = if p.instrument_free() {
+                            Severity::Warning
+                        } else {
+                            Severity::Info
+                        };
+                        self.log(t, sev, text);
+                    }
+                }
+            }
+            let e = self.exchange.unwrap_or_else(|| unreachable!());
+            let finished = e.request == ExchangeRequest::Close
+                && (r.exchange == Some(ExchangePhase::Done)
+                    || (r.exchange.is_none() && e.phase.is_some()));
+            if finished {
+                let took = t - e.started_s;
+                let text = if e.cancelled {
+                    format!(
+                        "exchange cancelled after {took:.1} s: {} clamped again",
+                        self.profile().name
+                    )
+                } else {
+                    format!(
+                        "exchange done in {took:.1} s: {} loaded",
+                        self.profile().name
+                    )
+                };
+                self.exchange = None;
+                self.stopped = true;
+                self.log(t, Severity::Info, text);
+            }
         }
         if self.quitting.is_some() && r.at_rest {
             self.quit_done = true;

@@ -51,6 +51,13 @@ impl Theme {
                     .add_modifier(Modifier::BOLD),
                 strong,
             ),
+            Mode::Exchange => self.pick(
+                Style::new()
+                    .fg(Color::White)
+                    .bg(Color::Magenta)
+                    .add_modifier(Modifier::BOLD),
+                strong,
+            ),
             Mode::Ready => self.pick(
                 Style::new()
                     .fg(Color::Black)

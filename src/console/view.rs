@@ -2,7 +2,7 @@
 
 use super::keys::Action;
 use super::model::{CHART_WINDOW_S, Model};
-use crate::drive;
+use crate::drive::{self, ExchangeRequest};
 use crate::robot::{Axis, AxisCommand, CartId, GripState, PerAxis};
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Alignment, Constraint, Layout, Rect};
@@ -45,6 +45,9 @@ impl Widget for &Model {
         chart_panel(self, Axis::Translation, depth, buf);
         chart_panel(self, Axis::Rotation, angle, buf);
         footer_bar(self, footer, buf);
+        if self.exchange.is_some() {
+            exchange_overlay(self, mid.union(chart), buf);
+        }
         if self.help {
             help_overlay(self, area, buf);
         }
@@ -106,6 +109,9 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
             format!(" {rate:.0} Hz, worst {worst:.1} ms ")
         }),
     ];
+    if let Some(label) = m.assist_label() {
+        spans.push(Span::styled(format!(" ASSIST {label} "), t.leader()));
+    }
     if m.report.as_ref().is_some_and(|r| r.stale_command) {
         spans.push(Span::styled(" INPUT STALE ", t.alarm()));
     }
@@ -247,7 +253,11 @@ fn cart_panel(m: &Model, cart: CartId, area: Rect, buf: &mut Buffer) {
 fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
     let t = &m.theme;
     let block = Block::bordered().title(Span::styled(
-        format!(" Instrument, {} strategy ", m.settings.strategy.as_str()),
+        format!(
+            " {}, {} strategy ",
+            m.profile().name,
+            m.settings.strategy.as_str()
+        ),
         t.title(),
     ));
     let inner = block.inner(area);
@@ -403,8 +413,17 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
         .render(area, buf);
 }
 
-/// The main keys, most important first; as many as fit.
+/// The main keys, most important first; as many as fit. A pending prompt
+/// takes the footer's place.
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
+    if let Some(p) = m.pending {
+        Paragraph::new(Line::from(Span::styled(
+            format!(" {} ", p.prompt()),
+            m.theme.alarm(),
+        )))
+        .render(area, buf);
+        return;
+    }
     let k = &m.keymap;
     let items = [
         (k.label(Action::EStop), "E-STOP"),
@@ -441,21 +460,98 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     Paragraph::new(Line::from(spans)).render(area, buf);
 }
 
+/// The exchange: where it is, the warning while no gripper holds, the
+/// profiles to load and what the keys do.
+fn exchange_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
+    let Some(e) = m.exchange else { return };
+    let t = &m.theme;
+    let phase = e.phase.map_or("starting", |p| p.describe());
+    let free = e.phase.is_some_and(|p| p.instrument_free());
+    let k = &m.keymap;
+    let mut lines = vec![Line::from(format!("now: {phase}"))];
+    if free {
+        lines.push(Line::from(Span::styled(
+            " NO GRIPPER HOLDS THE INSTRUMENT: lift it out, lay the next in from above ",
+            t.alarm(),
+        )));
+    } else {
+        lines.push(Line::from(
+            "the instrument is held while the carts move to the loading pose",
+        ));
+    }
+    for (i, p) in m.settings.profiles.iter().enumerate() {
+        let mark = if i == e.selected { ">" } else { " " };
+        let loaded = if i == m.instrument && e.request == ExchangeRequest::Open {
+            "  (loaded before)"
+        } else {
+            ""
+        };
+        let style = if i == e.selected {
+            t.title()
+        } else {
+            Style::new()
+        };
+        lines.push(Line::from(Span::styled(
+            format!(" {mark} {} {}{loaded}", i + 1, p.name),
+            style,
+        )));
+    }
+    lines.push(Line::from(if e.request == ExchangeRequest::Close {
+        "clamping ...".to_string()
+    } else {
+        format!(
+            "1-{} choose, {} clamps it ({}), {} cancels (clamps again)",
+            m.settings.profiles.len(),
+            k.label(Action::Confirm),
+            if free { "ready" } else { "when open" },
+            k.label(Action::Cancel)
+        )
+    }));
+    let w = 78.min(area.width);
+    let h = (lines.len() as u16 + 2).min(area.height);
+    let r = Rect {
+        x: area.x + (area.width - w) / 2,
+        y: area.y + (area.height - h) / 2,
+        width: w,
+        height: h,
+    };
+    Clear.render(r, buf);
+    let elapsed = m.now_s - e.started_s;
+    Paragraph::new(lines)
+        .block(Block::bordered().title(Span::styled(
+            format!(" INSTRUMENT EXCHANGE {elapsed:.1} s "),
+            t.mode(super::model::Mode::Exchange),
+        )))
+        .render(r, buf);
+}
+
 fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
     let t = &m.theme;
-    let mut lines: Vec<Line> = m
+    // Bindings in two columns, then the input modes.
+    let entries: Vec<Line> = m
         .keymap
         .iter()
         .map(|(action, _)| {
             Line::from(vec![
-                Span::styled(format!("{:<16}", m.keymap.label(action)), t.title()),
-                Span::raw(action.describe()),
+                Span::styled(format!("{:<9}", m.keymap.label(action)), t.title()),
+                Span::raw(format!("{:<28}", action.describe())),
             ])
+        })
+        .collect();
+    let half = entries.len().div_ceil(2);
+    let mut lines: Vec<Line> = (0..half)
+        .map(|i| {
+            let mut spans = entries[i].spans.clone();
+            if let Some(right) = entries.get(i + half) {
+                spans.push(Span::raw(" "));
+                spans.extend(right.spans.iter().cloned());
+            }
+            Line::from(spans)
         })
         .collect();
     lines.push(Line::from(""));
     lines.push(Line::from(format!("keyboard: {}", m.jog.mode().describe())));
-    let step = m.settings.step;
+    let step = m.step();
     lines.push(Line::from(match m.jog.mode() {
         super::jog::ReleaseMode::Native => "motion lasts while a key is held".to_string(),
         super::jog::ReleaseMode::RepeatTimeout { .. } => {
@@ -468,14 +564,11 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
     if m.pad_support == super::model::PadSupport::On {
         let p = &m.pads.mapping;
         lines.push(Line::from(vec![
-            Span::styled(
-                format!("{:<16}", format!("pad {} held", p.enable)),
-                t.title(),
-            ),
-            Span::raw("enables the left stick: Y in/out, X rotate"),
+            Span::styled(format!("pad {} held ", p.enable), t.title()),
+            Span::raw("enables the left stick: Y in/out, X rotate; D-pad steps"),
         ]));
         lines.push(Line::from(format!(
-            "pad {} stop, {} hold, {} speed, {} E-STOP, {}+{} reset, D-pad steps",
+            "pad {} stop, {} hold, {} speed, {} E-STOP, {}+{} reset",
             p.stop, p.hold, p.speed_preset, p.estop, p.reset[0], p.reset[1]
         )));
     }
@@ -489,7 +582,7 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
         "speed presets {} of the limits",
         presets.join(", ")
     )));
-    let w = 72.min(area.width);
+    let w = 78.min(area.width);
     let h = (lines.len() as u16 + 2).min(area.height);
     let r = Rect {
         x: area.x + (area.width - w) / 2,

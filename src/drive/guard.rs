@@ -55,7 +55,14 @@ pub fn envelope(v: f64, position: f64, p: &AxisParams, period_s: f64) -> f64 {
     if v.abs() > max { v.signum() * max } else { v }
 }
 
-pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, GuardReport) {
+/// `instrument_free`: an operator-confirmed exchange has opened the
+/// grippers; the rule that one always holds is lifted, and only then.
+pub fn apply(
+    mut sp: Setpoint,
+    tel: &Telemetry,
+    d: &DriveParams,
+    instrument_free: bool,
+) -> (Setpoint, GuardReport) {
     let mut report = GuardReport::default();
 
     // Stay clear of the hard ends.
@@ -86,7 +93,11 @@ pub fn apply(mut sp: Setpoint, tel: &Telemetry, d: &DriveParams) -> (Setpoint, G
         let other_holds = tel.carts[other].grip == GripState::Clamped
             && sp.carts[other].grip == GripCommand::Clamp;
         match sp.carts[id].grip {
-            GripCommand::Release if !other_holds && tel.carts[id].grip != GripState::Released => {
+            GripCommand::Release
+                if !other_holds
+                    && !instrument_free
+                    && tel.carts[id].grip != GripState::Released =>
+            {
                 sp.carts[id].grip = GripCommand::Clamp;
                 report.grip_vetoed[id] = true;
             }
@@ -145,6 +156,29 @@ mod tests {
 
     fn params() -> DriveParams {
         DriveParams::from_config(&Config::default())
+    }
+
+    /// The guard outside an exchange.
+    fn apply(sp: Setpoint, t: &Telemetry, d: &DriveParams) -> (Setpoint, GuardReport) {
+        super::apply(sp, t, d, false)
+    }
+
+    #[test]
+    fn only_an_exchange_may_release_the_last_clamped_gripper() {
+        let t = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        let both = sp(
+            vel(0.0, GripCommand::Release),
+            vel(0.0, GripCommand::Release),
+        );
+        let (out, r) = apply(both, &t, &params());
+        assert_eq!(out.carts[CartId::A].grip, GripCommand::Clamp);
+        assert!(r.grip_vetoed[CartId::A]);
+        let (out, r) = super::apply(both, &t, &params(), true);
+        assert_eq!(out.carts[CartId::A].grip, GripCommand::Release);
+        assert!(!r.any());
     }
 
     fn cart(trans_mm: f64, v_mm_s: f64, grip: GripState) -> CartTelemetry {

@@ -6,9 +6,11 @@
 //! through: the safety rules hold whatever a strategy asks for.
 
 mod adaptive;
+pub mod exchange;
 pub mod guard;
 mod paper;
 
+pub use exchange::{ExchangePhase, ExchangeRequest};
 pub use guard::GuardReport;
 
 use crate::config::{AxisParams, Config, StrategyName};
@@ -25,18 +27,30 @@ pub struct Intent {
     pub velocity: PerAxis<f64>,
     /// Decelerate every axis to rest and keep every gripper as it is.
     pub halt: bool,
+    /// An instrument exchange: open (go to the loading pose and release) or
+    /// close (clamp and finish).
+    pub exchange: ExchangeRequest,
 }
 
 impl Intent {
     pub const HALT: Intent = Intent {
         velocity: PerAxis::new(0.0, 0.0),
         halt: true,
+        exchange: ExchangeRequest::None,
     };
 
     pub fn velocity(trans_mm_s: f64, rot_deg_s: f64) -> Self {
         Intent {
             velocity: PerAxis::new(trans_mm_s, rot_deg_s),
             halt: false,
+            exchange: ExchangeRequest::None,
+        }
+    }
+
+    pub fn exchange(request: ExchangeRequest) -> Self {
+        Intent {
+            exchange: request,
+            ..Intent::velocity(0.0, 0.0)
         }
     }
 }
@@ -173,6 +187,8 @@ pub struct DriveOutput {
     /// The roles swapped on this step.
     pub handover: bool,
     pub usable_end: PerAxis<Option<f64>>,
+    /// The exchange in progress, if any.
+    pub exchange: Option<ExchangePhase>,
     /// How much slower than commanded the leader was told to move, per axis
     /// (axis units per second, >= 0): the stroke ran short. Zero while the
     /// strategy keeps up.
@@ -193,6 +209,9 @@ pub struct Drive {
     strategy: Box<dyn Strategy>,
     last: Setpoint,
     handovers: u64,
+    exchange: Option<exchange::Exchange>,
+    /// Translation (mm) and rotation (deg) of the loading pose.
+    loading_pose: PerAxis<f64>,
 }
 
 impl Drive {
@@ -208,6 +227,8 @@ impl Drive {
                 carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
             },
             handovers: 0,
+            exchange: None,
+            loading_pose: PerAxis::new(0.0, config.rotation.loading_angle_deg),
         }
     }
 
@@ -227,15 +248,38 @@ impl Drive {
         self.strategy.leader()
     }
 
+    /// The exchange in progress, if any.
+    pub fn exchange_phase(&self) -> Option<ExchangePhase> {
+        self.exchange.map(|e| e.phase)
+    }
+
     /// One control step at robot time `now_s` (the time of `telemetry`).
     pub fn step(&mut self, intent: &Intent, telemetry: &Telemetry) -> DriveOutput {
+        if intent.exchange == ExchangeRequest::Open && self.exchange.is_none() && !intent.halt {
+            self.exchange = Some(exchange::Exchange::new(
+                self.strategy.leader(),
+                self.loading_pose,
+            ));
+        }
+        let exchanging = self.exchange.is_some();
         let (step, commanded) = if intent.halt {
             (self.halt_step(), PerAxis::new(0.0, 0.0))
+        } else if let Some(ex) = &mut self.exchange {
+            let setpoint = ex.step(intent.exchange, telemetry, &self.params);
+            let step = StrategyStep {
+                setpoint,
+                leader: ex.leader,
+                phase: Phase::Normal,
+                swapped: false,
+                usable_end: PerAxis::new(None, None),
+            };
+            (step, PerAxis::new(0.0, 0.0))
         } else {
             let v = self.params.clamp_velocity(intent.velocity);
             (self.strategy.step(v, telemetry, &self.params), v)
         };
-        let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params);
+        let free = self.exchange.is_some_and(|e| e.phase.instrument_free());
+        let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params, free);
         let shortfall = commanded.map(|axis, c| {
             let told = commanded_velocity(setpoint.carts[step.leader].axes[axis]).unwrap_or(0.0);
             if c.signum() == told.signum() || told == 0.0 {
@@ -247,6 +291,14 @@ impl Drive {
         if step.swapped {
             self.handovers += 1;
         }
+        let phase_now = self.exchange.map(|e| e.phase);
+        if phase_now == Some(ExchangePhase::Done) {
+            // Driving resumes afresh with both carts clamped at the pose.
+            let leader = self.exchange.map_or(CartId::A, |e| e.leader);
+            self.exchange = None;
+            self.strategy = strategy(self.strategy.name());
+            let _ = leader;
+        }
         self.last = setpoint;
         DriveOutput {
             setpoint,
@@ -255,6 +307,7 @@ impl Drive {
             commanded,
             handover: step.swapped,
             usable_end: step.usable_end,
+            exchange: if exchanging { phase_now } else { None },
             shortfall,
             guard,
         }

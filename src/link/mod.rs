@@ -41,6 +41,8 @@ pub trait Link: Send {
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
         None
     }
+    /// An exchange has opened both grippers on purpose (or closed them again).
+    fn set_exchange(&mut self, _instrument_free: bool) {}
     /// Fault events the robot detected since the last call, as text.
     fn take_faults(&mut self) -> Vec<String> {
         Vec::new()

@@ -67,6 +67,10 @@ impl Link for SimLink {
         Ok(())
     }
 
+    fn set_exchange(&mut self, instrument_free: bool) {
+        self.sim.set_exchange(instrument_free);
+    }
+
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
         let i = self.sim.instrument();
         Some(PerAxis::new(i.trans.position, i.rot.position))
