@@ -31,6 +31,9 @@ pub struct AxisJog {
     pub velocity: f64,
     pub until_s: f64,
     pub since_s: f64,
+    /// A step: it covers its distance even when the drive has to slow the
+    /// instrument on the way (the deadline moves by the time lost).
+    pub exact: bool,
 }
 
 /// A rotation oscillating as A sin(2 pi f (t - since)), added to the command.
@@ -185,9 +188,10 @@ pub struct ControlLoop {
     zero_seq: u64,
     profiles: Vec<InstrumentProfile>,
     ideal: PerAxis<f64>,
-    /// Per axis, the jog seen last (its `since_s`) and how much later than
-    /// its press it started.
-    jog_start: PerAxis<(f64, f64)>,
+    /// Per axis, the jog seen last (its `since_s`), how much later than its
+    /// press it started, and (exact jogs) the time the drive's shortfalls
+    /// have cost it.
+    jog_start: PerAxis<(f64, f64, f64)>,
 }
 
 const WORST_WINDOW_S: f64 = 5.0;
@@ -209,24 +213,33 @@ impl ControlLoop {
             zero_seq: 0,
             profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
-            jog_start: PerAxis::new((f64::NAN, 0.0), (f64::NAN, 0.0)),
+            jog_start: PerAxis::new((f64::NAN, 0.0, 0.0), (f64::NAN, 0.0, 0.0)),
         }
     }
 
     /// The command with each jog's deadline moved by the delay between its
     /// press and the step that started it.
-    fn started(&mut self, now_s: f64, command: &OperatorCommand) -> OperatorCommand {
-        let mut c = *command;
+    /// (The ideal, the command for the drive): each jog's deadline moved by
+    /// the delay between its press and the step that started it, and, for
+    /// the drive, an exact jog's also by the time shortfalls cost it.
+    fn started(
+        &mut self,
+        now_s: f64,
+        command: &OperatorCommand,
+    ) -> (OperatorCommand, OperatorCommand) {
+        let (mut ideal, mut drive) = (*command, *command);
         for axis in Axis::ALL {
-            let j = &mut c.jog[axis];
-            let (seen, delay) = &mut self.jog_start[axis];
+            let j = command.jog[axis];
+            let (seen, delay, lost) = &mut self.jog_start[axis];
             if j.since_s != *seen {
                 *seen = j.since_s;
                 *delay = (now_s - j.since_s).clamp(0.0, self.period_s);
+                *lost = 0.0;
             }
-            j.until_s += *delay;
+            ideal.jog[axis].until_s += *delay;
+            drive.jog[axis].until_s += *delay + if j.exact { *lost } else { 0.0 };
         }
-        c
+        (ideal, drive)
     }
 
     pub fn period_s(&self) -> f64 {
@@ -297,7 +310,8 @@ impl ControlLoop {
         let worst_period_s = self.periods.iter().map(|&(_, p)| p).fold(0.0, f64::max);
 
         let stale_command = now_s - command.issued_s > COMMAND_TTL_S;
-        let command = &self.started(now_s, command);
+        let (ideal_command, command) = self.started(now_s, command);
+        let command = &command;
         if command.instrument != self.active && command.instrument < self.instruments.len() {
             // A new instrument: its own depth and angle; the chart's ideal
             // starts from where it stands.
@@ -339,13 +353,23 @@ impl ControlLoop {
                 }
             };
             let out = self.drive.step(&intent, tel);
+            // Time an exact jog lost to the drive slowing it: its deadline
+            // moves by as much.
+            for axis in Axis::ALL {
+                let j = command.jog[axis];
+                let v = j.velocity.abs();
+                if j.exact && v > 0.0 && now_s < j.until_s && out.shortfall[axis] > 0.0 {
+                    self.jog_start[axis].2 += out.shortfall[axis] / v * self.period_s;
+                }
+            }
             // A write that fails shows up as a link error on the next read.
             let _ = self.link.write(&out.setpoint, now_s);
             if !halt {
-                let ideal = self
-                    .drive
-                    .params()
-                    .clamp_velocity(command.velocity_at(now_s, self.period_s));
+                let mut v = ideal_command.velocity_at(now_s, self.period_s);
+                if let Some(w) = command.wiggle {
+                    v.rot += w.velocity_deg_s(now_s + 0.5 * self.period_s);
+                }
+                let ideal = self.instrument_limits(self.drive.params().clamp_velocity(v));
                 for axis in Axis::ALL {
                     self.ideal[axis] += ideal[axis] * self.period_s;
                 }
@@ -508,6 +532,7 @@ mod tests {
                     velocity: trans_mm_s,
                     until_s,
                     since_s: 0.0,
+                    exact: true,
                 },
                 AxisJog::default(),
             ),

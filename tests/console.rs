@@ -15,7 +15,7 @@ use roboevi::console::{Harness, Input, KeyKind, Mode, Model, run};
 use roboevi::control::ControlLoop;
 use roboevi::drive::Phase;
 use roboevi::link::SimLink;
-use roboevi::robot::{CartId, GripState};
+use roboevi::robot::{CartId, GripState, PerAxis};
 
 struct App {
     model: Model,
@@ -716,5 +716,319 @@ mod gamepad {
             "{screen}"
         );
         snapshot_both(&mut app, "pad_help");
+    }
+}
+
+mod exchange_and_assists {
+    use super::*;
+    use roboevi::drive::ExchangePhase;
+
+    fn phase(app: &App) -> Option<ExchangePhase> {
+        app.model.report.as_ref().and_then(|r| r.exchange)
+    }
+
+    fn logged(app: &App, text: &str) -> bool {
+        app.model.log.iter().any(|e| e.text.contains(text))
+    }
+
+    #[test]
+    fn an_exchange_step_by_step_on_screen() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).hold_key(KeyCode::Up, 0.6);
+        app.run_to(app.now + 0.6);
+        let guidewire_depth = app.depth();
+        assert!(guidewire_depth > 2.0);
+        app.key(KeyCode::Char('x'));
+        snapshot_both(&mut app, "exchange_confirm");
+        app.key(KeyCode::Enter);
+        assert_eq!(app.model.mode(), Mode::Exchange);
+        app.run_until(1.0, |m| {
+            m.report.as_ref().unwrap().exchange == Some(ExchangePhase::FollowerToPose)
+        });
+        snapshot_both(&mut app, "exchange_to_pose");
+        app.run_until(3.0, |m| {
+            m.report.as_ref().unwrap().exchange == Some(ExchangePhase::Free)
+        });
+        assert_eq!(
+            app.model
+                .report
+                .as_ref()
+                .unwrap()
+                .telemetry
+                .unwrap()
+                .clamped_count(),
+            0
+        );
+        // Motion is refused while the instrument is free.
+        app.hold_key(KeyCode::Up, 0.3);
+        assert_eq!(app.depth(), guidewire_depth);
+        assert!(logged(
+            &app,
+            "motion refused: instrument exchange in progress"
+        ));
+        app.key(KeyCode::Char('2'));
+        snapshot_both(&mut app, "exchange_free");
+        let t = app.render(80, 24);
+        assert!(text(t.backend().buffer()).contains("NO GRIPPER HOLDS THE INSTRUMENT"));
+        app.key(KeyCode::Enter);
+        app.run_until(1.0, |m| m.exchange.is_none());
+        assert_eq!(app.model.mode(), Mode::Ready);
+        assert_eq!(app.model.profile().name, "Catheter 5.2 Fr");
+        assert!(logged(&app, "exchange done in"));
+        assert!(
+            app.model
+                .report
+                .as_ref()
+                .unwrap()
+                .telemetry
+                .unwrap()
+                .clamped_count()
+                == 2
+        );
+        // The catheter has its own depth; the guidewire keeps its own.
+        assert_eq!(app.depth(), 0.0);
+        snapshot_both(&mut app, "exchange_done");
+        app.hold_key(KeyCode::Up, 0.4);
+        assert!(app.depth() > 1.0);
+        app.run_to(app.now + 0.5)
+            .key(KeyCode::Char('x'))
+            .key(KeyCode::Enter);
+        app.run_until(4.0, |m| {
+            m.report.as_ref().unwrap().exchange == Some(ExchangePhase::Free)
+        });
+        app.key(KeyCode::Char('1')).key(KeyCode::Enter);
+        app.run_until(1.0, |m| m.exchange.is_none());
+        assert_eq!(app.model.profile().name, "Guidewire 0.035 in stiff");
+        assert!(
+            (app.depth() - guidewire_depth).abs() < 1e-9,
+            "{} vs {guidewire_depth}",
+            app.depth()
+        );
+        assert_eq!(app.model.fault_count, 0);
+    }
+
+    #[test]
+    fn an_exchange_needs_rest_and_confirmation_and_can_be_cancelled() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2);
+        // While moving: refused.
+        let mut t = app.now;
+        for _ in 0..15 {
+            t += 1.0 / 30.0;
+            app.harness.input(t, Input::press(KeyCode::Up));
+        }
+        app.harness.input(t - 0.1, Input::press(KeyCode::Char('x')));
+        app.run_to(t + 0.01);
+        assert!(logged(&app, "exchange refused: only from rest"));
+        assert!(app.model.exchange.is_none());
+        // Any other key drops the prompt.
+        app.run_to(app.now + 0.5)
+            .key(KeyCode::Char('x'))
+            .key(KeyCode::Char('w'));
+        assert!(app.model.pending.is_none() && app.model.exchange.is_none());
+        // Cancel once open: clamps again, same instrument, same depth.
+        app.run_to(app.now + 0.5);
+        let depth = app.depth();
+        app.run_to(app.now + 0.5)
+            .key(KeyCode::Char('x'))
+            .key(KeyCode::Enter);
+        app.run_until(4.0, |m| {
+            m.report.as_ref().unwrap().exchange == Some(ExchangePhase::Free)
+        });
+        app.key(KeyCode::Char('2')).key(KeyCode::Char('n'));
+        app.run_until(1.0, |m| m.exchange.is_none());
+        assert_eq!(app.model.profile().name, "Guidewire 0.035 in stiff");
+        assert!(logged(&app, "exchange cancelled after"));
+        assert!(
+            (app.depth() - depth).abs() < 1e-9,
+            "{} vs {depth}; log {:?}",
+            app.depth(),
+            app.model
+                .log
+                .iter()
+                .rev()
+                .take(30)
+                .map(|e| format!("{:.2} {}", e.time_s, e.text))
+                .collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn zeroing_needs_confirmation() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).hold_key(KeyCode::Up, 0.5);
+        app.run_to(app.now + 0.3);
+        let depth = app.depth();
+        app.key(KeyCode::Char('z')).key(KeyCode::Char('a'));
+        app.run_to(app.now + 0.5);
+        assert!(app.depth() != 0.0, "not zeroed without confirmation");
+        app.key(KeyCode::Char('z')).key(KeyCode::Enter);
+        app.run_to(app.now + 0.05);
+        assert_eq!(app.depth(), 0.0);
+        assert!(depth > 0.0);
+    }
+
+    #[test]
+    fn a_step_assist_moves_exactly_its_distance() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).key(KeyCode::Char(']'));
+        app.run_to(4.0);
+        assert!((app.depth() - 10.0).abs() < 1e-6, "{}", app.depth());
+        // 90 deg at 25 % of 52 deg/s takes 6.9 s.
+        app.key(KeyCode::Char('{'));
+        app.run_to(12.0);
+        assert!((app.angle() + 90.0).abs() < 1e-6, "{}", app.angle());
+        assert!(app.model.assist.is_none());
+        assert_eq!(app.model.fault_count, 0);
+    }
+
+    #[test]
+    fn cruise_holds_its_velocity_until_cancelled_by_any_input() {
+        for (cancel, name) in [
+            (KeyCode::Up, "motion input"),
+            (KeyCode::Char(' '), "stop"),
+            (KeyCode::Char('h'), "hold"),
+            (KeyCode::Esc, "E-STOP"),
+        ] {
+            let mut app = App::repeat_mode();
+            app.run_to(0.2).key(KeyCode::Char('c'));
+            app.run_to(2.2);
+            let r = app.model.report.as_ref().unwrap();
+            assert_eq!(r.drive.unwrap().commanded.trans, 5.0, "{name}");
+            // 2 s at 5 mm/s, less the start-up lag v^2/2a.
+            assert!((app.depth() - 10.0).abs() < 0.1, "{name}: {}", app.depth());
+            let t = app.render(80, 24);
+            assert!(text(t.backend().buffer()).contains("ASSIST cruise 5 mm/s"));
+            app.key(cancel);
+            app.run_to(app.now + 0.05);
+            assert!(app.model.assist.is_none(), "{name}");
+            assert!(logged(&app, "assist cancelled"), "{name}");
+            let c = app
+                .model
+                .report
+                .as_ref()
+                .unwrap()
+                .drive
+                .unwrap()
+                .commanded
+                .trans;
+            assert_ne!(c, 5.0, "{name}: cruise still commanded");
+        }
+    }
+
+    #[test]
+    fn wiggle_oscillates_by_its_amplitude_and_frequency_while_advancing() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).key(KeyCode::Char('g'));
+        // Advance for 5 s (two periods at 0.4 Hz), sampling the angle.
+        let mut t = app.now;
+        let end = t + 5.0;
+        let mut angles = Vec::new();
+        while t < end {
+            t += 1.0 / 30.0;
+            app.harness.input(t, Input::press(KeyCode::Up));
+            app.run_to(t + 0.001);
+            angles.push(app.angle());
+        }
+        let (lo, hi) = angles
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), &a| (l.min(a), h.max(a)));
+        // A sin: peak to peak 2 A (the centre may shift by the lag of the
+        // first velocity step, v^2/2a = 1.3 deg).
+        assert!(((hi - lo) / 2.0 - 20.0).abs() < 0.5, "range {lo} .. {hi}");
+        assert!(((hi + lo) / 2.0).abs() < 1.5, "centre {}", (hi + lo) / 2.0);
+        // 0.4 Hz over 5 s: two periods, so the angle crosses its centre
+        // about four times.
+        let centre = (hi + lo) / 2.0;
+        let crossings = angles
+            .windows(2)
+            .filter(|w| (w[0] - centre).signum() != (w[1] - centre).signum())
+            .count();
+        assert!((3..=5).contains(&crossings), "{crossings} crossings");
+        assert!(
+            app.depth() > 20.0,
+            "depth {} after 5 s; log {:?}",
+            app.depth(),
+            app.model
+                .log
+                .iter()
+                .rev()
+                .take(8)
+                .map(|e| e.text.clone())
+                .collect::<Vec<_>>()
+        );
+        // Rotation input ends it.
+        app.key(KeyCode::Left);
+        assert!(app.model.wiggle.is_none());
+        assert_eq!(app.model.fault_count, 0);
+    }
+
+    #[test]
+    fn rotate_on_retract_turns_while_retracting_only() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).key(KeyCode::Char('o'));
+        app.hold_key(KeyCode::Up, 1.0);
+        assert!(app.angle().abs() < 1e-9, "no rotation while inserting");
+        app.run_to(app.now + 0.3);
+        let a0 = app.angle();
+        app.hold_key(KeyCode::Down, 2.0);
+        let turned = app.angle() - a0;
+        assert!(
+            (turned - 40.0).abs() < 2.0,
+            "turned {turned} deg in 2 s at 20 deg/s"
+        );
+        app.key(KeyCode::Char(' '));
+        assert!(!app.model.rotate_on_retract);
+    }
+
+    #[test]
+    fn spin_rotates_continuously_until_stopped() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).key(KeyCode::Char('p'));
+        app.run_to(2.2);
+        // 2 s at 30 deg/s, less the start-up lag (v^2/2a = 0.45 deg) and up
+        // to one control period before the spin starts.
+        let a = app.angle();
+        assert!(
+            a > 60.0 - 0.45 - 30.0 * 0.005 - 1e-6 && a < 60.0 - 0.45 + 1e-6,
+            "{a}"
+        );
+        app.key(KeyCode::Char('h'));
+        app.run_to(app.now + 0.3);
+        let a = app.angle();
+        app.run_to(app.now + 1.0);
+        assert_eq!(app.angle(), a);
+    }
+
+    #[test]
+    fn stored_positions_are_returned_to_exactly() {
+        let mut app = App::repeat_mode();
+        app.run_to(0.2).hold_key(KeyCode::Up, 0.8);
+        app.hold_key(KeyCode::Left, 0.5);
+        app.run_to(app.now + 0.3);
+        let marked = PerAxis::new(app.depth(), app.angle());
+        app.key(KeyCode::Char('m')).key(KeyCode::Char('2'));
+        assert!(logged(&app, "position 2 marked"));
+        app.hold_key(KeyCode::Up, 1.0);
+        app.hold_key(KeyCode::Right, 1.0);
+        app.run_to(app.now + 0.3);
+        app.key(KeyCode::Char('j')).key(KeyCode::Char('2'));
+        app.run_to(app.now + 5.0);
+        assert!(
+            (app.depth() - marked.trans).abs() < 1e-6,
+            "{} vs {}",
+            app.depth(),
+            marked.trans
+        );
+        assert!(
+            (app.angle() - marked.rot).abs() < 1e-6,
+            "{} vs {}",
+            app.angle(),
+            marked.rot
+        );
+        // An empty slot is refused with a message.
+        app.key(KeyCode::Char('j')).key(KeyCode::Char('4'));
+        assert!(logged(&app, "position 4 is not marked"));
+        assert_eq!(app.model.fault_count, 0);
     }
 }

@@ -76,6 +76,7 @@ impl Jog {
                     velocity: dir * speed,
                     until_s: now_s + HELD_DEADLINE_S,
                     since_s,
+                    exact: false,
                 };
             }
             ReleaseMode::RepeatTimeout { timeout_s } => {
@@ -83,11 +84,14 @@ impl Jog {
                 if moving_this_way {
                     j.velocity = dir * speed;
                     j.until_s = j.until_s.max(now_s + timeout_s);
+                    // Auto-repeat: continuous motion now, not a step.
+                    j.exact = false;
                 } else {
                     *j = AxisJog {
                         velocity: dir * speed,
                         until_s: now_s + step / speed,
                         since_s: now_s,
+                        exact: true,
                     };
                 }
             }
@@ -101,6 +105,7 @@ impl Jog {
             velocity: dir * speed,
             until_s: now_s + step / speed,
             since_s: now_s,
+            exact: true,
         };
     }
 
@@ -115,6 +120,7 @@ impl Jog {
                 velocity: dir * speed,
                 until_s: now_s + HELD_DEADLINE_S,
                 since_s,
+                exact: false,
             };
         }
     }

@@ -79,11 +79,27 @@ pub struct ExchangeUi {
 /// A motion assist that generates motion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Assist {
-    Cruise { since_s: f64 },
-    Spin { since_s: f64 },
-    Step,
-    GoTo { slot: usize },
+    Cruise {
+        since_s: f64,
+    },
+    Spin {
+        since_s: f64,
+    },
+    /// Moving to `target` (depth mm, angle deg; None: that axis stays);
+    /// `tries` corrections so far.
+    Step {
+        target: PerAxis<Option<f64>>,
+        tries: u8,
+    },
+    GoTo {
+        slot: usize,
+        target: PerAxis<Option<f64>>,
+        tries: u8,
+    },
 }
+
+/// A step or return lands within this (mm, deg) of its target.
+pub const LANDING: PerAxis<f64> = PerAxis::new(0.002, 0.01);
 
 /// Positions the operator can store and return to.
 pub const SLOTS: usize = 4;
@@ -240,8 +256,10 @@ pub struct Model {
     pub exchange: Option<ExchangeUi>,
     pub assist: Option<Assist>,
     pub rotate_on_retract: bool,
-    /// Wiggle on, since when.
+    /// Wiggle on: the start of its phase (reset whenever advancing starts,
+    /// so each advance begins at the centre of the oscillation).
     pub wiggle: Option<f64>,
+    wiggle_advancing: bool,
     /// Stored (depth mm, angle deg), per instrument.
     pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
     /// When the gamepad's current motion began.
@@ -302,6 +320,7 @@ impl Model {
             assist: None,
             rotate_on_retract: false,
             wiggle: None,
+            wiggle_advancing: false,
             stored: vec![[None; SLOTS]; config.instruments.len().max(1)],
             pad_support: if config.gamepad.enabled {
                 PadSupport::On
@@ -400,8 +419,8 @@ impl Model {
                 parts.push(format!("cruise {} mm/s", self.cruise_mm_s()))
             }
             Some(Assist::Spin { .. }) => parts.push(format!("spin {} deg/s", a.spin_deg_s)),
-            Some(Assist::Step) => parts.push("step".to_string()),
-            Some(Assist::GoTo { slot }) => parts.push(format!("to position {}", slot + 1)),
+            Some(Assist::Step { .. }) => parts.push("step".to_string()),
+            Some(Assist::GoTo { slot, .. }) => parts.push(format!("to position {}", slot + 1)),
             None => {}
         }
         if self.rotate_on_retract {
@@ -476,6 +495,7 @@ impl Model {
                 velocity: v,
                 until_s: now_s + PAD_DEADLINE_S,
                 since_s: self.pad_since_s,
+                exact: false,
             })
         } else {
             self.jog.axes()
@@ -487,6 +507,7 @@ impl Model {
                     velocity: self.cruise_mm_s(),
                     until_s: now_s + PAD_DEADLINE_S,
                     since_s,
+                    exact: false,
                 };
             }
             Some(Assist::Spin { since_s }) => {
@@ -495,6 +516,7 @@ impl Model {
                     velocity: v,
                     until_s: now_s + PAD_DEADLINE_S,
                     since_s,
+                    exact: false,
                 };
             }
             _ => {}
@@ -510,6 +532,7 @@ impl Model {
                 velocity: a.rotate_on_retract_deg_s,
                 until_s: jog.trans.until_s,
                 since_s: jog.trans.since_s,
+                exact: false,
             };
         }
         let wiggle = match self.wiggle {
@@ -534,6 +557,14 @@ impl Model {
     /// Keeps the gamepad's motion state and the rule that keyboard and
     /// gamepad never command together.
     fn arbitrate(&mut self, now_s: f64) {
+        if self.wiggle.is_some() {
+            let c = self.command(now_s);
+            let advancing = now_s < c.jog.trans.until_s && c.jog.trans.velocity > 0.0;
+            if advancing && !self.wiggle_advancing {
+                self.wiggle = Some(now_s);
+            }
+            self.wiggle_advancing = advancing;
+        }
         let v = self.pad_velocity(now_s);
         let pad_cmd = v.trans != 0.0 || v.rot != 0.0;
         if pad_cmd && self.jog.active(now_s) {
@@ -698,10 +729,8 @@ impl Model {
             }
             Msg::Tick => {
                 let speed = self.speed();
-                if matches!(self.assist, Some(Assist::Step | Assist::GoTo { .. })) {
-                    if !self.jog.active(now_s) {
-                        self.assist = None;
-                    }
+                if matches!(self.assist, Some(Assist::Step { .. } | Assist::GoTo { .. })) {
+                    self.land(now_s);
                 } else {
                     self.jog.refresh(speed, now_s);
                 }
@@ -801,6 +830,53 @@ impl Model {
         false
     }
 
+    /// A step or return whose motion is done: at rest, a residual beyond
+    /// `LANDING` gets a correction step (the drive may have slowed the
+    /// instrument on the way), at most three times.
+    fn land(&mut self, now_s: f64) {
+        let (target, tries) = match self.assist {
+            Some(Assist::Step { target, tries }) | Some(Assist::GoTo { target, tries, .. }) => {
+                (target, tries)
+            }
+            _ => return,
+        };
+        let at_rest = self.report.as_ref().is_some_and(|r| {
+            r.instrument_velocity.trans == 0.0 && r.instrument_velocity.rot == 0.0
+        });
+        if self.jog.active(now_s) || !at_rest {
+            return;
+        }
+        let here = self.position();
+        let residual = target.map(|a, t| t.map(|t| t - here[a]).filter(|r| r.abs() > LANDING[a]));
+        if residual.trans.is_none() && residual.rot.is_none() {
+            self.assist = None;
+            return;
+        }
+        if tries >= 3 {
+            self.assist = None;
+            self.log(
+                now_s,
+                Severity::Warning,
+                format!(
+                    "assist: {:.3} mm / {:.2} deg short of the target",
+                    residual.trans.unwrap_or(0.0),
+                    residual.rot.unwrap_or(0.0)
+                ),
+            );
+            return;
+        }
+        for axis in Axis::ALL {
+            if let Some(r) = residual[axis] {
+                let slow = self.speed()[axis].min(self.limits()[axis] * 0.1);
+                self.jog.step(axis, r.signum(), slow, r.abs(), now_s);
+            }
+        }
+        match &mut self.assist {
+            Some(Assist::Step { tries, .. }) | Some(Assist::GoTo { tries, .. }) => *tries += 1,
+            _ => {}
+        }
+    }
+
     fn go_to(&mut self, slot: usize, now_s: f64) {
         let Some(target) = self.stored[self.instrument][slot] else {
             self.log(
@@ -827,7 +903,11 @@ impl Model {
             }
         }
         self.stopped = false;
-        self.assist = Some(Assist::GoTo { slot });
+        self.assist = Some(Assist::GoTo {
+            slot,
+            target: target.map(|_, x| Some(x)),
+            tries: 0,
+        });
         self.log(
             now_s,
             Severity::Info,
@@ -1076,7 +1156,9 @@ impl Model {
                         };
                         let speed = self.speed()[axis];
                         self.jog.step(axis, dir, speed, dist, now_s);
-                        Assist::Step
+                        let mut target = PerAxis::new(None, None);
+                        target[axis] = Some(self.position()[axis] + dir * dist);
+                        Assist::Step { target, tries: 0 }
                     }
                 });
                 if let Some(label) = self.assist_label() {

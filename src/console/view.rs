@@ -95,6 +95,11 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         Span::raw(" "),
         Span::styled(format!(" {} ", m.link_name), t.title()),
         Span::styled(
+            m.assist_label()
+                .map_or(String::new(), |l| format!(" ASSIST {l} ")),
+            t.leader(),
+        ),
+        Span::styled(
             format!(" keys: {release} "),
             if keys_active {
                 t.leader()
@@ -109,9 +114,7 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
             format!(" {rate:.0} Hz, worst {worst:.1} ms ")
         }),
     ];
-    if let Some(label) = m.assist_label() {
-        spans.push(Span::styled(format!(" ASSIST {label} "), t.leader()));
-    }
+
     if m.report.as_ref().is_some_and(|r| r.stale_command) {
         spans.push(Span::styled(" INPUT STALE ", t.alarm()));
     }

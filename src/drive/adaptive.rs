@@ -50,7 +50,17 @@ pub struct Adaptive {
     launched: Option<PerAxis<f64>>,
     /// Last commanded direction per axis (+1 before any motion).
     last_dir: PerAxis<f64>,
+    /// Robot time of each axis's last change of direction.
+    reversed_at: PerAxis<f64>,
+    /// The axis has been commanded at all (the first direction is no
+    /// reversal of the assumed one).
+    commanded: PerAxis<bool>,
 }
+
+/// An axis whose command changed direction this recently counts as
+/// oscillating (a wiggle, back-and-forth jogging): its net travel is small,
+/// it needs room both ways, so the follower keeps it at the centre.
+const OSCILLATING_S: f64 = 3.0;
 
 impl Adaptive {
     pub fn new() -> Self {
@@ -58,6 +68,8 @@ impl Adaptive {
             leader: CartId::A,
             launched: None,
             last_dir: PerAxis::new(1.0, 1.0),
+            reversed_at: PerAxis::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+            commanded: PerAxis::new(false, false),
         }
     }
 }
@@ -155,22 +167,41 @@ impl Strategy for Adaptive {
 
     fn step(&mut self, v: PerAxis<f64>, telemetry: &Telemetry, d: &DriveParams) -> StrategyStep {
         let tel = &telemetry.carts;
-        // A launch holds for the directions it was made for.
-        if self.launched.is_some_and(|s| s != signs(v)) {
-            self.launched = None;
-        }
+        // A launch holds while relief is still coming (see below); it is not
+        // called off because a second axis, oscillating, changes direction.
         for a in Axis::ALL {
             if v[a].abs() > MOVING {
+                if v[a].signum() != self.last_dir[a] && self.commanded[a] {
+                    self.reversed_at[a] = telemetry.time_s;
+                }
                 self.last_dir[a] = v[a].signum();
+                self.commanded[a] = true;
             }
         }
+        let oscillating = self
+            .reversed_at
+            .map(|_, t| telemetry.time_s - t < OSCILLATING_S);
         let lead_v = instrument_velocity(v, tel, self.leader, d);
 
         let f = self.leader.other();
         let mut swapped = false;
         // A clamped follower takes over unless it would need relief at once.
         let room = steps_left(&tel[f], lead_v, d).is_none_or(|left| left > 2.0);
-        if self.launched.is_some() && tel[f].grip == GripState::Clamped && room {
+        // With both carts clamped (at start, after an exchange) the one with
+        // more room for the command leads.
+        let roomier = match (
+            steps_left(&tel[f], v, d),
+            steps_left(&tel[self.leader], v, d),
+        ) {
+            (Some(fl), Some(ll)) => fl > ll,
+            _ => false,
+        };
+        let both_clamped =
+            tel[f].grip == GripState::Clamped && tel[self.leader].grip == GripState::Clamped;
+        if tel[f].grip == GripState::Clamped
+            && room
+            && (self.launched.is_some() || (both_clamped && roomier))
+        {
             self.leader = f;
             self.launched = None;
             swapped = true;
@@ -191,7 +222,7 @@ impl Strategy for Adaptive {
         };
         let cycle_s = Axis::ALL
             .iter()
-            .filter(|&&a| v[a].abs() > MOVING)
+            .filter(|&&a| v[a].abs() > MOVING && !oscillating[a])
             .map(|&a| span(a, v[a].abs()) / v[a].abs())
             .fold(f64::INFINITY, f64::min);
         let home = v.map(|a, va| {
@@ -199,7 +230,9 @@ impl Strategy for Adaptive {
             let s = tel[f].axes[a];
             // Where the follower comes to rest if it stops now.
             let stop = s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration);
-            if va.abs() > MOVING {
+            if va.abs() > MOVING && oscillating[a] {
+                0.0
+            } else if va.abs() > MOVING {
                 let (dir, speed) = (va.signum(), va.abs());
                 let back = speed * cycle_s * 1.1;
                 if back >= span(a, speed) {
@@ -238,7 +271,15 @@ impl Strategy for Adaptive {
                 }
             })
         };
-        if self.launched.is_some() && tel[f].grip == GripState::Released && !can_lead_after_clamp {
+        // Called off when the follower could not lead from where it would
+        // clamp, or when relief is no longer coming (a reversal gave the
+        // leader its stroke back): a few steps of hysteresis against flicker.
+        let relief_far = steps_left(&tel[l], v, d)
+            .is_none_or(|left| left > steps_needed(&at_rest(&tel[f]), v, d) + 6.0);
+        if self.launched.is_some()
+            && tel[f].grip == GripState::Released
+            && (!can_lead_after_clamp || relief_far)
+        {
             self.launched = None;
         }
         if self.launched.is_none() && tel[f].grip == GripState::Released && can_lead_after_clamp {

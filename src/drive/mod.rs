@@ -374,11 +374,16 @@ pub(crate) fn moves_with_leader(
     lead_v: PerAxis<f64>,
     d: &DriveParams,
 ) -> bool {
+    // Moving with the leader now, and able to reach the leader's next
+    // command within the step as the leader does: both then move alike. (A
+    // command that changes every step, a wiggle, is followed this way.)
     let f = leader.other();
     Axis::ALL.iter().all(|&a| {
         let vf = tel[f].axes[a].velocity;
-        let tol = d.axes[a].match_tolerance;
-        (vf - lead_v[a]).abs() <= tol && (vf - tel[leader].axes[a].velocity).abs() <= tol
+        let vl = tel[leader].axes[a].velocity;
+        let p = &d.axes[a];
+        (vf - vl).abs() <= p.match_tolerance
+            && (lead_v[a] - vl).abs() <= p.acceleration * d.control_period_s
     })
 }
 
