@@ -723,10 +723,6 @@ mod exchange_and_assists {
     use super::*;
     use roboevi::drive::ExchangePhase;
 
-    fn phase(app: &App) -> Option<ExchangePhase> {
-        app.model.report.as_ref().and_then(|r| r.exchange)
-    }
-
     fn logged(app: &App, text: &str) -> bool {
         app.model.log.iter().any(|e| e.text.contains(text))
     }
