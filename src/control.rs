@@ -272,9 +272,11 @@ impl ControlLoop {
             // The depth window as a stroke: centre and half-width.
             let (lo, hi) = (0.0, max);
             let half = 0.5 * (hi - lo);
+            // Kept 0.2 mm inside: the envelope takes the command as applied at
+            // once, the axis still brakes from its last velocity for a step.
             let window = crate::config::AxisParams {
                 stroke: 2.0 * half,
-                end_margin: 0.0,
+                end_margin: 0.2,
                 ..*params
             };
             out.trans = crate::drive::guard::envelope(

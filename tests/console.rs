@@ -1028,3 +1028,106 @@ mod exchange_and_assists {
         assert_eq!(app.model.fault_count, 0);
     }
 }
+
+#[test]
+fn an_instruments_length_stops_insertion_and_retraction_before_its_ends() {
+    let mut config = Config::default();
+    // 60 mm long with 50 mm kept behind the grippers: 10 mm of travel.
+    config.instruments[0].length_mm = Some(60.0);
+    config.instruments[0].reserve_mm = 50.0;
+    config.validate("test").unwrap();
+    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+    let mut model = Model::new(
+        &config,
+        config.keymap().unwrap(),
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::COLOR,
+        "SIM".into(),
+    );
+    let mut h = Harness::new(control);
+    let mut t = 0.1;
+    h.input(t, Input::press(KeyCode::Tab));
+    h.input(t, Input::press(KeyCode::Tab));
+    while t < 3.0 {
+        t += 1.0 / 30.0;
+        h.input(t, Input::press(KeyCode::Up));
+    }
+    h.until(3.5);
+    let mut term = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    run(&mut term, &mut model, &mut h).unwrap();
+    let depth = model.report.as_ref().unwrap().instrument.trans;
+    assert!(depth <= 10.0 && depth > 9.6, "stopped at {depth} mm");
+    // Retraction stops where the instrument was loaded.
+    while t < 6.5 {
+        t += 1.0 / 30.0;
+        h.input(t, Input::press(KeyCode::Down));
+    }
+    h.until(7.0);
+    run(&mut term, &mut model, &mut h).unwrap();
+    let depth = model.report.as_ref().unwrap().instrument.trans;
+    assert!(depth >= 0.0 && depth < 0.4, "stopped at {depth} mm");
+    assert_eq!(model.fault_count, 0);
+}
+
+/// The walkthrough of the README: wiggle while advancing, rotate on retract,
+/// exchange to the catheter, step 10 mm, return to a stored position.
+#[test]
+fn the_readme_walkthrough() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Char('g'));
+    app.hold_key(KeyCode::Up, 3.0);
+    app.run_to(app.now + 0.3)
+        .key(KeyCode::Char('g'))
+        .key(KeyCode::Char('o'));
+    app.hold_key(KeyCode::Down, 1.3);
+    app.run_to(app.now + 0.3).key(KeyCode::Char('o'));
+    app.key(KeyCode::Char('x')).key(KeyCode::Enter);
+    app.run_until(4.0, |m| {
+        m.report.as_ref().unwrap().exchange == Some(roboevi::drive::ExchangePhase::Free)
+    });
+    app.key(KeyCode::Char('2')).key(KeyCode::Enter);
+    app.run_until(1.0, |m| m.exchange.is_none());
+    // The catheter starts where it was loaded, its tip at the grippers: it
+    // cannot retract from there. Insert it a little, then mark.
+    assert_eq!(app.depth(), 0.0);
+    app.hold_key(KeyCode::Down, 0.5);
+    assert!(
+        app.depth() > -0.25,
+        "retracted {} past the load point",
+        app.depth()
+    );
+    app.hold_key(KeyCode::Up, 1.5);
+    app.run_to(app.now + 0.5);
+    app.key(KeyCode::Char('m')).key(KeyCode::Char('1'));
+    let marked = app.depth();
+    assert!(marked > 5.0);
+    app.key(KeyCode::Char(']'));
+    app.run_to(app.now + 3.0);
+    assert!(
+        (app.depth() - marked - 10.0).abs() < 0.002,
+        "step: {}",
+        app.depth() - marked
+    );
+    app.key(KeyCode::Char('j')).key(KeyCode::Char('1'));
+    app.run_to(app.now + 3.0);
+    assert!(
+        (app.depth() - marked).abs() < 0.002,
+        "returned to {} instead of {marked}; tel {:?}; drive {:?}; log {:?}",
+        app.depth(),
+        app.model.report.as_ref().unwrap().telemetry,
+        app.model
+            .report
+            .as_ref()
+            .unwrap()
+            .drive
+            .map(|d| (d.leader, d.phase, d.setpoint)),
+        app.model
+            .log
+            .iter()
+            .rev()
+            .take(12)
+            .map(|e| format!("{:.2} {}", e.time_s, e.text))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(app.model.fault_count, 0);
+}

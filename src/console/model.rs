@@ -260,6 +260,8 @@ pub struct Model {
     /// so each advance begins at the centre of the oscillation).
     pub wiggle: Option<f64>,
     wiggle_advancing: bool,
+    /// A step or return has been settled since then (landing check).
+    settled_since: Option<f64>,
     /// Stored (depth mm, angle deg), per instrument.
     pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
     /// When the gamepad's current motion began.
@@ -321,6 +323,7 @@ impl Model {
             rotate_on_retract: false,
             wiggle: None,
             wiggle_advancing: false,
+            settled_since: None,
             stored: vec![[None; SLOTS]; config.instruments.len().max(1)],
             pad_support: if config.gamepad.enabled {
                 PadSupport::On
@@ -840,12 +843,25 @@ impl Model {
             }
             _ => return,
         };
-        let at_rest = self.report.as_ref().is_some_and(|r| {
-            r.instrument_velocity.trans == 0.0 && r.instrument_velocity.rot == 0.0
-        });
-        if self.jog.active(now_s) || !at_rest {
+        // Settled: the instrument at rest, no handover under way and nothing
+        // slowed, for a while (the control loop extends a step the drive had
+        // to slow, past the model's own deadline).
+        let settled_now = !self.jog.active(now_s)
+            && self.report.as_ref().is_some_and(|r| {
+                r.instrument_velocity.trans == 0.0
+                    && r.instrument_velocity.rot == 0.0
+                    && r.drive
+                        .is_some_and(|d| d.phase == Phase::Normal && !d.fell_short())
+            });
+        if !settled_now {
+            self.settled_since = None;
             return;
         }
+        let since = *self.settled_since.get_or_insert(now_s);
+        if now_s - since < 0.15 {
+            return;
+        }
+        self.settled_since = None;
         let here = self.position();
         let residual = target.map(|a, t| t.map(|t| t - here[a]).filter(|r| r.abs() > LANDING[a]));
         if residual.trans.is_none() && residual.rot.is_none() {

@@ -179,7 +179,8 @@ fn stroke_bar(width: usize, half: f64, usable: Option<f64>, pos: f64) -> String 
 
 fn fmt_command(c: Option<AxisCommand>) -> String {
     match c {
-        Some(AxisCommand::Velocity(v)) => format!("{v:+6.1}"),
+        // + 0.0 turns a negative zero into zero: "-0.0" reads as motion.
+        Some(AxisCommand::Velocity(v)) => format!("{:+6.1}", v + 0.0),
         Some(AxisCommand::Position(0.0)) => "  home".into(),
         Some(AxisCommand::Position(x)) => format!("to{x:+4.0}"),
         None => "     -".into(),
@@ -278,11 +279,13 @@ fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
         )),
         Line::from(format!(
             "T cmd {:+6.1} act {:+6.1} mm/s",
-            commanded.trans, r.instrument_velocity.trans
+            commanded.trans + 0.0,
+            r.instrument_velocity.trans + 0.0
         )),
         Line::from(format!(
             "R cmd {:+6.1} act {:+6.1} deg/s",
-            commanded.rot, r.instrument_velocity.rot
+            commanded.rot + 0.0,
+            r.instrument_velocity.rot + 0.0
         )),
         Line::from(format!(
             "speed {} of {} mm/s, {} deg/s",
