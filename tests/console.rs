@@ -335,12 +335,17 @@ fn a_single_press_moves_one_step_without_release_events() {
     app.run_to(0.2).key(KeyCode::Up);
     app.run_to(1.5);
     assert!((app.depth() - 1.0).abs() < 1e-6, "depth {}", app.depth());
+    app.key(KeyCode::Char('w'));
+    app.run_to(3.0);
+    assert!((app.depth() - 2.0).abs() < 1e-6, "depth {}", app.depth());
     app.key(KeyCode::Left);
-    app.run_to(4.0);
-    assert!((app.angle() - 15.0).abs() < 1e-6, "angle {}", app.angle());
-    app.key(KeyCode::Char('s'));
     app.run_to(5.5);
-    assert!(app.depth().abs() < 1e-6, "depth {}", app.depth());
+    assert!((app.angle() - 15.0).abs() < 1e-6, "angle {}", app.angle());
+    // Back out (not to the load point itself: the instrument's travel window
+    // keeps the tip in the grippers).
+    app.key(KeyCode::Char('s'));
+    app.run_to(7.0);
+    assert!((app.depth() - 1.0).abs() < 1e-6, "depth {}", app.depth());
 }
 
 #[test]
@@ -1065,7 +1070,7 @@ fn an_instruments_length_stops_insertion_and_retraction_before_its_ends() {
     h.until(7.0);
     run(&mut term, &mut model, &mut h).unwrap();
     let depth = model.report.as_ref().unwrap().instrument.trans;
-    assert!(depth >= 0.0 && depth < 0.4, "stopped at {depth} mm");
+    assert!((0.0..0.4).contains(&depth), "stopped at {depth} mm");
     assert_eq!(model.fault_count, 0);
 }
 
