@@ -68,17 +68,7 @@ impl Jog {
     pub fn press(&mut self, axis: Axis, dir: f64, speed: f64, step: f64, now_s: f64) {
         let j = &mut self.axes[axis];
         match self.mode {
-            ReleaseMode::Native => {
-                let same = self.held[axis].is_some_and(|(d, _)| d == dir) && now_s < j.until_s;
-                let since_s = if same { j.since_s } else { now_s };
-                self.held[axis] = Some((dir, now_s));
-                *j = AxisJog {
-                    velocity: dir * speed,
-                    until_s: now_s + HELD_DEADLINE_S,
-                    since_s,
-                    exact: false,
-                };
-            }
+                        ReleaseMode::Native => self.hold(axis, dir, speed, now_s),
             ReleaseMode::RepeatTimeout { timeout_s } => {
                 let moving_this_way = now_s < j.until_s && j.velocity * dir > 0.0;
                 if moving_this_way {
@@ -110,19 +100,25 @@ impl Jog {
     }
 
     /// A repeat event, reported as such (native mode only).
-    pub fn repeat(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
+        pub fn repeat(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
         if self.mode == ReleaseMode::Native {
-            let j = &mut self.axes[axis];
-            let same = self.held[axis].is_some_and(|(d, _)| d == dir) && now_s < j.until_s;
-            let since_s = if same { j.since_s } else { now_s };
-            self.held[axis] = Some((dir, now_s));
-            *j = AxisJog {
-                velocity: dir * speed,
-                until_s: now_s + HELD_DEADLINE_S,
-                since_s,
-                exact: false,
-            };
+            self.hold(axis, dir, speed, now_s);
         }
+    }
+
+    /// A key held (native): moving while it stays down, the same motion
+    /// going on across repeats.
+    fn hold(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
+        let j = &mut self.axes[axis];
+        let same = self.held[axis].is_some_and(|(d, _)| d == dir) && now_s < j.until_s;
+        let since_s = if same { j.since_s } else { now_s };
+        self.held[axis] = Some((dir, now_s));
+        *j = AxisJog {
+            velocity: dir * speed,
+            until_s: now_s + HELD_DEADLINE_S,
+            since_s,
+            exact: false,
+        };
     }
 
     /// A key release (native mode only): motion on that axis stops now.
