@@ -68,7 +68,7 @@ impl Jog {
     pub fn press(&mut self, axis: Axis, dir: f64, speed: f64, step: f64, now_s: f64) {
         let j = &mut self.axes[axis];
         match self.mode {
-                        ReleaseMode::Native => self.hold(axis, dir, speed, now_s),
+            ReleaseMode::Native => self.hold(axis, dir, speed, now_s),
             ReleaseMode::RepeatTimeout { timeout_s } => {
                 let moving_this_way = now_s < j.until_s && j.velocity * dir > 0.0;
                 if moving_this_way {
@@ -100,7 +100,7 @@ impl Jog {
     }
 
     /// A repeat event, reported as such (native mode only).
-        pub fn repeat(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
+    pub fn repeat(&mut self, axis: Axis, dir: f64, speed: f64, now_s: f64) {
         if self.mode == ReleaseMode::Native {
             self.hold(axis, dir, speed, now_s);
         }
