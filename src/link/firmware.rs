@@ -1,0 +1,315 @@
+//! The robot's firmware, simulated behind the exact wire protocol
+//! (`assets/PROTOCOL.md`): it answers hello, applies setpoints while armed,
+//! reports telemetry every cycle, and has the firmware's own watchdog.
+//! Pure, with time passed in: `roboevi firmware-sim` runs it on a
+//! pseudo-terminal in real time, tests run it directly.
+
+use super::protocol::{
+    Decoder, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry, fingerprint,
+    state,
+};
+use crate::config::Config;
+use crate::robot::{
+    AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
+};
+use crate::sim::SimRobot;
+
+/// The watchdog's limit without a valid setpoint (or the setpoint's own
+/// time-to-live when shorter).
+pub const WATCHDOG_S: f64 = 0.05;
+
+pub struct FirmwareSim {
+    sim: SimRobot,
+    parameters: RobotParameters,
+    pub boot_id: u32,
+    /// What it reports in hello_reply (a test can make it differ).
+    pub fingerprint: u32,
+    pub protocol_version: u16,
+    state: u8,
+    setpoint: Setpoint,
+    applied_seq: u32,
+    valid_until_s: f64,
+    watchdog_trips: u16,
+    decoder: Decoder,
+    time_s: f64,
+}
+
+fn wire_to_cart(c: &WireCart) -> CartSetpoint {
+    let axis = |a: super::protocol::WireAxis| {
+        let v = if a.value.is_finite() {
+            a.value as f64
+        } else {
+            0.0
+        };
+        if a.position_mode {
+            AxisCommand::Position(v)
+        } else {
+            AxisCommand::Velocity(v)
+        }
+    };
+    CartSetpoint {
+        axes: PerAxis::new(axis(c.trans), axis(c.rot)),
+        grip: if c.clamp {
+            GripCommand::Clamp
+        } else {
+            GripCommand::Release
+        },
+    }
+}
+
+fn grip_code(g: GripState) -> u8 {
+    match g {
+        GripState::Released => 0,
+        GripState::Clamping => 1,
+        GripState::Clamped => 2,
+        GripState::Releasing => 3,
+    }
+}
+
+impl FirmwareSim {
+    pub fn new(config: &Config, boot_id: u32) -> Self {
+        let t = &config.translation;
+        let r = &config.rotation;
+        FirmwareSim {
+            sim: SimRobot::from_config(config),
+            parameters: RobotParameters {
+                stroke_mm: t.stroke_mm as f32,
+                stroke_deg: r.stroke_deg as f32,
+                return_speed_mm_s: t.return_speed_mm_s as f32,
+                return_speed_deg_s: r.return_speed_deg_s as f32,
+                acceleration_mm_s2: t.acceleration_mm_s2 as f32,
+                acceleration_deg_s2: r.acceleration_deg_s2 as f32,
+                clamp_time_ms: config.gripper_clamp_time_s().mul_add(1000.0, 0.5) as u16,
+                release_time_ms: config.gripper_release_time_s().mul_add(1000.0, 0.5) as u16,
+                // A Tic at 1/8 step on a 0.5 mm lead screw with 200 steps per turn.
+                microsteps_per_mm: 3200.0,
+                microsteps_per_deg: 1600.0 / 360.0 * 8.0,
+            },
+            boot_id,
+            fingerprint: fingerprint(),
+            protocol_version: PROTOCOL_VERSION,
+            state: state::DISARMED,
+            setpoint: Setpoint {
+                carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
+            },
+            applied_seq: 0,
+            valid_until_s: 0.0,
+            watchdog_trips: 0,
+            decoder: Decoder::new(),
+            time_s: 0.0,
+        }
+    }
+
+    pub fn state(&self) -> u8 {
+        self.state
+    }
+
+    pub fn watchdog_trips(&self) -> u16 {
+        self.watchdog_trips
+    }
+
+    pub fn sim(&self) -> &SimRobot {
+        &self.sim
+    }
+
+    /// Every axis to rest, grippers as commanded last.
+    fn hold(&mut self) {
+        for c in CartId::ALL {
+            self.setpoint.carts[c] = CartSetpoint::rest(self.setpoint.carts[c].grip);
+        }
+    }
+
+    /// Bytes from the host at firmware time `now_s`; returns bytes to send.
+    pub fn receive(&mut self, bytes: &[u8], now_s: f64) -> Vec<u8> {
+        let mut messages = Vec::new();
+        self.decoder.feed(bytes, |m| messages.push(m));
+        let mut out = Vec::new();
+        for m in messages {
+            match m {
+                Message::Hello { .. } => out.extend(
+                    Message::HelloReply {
+                        protocol_version: self.protocol_version,
+                        fingerprint: self.fingerprint,
+                        firmware_version: [0, 1, 0, 0],
+                        boot_id: self.boot_id,
+                        parameters: self.parameters,
+                    }
+                    .frame(),
+                ),
+                Message::Arm { seq } => {
+                    self.state = state::ARMED;
+                    self.applied_seq = seq.wrapping_sub(1);
+                    self.valid_until_s = now_s + WATCHDOG_S;
+                }
+                Message::Setpoint {
+                    seq,
+                    ttl_ms,
+                    enable,
+                    carts,
+                } => {
+                    if self.state != state::ARMED || seq <= self.applied_seq {
+                        continue;
+                    }
+                    self.applied_seq = seq;
+                    self.valid_until_s = now_s + WATCHDOG_S.min(ttl_ms as f64 / 1000.0);
+                    for c in CartId::ALL {
+                        self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
+                    }
+                    if !enable {
+                        self.hold();
+                    }
+                }
+                // A firmware ignores what only it sends.
+                Message::HelloReply { .. } | Message::Telemetry { .. } => {}
+            }
+        }
+        out
+    }
+
+    /// Advances the robot to `now_s`, runs the watchdog and returns the
+    /// telemetry frame of this cycle.
+    pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
+        if self.state == state::ARMED && now_s > self.valid_until_s {
+            self.state = state::WATCHDOG;
+            self.watchdog_trips = self.watchdog_trips.saturating_add(1);
+        }
+        if self.state != state::ARMED {
+            self.hold();
+        }
+        // Both grippers told to open only happens in an exchange.
+        let both_open = CartId::ALL
+            .iter()
+            .all(|&c| self.setpoint.carts[c].grip == GripCommand::Release);
+        self.sim.set_exchange(both_open);
+        let dt = now_s - self.time_s;
+        if dt > 0.0 {
+            self.sim.step(&self.setpoint, dt.min(0.1));
+            self.time_s = now_s;
+        }
+        let t = self.sim.telemetry();
+        let cart = |c: CartId| {
+            let s = t.carts[c];
+            WireCartTelemetry {
+                trans_mm: s.axes.trans.position as f32,
+                trans_mm_s: s.axes.trans.velocity as f32,
+                rot_deg: s.axes.rot.position as f32,
+                rot_deg_s: s.axes.rot.velocity as f32,
+                grip: grip_code(s.grip),
+                driver_errors: 0,
+            }
+        };
+        Message::Telemetry {
+            applied_seq: self.applied_seq,
+            firmware_time_ms: (now_s * 1000.0) as u32,
+            carts: [cart(CartId::A), cart(CartId::B)],
+            state: self.state,
+            watchdog_trips: self.watchdog_trips,
+            bad_frames: self.decoder.bad_frames.min(u16::MAX as u64) as u16,
+        }
+        .frame()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::protocol::WireAxis;
+
+    fn setpoint(seq: u32, v_mm_s: f32) -> Vec<u8> {
+        let cart = |clamp| WireCart {
+            trans: WireAxis {
+                position_mode: false,
+                value: v_mm_s,
+            },
+            rot: WireAxis {
+                position_mode: false,
+                value: 0.0,
+            },
+            clamp,
+        };
+        Message::Setpoint {
+            seq,
+            ttl_ms: 50,
+            enable: true,
+            carts: [cart(true), cart(true)],
+        }
+        .frame()
+    }
+
+    fn telemetry(frame: &[u8]) -> Message {
+        let mut out = None;
+        Decoder::new().feed(frame, |m| out = Some(m));
+        out.expect("a telemetry frame")
+    }
+
+    #[test]
+    fn disarmed_it_ignores_setpoints() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&setpoint(1, 5.0), 0.0);
+        fw.tick(0.1);
+        assert_eq!(
+            fw.sim().telemetry().carts[CartId::A].axes.trans.position,
+            0.0
+        );
+        assert_eq!(fw.state(), state::DISARMED);
+    }
+
+    #[test]
+    fn without_setpoints_its_watchdog_stops_the_axes_keeps_the_grips_and_latches() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        let mut t = 0.0;
+        let mut seq = 1;
+        while t < 0.3 {
+            fw.receive(&setpoint(seq, 10.0), t);
+            fw.tick(t);
+            seq += 1;
+            t += 0.005;
+        }
+        assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 9.0);
+        // The host falls silent.
+        let silent_from = t;
+        while t < silent_from + 0.2 {
+            fw.tick(t);
+            t += 0.005;
+        }
+        assert_eq!(fw.state(), state::WATCHDOG);
+        assert_eq!(fw.watchdog_trips(), 1);
+        let tel = fw.sim().telemetry();
+        assert_eq!(tel.carts[CartId::A].axes.trans.velocity, 0.0);
+        assert_eq!(tel.carts[CartId::A].grip, GripState::Clamped);
+        assert_eq!(tel.carts[CartId::B].grip, GripState::Clamped);
+        // Latched: new setpoints are ignored until an arm.
+        let p = tel.carts[CartId::A].axes.trans.position;
+        fw.receive(&setpoint(seq, 10.0), t);
+        fw.tick(t + 0.01);
+        assert_eq!(fw.sim().telemetry().carts[CartId::A].axes.trans.position, p);
+        match telemetry(&fw.tick(t + 0.02)) {
+            Message::Telemetry {
+                state: s,
+                watchdog_trips,
+                ..
+            } => {
+                assert_eq!(s, state::WATCHDOG);
+                assert_eq!(watchdog_trips, 1);
+            }
+            other => panic!("{other:?}"),
+        }
+        fw.receive(&Message::Arm { seq: seq + 1 }.frame(), t + 0.03);
+        fw.receive(&setpoint(seq + 1, 10.0), t + 0.03);
+        fw.tick(t + 0.06);
+        assert_eq!(fw.state(), state::ARMED);
+        assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.position > p);
+    }
+
+    #[test]
+    fn old_and_repeated_setpoints_are_dropped() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&Message::Arm { seq: 5 }.frame(), 0.0);
+        fw.receive(&setpoint(5, 10.0), 0.0);
+        fw.receive(&setpoint(4, -10.0), 0.001);
+        fw.receive(&setpoint(5, -10.0), 0.002);
+        fw.tick(0.03);
+        assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 0.0);
+    }
+}
