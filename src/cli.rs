@@ -25,8 +25,17 @@ pub struct Cli {
 
     /// How the console detects key releases: ask the terminal (auto), or
     /// force release events (native) or the repeat timeout (repeat)
-    #[arg(long, value_enum, default_value = "auto")]
+        #[arg(long, value_enum, default_value = "auto")]
     pub key_release: crate::console::terminal::KeyRelease,
+
+    /// Drive the robot on this serial port (see `roboevi ports`) instead of
+    /// the built-in simulator
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+
+    /// Baud rate for --port (USB serial ignores it; 1200 is refused)
+    #[arg(long, value_name = "N", default_value_t = 115_200)]
+    pub baud: u32,
 
     #[command(subcommand)]
     pub command: Option<Command>,
@@ -44,11 +53,32 @@ pub enum Command {
     Sim(SimArgs),
     /// Print the configuration in force, as TOML
     Config,
+        /// List serial ports a robot may be on
+    Ports,
+    /// Simulate the robot's firmware on a pseudo-terminal, for --port
+    FirmwareSim(FirmwareSimArgs),
     /// Benchmarks on the simulator
     Bench {
         #[command(subcommand)]
         which: BenchCommand,
     },
+}
+
+#[derive(Args, Debug)]
+pub struct FirmwareSimArgs {
+    /// Report this fingerprint instead of the right one (fault injection)
+    #[arg(long, value_name = "HEX", value_parser = hex_u32)]
+    pub fingerprint: Option<u32>,
+    /// Drop every Nth frame from the host (fault injection)
+    #[arg(long, value_name = "N")]
+    pub drop_every: Option<u32>,
+    /// Stop answering after this many seconds, as if unplugged (fault injection)
+    #[arg(long, value_name = "S", value_parser = positive)]
+    pub vanish_after_s: Option<f64>,
+}
+
+fn hex_u32(s: &str) -> Result<u32, String> {
+    u32::from_str_radix(s.trim_start_matches("0x"), 16).map_err(|_| format!("'{s}' is not a hexadecimal number"))
 }
 
 #[derive(Subcommand, Debug)]
@@ -156,6 +186,31 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
     match &cli.command {
         None => Err(CliError::Usage("no subcommand".into())),
         Some(Command::Config) => out.write_all(config.to_toml().as_bytes()).map_err(io),
+                Some(Command::Ports) => {
+            let ports = serialport::available_ports()
+                .map_err(|e| CliError::Runtime(format!("cannot list serial ports: {e}")))?;
+            if ports.is_empty() {
+                return writeln!(out, "no serial ports found").map_err(io);
+            }
+            for p in ports {
+                let what = match p.port_type {
+                    serialport::SerialPortType::UsbPort(u) => format!(
+                        "USB {:04x}:{:04x} serial {} {} {}",
+                        u.vid,
+                        u.pid,
+                        u.serial_number.unwrap_or_else(|| "-".into()),
+                        u.manufacturer.unwrap_or_default(),
+                        u.product.unwrap_or_default()
+                    ),
+                    serialport::SerialPortType::PciPort => "PCI".into(),
+                    serialport::SerialPortType::BluetoothPort => "Bluetooth".into(),
+                    serialport::SerialPortType::Unknown => "unknown".into(),
+                };
+                writeln!(out, "{}  {}", p.port_name, what.trim()).map_err(io)?;
+            }
+            Ok(())
+        }
+        Some(Command::FirmwareSim(args)) => crate::link::pty::serve(&config, args, out),
         Some(Command::Bench {
             which: BenchCommand::Drive { json },
         }) => {

@@ -65,8 +65,11 @@ pub struct OperatorCommand {
     pub instrument: usize,
     /// A new value zeroes the loaded instrument's depth and angle.
     pub zero_seq: u64,
-    /// Rotation oscillation added to the command while set.
+        /// Rotation oscillation added to the command while set.
     pub wiggle: Option<Wiggle>,
+    /// A new value re-arms the robot (after a link fault, on the operator's
+    /// action).
+    pub arm_seq: u64,
 }
 
 impl OperatorCommand {
@@ -77,8 +80,9 @@ impl OperatorCommand {
             issued_s: now_s,
             exchange: ExchangeRequest::None,
             instrument: 0,
-            zero_seq: 0,
+                        zero_seq: 0,
             wiggle: None,
+            arm_seq: 0,
         }
     }
 
@@ -185,7 +189,8 @@ pub struct ControlLoop {
     /// reading of its zero.
     instruments: Vec<(PerAxis<f64>, PerAxis<f64>)>,
     active: usize,
-    zero_seq: u64,
+        zero_seq: u64,
+    arm_seq: u64,
     profiles: Vec<InstrumentProfile>,
     ideal: PerAxis<f64>,
     /// Per axis, the jog seen last (its `since_s`), how much later than its
@@ -197,9 +202,11 @@ pub struct ControlLoop {
 const WORST_WINDOW_S: f64 = 5.0;
 
 impl ControlLoop {
-    pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
+        pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
+        let mut drive = Drive::new(config);
+        drive.set_latency(link.latency_s());
         ControlLoop {
-            drive: Drive::new(config),
+            drive,
             link,
             period_s: config.control_period_s(),
             last_tick_s: None,
@@ -210,7 +217,8 @@ impl ControlLoop {
                 config.instruments.len().max(1)
             ],
             active: 0,
-            zero_seq: 0,
+                        zero_seq: 0,
+            arm_seq: 0,
             profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
             jog_start: PerAxis::new((f64::NAN, 0.0, 0.0), (f64::NAN, 0.0, 0.0)),
@@ -327,11 +335,12 @@ impl ControlLoop {
             entry.1 = entry.0;
             self.ideal = PerAxis::default();
         }
-        let free = self
-            .drive
-            .exchange_phase()
-            .is_some_and(|p| p.instrument_free());
+                let free = self.drive.exchange_phase().is_some_and(|p| p.instrument_free());
         self.link.set_exchange(free);
+        if command.arm_seq != self.arm_seq {
+            self.arm_seq = command.arm_seq;
+            self.link.arm();
+        }
         let read = self.link.read(now_s);
         let (telemetry, link_error) = match read {
             Ok(t) => (Some(t), None),

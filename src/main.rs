@@ -62,7 +62,12 @@ fn console(cli: &Cli) -> ExitCode {
             return ExitCode::from(e.exit_code());
         }
     };
-    match roboevi::console::terminal::run_console(&config, cli.key_release) {
+        use roboevi::console::terminal::LinkChoice;
+    let choice = match &cli.port {
+        Some(path) => LinkChoice::Serial { path: path.clone(), baud: cli.baud },
+        None => LinkChoice::Sim,
+    };
+    match roboevi::console::terminal::run_console(&config, cli.key_release, choice) {
         Ok(s) => {
             println!(
                 "roboevi: session ended at depth {:+.2} mm, angle {:+.1} deg, {} handovers, {} faults",

@@ -171,7 +171,13 @@ pub struct Session {
 
 /// Opens the console on the simulated robot and runs it until the operator
 /// quits.
-pub fn run_console(config: &Config, release: KeyRelease) -> Result<Session, String> {
+/// The robot the console drives.
+pub enum LinkChoice {
+    Sim,
+    Serial { path: String, baud: u32 },
+}
+
+pub fn run_console(config: &Config, release: KeyRelease, choice: LinkChoice) -> Result<Session, String> {
     if !io::stdout().is_terminal() || !io::stdin().is_terminal() {
         return Err("the console needs a terminal on stdin and stdout; for a headless run use `roboevi sim`".into());
     }
@@ -190,9 +196,14 @@ pub fn run_console(config: &Config, release: KeyRelease) -> Result<Session, Stri
         }
     };
 
-    let clock = Clock::start();
-    let link = SimLink::new(config);
-    let control = ControlLoop::new(config, Box::new(link));
+        let clock = Clock::start();
+    // The link first: a robot that does not answer, or answers wrongly, is
+    // refused before the terminal is taken over.
+    let link: Box<dyn crate::link::Link> = match choice {
+        LinkChoice::Sim => Box::new(SimLink::new(config)),
+        LinkChoice::Serial { path, baud } => Box::new(crate::link::serial::SerialLink::connect(&path, baud, config, clock)?),
+    };
+    let control = ControlLoop::new(config, link);
     let link_name = control.link_name();
     install_panic_hook(config.control_period_s());
 

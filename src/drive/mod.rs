@@ -232,8 +232,13 @@ impl Drive {
         }
     }
 
-    pub fn params(&self) -> &DriveParams {
+        pub fn params(&self) -> &DriveParams {
         &self.params
+    }
+
+    /// The link's delay from setpoint to robot, for the handover schedule.
+    pub fn set_latency(&mut self, latency_s: f64) {
+        self.params.latency_s = latency_s.max(0.0);
     }
 
     pub fn strategy_name(&self) -> StrategyName {

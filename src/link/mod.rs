@@ -5,6 +5,8 @@
 
 pub mod firmware;
 pub mod protocol;
+pub mod pty;
+pub mod serial;
 mod sim_link;
 
 pub use sim_link::SimLink;
@@ -17,15 +19,19 @@ use std::fmt;
 pub enum LinkError {
     /// No valid telemetry for too long.
     Stale { age_s: f64 },
-    /// The robot went away (port closed, device unplugged).
+        /// The robot went away (port closed, device unplugged).
     Lost(String),
+    /// The link works but the robot has stopped itself (its watchdog, a
+    /// restart) and waits for the operator to re-arm.
+    Halted(String),
 }
 
 impl fmt::Display for LinkError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LinkError::Stale { age_s } => write!(f, "no telemetry for {:.0} ms", age_s * 1000.0),
-            LinkError::Lost(why) => write!(f, "link lost: {why}"),
+                        LinkError::Lost(why) => write!(f, "link lost: {why}"),
+            LinkError::Halted(why) => write!(f, "robot halted: {why}"),
         }
     }
 }
@@ -43,6 +49,13 @@ pub trait Link: Send {
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
         None
     }
+        /// Delay from a setpoint written to it acting on the robot, for the
+    /// drive's schedule: 0 in process.
+    fn latency_s(&self) -> f64 {
+        0.0
+    }
+    /// The operator re-arms after a fault (the firmware's "exit safe start").
+    fn arm(&mut self) {}
     /// An exchange has opened both grippers on purpose (or closed them again).
     fn set_exchange(&mut self, _instrument_free: bool) {}
     /// Fault events the robot detected since the last call, as text.

@@ -1,0 +1,78 @@
+//! `roboevi firmware-sim`: the simulated firmware on a pseudo-terminal, in
+//! real time, so that `roboevi --port /dev/pts/N` drives it like the robot.
+
+use super::firmware::FirmwareSim;
+use crate::cli::{CliError, FirmwareSimArgs};
+use crate::config::Config;
+use crate::control::Clock;
+use std::io::{Read, Write};
+use std::time::{Duration, Instant};
+
+/// Firmware cycle: telemetry every 5 ms.
+const CYCLE: Duration = Duration::from_millis(5);
+
+#[cfg(unix)]
+pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    use serialport::SerialPort;
+    let (mut master, slave) = serialport::TTYPort::pair()
+        .map_err(|e| CliError::Runtime(format!("cannot create a pseudo-terminal: {e}")))?;
+    let path = slave.name().unwrap_or_default();
+    let boot_id = std::process::id().wrapping_mul(2_654_435_761) ^ (Instant::now().elapsed().subsec_nanos());
+    let mut fw = FirmwareSim::new(config, boot_id);
+    if let Some(f) = args.fingerprint {
+        fw.fingerprint = f;
+    }
+    writeln!(out, "roboevi firmware simulator on {path}")
+        .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))
+        .and_then(|_| out.flush())
+        .map_err(|e| CliError::Runtime(format!("cannot write the output: {e}")))?;
+    // The slave stays open here too, so the device exists before and
+    // between consoles.
+    let _slave = slave;
+    let _ = master.set_timeout(Duration::from_millis(1));
+    let clock = Clock::start();
+    let mut next = Instant::now();
+    let mut buf = [0u8; 512];
+    let mut frames_in = 0u32;
+    loop {
+        let now = clock.now_s();
+        if args.vanish_after_s.is_some_and(|s| now > s) {
+            // Unplugged: the device goes away with the process.
+            return Ok(());
+        }
+        match master.read(&mut buf) {
+            Ok(n) if n > 0 => {
+                let mut bytes = buf[..n].to_vec();
+                if let Some(every) = args.drop_every.filter(|&e| e > 0) {
+                    // Drop whole frames: cut out every Nth delimited chunk.
+                    let mut kept = Vec::with_capacity(bytes.len());
+                    for b in bytes {
+                        if b == 0 {
+                            frames_in = frames_in.wrapping_add(1);
+                        }
+                        if frames_in % every != 0 {
+                            kept.push(b);
+                        }
+                    }
+                    bytes = kept;
+                }
+                let reply = fw.receive(&bytes, now);
+                if !reply.is_empty() {
+                    let _ = master.write_all(&reply);
+                }
+            }
+            _ => {}
+        }
+        if Instant::now() >= next {
+            next += CYCLE;
+            let t = fw.tick(clock.now_s());
+            // Nobody listening fills the buffer; the write then times out.
+            let _ = master.write_all(&t);
+        }
+    }
+}
+
+#[cfg(not(unix))]
+pub fn serve(_: &Config, _: &FirmwareSimArgs, _: &mut dyn Write) -> Result<(), CliError> {
+    Err(CliError::Runtime("the firmware simulator needs a Unix pseudo-terminal".into()))
+}
