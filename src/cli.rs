@@ -25,7 +25,7 @@ pub struct Cli {
 
     /// How the console detects key releases: ask the terminal (auto), or
     /// force release events (native) or the repeat timeout (repeat)
-        #[arg(long, value_enum, default_value = "auto")]
+    #[arg(long, value_enum, default_value = "auto")]
     pub key_release: crate::console::terminal::KeyRelease,
 
     /// Drive the robot on this serial port (see `roboevi ports`) instead of
@@ -53,7 +53,7 @@ pub enum Command {
     Sim(SimArgs),
     /// Print the configuration in force, as TOML
     Config,
-        /// List serial ports a robot may be on
+    /// List serial ports a robot may be on
     Ports,
     /// Simulate the robot's firmware on a pseudo-terminal, for --port
     FirmwareSim(FirmwareSimArgs),
@@ -78,7 +78,8 @@ pub struct FirmwareSimArgs {
 }
 
 fn hex_u32(s: &str) -> Result<u32, String> {
-    u32::from_str_radix(s.trim_start_matches("0x"), 16).map_err(|_| format!("'{s}' is not a hexadecimal number"))
+    u32::from_str_radix(s.trim_start_matches("0x"), 16)
+        .map_err(|_| format!("'{s}' is not a hexadecimal number"))
 }
 
 #[derive(Subcommand, Debug)]
@@ -186,7 +187,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
     match &cli.command {
         None => Err(CliError::Usage("no subcommand".into())),
         Some(Command::Config) => out.write_all(config.to_toml().as_bytes()).map_err(io),
-                Some(Command::Ports) => {
+        Some(Command::Ports) => {
             let ports = serialport::available_ports()
                 .map_err(|e| CliError::Runtime(format!("cannot list serial ports: {e}")))?;
             if ports.is_empty() {

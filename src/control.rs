@@ -65,7 +65,7 @@ pub struct OperatorCommand {
     pub instrument: usize,
     /// A new value zeroes the loaded instrument's depth and angle.
     pub zero_seq: u64,
-        /// Rotation oscillation added to the command while set.
+    /// Rotation oscillation added to the command while set.
     pub wiggle: Option<Wiggle>,
     /// A new value re-arms the robot (after a link fault, on the operator's
     /// action).
@@ -80,7 +80,7 @@ impl OperatorCommand {
             issued_s: now_s,
             exchange: ExchangeRequest::None,
             instrument: 0,
-                        zero_seq: 0,
+            zero_seq: 0,
             wiggle: None,
             arm_seq: 0,
         }
@@ -189,7 +189,7 @@ pub struct ControlLoop {
     /// reading of its zero.
     instruments: Vec<(PerAxis<f64>, PerAxis<f64>)>,
     active: usize,
-        zero_seq: u64,
+    zero_seq: u64,
     arm_seq: u64,
     profiles: Vec<InstrumentProfile>,
     ideal: PerAxis<f64>,
@@ -202,7 +202,7 @@ pub struct ControlLoop {
 const WORST_WINDOW_S: f64 = 5.0;
 
 impl ControlLoop {
-        pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
+    pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
         let mut drive = Drive::new(config);
         drive.set_latency(link.latency_s());
         ControlLoop {
@@ -217,7 +217,7 @@ impl ControlLoop {
                 config.instruments.len().max(1)
             ],
             active: 0,
-                        zero_seq: 0,
+            zero_seq: 0,
             arm_seq: 0,
             profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
@@ -335,7 +335,10 @@ impl ControlLoop {
             entry.1 = entry.0;
             self.ideal = PerAxis::default();
         }
-                let free = self.drive.exchange_phase().is_some_and(|p| p.instrument_free());
+        let free = self
+            .drive
+            .exchange_phase()
+            .is_some_and(|p| p.instrument_free());
         self.link.set_exchange(free);
         if command.arm_seq != self.arm_seq {
             self.arm_seq = command.arm_seq;

@@ -62,9 +62,12 @@ fn console(cli: &Cli) -> ExitCode {
             return ExitCode::from(e.exit_code());
         }
     };
-        use roboevi::console::terminal::LinkChoice;
+    use roboevi::console::terminal::LinkChoice;
     let choice = match &cli.port {
-        Some(path) => LinkChoice::Serial { path: path.clone(), baud: cli.baud },
+        Some(path) => LinkChoice::Serial {
+            path: path.clone(),
+            baud: cli.baud,
+        },
         None => LinkChoice::Sim,
     };
     match roboevi::console::terminal::run_console(&config, cli.key_release, choice) {

@@ -188,3 +188,115 @@ fn without_a_terminal_the_console_says_so() {
     assert!(err.contains("the console needs a terminal"), "{err}");
     assert_eq!(err.lines().count(), 1);
 }
+
+/// `roboevi firmware-sim` in the background; its device path.
+struct FirmwareSim {
+    child: std::process::Child,
+    path: String,
+    /// Kept open: the simulator stops when its output goes away.
+    _stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+impl FirmwareSim {
+    fn start(args: &[&str]) -> FirmwareSim {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+            .arg("firmware-sim")
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("the firmware simulator starts");
+        let mut line = String::new();
+        let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+        stdout.read_line(&mut line).unwrap();
+        let path = line.trim().rsplit(' ').next().unwrap().to_string();
+        assert!(path.starts_with("/dev/"), "{line}");
+        FirmwareSim {
+            child,
+            path,
+            _stdout: stdout,
+        }
+    }
+}
+
+impl Drop for FirmwareSim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Pseudo-terminal pairs are not safe to create from several threads.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+#[test]
+fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut fw = FirmwareSim::start(&[]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for("READY", Duration::from_secs(20));
+    assert!(c.screen().contains(&fw.path));
+    c.send(b"\t\t");
+    c.wait_for("P3 100%", Duration::from_secs(5));
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(2) {
+        c.send(b"w");
+        c.pump(Duration::from_millis(30));
+    }
+    c.wait_for("handover: cart", Duration::from_secs(5));
+    c.pump(Duration::from_millis(400));
+    let depth = c.number_after("depth");
+    assert!(
+        depth > 20.0,
+        "moved {depth} mm over serial:\n{}",
+        c.screen()
+    );
+    // The robot goes away: HOLD with the reason, fast.
+    let _ = fw.child.kill();
+    let t0 = Instant::now();
+    let screen = c.wait_for("link lost", Duration::from_secs(2));
+    assert!(
+        t0.elapsed() < Duration::from_millis(600),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert!(screen.contains("HOLD"), "{screen}");
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+}
+
+#[test]
+fn a_firmware_with_other_message_definitions_is_refused() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--fingerprint", "12345678"]);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["--port", &fw.path])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(
+            "refusing to arm: message definitions differ: firmware fingerprint 0x12345678"
+        ),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+}
+
+#[test]
+fn opening_at_1200_baud_is_refused_with_the_reason() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["--port", "/dev/ttyACM0", "--baud", "1200"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        err.contains("1200 baud would reboot an RP2040 into its bootloader"),
+        "{err}"
+    );
+}

@@ -251,7 +251,7 @@ pub struct Model {
     pub pad_support: PadSupport,
     /// The loaded instrument: index into the profiles.
     pub instrument: usize,
-        zero_seq: u64,
+    zero_seq: u64,
     arm_seq: u64,
     /// The link failed: held until the operator re-arms (hold key).
     pub link_fault: bool,
@@ -319,7 +319,7 @@ impl Model {
             fault_count: 0,
             pads: Pads::new(mapping),
             instrument: 0,
-                        zero_seq: 0,
+            zero_seq: 0,
             arm_seq: 0,
             link_fault: false,
             pending: None,
@@ -557,7 +557,7 @@ impl Model {
             issued_s: now_s,
             exchange: self.exchange.map_or(ExchangeRequest::None, |e| e.request),
             instrument: self.instrument,
-                        zero_seq: self.zero_seq,
+            zero_seq: self.zero_seq,
             wiggle,
             arm_seq: self.arm_seq,
         }
@@ -1026,10 +1026,18 @@ impl Model {
                 if self.estop {
                     return;
                 }
-                                if self.hold && self.link_fault {
-                                        let down = self.report.as_ref().and_then(|r| r.link_error.as_ref()).is_some_and(|e| !matches!(e, crate::link::LinkError::Halted(_)));
+                if self.hold && self.link_fault {
+                    let down = self
+                        .report
+                        .as_ref()
+                        .and_then(|r| r.link_error.as_ref())
+                        .is_some_and(|e| !matches!(e, crate::link::LinkError::Halted(_)));
                     if down {
-                        self.log(now_s, Severity::Warning, "the link is still down: cannot re-arm".into());
+                        self.log(
+                            now_s,
+                            Severity::Warning,
+                            "the link is still down: cannot re-arm".into(),
+                        );
                         return;
                     }
                     self.link_fault = false;
@@ -1256,13 +1264,17 @@ impl Model {
         }
         self.last_stale = r.stale_command;
         match (&r.link_error, self.last_link_error) {
-                        (Some(e), false) => {
+            (Some(e), false) => {
                 // HOLD until the operator re-arms: motion never resumes by itself.
                 self.hold = true;
                 self.link_fault = true;
                 self.jog.stop_all(now_s);
                 let key = self.keymap.label(Action::Hold);
-                self.log(t, Severity::Fault, format!("{e}: HOLD; {key} re-arms once the link is back"));
+                self.log(
+                    t,
+                    Severity::Fault,
+                    format!("{e}: HOLD; {key} re-arms once the link is back"),
+                );
             }
             (None, true) => self.log(t, Severity::Info, "link back".into()),
             _ => {}
@@ -1331,7 +1343,7 @@ impl Model {
                 self.log(t, Severity::Info, text);
             }
         }
-                // At rest, or nothing more to stop: the link is gone (the
+        // At rest, or nothing more to stop: the link is gone (the
         // firmware's watchdog holds the robot).
         if self.quitting.is_some() && (r.at_rest || r.link_error.is_some()) {
             self.quit_done = true;

@@ -177,7 +177,20 @@ pub enum LinkChoice {
     Serial { path: String, baud: u32 },
 }
 
-pub fn run_console(config: &Config, release: KeyRelease, choice: LinkChoice) -> Result<Session, String> {
+pub fn run_console(
+    config: &Config,
+    release: KeyRelease,
+    choice: LinkChoice,
+) -> Result<Session, String> {
+    let clock = Clock::start();
+    // The link first: a robot that does not answer, or answers wrongly, is
+    // refused with its reason before anything else.
+    let link: Box<dyn crate::link::Link> = match choice {
+        LinkChoice::Sim => Box::new(SimLink::new(config)),
+        LinkChoice::Serial { path, baud } => Box::new(crate::link::serial::SerialLink::connect(
+            &path, baud, config, clock,
+        )?),
+    };
     if !io::stdout().is_terminal() || !io::stdin().is_terminal() {
         return Err("the console needs a terminal on stdin and stdout; for a headless run use `roboevi sim`".into());
     }
@@ -196,13 +209,6 @@ pub fn run_console(config: &Config, release: KeyRelease, choice: LinkChoice) -> 
         }
     };
 
-        let clock = Clock::start();
-    // The link first: a robot that does not answer, or answers wrongly, is
-    // refused before the terminal is taken over.
-    let link: Box<dyn crate::link::Link> = match choice {
-        LinkChoice::Sim => Box::new(SimLink::new(config)),
-        LinkChoice::Serial { path, baud } => Box::new(crate::link::serial::SerialLink::connect(&path, baud, config, clock)?),
-    };
     let control = ControlLoop::new(config, link);
     let link_name = control.link_name();
     install_panic_hook(config.control_period_s());

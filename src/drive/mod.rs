@@ -232,7 +232,7 @@ impl Drive {
         }
     }
 
-        pub fn params(&self) -> &DriveParams {
+    pub fn params(&self) -> &DriveParams {
         &self.params
     }
 

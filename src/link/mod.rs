@@ -19,7 +19,7 @@ use std::fmt;
 pub enum LinkError {
     /// No valid telemetry for too long.
     Stale { age_s: f64 },
-        /// The robot went away (port closed, device unplugged).
+    /// The robot went away (port closed, device unplugged).
     Lost(String),
     /// The link works but the robot has stopped itself (its watchdog, a
     /// restart) and waits for the operator to re-arm.
@@ -30,7 +30,7 @@ impl fmt::Display for LinkError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LinkError::Stale { age_s } => write!(f, "no telemetry for {:.0} ms", age_s * 1000.0),
-                        LinkError::Lost(why) => write!(f, "link lost: {why}"),
+            LinkError::Lost(why) => write!(f, "link lost: {why}"),
             LinkError::Halted(why) => write!(f, "robot halted: {why}"),
         }
     }
@@ -49,7 +49,7 @@ pub trait Link: Send {
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
         None
     }
-        /// Delay from a setpoint written to it acting on the robot, for the
+    /// Delay from a setpoint written to it acting on the robot, for the
     /// drive's schedule: 0 in process.
     fn latency_s(&self) -> f64 {
         0.0

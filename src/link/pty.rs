@@ -17,7 +17,8 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     let (mut master, slave) = serialport::TTYPort::pair()
         .map_err(|e| CliError::Runtime(format!("cannot create a pseudo-terminal: {e}")))?;
     let path = slave.name().unwrap_or_default();
-    let boot_id = std::process::id().wrapping_mul(2_654_435_761) ^ (Instant::now().elapsed().subsec_nanos());
+    let boot_id =
+        std::process::id().wrapping_mul(2_654_435_761) ^ (Instant::now().elapsed().subsec_nanos());
     let mut fw = FirmwareSim::new(config, boot_id);
     if let Some(f) = args.fingerprint {
         fw.fingerprint = f;
@@ -74,5 +75,7 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
 
 #[cfg(not(unix))]
 pub fn serve(_: &Config, _: &FirmwareSimArgs, _: &mut dyn Write) -> Result<(), CliError> {
-    Err(CliError::Runtime("the firmware simulator needs a Unix pseudo-terminal".into()))
+    Err(CliError::Runtime(
+        "the firmware simulator needs a Unix pseudo-terminal".into(),
+    ))
 }

@@ -8,7 +8,8 @@ use super::{Link, LinkError};
 use crate::config::Config;
 use crate::control::Clock;
 use crate::robot::{
-    AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart, Setpoint, Telemetry,
+    AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
+    Setpoint, Telemetry,
 };
 use std::io::{Read, Write};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
@@ -49,7 +50,12 @@ fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
     }
 }
 
-fn io_thread(mut port: Box<dyn serialport::SerialPort>, rx: Receiver<Vec<u8>>, shared: Arc<Mutex<Shared>>, clock: Clock) {
+fn io_thread(
+    mut port: Box<dyn serialport::SerialPort>,
+    rx: Receiver<Vec<u8>>,
+    shared: Arc<Mutex<Shared>>,
+    clock: Clock,
+) {
     let mut decoder = Decoder::new();
     let mut buf = [0u8; 512];
     loop {
@@ -102,7 +108,12 @@ fn grip(code: u8) -> GripState {
 
 impl SerialLink {
     /// Opens `path` and shakes hands; refuses what it cannot drive safely.
-    pub fn connect(path: &str, baud: u32, config: &Config, clock: Clock) -> Result<SerialLink, String> {
+    pub fn connect(
+        path: &str,
+        baud: u32,
+        config: &Config,
+        clock: Clock,
+    ) -> Result<SerialLink, String> {
         if baud == 1200 {
             return Err("1200 baud would reboot an RP2040 into its bootloader; USB serial ignores the rate, so use any other (default 115200)".into());
         }
@@ -119,7 +130,11 @@ impl SerialLink {
             .name("serial".into())
             .spawn(move || io_thread(port, rx, s, clock))
             .map_err(|e| format!("cannot start the serial thread: {e}"))?;
-        let hello = Message::Hello { protocol_version: PROTOCOL_VERSION, fingerprint: fingerprint(), host_nonce: 0 };
+        let hello = Message::Hello {
+            protocol_version: PROTOCOL_VERSION,
+            fingerprint: fingerprint(),
+            host_nonce: 0,
+        };
         let start = Instant::now();
         let mut sent = Instant::now() - Duration::from_secs(1);
         let reply = loop {
@@ -130,7 +145,9 @@ impl SerialLink {
                 return Err(format!("{path}: {e}"));
             }
             if start.elapsed() > Duration::from_secs(2) {
-                return Err(format!("no answer from a roboevi firmware on {path} within 2 s"));
+                return Err(format!(
+                    "no answer from a roboevi firmware on {path} within 2 s"
+                ));
             }
             if sent.elapsed() >= Duration::from_millis(100) {
                 let _ = tx.send(hello.frame());
@@ -138,7 +155,13 @@ impl SerialLink {
             }
             std::thread::sleep(Duration::from_millis(5));
         };
-        let Message::HelloReply { protocol_version, fingerprint: fp, firmware_version: v, boot_id, parameters: p } = reply
+        let Message::HelloReply {
+            protocol_version,
+            fingerprint: fp,
+            firmware_version: v,
+            boot_id,
+            parameters: p,
+        } = reply
         else {
             unreachable!("only a hello reply is kept as one");
         };
@@ -159,19 +182,46 @@ impl SerialLink {
         for (name, firmware, ours) in [
             ("translation.stroke_mm", p.stroke_mm as f64, t.stroke_mm),
             ("rotation.stroke_deg", p.stroke_deg as f64, r.stroke_deg),
-            ("translation.return_speed_mm_s", p.return_speed_mm_s as f64, t.return_speed_mm_s),
-            ("rotation.return_speed_deg_s", p.return_speed_deg_s as f64, r.return_speed_deg_s),
-            ("translation.acceleration_mm_s2", p.acceleration_mm_s2 as f64, t.acceleration_mm_s2),
-            ("rotation.acceleration_deg_s2", p.acceleration_deg_s2 as f64, r.acceleration_deg_s2),
-            ("clamp time ms", p.clamp_time_ms as f64, config.gripper_clamp_time_s() * 1000.0),
-            ("release time ms", p.release_time_ms as f64, config.gripper_release_time_s() * 1000.0),
+            (
+                "translation.return_speed_mm_s",
+                p.return_speed_mm_s as f64,
+                t.return_speed_mm_s,
+            ),
+            (
+                "rotation.return_speed_deg_s",
+                p.return_speed_deg_s as f64,
+                r.return_speed_deg_s,
+            ),
+            (
+                "translation.acceleration_mm_s2",
+                p.acceleration_mm_s2 as f64,
+                t.acceleration_mm_s2,
+            ),
+            (
+                "rotation.acceleration_deg_s2",
+                p.acceleration_deg_s2 as f64,
+                r.acceleration_deg_s2,
+            ),
+            (
+                "clamp time ms",
+                p.clamp_time_ms as f64,
+                config.gripper_clamp_time_s() * 1000.0,
+            ),
+            (
+                "release time ms",
+                p.release_time_ms as f64,
+                config.gripper_release_time_s() * 1000.0,
+            ),
         ] {
             if (firmware - ours).abs() > 1e-3 * ours.abs().max(1.0) {
                 differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
             }
         }
         if !differ.is_empty() {
-            return Err(format!("refusing to arm: the robot differs from the configuration: {}", differ.join("; ")));
+            return Err(format!(
+                "refusing to arm: the robot differs from the configuration: {}",
+                differ.join("; ")
+            ));
         }
         let mut link = SerialLink {
             path: path.to_string(),
@@ -199,8 +249,18 @@ impl Link for SerialLink {
             return Err(LinkError::Lost(why.clone()));
         }
         let settling = now_s - self.armed_at_s < 2.0 * TELEMETRY_TIMEOUT_S;
-        let Some((Message::Telemetry { carts, state: fw_state, .. }, at)) = &s.telemetry else {
-            return Err(LinkError::Stale { age_s: now_s - self.armed_at_s });
+        let Some((
+            Message::Telemetry {
+                carts,
+                state: fw_state,
+                ..
+            },
+            at,
+        )) = &s.telemetry
+        else {
+            return Err(LinkError::Stale {
+                age_s: now_s - self.armed_at_s,
+            });
         };
         let age_s = now_s - at;
         if age_s > TELEMETRY_TIMEOUT_S {
@@ -208,22 +268,35 @@ impl Link for SerialLink {
         }
         match *fw_state {
             state::WATCHDOG if !settling => {
-                return Err(LinkError::Halted("the firmware's watchdog stopped the axes, grippers kept".into()));
+                return Err(LinkError::Halted(
+                    "the firmware's watchdog stopped the axes, grippers kept".into(),
+                ));
             }
             state::DISARMED if self.armed_once && !settling => {
-                return Err(LinkError::Halted("the firmware disarmed by itself (did it restart?)".into()));
+                return Err(LinkError::Halted(
+                    "the firmware disarmed by itself (did it restart?)".into(),
+                ));
             }
             _ => {}
         }
         let cart = |c: &super::protocol::WireCartTelemetry| CartTelemetry {
             axes: PerAxis::new(
-                AxisTelemetry { position: c.trans_mm as f64, velocity: c.trans_mm_s as f64 },
-                AxisTelemetry { position: c.rot_deg as f64, velocity: c.rot_deg_s as f64 },
+                AxisTelemetry {
+                    position: c.trans_mm as f64,
+                    velocity: c.trans_mm_s as f64,
+                },
+                AxisTelemetry {
+                    position: c.rot_deg as f64,
+                    velocity: c.rot_deg_s as f64,
+                },
             ),
             grip: grip(c.grip),
             grip_since_s: now_s,
         };
-        Ok(Telemetry { time_s: now_s, carts: PerCart([cart(&carts[0]), cart(&carts[1])]) })
+        Ok(Telemetry {
+            time_s: now_s,
+            carts: PerCart([cart(&carts[0]), cart(&carts[1])]),
+        })
     }
 
     fn write(&mut self, setpoint: &Setpoint, _now_s: f64) -> Result<(), LinkError> {
@@ -231,10 +304,20 @@ impl Link for SerialLink {
         let cart = |c: CartId| {
             let s = setpoint.carts[c];
             let axis = |a: AxisCommand| match a {
-                AxisCommand::Velocity(v) => WireAxis { position_mode: false, value: v as f32 },
-                AxisCommand::Position(x) => WireAxis { position_mode: true, value: x as f32 },
+                AxisCommand::Velocity(v) => WireAxis {
+                    position_mode: false,
+                    value: v as f32,
+                },
+                AxisCommand::Position(x) => WireAxis {
+                    position_mode: true,
+                    value: x as f32,
+                },
             };
-            WireCart { trans: axis(s.axes.trans), rot: axis(s.axes.rot), clamp: s.grip == GripCommand::Clamp }
+            WireCart {
+                trans: axis(s.axes.trans),
+                rot: axis(s.axes.rot),
+                clamp: s.grip == GripCommand::Clamp,
+            }
         };
         let frame = Message::Setpoint {
             seq: self.seq,
@@ -243,10 +326,12 @@ impl Link for SerialLink {
             carts: [cart(CartId::A), cart(CartId::B)],
         }
         .frame();
-        self.to_port.send(frame).map_err(|_| LinkError::Lost("the serial thread ended".into()))
+        self.to_port
+            .send(frame)
+            .map_err(|_| LinkError::Lost("the serial thread ended".into()))
     }
 
-        fn latency_s(&self) -> f64 {
+    fn latency_s(&self) -> f64 {
         // Telemetry is up to one firmware cycle old and a setpoint waits up
         // to one cycle to be applied.
         0.010
@@ -254,7 +339,12 @@ impl Link for SerialLink {
 
     fn arm(&mut self) {
         self.armed_once = true;
-        let _ = self.to_port.send(Message::Arm { seq: self.seq.wrapping_add(1) }.frame());
+        let _ = self.to_port.send(
+            Message::Arm {
+                seq: self.seq.wrapping_add(1),
+            }
+            .frame(),
+        );
         self.armed_at_s = self.clock.now_s();
     }
 }
