@@ -72,9 +72,24 @@ pub struct FirmwareSimArgs {
     /// Drop every Nth frame from the host (fault injection)
     #[arg(long, value_name = "N")]
     pub drop_every: Option<u32>,
-    /// Stop answering after this many seconds, as if unplugged (fault injection)
+    /// Stop answering this many seconds after the first hello, as if
+    /// unplugged (fault injection; so do the other timed faults)
     #[arg(long, value_name = "S", value_parser = positive)]
     pub vanish_after_s: Option<f64>,
+    /// Stop reading the host after this many seconds while still sending
+    /// telemetry, so that the firmware's watchdog trips (fault injection)
+    #[arg(long, value_name = "S", value_parser = positive)]
+    pub stall_after_s: Option<f64>,
+    /// Restart the firmware after this many seconds: new boot id, disarmed
+    /// (fault injection)
+    #[arg(long, value_name = "S", value_parser = positive)]
+    pub reboot_after_s: Option<f64>,
+    /// Flip one bit in every Nth telemetry frame (fault injection)
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub corrupt_every: Option<u32>,
+    /// Hold every telemetry frame this long before sending it (fault injection)
+    #[arg(long, value_name = "MS", default_value_t = 0)]
+    pub delay_ms: u64,
 }
 
 fn hex_u32(s: &str) -> Result<u32, String> {

@@ -11,7 +11,7 @@
 use crate::config::InstrumentProfile;
 use crate::config::{Config, StrategyName};
 use crate::drive::{Drive, DriveOutput, ExchangePhase, ExchangeRequest, Intent};
-use crate::link::{Link, LinkError};
+use crate::link::{Link, LinkError, LinkHealth};
 use crate::robot::{Axis, CartId, GripState, PerAxis, Telemetry};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -175,6 +175,8 @@ pub struct ControlReport {
     pub worst_period_s: f64,
     /// Every axis of both carts at rest.
     pub at_rest: bool,
+    /// Round trip, rates and errors of a serial link.
+    pub link_health: Option<LinkHealth>,
 }
 
 pub struct ControlLoop {
@@ -347,11 +349,22 @@ impl ControlLoop {
         let read = self.link.read(now_s);
         let (telemetry, link_error) = match read {
             Ok(t) => (Some(t), None),
+            Err(LinkError::Halted {
+                why,
+                telemetry: Some(t),
+            }) => (
+                Some(*t),
+                Some(LinkError::Halted {
+                    why,
+                    telemetry: None,
+                }),
+            ),
             Err(e) => (None, Some(e)),
         };
         let mut drive_out = None;
         if let Some(tel) = &telemetry {
-            let halt = command.halt || stale_command;
+            // A halted robot is only ever told to hold.
+            let halt = command.halt || stale_command || link_error.is_some();
             let accel = self.drive.params().axes.map(|_, p| p.acceleration);
             let intent = if halt {
                 Intent::HALT
@@ -440,6 +453,7 @@ impl ControlLoop {
             rate_hz,
             worst_period_s,
             at_rest,
+            link_health: self.link.health(now_s),
         }
     }
 }

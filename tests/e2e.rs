@@ -300,3 +300,77 @@ fn opening_at_1200_baud_is_refused_with_the_reason() {
         "{err}"
     );
 }
+
+/// The grip words of both cart panels, in screen order.
+fn grips(screen: &str) -> Vec<&str> {
+    screen
+        .split("grip ")
+        .skip(1)
+        .filter_map(|s| s.split_whitespace().next())
+        .collect()
+}
+
+#[test]
+fn a_stalled_firmware_trips_its_watchdog_and_the_console_holds_with_grips_kept() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--stall-after-s", "8"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+
+    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for("RELEASED", Duration::from_secs(5));
+    let before: Vec<String> = grips(&c.screen()).iter().map(|s| s.to_string()).collect();
+    assert_eq!(before, ["CLAMPED", "RELEASED"], "{}", c.screen());
+    let screen = c.wait_for("watchdog", Duration::from_secs(10));
+    assert!(screen.contains("HOLD"), "{screen}");
+    c.pump(Duration::from_millis(300));
+    assert_eq!(grips(&c.screen()), before, "{}", c.screen());
+    // Re-arming a firmware that still does not listen holds again.
+    c.send(b"h");
+    c.wait_for("re-armed", Duration::from_secs(2));
+    c.pump(Duration::from_millis(500));
+    assert!(c.screen().contains("HOLD"), "{}", c.screen());
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}
+
+#[test]
+fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--reboot-after-s", "8"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for("READY", Duration::from_secs(20));
+    let screen = c.wait_for("boot id", Duration::from_secs(10));
+    assert!(screen.contains("firmware restarted"), "{screen}");
+    assert!(screen.contains("HOLD"), "{screen}");
+    // It stays on HOLD by itself...
+    c.pump(Duration::from_millis(500));
+    assert!(c.screen().contains("HOLD"), "{}", c.screen());
+    // ...and the operator's re-arm accepts the new boot.
+    c.send(b"h");
+    c.wait_for("READY", Duration::from_secs(3));
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}
+
+#[test]
+fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--corrupt-every", "25", "--delay-ms", "15"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for("READY", Duration::from_secs(20));
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(1500) {
+        c.send(b"w");
+        c.pump(Duration::from_millis(30));
+    }
+    c.pump(Duration::from_millis(400));
+    let screen = c.screen();
+    assert!(!screen.contains("HOLD"), "{screen}");
+    assert!(c.number_after("depth") > 5.0, "{screen}");
+    // 200 frames a second, one in 25 corrupted: several caught by the CRC.
+    assert!(c.number_after("bad in") >= 5.0, "{screen}");
+    // The delay shows in the round trip.
+    assert!(c.number_after("round trip") >= 15.0, "{screen}");
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}

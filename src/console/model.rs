@@ -274,7 +274,7 @@ pub struct Model {
     pub dirty: bool,
     last_grips: Option<PerCart<GripState>>,
     last_stale: bool,
-    last_link_error: bool,
+    last_link_error: Option<String>,
     last_short: bool,
     last_stats_s: f64,
     last_refusal_s: f64,
@@ -340,7 +340,7 @@ impl Model {
             dirty: true,
             last_grips: None,
             last_stale: false,
-            last_link_error: false,
+            last_link_error: None,
             last_short: false,
             last_stats_s: f64::NEG_INFINITY,
             last_refusal_s: f64::NEG_INFINITY,
@@ -1031,7 +1031,7 @@ impl Model {
                         .report
                         .as_ref()
                         .and_then(|r| r.link_error.as_ref())
-                        .is_some_and(|e| !matches!(e, crate::link::LinkError::Halted(_)));
+                        .is_some_and(|e| !matches!(e, crate::link::LinkError::Halted { .. }));
                     if down {
                         self.log(
                             now_s,
@@ -1263,7 +1263,16 @@ impl Model {
             self.log(t, Severity::Warning, "operator input stale: halted".into());
         }
         self.last_stale = r.stale_command;
-        match (&r.link_error, self.last_link_error) {
+        // A stale link's age grows every step; any other change of error
+        // (a watchdog trip, then a restart) is news.
+        let error_key = r.link_error.as_ref().map(|e| match e {
+            crate::link::LinkError::Stale { .. } => "stale".to_string(),
+            e => e.to_string(),
+        });
+        match (&r.link_error, self.last_link_error.is_some()) {
+            (Some(e), true) if error_key != self.last_link_error => {
+                self.log(t, Severity::Fault, format!("{e}"));
+            }
             (Some(e), false) => {
                 // HOLD until the operator re-arms: motion never resumes by itself.
                 self.hold = true;
@@ -1279,7 +1288,7 @@ impl Model {
             (None, true) => self.log(t, Severity::Info, "link back".into()),
             _ => {}
         }
-        self.last_link_error = r.link_error.is_some();
+        self.last_link_error = error_key;
 
         if self
             .history
@@ -1358,6 +1367,12 @@ impl Model {
     /// Whether a new report changes what the screen shows.
     fn visible_change(&self, new: &ControlReport) -> bool {
         let Some(old) = &self.report else { return true };
+        let counts = |h: Option<crate::link::LinkHealth>| {
+            h.map(|h| (h.lost_frames, h.bad_frames_in, h.bad_frames_out))
+        };
+        if counts(old.link_health) != counts(new.link_health) {
+            return true;
+        }
         let moved = |a: f64, b: f64| (a - b).abs() >= 0.005;
         match (&old.telemetry, &new.telemetry) {
             (Some(o), Some(n)) => {

@@ -23,15 +23,24 @@ impl Widget for &Model {
             return;
         }
         let mid_h = ((area.height - 9) / 3).max(8);
+        let health = self.report.as_ref().and_then(|r| r.link_health);
         let [status, carts, mid, chart, footer] = Layout::vertical([
-            Constraint::Length(1),
+            Constraint::Length(1 + u16::from(health.is_some())),
             Constraint::Length(7),
             Constraint::Length(mid_h),
             Constraint::Min(6),
             Constraint::Length(1),
         ])
         .areas(area);
-        status_bar(self, status, buf);
+        match health {
+            Some(h) => {
+                let [top, wire] =
+                    Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(status);
+                status_bar(self, top, buf);
+                link_health_line(self, &h, wire, buf);
+            }
+            None => status_bar(self, status, buf),
+        }
         let [a, b] =
             Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(carts);
         cart_panel(self, CartId::A, a, buf);
@@ -121,6 +130,38 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     if let Some(e) = m.report.as_ref().and_then(|r| r.link_error.as_ref()) {
         spans.push(Span::styled(format!(" {e} "), t.alarm()));
     }
+    Paragraph::new(Line::from(spans)).render(area, buf);
+}
+
+/// The serial link's health: the wire's round trip, rate and errors.
+fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mut Buffer) {
+    let t = &m.theme;
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
+    let errors = h.lost_frames + h.bad_frames_in + h.bad_frames_out;
+    let spans = vec![
+        Span::styled(" LINK ", t.title()),
+        Span::raw(format!(
+            " round trip {} ms (max {} ms)  telemetry {:.0} Hz  ",
+            ms(h.rtt_ms),
+            ms(h.rtt_max_ms),
+            h.telemetry_hz
+        )),
+        Span::styled(
+            format!("age {:.0} ms", h.age_ms),
+            if h.age_ms > 1000.0 * crate::link::serial::TELEMETRY_TIMEOUT_S {
+                t.alarm()
+            } else {
+                Style::new()
+            },
+        ),
+        Span::styled(
+            format!(
+                "  lost {}  bad in {} out {} ",
+                h.lost_frames, h.bad_frames_in, h.bad_frames_out
+            ),
+            if errors > 0 { t.leader() } else { Style::new() },
+        ),
+    ];
     Paragraph::new(Line::from(spans)).render(area, buf);
 }
 

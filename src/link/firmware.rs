@@ -32,6 +32,8 @@ pub struct FirmwareSim {
     watchdog_trips: u16,
     decoder: Decoder,
     time_s: f64,
+    /// Console-clock time of the last boot: the firmware's clock counts from it.
+    booted_at_s: f64,
 }
 
 fn wire_to_cart(c: &WireCart) -> CartSetpoint {
@@ -97,6 +99,7 @@ impl FirmwareSim {
             watchdog_trips: 0,
             decoder: Decoder::new(),
             time_s: 0.0,
+            booted_at_s: 0.0,
         }
     }
 
@@ -113,6 +116,19 @@ impl FirmwareSim {
     }
 
     /// Every axis to rest, grippers as commanded last.
+    /// A restart (brown-out, reset button): the firmware comes back
+    /// disarmed with a new boot id and its clock from zero. The mechanism
+    /// stays where it was; the axes hold and the valves keep their state.
+    pub fn restart(&mut self, boot_id: u32, now_s: f64) {
+        self.boot_id = boot_id;
+        self.state = state::DISARMED;
+        self.applied_seq = 0;
+        self.watchdog_trips = 0;
+        self.decoder = Decoder::new();
+        self.booted_at_s = now_s;
+        self.hold();
+    }
+
     fn hold(&mut self) {
         for c in CartId::ALL {
             self.setpoint.carts[c] = CartSetpoint::rest(self.setpoint.carts[c].grip);
@@ -200,7 +216,7 @@ impl FirmwareSim {
         };
         Message::Telemetry {
             applied_seq: self.applied_seq,
-            firmware_time_ms: (now_s * 1000.0) as u32,
+            firmware_time_ms: ((now_s - self.booted_at_s).max(0.0) * 1000.0) as u32,
             carts: [cart(CartId::A), cart(CartId::B)],
             state: self.state,
             watchdog_trips: self.watchdog_trips,

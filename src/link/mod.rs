@@ -23,7 +23,11 @@ pub enum LinkError {
     Lost(String),
     /// The link works but the robot has stopped itself (its watchdog, a
     /// restart) and waits for the operator to re-arm.
-    Halted(String),
+    Halted {
+        why: String,
+        /// What the robot reports while halted, where it still does.
+        telemetry: Option<Box<Telemetry>>,
+    },
 }
 
 impl fmt::Display for LinkError {
@@ -31,7 +35,7 @@ impl fmt::Display for LinkError {
         match self {
             LinkError::Stale { age_s } => write!(f, "no telemetry for {:.0} ms", age_s * 1000.0),
             LinkError::Lost(why) => write!(f, "link lost: {why}"),
-            LinkError::Halted(why) => write!(f, "robot halted: {why}"),
+            LinkError::Halted { why, .. } => write!(f, "{why}"),
         }
     }
 }
@@ -62,4 +66,26 @@ pub trait Link: Send {
     fn take_faults(&mut self) -> Vec<String> {
         Vec::new()
     }
+    /// How the link is doing, where there is a wire to watch.
+    fn health(&self, _now_s: f64) -> Option<LinkHealth> {
+        None
+    }
+}
+
+/// The health of a serial link, for the screen.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LinkHealth {
+    /// From a setpoint written to the telemetry that reports it applied.
+    pub rtt_ms: Option<f64>,
+    /// Worst round trip over the last second.
+    pub rtt_max_ms: Option<f64>,
+    /// Telemetry frames received over the last second.
+    pub telemetry_hz: f64,
+    /// Telemetry frames that never arrived (gaps in the firmware's clock).
+    pub lost_frames: u64,
+    /// Frames that failed their check: here, and as the firmware counts them.
+    pub bad_frames_in: u64,
+    pub bad_frames_out: u64,
+    /// Age of the last valid telemetry.
+    pub age_ms: f64,
 }

@@ -35,13 +35,32 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     let mut next = Instant::now();
     let mut buf = [0u8; 512];
     let mut frames_in = 0u32;
+    let mut frames_out = 0u32;
+    let mut rebooted = false;
+    let mut delayed: std::collections::VecDeque<(Instant, Vec<u8>)> = Default::default();
+    // Injected faults count from the first hello, so that they hit a
+    // session however long it took to start.
+    let mut session_start_s: Option<f64> = None;
     loop {
         let now = clock.now_s();
-        if args.vanish_after_s.is_some_and(|s| now > s) {
+        let session_s = session_start_s.map_or(0.0, |t| now - t);
+        let after =
+            |limit: Option<f64>| session_start_s.is_some() && limit.is_some_and(|s| session_s > s);
+        if after(args.vanish_after_s) {
             // Unplugged: the device goes away with the process.
             return Ok(());
         }
+        if !rebooted && after(args.reboot_after_s) {
+            rebooted = true;
+            fw.restart(boot_id.rotate_left(13) ^ 0x5A5A_5A5A, now);
+            let _ = writeln!(out, "firmware restarted (fault injection)");
+        }
+        let stalled = after(args.stall_after_s);
         match master.read(&mut buf) {
+            Ok(n) if n > 0 && stalled => {
+                // Stalled: the bytes are read and ignored.
+                let _ = n;
+            }
             Ok(n) if n > 0 => {
                 let mut bytes = buf[..n].to_vec();
                 if let Some(every) = args.drop_every.filter(|&e| e > 0) {
@@ -58,6 +77,11 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
                     bytes = kept;
                 }
                 let reply = fw.receive(&bytes, now);
+                // Only a hello is answered: a host has started a session. (Before
+                // one opens the port, the terminal echoes our own telemetry.)
+                if !reply.is_empty() && session_start_s.is_none() {
+                    session_start_s = Some(now);
+                }
                 if !reply.is_empty() {
                     let _ = master.write_all(&reply);
                 }
@@ -66,9 +90,21 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
         }
         if Instant::now() >= next {
             next += CYCLE;
-            let t = fw.tick(clock.now_s());
-            // Nobody listening fills the buffer; the write then times out.
-            let _ = master.write_all(&t);
+            let mut t = fw.tick(clock.now_s());
+            frames_out = frames_out.wrapping_add(1);
+            if args.corrupt_every.is_some_and(|e| frames_out % e == 0) {
+                // One bit in the middle of the frame: the CRC must catch it.
+                let i = t.len() / 2;
+                // Never to zero, which would split the frame instead.
+                t[i] ^= if t[i] == 0x10 { 0x11 } else { 0x10 };
+            }
+            delayed.push_back((Instant::now() + Duration::from_millis(args.delay_ms), t));
+        }
+        while delayed.front().is_some_and(|(at, _)| *at <= Instant::now()) {
+            if let Some((_, t)) = delayed.pop_front() {
+                // Nobody listening fills the buffer; the write then times out.
+                let _ = master.write_all(&t);
+            }
         }
     }
 }

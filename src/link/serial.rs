@@ -4,13 +4,14 @@
 //! setpoints.
 
 use super::protocol::{Decoder, Message, PROTOCOL_VERSION, WireAxis, WireCart, fingerprint, state};
-use super::{Link, LinkError};
+use super::{Link, LinkError, LinkHealth};
 use crate::config::Config;
 use crate::control::Clock;
 use crate::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
     Setpoint, Telemetry,
 };
+use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::{Arc, Mutex};
@@ -20,6 +21,8 @@ use std::time::{Duration, Instant};
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
 /// Time-to-live given to every setpoint.
 pub const SETPOINT_TTL_MS: u16 = 50;
+/// The firmware sends telemetry every cycle (PROTOCOL.md).
+const FIRMWARE_CYCLE_MS: f64 = 5.0;
 
 #[derive(Default)]
 struct Shared {
@@ -27,6 +30,13 @@ struct Shared {
     hello_reply: Option<Message>,
     lost: Option<String>,
     received: u64,
+    /// Arrival times of telemetry over the last second.
+    arrivals: VecDeque<f64>,
+    last_firmware_ms: Option<u32>,
+    lost_frames: u64,
+    bad_frames: u64,
+    /// The firmware's clock went back: it restarted. Cleared by an arm.
+    restarted: bool,
 }
 
 pub struct SerialLink {
@@ -41,6 +51,12 @@ pub struct SerialLink {
     armed_at_s: f64,
     /// What the firmware said of itself.
     pub firmware: String,
+    boot_id: u32,
+    /// Send times of the recent setpoints, by sequence number.
+    sent: VecDeque<(u32, f64)>,
+    /// Round trips over the last second: (arrival, rtt).
+    rtts: VecDeque<(f64, f64)>,
+    last_applied: u32,
 }
 
 fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
@@ -57,6 +73,7 @@ fn io_thread(
     clock: Clock,
 ) {
     let mut decoder = Decoder::new();
+    let mut counted_bad = 0;
     let mut buf = [0u8; 512];
     loop {
         loop {
@@ -80,13 +97,33 @@ fn io_thread(
                 let now = clock.now_s();
                 let mut s = lock(&shared);
                 decoder.feed(&buf[..n], |m| match m {
-                    Message::Telemetry { .. } => {
+                    Message::Telemetry {
+                        firmware_time_ms, ..
+                    } => {
+                        if let Some(last) = s.last_firmware_ms {
+                            if firmware_time_ms < last {
+                                s.restarted = true;
+                            } else {
+                                // One frame per firmware cycle: a longer
+                                // gap is frames lost on the way.
+                                let gap = firmware_time_ms - last;
+                                let cycles = (gap as f64 / FIRMWARE_CYCLE_MS).round() as u64;
+                                s.lost_frames += cycles.saturating_sub(1);
+                            }
+                        }
+                        s.last_firmware_ms = Some(firmware_time_ms);
                         s.telemetry = Some((m, now));
                         s.received += 1;
+                        s.arrivals.push_back(now);
+                        while s.arrivals.front().is_some_and(|&t| t < now - 1.0) {
+                            s.arrivals.pop_front();
+                        }
                     }
                     Message::HelloReply { .. } => s.hello_reply = Some(m),
                     _ => {}
                 });
+                s.bad_frames += decoder.bad_frames - counted_bad;
+                counted_bad = decoder.bad_frames;
             }
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
             Err(e) => {
@@ -223,7 +260,7 @@ impl SerialLink {
                 differ.join("; ")
             ));
         }
-        let mut link = SerialLink {
+        let link = SerialLink {
             path: path.to_string(),
             to_port: tx,
             shared,
@@ -232,8 +269,39 @@ impl SerialLink {
             armed_once: false,
             armed_at_s: 0.0,
             firmware: format!("firmware {}.{}.{}, boot {boot_id:08x}", v[0], v[1], v[2]),
+            boot_id,
+            sent: VecDeque::new(),
+            rtts: VecDeque::new(),
+            last_applied: 0,
         };
-        link.arm();
+        {
+            // Frames the firmware sent before anyone listened are not lost
+            // from this session.
+            let mut s = lock(&link.shared);
+            s.lost_frames = 0;
+            s.bad_frames = 0;
+        }
+        // Return once telemetry flows, so that the first control step has
+        // positions to go by. Arming waits for the first setpoint: the
+        // firmware's watchdog starts counting with it.
+        let start = Instant::now();
+        loop {
+            {
+                let s = lock(&link.shared);
+                if s.telemetry.is_some() {
+                    break;
+                }
+                if let Some(e) = &s.lost {
+                    return Err(format!("{path}: {e}"));
+                }
+            }
+            if start.elapsed() > Duration::from_secs(1) {
+                return Err(format!(
+                    "the firmware on {path} answered the handshake but sent no telemetry within 1 s"
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
         Ok(link)
     }
 }
@@ -244,15 +312,44 @@ impl Link for SerialLink {
     }
 
     fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
-        let s = lock(&self.shared);
+        let shared = self.shared.clone();
+        let mut s = lock(&shared);
         if let Some(why) = &s.lost {
             return Err(LinkError::Lost(why.clone()));
+        }
+        if let Some(Message::HelloReply { boot_id, .. }) = &s.hello_reply
+            && *boot_id != self.boot_id
+        {
+            return Err(LinkError::Halted {
+                why: format!(
+                    "firmware restarted: boot id {:08x}, was {:08x}",
+                    boot_id, self.boot_id
+                ),
+                telemetry: None,
+            });
+        }
+        if s.restarted {
+            // Ask who it is now; the reply names the new boot id.
+            s.hello_reply = None;
+            let _ = self.to_port.send(
+                Message::Hello {
+                    protocol_version: PROTOCOL_VERSION,
+                    fingerprint: fingerprint(),
+                    host_nonce: 0,
+                }
+                .frame(),
+            );
+            return Err(LinkError::Halted {
+                why: "firmware restarted (its clock went back)".into(),
+                telemetry: None,
+            });
         }
         let settling = now_s - self.armed_at_s < 2.0 * TELEMETRY_TIMEOUT_S;
         let Some((
             Message::Telemetry {
                 carts,
                 state: fw_state,
+                applied_seq,
                 ..
             },
             at,
@@ -266,18 +363,19 @@ impl Link for SerialLink {
         if age_s > TELEMETRY_TIMEOUT_S {
             return Err(LinkError::Stale { age_s });
         }
-        match *fw_state {
-            state::WATCHDOG if !settling => {
-                return Err(LinkError::Halted(
-                    "the firmware's watchdog stopped the axes, grippers kept".into(),
-                ));
+        if *applied_seq != self.last_applied {
+            self.last_applied = *applied_seq;
+            while self.sent.front().is_some_and(|&(q, _)| q < *applied_seq) {
+                self.sent.pop_front();
             }
-            state::DISARMED if self.armed_once && !settling => {
-                return Err(LinkError::Halted(
-                    "the firmware disarmed by itself (did it restart?)".into(),
-                ));
+            if let Some(&(q, sent_s)) = self.sent.front()
+                && q == *applied_seq
+            {
+                self.rtts.push_back((*at, (at - sent_s).max(0.0)));
             }
-            _ => {}
+        }
+        while self.rtts.front().is_some_and(|&(t, _)| t < now_s - 1.0) {
+            self.rtts.pop_front();
         }
         let cart = |c: &super::protocol::WireCartTelemetry| CartTelemetry {
             axes: PerAxis::new(
@@ -293,13 +391,30 @@ impl Link for SerialLink {
             grip: grip(c.grip),
             grip_since_s: now_s,
         };
-        Ok(Telemetry {
+        let telemetry = Telemetry {
             time_s: now_s,
             carts: PerCart([cart(&carts[0]), cart(&carts[1])]),
-        })
+        };
+        // A halted firmware still reports truthfully where it stopped.
+        let halted = |why: &str| {
+            Err(LinkError::Halted {
+                why: why.into(),
+                telemetry: Some(Box::new(telemetry.clone())),
+            })
+        };
+        match *fw_state {
+            state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
+            state::DISARMED if self.armed_once && !settling => {
+                halted("firmware disarmed itself (restarted?)")
+            }
+            _ => Ok(telemetry),
+        }
     }
 
     fn write(&mut self, setpoint: &Setpoint, _now_s: f64) -> Result<(), LinkError> {
+        if !self.armed_once {
+            self.arm();
+        }
         self.seq = self.seq.wrapping_add(1);
         let cart = |c: CartId| {
             let s = setpoint.carts[c];
@@ -319,6 +434,10 @@ impl Link for SerialLink {
                 clamp: s.grip == GripCommand::Clamp,
             }
         };
+        self.sent.push_back((self.seq, self.clock.now_s()));
+        if self.sent.len() > 256 {
+            self.sent.pop_front();
+        }
         let frame = Message::Setpoint {
             seq: self.seq,
             ttl_ms: SETPOINT_TTL_MS,
@@ -337,8 +456,33 @@ impl Link for SerialLink {
         0.010
     }
 
+    fn health(&self, now_s: f64) -> Option<LinkHealth> {
+        let s = lock(&self.shared);
+        let (bad_out, age_s) = match &s.telemetry {
+            Some((Message::Telemetry { bad_frames, .. }, at)) => (*bad_frames as u64, now_s - at),
+            _ => (0, now_s - self.armed_at_s),
+        };
+        Some(LinkHealth {
+            rtt_ms: self.rtts.back().map(|&(_, r)| r * 1000.0),
+            rtt_max_ms: self.rtts.iter().map(|&(_, r)| r * 1000.0).reduce(f64::max),
+            telemetry_hz: s.arrivals.iter().filter(|&&t| t >= now_s - 1.0).count() as f64,
+            lost_frames: s.lost_frames,
+            bad_frames_in: s.bad_frames,
+            bad_frames_out: bad_out,
+            age_ms: age_s.max(0.0) * 1000.0,
+        })
+    }
+
     fn arm(&mut self) {
         self.armed_once = true;
+        {
+            // Re-arming accepts a restarted firmware, once it said who it is.
+            let mut s = lock(&self.shared);
+            s.restarted = false;
+            if let Some(Message::HelloReply { boot_id, .. }) = &s.hello_reply {
+                self.boot_id = *boot_id;
+            }
+        }
         let _ = self.to_port.send(
             Message::Arm {
                 seq: self.seq.wrapping_add(1),
