@@ -399,7 +399,7 @@ impl Link for SerialLink {
         let halted = |why: &str| {
             Err(LinkError::Halted {
                 why: why.into(),
-                telemetry: Some(Box::new(telemetry.clone())),
+                telemetry: Some(Box::new(telemetry)),
             })
         };
         match *fw_state {
