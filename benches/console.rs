@@ -3,7 +3,9 @@
 //! - full-frame render time at 160x48 and 240x70 (TestBackend, charts full);
 //! - key event to setpoint latency through the real control thread;
 //! - CPU of the running console (release binary in a pseudo-terminal), idle
-//!   and while jogging, from /proc.
+//!   and while jogging, from /proc, on the simulator and on the serial link;
+//! - round trip over the serial link to `roboevi firmware-sim` at the control
+//!   rate: setpoint written to the telemetry reporting it applied.
 
 use crossterm::event::KeyCode;
 use portable_pty::{CommandBuilder, PtySize, native_pty_system};
@@ -164,7 +166,85 @@ fn cpu_s(pid: u32) -> f64 {
     ticks / 100.0
 }
 
+/// `roboevi firmware-sim` in the background, and its device path.
+struct FirmwareSim(std::process::Child, String);
+
+impl FirmwareSim {
+    fn start() -> FirmwareSim {
+        use std::io::BufRead;
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+            .arg("firmware-sim")
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .expect("the firmware simulator starts");
+        let mut line = String::new();
+        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+        out.read_line(&mut line).unwrap();
+        let path = line.trim().rsplit(' ').next().unwrap().to_string();
+        // Keep its output open: it stops when that goes away.
+        std::thread::spawn(move || {
+            let mut sink = String::new();
+            while out.read_line(&mut sink).is_ok_and(|n| n > 0) {}
+        });
+        FirmwareSim(child, path)
+    }
+}
+
+impl Drop for FirmwareSim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn bench_link_rtt(config: &Config) {
+    use roboevi::link::serial::SerialLink;
+    use roboevi::robot::{CartSetpoint, GripCommand, PerCart};
+    let fw = FirmwareSim::start();
+    let clock = Clock::start();
+    let mut link = SerialLink::connect(&fw.1, 115_200, config, clock).expect("connects");
+    let hold = Setpoint {
+        carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
+    };
+    let period = Duration::from_secs_f64(config.control_period_ms / 1000.0);
+    let mut next = Instant::now();
+    let mut rtt_ms = Vec::new();
+    let mut seen = 0.0;
+    let mut errors = 0;
+    let end = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < end {
+        let now = clock.now_s();
+        if link.read(now).is_err() {
+            errors += 1;
+        }
+        for (at, rtt) in link.round_trips() {
+            if at > seen {
+                rtt_ms.push(rtt * 1000.0);
+                seen = at;
+            }
+        }
+        let _ = link.write(&hold, now);
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+    rtt_ms.sort_by(f64::total_cmp);
+    println!(
+        "serial round trip over a pseudo-terminal to firmware-sim ({} ms period, 10 s): p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, {} samples, {errors} reads in error",
+        config.control_period_ms,
+        percentile(&rtt_ms, 0.5),
+        percentile(&rtt_ms, 0.99),
+        rtt_ms.last().copied().unwrap_or(f64::NAN),
+        rtt_ms.len()
+    );
+}
+
 fn bench_cpu() {
+    bench_cpu_with(&[], "simulator");
+    let fw = FirmwareSim::start();
+    bench_cpu_with(&["--port", &fw.1], "serial link to firmware-sim");
+}
+
+fn bench_cpu_with(extra: &[&str], label: &str) {
     let pty = native_pty_system()
         .openpty(PtySize {
             rows: 48,
@@ -175,6 +255,7 @@ fn bench_cpu() {
         .unwrap();
     let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_roboevi"));
     cmd.args(["--key-release", "repeat"]);
+    cmd.args(extra);
     cmd.env("TERM", "xterm-256color");
     let mut child = pty.slave.spawn_command(cmd).unwrap();
     let pid = child.process_id().unwrap();
@@ -204,7 +285,7 @@ fn bench_cpu() {
     writer.write_all(b"q").unwrap();
     let _ = child.wait();
     println!(
-        "console CPU (release, 160x48 pseudo-terminal, {} s each): idle {idle:.1} % of one core, jogging both axes {moving:.1} %",
+        "console CPU on the {label} (release, 160x48 pseudo-terminal, {} s each): idle {idle:.1} % of one core, jogging both axes {moving:.1} %",
         window.as_secs()
     );
 }
@@ -222,5 +303,8 @@ fn main() {
     }
     if want("cpu") {
         bench_cpu();
+    }
+    if want("rtt") {
+        bench_link_rtt(&config);
     }
 }

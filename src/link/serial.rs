@@ -306,6 +306,13 @@ impl SerialLink {
     }
 }
 
+impl SerialLink {
+    /// The round trips of the last second: (arrival time, seconds).
+    pub fn round_trips(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        self.rtts.iter().copied()
+    }
+}
+
 impl Link for SerialLink {
     fn name(&self) -> String {
         self.path.clone()
