@@ -1136,3 +1136,88 @@ fn the_readme_walkthrough() {
     );
     assert_eq!(app.model.fault_count, 0);
 }
+
+/// The simulator behind a wire whose health the test sets.
+struct WiredSim {
+    inner: SimLink,
+    health: std::sync::Arc<std::sync::Mutex<roboevi::link::LinkHealth>>,
+}
+
+impl roboevi::link::Link for WiredSim {
+    fn name(&self) -> String {
+        "/dev/ttyACM0".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<roboevi::robot::Telemetry, roboevi::link::LinkError> {
+        self.inner.read(now_s)
+    }
+    fn write(
+        &mut self,
+        setpoint: &roboevi::robot::Setpoint,
+        now_s: f64,
+    ) -> Result<(), roboevi::link::LinkError> {
+        self.inner.write(setpoint, now_s)
+    }
+    fn health(&self, _now_s: f64) -> Option<roboevi::link::LinkHealth> {
+        Some(*self.health.lock().unwrap())
+    }
+}
+
+#[test]
+fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
+    use roboevi::link::{Link, LinkHealth};
+    let config = Config::default();
+    let health = std::sync::Arc::new(std::sync::Mutex::new(LinkHealth {
+        rtt_ms: Some(4.2),
+        rtt_max_ms: Some(6.0),
+        telemetry_hz: 199.0,
+        lost_frames: 3,
+        bad_frames_in: 2,
+        bad_frames_out: 1,
+        age_ms: 4.0,
+    }));
+    let link = WiredSim {
+        inner: SimLink::new(&config),
+        health: health.clone(),
+    };
+    let name = link.name();
+    let control = ControlLoop::new(&config, Box::new(link));
+    let mut app = App {
+        model: Model::new(
+            &config,
+            config.keymap().unwrap(),
+            ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+            Theme::COLOR,
+            name,
+        ),
+        harness: Harness::new(control),
+        terminal: Terminal::new(TestBackend::new(100, 30)).unwrap(),
+        now: 0.0,
+    };
+    app.run_to(0.2);
+    let t = app.render(100, 30);
+    let screen = text(t.backend().buffer());
+    let line = screen.lines().nth(1).unwrap();
+    assert!(line.contains("LINK"), "{screen}");
+    assert!(line.contains("round trip 4.2 ms (max 6.0 ms)"), "{line}");
+    assert!(line.contains("telemetry 199 Hz"), "{line}");
+    assert!(line.contains("lost 3  bad in 2 out 1"), "{line}");
+    let buf = t.backend().buffer();
+    let (x, y) = find(buf, "age 4 ms").unwrap();
+    assert_ne!(buf[(x, y)].style().bg, Some(Color::Red));
+    // The carts come right below, as on the simulator's screen.
+    assert!(
+        screen.lines().nth(2).unwrap().contains("Cart A"),
+        "{screen}"
+    );
+
+    health.lock().unwrap().age_ms = 150.0;
+    app.run_to(0.3);
+    let t = app.render(100, 30);
+    let buf = t.backend().buffer();
+    let (x, y) = find(buf, "age 150 ms").expect("the age shown");
+    assert_eq!(
+        buf[(x, y)].style().bg,
+        Some(Color::Red),
+        "old telemetry is an alarm"
+    );
+}
