@@ -87,6 +87,10 @@ pub struct FirmwareSimArgs {
     /// Flip one bit in every Nth telemetry frame (fault injection)
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub corrupt_every: Option<u32>,
+    /// Send every Nth telemetry frame after the one that follows it (fault
+    /// injection)
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(2..))]
+    pub reorder_every: Option<u32>,
     /// Hold every telemetry frame this long before sending it (fault injection)
     #[arg(long, value_name = "MS", default_value_t = 0)]
     pub delay_ms: u64,

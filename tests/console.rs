@@ -1173,6 +1173,7 @@ fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
         lost_frames: 3,
         bad_frames_in: 2,
         bad_frames_out: 1,
+        out_of_order: 5,
         age_ms: 4.0,
     }));
     let link = WiredSim {
@@ -1200,7 +1201,7 @@ fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
     assert!(line.contains("LINK"), "{screen}");
     assert!(line.contains("round trip 4.2 ms (max 6.0 ms)"), "{line}");
     assert!(line.contains("telemetry 199 Hz"), "{line}");
-    assert!(line.contains("lost 3  bad in 2 out 1"), "{line}");
+    assert!(line.contains("lost 3  bad in 2 out 1  late 5"), "{line}");
     let buf = t.backend().buffer();
     let (x, y) = find(buf, "age 4 ms").unwrap();
     assert_ne!(buf[(x, y)].style().bg, Some(Color::Red));

@@ -137,7 +137,7 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
 fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mut Buffer) {
     let t = &m.theme;
     let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
-    let errors = h.lost_frames + h.bad_frames_in + h.bad_frames_out;
+    let errors = h.lost_frames + h.bad_frames_in + h.bad_frames_out + h.out_of_order;
     let spans = vec![
         Span::styled(" LINK ", t.title()),
         Span::raw(format!(
@@ -156,8 +156,8 @@ fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mu
         ),
         Span::styled(
             format!(
-                "  lost {}  bad in {} out {} ",
-                h.lost_frames, h.bad_frames_in, h.bad_frames_out
+                "  lost {}  bad in {} out {}  late {} ",
+                h.lost_frames, h.bad_frames_in, h.bad_frames_out, h.out_of_order
             ),
             if errors > 0 { t.leader() } else { Style::new() },
         ),

@@ -86,6 +86,8 @@ pub struct LinkHealth {
     /// Frames that failed their check: here, and as the firmware counts them.
     pub bad_frames_in: u64,
     pub bad_frames_out: u64,
+    /// Telemetry that arrived after newer telemetry, dropped.
+    pub out_of_order: u64,
     /// Age of the last valid telemetry.
     pub age_ms: f64,
 }

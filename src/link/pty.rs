@@ -37,6 +37,7 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     let mut frames_in = 0u32;
     let mut frames_out = 0u32;
     let mut rebooted = false;
+    let mut held_back: Option<Vec<u8>> = None;
     let mut delayed: std::collections::VecDeque<(Instant, Vec<u8>)> = Default::default();
     // Injected faults count from the first hello, so that they hit a
     // session however long it took to start.
@@ -98,7 +99,15 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
                 // Never to zero, which would split the frame instead.
                 t[i] ^= if t[i] == 0x10 { 0x11 } else { 0x10 };
             }
-            delayed.push_back((Instant::now() + Duration::from_millis(args.delay_ms), t));
+            let due = Instant::now() + Duration::from_millis(args.delay_ms);
+            if args.reorder_every.is_some_and(|e| frames_out % e == 0) {
+                held_back = Some(t);
+            } else {
+                delayed.push_back((due, t));
+                if let Some(late) = held_back.take() {
+                    delayed.push_back((due, late));
+                }
+            }
         }
         while delayed.front().is_some_and(|(at, _)| *at <= Instant::now()) {
             if let Some((_, t)) = delayed.pop_front() {

@@ -23,6 +23,9 @@ pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
 pub const SETPOINT_TTL_MS: u16 = 50;
 /// The firmware sends telemetry every cycle (PROTOCOL.md).
 const FIRMWARE_CYCLE_MS: f64 = 5.0;
+/// A firmware clock this far behind the last telemetry means a restart, not
+/// a late frame.
+const RESTART_JUMP_MS: u32 = 500;
 
 #[derive(Default)]
 struct Shared {
@@ -37,6 +40,8 @@ struct Shared {
     bad_frames: u64,
     /// The firmware's clock went back: it restarted. Cleared by an arm.
     restarted: bool,
+    /// Telemetry older than some already received, dropped.
+    out_of_order: u64,
 }
 
 pub struct SerialLink {
@@ -101,8 +106,17 @@ fn io_thread(
                         firmware_time_ms, ..
                     } => {
                         if let Some(last) = s.last_firmware_ms {
-                            if firmware_time_ms < last {
+                            if firmware_time_ms.saturating_add(RESTART_JUMP_MS) < last {
+                                // Its clock went back by far more than any
+                                // frame can be late: a restart.
                                 s.restarted = true;
+                            } else if firmware_time_ms <= last {
+                                // Late or repeated: never replaces newer
+                                // telemetry.
+                                s.out_of_order += 1;
+                                // Its gap was counted as a loss.
+                                s.lost_frames = s.lost_frames.saturating_sub(1);
+                                return;
                             } else {
                                 // One frame per firmware cycle: a longer
                                 // gap is frames lost on the way.
@@ -476,6 +490,7 @@ impl Link for SerialLink {
             lost_frames: s.lost_frames,
             bad_frames_in: s.bad_frames,
             bad_frames_out: bad_out,
+            out_of_order: s.out_of_order,
             age_ms: age_s.max(0.0) * 1000.0,
         })
     }
