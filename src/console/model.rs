@@ -1267,6 +1267,7 @@ impl Model {
         // (a watchdog trip, then a restart) is news.
         let error_key = r.link_error.as_ref().map(|e| match e {
             crate::link::LinkError::Stale { .. } => "stale".to_string(),
+            crate::link::LinkError::Late { .. } => "late".to_string(),
             e => e.to_string(),
         });
         match (&r.link_error, self.last_link_error.is_some()) {

@@ -19,6 +19,9 @@ use std::fmt;
 pub enum LinkError {
     /// No valid telemetry for too long.
     Stale { age_s: f64 },
+    /// Telemetry arrives but reports setpoints applied too long after they
+    /// were sent: what it shows is that old.
+    Late { round_trip_s: f64 },
     /// The robot went away (port closed, device unplugged).
     Lost(String),
     /// The link works but the robot has stopped itself (its watchdog, a
@@ -34,6 +37,13 @@ impl fmt::Display for LinkError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             LinkError::Stale { age_s } => write!(f, "no telemetry for {:.0} ms", age_s * 1000.0),
+            LinkError::Late { round_trip_s } => {
+                write!(
+                    f,
+                    "telemetry late: round trip {:.0} ms",
+                    round_trip_s * 1000.0
+                )
+            }
             LinkError::Lost(why) => write!(f, "link lost: {why}"),
             LinkError::Halted { why, .. } => write!(f, "{why}"),
         }

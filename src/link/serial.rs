@@ -398,6 +398,13 @@ impl Link for SerialLink {
         while self.rtts.front().is_some_and(|&(t, _)| t < now_s - 1.0) {
             self.rtts.pop_front();
         }
+        // Frames that arrive steadily but late are as old as their round
+        // trip says, however fresh their arrival.
+        if let Some(&(_, rtt)) = self.rtts.back()
+            && rtt > TELEMETRY_TIMEOUT_S
+        {
+            return Err(LinkError::Late { round_trip_s: rtt });
+        }
         let cart = |c: &super::protocol::WireCartTelemetry| CartTelemetry {
             axes: PerAxis::new(
                 AxisTelemetry {
