@@ -69,6 +69,9 @@ pub struct FirmwareSimArgs {
     /// Report this fingerprint instead of the right one (fault injection)
     #[arg(long, value_name = "HEX", value_parser = hex_u32)]
     pub fingerprint: Option<u32>,
+    /// Report this protocol version instead of the right one (fault injection)
+    #[arg(long, value_name = "N")]
+    pub protocol_version: Option<u16>,
     /// Drop every Nth frame from the host (fault injection)
     #[arg(long, value_name = "N")]
     pub drop_every: Option<u32>,

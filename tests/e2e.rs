@@ -374,3 +374,20 @@ fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     c.send(b"q");
     c.wait_for("roboevi exited", Duration::from_secs(10));
 }
+
+#[test]
+fn a_firmware_speaking_another_protocol_version_is_refused() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--protocol-version", "9"]);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["--port", &fw.path])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("refusing to arm: protocol version differs: firmware 9, console"),
+        "{err}"
+    );
+}

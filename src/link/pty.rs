@@ -23,6 +23,9 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     if let Some(f) = args.fingerprint {
         fw.fingerprint = f;
     }
+    if let Some(v) = args.protocol_version {
+        fw.protocol_version = v;
+    }
     writeln!(out, "roboevi firmware simulator on {path}")
         .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))
         .and_then(|_| out.flush())
