@@ -121,6 +121,9 @@ impl Console {
 
 #[test]
 fn jog_hand_over_quit_and_the_terminal_is_restored() {
+    // Not on a serial link, but its load would compete with one's 100 ms
+    // telemetry deadline on a small machine.
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let mut c = Console::start("--key-release repeat");
     c.wait_for("READY", Duration::from_secs(20));
     assert!(c.screen().contains("keys: repeat 120 ms"));
