@@ -229,6 +229,18 @@ impl Drop for FirmwareSim {
     }
 }
 
+/// `roboevi --port` on `fw`, which must refuse it: its one-line message.
+fn refusal(fw: &FirmwareSim) -> String {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["--port", &fw.path])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    err
+}
+
 /// Pseudo-terminal pairs are not safe to create from several threads.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -273,13 +285,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
 fn a_firmware_with_other_message_definitions_is_refused() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--fingerprint", "12345678"]);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args(["--port", &fw.path])
-        .stdin(std::process::Stdio::null())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    let err = refusal(&fw);
     assert!(
         err.contains(
             "refusing to arm: message definitions differ: firmware fingerprint 0x12345678"
@@ -382,13 +388,7 @@ fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
 fn a_firmware_speaking_another_protocol_version_is_refused() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--protocol-version", "9"]);
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args(["--port", &fw.path])
-        .stdin(std::process::Stdio::null())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    let err = refusal(&fw);
     assert!(
         err.contains("refusing to arm: protocol version differs: firmware 9, console"),
         "{err}"
