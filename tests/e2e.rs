@@ -103,6 +103,15 @@ impl Console {
         self.writer.flush().unwrap();
     }
 
+    /// Holds `key` as a terminal's auto-repeat does: a press every 30 ms.
+    fn hold_key(&mut self, key: &[u8], duration: Duration) {
+        let start = Instant::now();
+        while start.elapsed() < duration {
+            self.send(key);
+            self.pump(Duration::from_millis(30));
+        }
+    }
+
     /// Number after `label` on screen, e.g. "depth" -> +12.34.
     fn number_after(&self, label: &str) -> f64 {
         let s = self.screen();
@@ -132,11 +141,7 @@ fn jog_hand_over_quit_and_the_terminal_is_restored() {
     // Full speed, then hold "w" as auto-repeat does, for 2 s.
     c.send(b"\t\t");
     c.wait_for("P3 100%", Duration::from_secs(5));
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(2) {
-        c.send(b"w");
-        c.pump(Duration::from_millis(30));
-    }
+    c.hold_key(b"w", Duration::from_secs(2));
     c.wait_for("handover: cart", Duration::from_secs(5));
     c.pump(Duration::from_millis(500));
     let depth = c.number_after("depth");
@@ -253,11 +258,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
     assert!(c.screen().contains(&fw.path));
     c.send(b"\t\t");
     c.wait_for("P3 100%", Duration::from_secs(5));
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(2) {
-        c.send(b"w");
-        c.pump(Duration::from_millis(30));
-    }
+    c.hold_key(b"w", Duration::from_secs(2));
     c.wait_for("handover: cart", Duration::from_secs(5));
     c.pump(Duration::from_millis(400));
     let depth = c.number_after("depth");
@@ -367,11 +368,7 @@ fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     let fw = FirmwareSim::start(&["--corrupt-every", "25", "--delay-ms", "15"]);
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
     c.wait_for("READY", Duration::from_secs(20));
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_millis(1500) {
-        c.send(b"w");
-        c.pump(Duration::from_millis(30));
-    }
+    c.hold_key(b"w", Duration::from_millis(1500));
     c.pump(Duration::from_millis(400));
     let screen = c.screen();
     assert!(!screen.contains("HOLD"), "{screen}");
