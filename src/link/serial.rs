@@ -32,7 +32,6 @@ struct Shared {
     telemetry: Option<(Message, f64)>,
     hello_reply: Option<Message>,
     lost: Option<String>,
-    received: u64,
     /// Arrival times of telemetry over the last second.
     arrivals: VecDeque<f64>,
     last_firmware_ms: Option<u32>,
@@ -127,7 +126,6 @@ fn io_thread(
                         }
                         s.last_firmware_ms = Some(firmware_time_ms);
                         s.telemetry = Some((m, now));
-                        s.received += 1;
                         s.arrivals.push_back(now);
                         while s.arrivals.front().is_some_and(|&t| t < now - 1.0) {
                             s.arrivals.pop_front();
