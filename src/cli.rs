@@ -37,8 +37,32 @@ pub struct Cli {
     #[arg(long, value_name = "N", default_value_t = 115_200)]
     pub baud: u32,
 
+    /// Do not record the console session
+    #[arg(long)]
+    pub no_record: bool,
+
+    /// Record console sessions into DIR (default: the user's data
+    /// directory, roboevi/recordings)
+    #[arg(long, value_name = "DIR", conflicts_with = "no_record")]
+    pub record_dir: Option<PathBuf>,
+
     #[command(subcommand)]
     pub command: Option<Command>,
+}
+
+impl Cli {
+    /// Where the console records, or None when told not to.
+    pub fn record_dir(&self) -> Result<Option<PathBuf>, CliError> {
+        if self.no_record {
+            return Ok(None);
+        }
+        match &self.record_dir {
+            Some(d) => Ok(Some(d.clone())),
+            None => crate::record::default_dir()
+                .map(Some)
+                .map_err(CliError::Usage),
+        }
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -62,6 +86,111 @@ pub enum Command {
         #[command(subcommand)]
         which: BenchCommand,
     },
+    /// Play a recorded session back on the console screen (drives no robot)
+    Replay(ReplayArgs),
+    /// Write a recording's time series as CSV
+    Export(ExportArgs),
+    /// The paper's experiments: motion tracking, external measurements,
+    /// navigation trials
+    Experiment {
+        #[command(subcommand)]
+        which: ExperimentCommand,
+    },
+}
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// The recording (.mcap)
+    pub file: PathBuf,
+    /// Playback speed, 0.1 to 64 (changed with + and - while playing)
+    #[arg(long, default_value_t = 1.0, value_parser = positive)]
+    pub speed: f64,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The recording (.mcap)
+    pub file: PathBuf,
+    /// Write the control time series here as CSV ("-" for stdout)
+    #[arg(long, value_name = "OUT")]
+    pub csv: PathBuf,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Run the motion-tracking protocol and write the report folder
+    Tracking(TrackingArgs),
+    /// Align an external measurement (CSV) to a tracking recording and write
+    /// the report folder from it
+    Analyze(AnalyzeArgs),
+    /// Summarise the navigation trials of recorded console sessions
+    Trials(TrialsArgs),
+}
+
+/// Which axes a tracking run moves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum AxesChoice {
+    Both,
+    Translation,
+    Rotation,
+}
+
+#[derive(Args, Debug)]
+pub struct TrackingArgs {
+    /// Report folder (default: tracking-<start time> here); must be new or
+    /// empty
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Translation velocities, comma-separated (default the paper's:
+    /// -19,-15,-10,-5,5,10,15,19)
+    #[arg(long, value_name = "MM_S,...", value_delimiter = ',', allow_negative_numbers = true, value_parser = finite)]
+    pub trans_mm_s: Vec<f64>,
+    /// Distance per translation step
+    #[arg(long, value_name = "MM", default_value_t = 200.0, value_parser = positive)]
+    pub distance_mm: f64,
+    /// Rotation velocities, comma-separated (default the paper's:
+    /// -52,-35,-20,-5,5,20,35,52)
+    #[arg(long, value_name = "DEG_S,...", value_delimiter = ',', allow_negative_numbers = true, value_parser = finite)]
+    pub rot_deg_s: Vec<f64>,
+    /// Angle per rotation step
+    #[arg(long, value_name = "DEG", default_value_t = 360.0, value_parser = positive)]
+    pub angle_deg: f64,
+    /// Runs of each velocity
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub repetitions: u32,
+    /// Instrument profiles to run with, by name (default: every one)
+    #[arg(long, value_name = "NAME")]
+    pub instrument: Vec<String>,
+    /// Axes to run
+    #[arg(long, value_enum, default_value = "both")]
+    pub axes: AxesChoice,
+}
+
+#[derive(Args, Debug)]
+pub struct AnalyzeArgs {
+    /// The recording of a tracking run (recording.mcap in its report folder)
+    pub recording: PathBuf,
+    /// Measurement CSV: a time_s column and depth_mm or angle_deg; once per
+    /// axis measured
+    #[arg(long, value_name = "FILE.csv", required = true)]
+    pub measured: Vec<PathBuf>,
+    /// Report folder (default: analysis-<start time> here); must be new or
+    /// empty
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct TrialsArgs {
+    /// Recorded console sessions (.mcap)
+    #[arg(required = true, value_name = "SESSION")]
+    pub sessions: Vec<PathBuf>,
+    /// Also write every trial as CSV
+    #[arg(long, value_name = "OUT")]
+    pub csv: Option<PathBuf>,
+    /// Print one JSON object instead of the table
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -172,6 +301,8 @@ pub enum CliError {
     Config(ConfigError),
     /// Something outside the program failed (a file, the terminal, a port).
     Runtime(String),
+    /// The operator interrupted a run; it was brought to a safe end.
+    Interrupted(String),
 }
 
 impl CliError {
@@ -179,6 +310,7 @@ impl CliError {
         match self {
             CliError::Usage(_) | CliError::Config(_) => 2,
             CliError::Runtime(_) => 1,
+            CliError::Interrupted(_) => 130,
         }
     }
 }
@@ -186,7 +318,9 @@ impl CliError {
 impl fmt::Display for CliError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CliError::Usage(m) | CliError::Runtime(m) => f.write_str(m),
+            CliError::Usage(m) | CliError::Runtime(m) | CliError::Interrupted(m) => {
+                f.write_str(m)
+            }
             CliError::Config(e) => write!(f, "{e}"),
         }
     }
@@ -233,6 +367,18 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
             }
             Ok(())
         }
+        Some(Command::Replay(_)) => Err(CliError::Usage(
+            "replay needs the terminal: run it as `roboevi replay FILE`".into(),
+        )),
+        Some(Command::Export(args)) => crate::experiment::command::export(args, out),
+        Some(Command::Experiment { which }) => match which {
+            ExperimentCommand::Tracking(args) => {
+                let port = cli.port.clone().map(|p| (p, cli.baud));
+                crate::experiment::command::tracking(&config, args, port, out)
+            }
+            ExperimentCommand::Analyze(args) => crate::experiment::command::analyze(args, out),
+            ExperimentCommand::Trials(args) => crate::experiment::command::trials(args, out),
+        },
         Some(Command::FirmwareSim(args)) => crate::link::pty::serve(&config, args, out),
         Some(Command::Bench {
             which: BenchCommand::Drive { json },

@@ -30,6 +30,16 @@ pub struct Config {
     pub gamepad: GamepadConfig,
     pub instruments: Vec<InstrumentProfile>,
     pub assists: AssistsConfig,
+    pub trials: TrialsConfig,
+}
+
+/// Navigation trials (see `console::trial`).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrialsConfig {
+    pub targets: Vec<String>,
+    pub time_limit_s: f64,
+    pub method: crate::console::trial::Method,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
@@ -139,6 +149,10 @@ pub struct KeysConfig {
     pub step_rotate_negative: Vec<String>,
     pub mark: Vec<String>,
     pub go_to: Vec<String>,
+    pub trial: Vec<String>,
+    pub branch: Vec<String>,
+    pub trial_success: Vec<String>,
+    pub trial_failure: Vec<String>,
 }
 
 impl KeysConfig {
@@ -171,6 +185,10 @@ impl KeysConfig {
             Action::StepRotateNegative => &self.step_rotate_negative,
             Action::Mark => &self.mark,
             Action::GoTo => &self.go_to,
+            Action::Trial => &self.trial,
+            Action::Branch => &self.branch,
+            Action::TrialSuccess => &self.trial_success,
+            Action::TrialFailure => &self.trial_failure,
         }
     }
 }
@@ -245,7 +263,7 @@ pub struct SimConfig {
 }
 
 /// The parameters of one axis in that axis's unit (mm or deg), times in s.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AxisParams {
     pub stroke: f64,
     pub return_speed: f64,
@@ -587,6 +605,17 @@ impl Config {
                 "assists.wiggle_amplitude_deg = {} with assists.wiggle_frequency_hz = {}: peak rotation 2 pi f A = {peak:.1} deg/s is above rotation.velocity_limit_deg_s = {}",
                 a.wiggle_amplitude_deg, a.wiggle_frequency_hz, r.velocity_limit_deg_s
             ));
+        }
+        let tr = &self.trials;
+        c.range("trials.time_limit_s", tr.time_limit_s, 1.0, 3600.0, "s");
+        if tr.targets.is_empty() || tr.targets.len() > 9 {
+            c.problems.push(format!(
+                "trials.targets: needs 1 to 9 targets (chosen by digit), has {}",
+                tr.targets.len()
+            ));
+        }
+        if let Some(t) = tr.targets.iter().find(|t| t.trim().is_empty()) {
+            c.problems.push(format!("trials.targets: a target has an empty name ({t:?})"));
         }
         let g = &self.gamepad;
         c.range("gamepad.deadzone", g.deadzone, 0.0, 0.5, "");

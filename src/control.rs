@@ -26,7 +26,7 @@ pub const COMMAND_TTL_S: f64 = 0.25;
 /// key press); the control loop starts it at its first step after that and
 /// moves the deadline by the same delay, so that a step covers its whole
 /// distance. Extending a jog (auto-repeat) keeps its `since_s`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AxisJog {
     pub velocity: f64,
     pub until_s: f64,
@@ -37,7 +37,7 @@ pub struct AxisJog {
 }
 
 /// A rotation oscillating as A sin(2 pi f (t - since)), added to the command.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Wiggle {
     pub amplitude_deg: f64,
     pub frequency_hz: f64,
@@ -53,7 +53,7 @@ impl Wiggle {
 }
 
 /// What the operator asks of the control loop.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OperatorCommand {
     pub jog: PerAxis<AxisJog>,
     /// Every axis to rest, every gripper as it is: stop, hold, E-STOP, quit.
@@ -143,7 +143,7 @@ impl Default for Clock {
 }
 
 /// What one control step did, for the console model.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ControlReport {
     pub time_s: f64,
     pub telemetry: Option<Telemetry>,

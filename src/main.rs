@@ -11,6 +11,9 @@ fn main() -> ExitCode {
     if cli.command.is_none() {
         return console(&cli);
     }
+    if let Some(roboevi::cli::Command::Replay(args)) = &cli.command {
+        return replay(args);
+    }
     let mut stdout = std::io::stdout().lock();
     match cli::run(&cli, &mut stdout) {
         Ok(()) => ExitCode::SUCCESS,
@@ -70,14 +73,43 @@ fn console(cli: &Cli) -> ExitCode {
         },
         None => LinkChoice::Sim,
     };
-    match roboevi::console::terminal::run_console(&config, cli.key_release, choice) {
+    let record = match cli.record_dir() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("roboevi: {e}");
+            return ExitCode::from(e.exit_code());
+        }
+    };
+    match roboevi::console::terminal::run_console(
+        &config,
+        cli.key_release,
+        choice,
+        record.as_deref(),
+    ) {
         Ok(s) => {
+            match &s.recording {
+                Some((path, Ok(()))) => println!("roboevi: recorded to {}", path.display()),
+                Some((path, Err(e))) => eprintln!("roboevi: recording {}: {e}", path.display()),
+                None => {}
+            }
             println!(
                 "roboevi: session ended at depth {:+.2} mm, angle {:+.1} deg, {} handovers, {} faults",
                 s.depth_mm, s.angle_deg, s.handovers, s.faults
             );
             ExitCode::SUCCESS
         }
+        Err(e) => {
+            eprintln!("roboevi: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// A recording played back on the console screen.
+fn replay(args: &roboevi::cli::ReplayArgs) -> ExitCode {
+    let _ = color_eyre::install();
+    match roboevi::console::replay::run_terminal(&args.file, args.speed) {
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("roboevi: {e}");
             ExitCode::from(1)

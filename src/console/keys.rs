@@ -35,10 +35,14 @@ pub enum Action {
     StepRotateNegative,
     Mark,
     GoTo,
+    Trial,
+    Branch,
+    TrialSuccess,
+    TrialFailure,
 }
 
 impl Action {
-    pub const ALL: [Action; 27] = [
+    pub const ALL: [Action; 31] = [
         Action::Insert,
         Action::Retract,
         Action::RotatePositive,
@@ -66,6 +70,10 @@ impl Action {
         Action::StepRotateNegative,
         Action::Mark,
         Action::GoTo,
+        Action::Trial,
+        Action::Branch,
+        Action::TrialSuccess,
+        Action::TrialFailure,
     ];
 
     /// Key of the action in the `[keys]` table of the configuration.
@@ -98,6 +106,10 @@ impl Action {
             Action::StepRotateNegative => "step_rotate_negative",
             Action::Mark => "mark",
             Action::GoTo => "go_to",
+            Action::Trial => "trial",
+            Action::Branch => "branch",
+            Action::TrialSuccess => "trial_success",
+            Action::TrialFailure => "trial_failure",
         }
     }
 
@@ -130,6 +142,10 @@ impl Action {
             Action::StepRotateNegative => "assist: step rotate -",
             Action::Mark => "mark position (then 1-4)",
             Action::GoTo => "go to position (then 1-4)",
+            Action::Trial => "navigation trial (then target 1-9)",
+            Action::Branch => "trial: unintended branch insertion",
+            Action::TrialSuccess => "trial: target reached",
+            Action::TrialFailure => "trial: failed",
         }
     }
 }

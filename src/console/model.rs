@@ -5,6 +5,7 @@ use super::jog::{Jog, ReleaseMode};
 use super::keys::{Action, KeyMap};
 use super::pad::{PadAction, PadEvent, PadNotice, Pads};
 use super::theme::Theme;
+use super::trial::{Outcome, TrialEvent, TrialKind, Trials};
 use crate::config::{AssistsConfig, AxisParams, Config, InstrumentProfile, StrategyName};
 use crate::control::Wiggle;
 use crate::control::{AxisJog, ControlReport, OperatorCommand};
@@ -47,6 +48,8 @@ pub enum Pending {
     Mark,
     /// A digit 1-4 names the slot to go to.
     GoTo,
+    /// A digit names the target of a navigation trial to start.
+    TrialTarget,
 }
 
 impl Pending {
@@ -60,6 +63,7 @@ impl Pending {
             }
             Pending::Mark => "Mark this position as 1, 2, 3 or 4?",
             Pending::GoTo => "Go to stored position 1, 2, 3 or 4?",
+            Pending::TrialTarget => "Start a trial: which target?",
         }
     }
 }
@@ -104,7 +108,7 @@ pub const LANDING: PerAxis<f64> = PerAxis::new(0.002, 0.01);
 /// Positions the operator can store and return to.
 pub const SLOTS: usize = 4;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum KeyKind {
     Press,
     Repeat,
@@ -112,7 +116,7 @@ pub enum KeyKind {
 }
 
 /// Input from the operator's terminal.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Input {
     Key {
         code: KeyCode,
@@ -152,14 +156,14 @@ pub enum Msg {
     Tick,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Severity {
     Info,
     Warning,
     Fault,
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LogEntry {
     pub time_s: f64,
     pub severity: Severity,
@@ -246,6 +250,9 @@ pub struct Model {
     /// (time, depth mm, angle deg) of each handover on the chart.
     pub handover_marks: VecDeque<(f64, PerAxis<f64>)>,
     pub log: VecDeque<LogEntry>,
+    /// Entries ever logged (the log keeps only the last ones).
+    pub log_total: u64,
+    pub trials: Trials,
     pub fault_count: usize,
     pub pads: Pads,
     pub pad_support: PadSupport,
@@ -316,6 +323,12 @@ impl Model {
             history: VecDeque::with_capacity(1024),
             handover_marks: VecDeque::new(),
             log: VecDeque::with_capacity(LOG_LINES),
+            log_total: 0,
+            trials: Trials::new(
+                config.trials.targets.clone(),
+                config.trials.time_limit_s,
+                config.trials.method,
+            ),
             fault_count: 0,
             pads: Pads::new(mapping),
             instrument: 0,
@@ -702,6 +715,63 @@ impl Model {
         }
     }
 
+    /// The event log line of a trial event.
+    fn trial_logged(&mut self, e: &TrialEvent) {
+        let text = match &e.kind {
+            TrialKind::Started {
+                number,
+                target,
+                method,
+                time_limit_s,
+            } => format!(
+                "trial {number} started: {target}, {}, limit {time_limit_s:.0} s",
+                method.as_str()
+            ),
+            TrialKind::BranchInsertion { number, count } => {
+                format!("trial {number}: unintended branch insertion {count}")
+            }
+            TrialKind::Ended {
+                number,
+                target,
+                outcome,
+                duration_s,
+                branch_insertions,
+                ..
+            } => format!(
+                "trial {number} {}: {target} in {duration_s:.1} s, {branch_insertions} branch insertions",
+                match outcome {
+                    Outcome::Success => "reached the target",
+                    Outcome::Failure => "failed",
+                    Outcome::TimeLimit => "failed: time limit",
+                }
+            ),
+        };
+        self.log(e.time_s, Severity::Info, text);
+    }
+
+    /// The prompt waiting for the operator, in full.
+    pub fn prompt_text(&self) -> Option<String> {
+        let p = self.pending?;
+        Some(match p {
+            Pending::TrialTarget => {
+                let targets: Vec<String> = self
+                    .trials
+                    .targets
+                    .iter()
+                    .enumerate()
+                    .map(|(i, t)| format!("{} {t}", i + 1))
+                    .collect();
+                format!(
+                    "Trial target: {} ({}; {} switches)",
+                    targets.join(", "),
+                    self.trials.method.as_str(),
+                    self.keymap.label(Action::Trial)
+                )
+            }
+            other => other.prompt().to_string(),
+        })
+    }
+
     fn log(&mut self, time_s: f64, severity: Severity, text: String) {
         if self.log.len() == LOG_LINES {
             self.log.pop_front();
@@ -711,6 +781,7 @@ impl Model {
             severity,
             text,
         });
+        self.log_total += 1;
         self.dirty = true;
     }
 
@@ -751,6 +822,13 @@ impl Model {
                 if self.jog.active(now_s) {
                     self.dirty = true;
                 }
+                if let Some(e) = self.trials.check_limit(now_s).cloned() {
+                    self.trial_logged(&e);
+                }
+                if self.trials.active.is_some() {
+                    // The trial clock on screen.
+                    self.dirty = true;
+                }
             }
         }
     }
@@ -787,6 +865,10 @@ impl Model {
                 // A prompt waits for its answer; any other key drops it (and
                 // still does what it does: E-STOP always works).
                 if let (Some(p), KeyKind::Press) = (self.pending, kind) {
+                    if p == Pending::TrialTarget && action == Some(Action::Trial) {
+                        self.trials.method = self.trials.method.other();
+                        return;
+                    }
                     if action == Some(Action::Confirm) {
                         self.pending = None;
                         self.confirm(p, now_s);
@@ -824,6 +906,13 @@ impl Model {
             Some(Pending::GoTo) if i < SLOTS => {
                 self.pending = None;
                 self.go_to(i, now_s);
+                return true;
+            }
+            Some(Pending::TrialTarget) if i < self.trials.targets.len() => {
+                self.pending = None;
+                if let Some(e) = self.trials.start(i, now_s).cloned() {
+                    self.trial_logged(&e);
+                }
                 return true;
             }
             _ => {}
@@ -965,7 +1054,7 @@ impl Model {
                     format!("{}: depth and angle zeroed here", self.profile().name),
                 );
             }
-            Pending::Mark | Pending::GoTo => {}
+            Pending::Mark | Pending::GoTo | Pending::TrialTarget => {}
         }
     }
 
@@ -1160,6 +1249,36 @@ impl Model {
             }
             Action::Mark => self.pending = Some(Pending::Mark),
             Action::GoTo => self.pending = Some(Pending::GoTo),
+            Action::Trial => match &self.trials.active {
+                None => self.pending = Some(Pending::TrialTarget),
+                Some(a) => {
+                    let text = format!(
+                        "trial {} runs: {} to end it as reached, {} as failed",
+                        a.number,
+                        self.keymap.label(Action::TrialSuccess),
+                        self.keymap.label(Action::TrialFailure)
+                    );
+                    self.log(now_s, Severity::Info, text);
+                }
+            },
+            Action::Branch | Action::TrialSuccess | Action::TrialFailure => {
+                let event = match action {
+                    Action::Branch => self.trials.branch(now_s),
+                    Action::TrialSuccess => self.trials.end(Outcome::Success, now_s),
+                    _ => self.trials.end(Outcome::Failure, now_s),
+                }
+                .cloned();
+                match event {
+                    Some(e) => self.trial_logged(&e),
+                    None => {
+                        let text = format!(
+                            "no trial runs: {} starts one",
+                            self.keymap.label(Action::Trial)
+                        );
+                        self.log(now_s, Severity::Warning, text);
+                    }
+                }
+            }
             Action::Cruise
             | Action::Spin
             | Action::StepIn

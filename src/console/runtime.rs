@@ -21,6 +21,13 @@ pub trait Runtime {
     fn next_event(&mut self) -> AppEvent;
     /// The operator command in force from now on.
     fn send(&mut self, command: OperatorCommand);
+    /// Whether `observe` wants to see the messages (a recorder).
+    fn observing(&self) -> bool {
+        false
+    }
+    /// Sees each message after the model took it, with the command that
+    /// followed.
+    fn observe(&mut self, _now_s: f64, _msg: &Msg, _model: &Model, _command: &OperatorCommand) {}
 }
 
 /// Runs the console until it quits or the runtime ends. Renders only when
@@ -40,8 +47,13 @@ pub fn run<B: Backend>(
             AppEvent::End => break,
             AppEvent::Msg(msg) => {
                 let is_input = matches!(msg, Msg::Input(_) | Msg::Pad(_));
+                let copy = rt.observing().then(|| msg.clone());
                 model.update(msg, now);
-                rt.send(model.command(now));
+                let command = model.command(now);
+                if let Some(msg) = copy {
+                    rt.observe(now, &msg, model, &command);
+                }
+                rt.send(command);
                 // Input is drawn at once; the rest at the frame cap.
                 if model.dirty && (is_input || now - last_draw >= min_frame_s) {
                     terminal.draw(|f| f.render_widget(&*model, f.area()))?;

@@ -56,7 +56,7 @@ pub fn restore_terminal() {
     let _ = terminal::disable_raw_mode();
 }
 
-fn set_up_terminal(push_flags: bool) -> io::Result<Terminal<CrosstermBackend<Stdout>>> {
+pub(crate) fn set_up_terminal(push_flags: bool) -> io::Result<Terminal<CrosstermBackend<Stdout>>> {
     terminal::enable_raw_mode()?;
     TERMINAL_SET_UP.store(true, Ordering::SeqCst);
     let mut out = io::stdout();
@@ -130,6 +130,7 @@ fn spawn_input_thread(tx: mpsc::Sender<Msg>) {
 }
 
 struct TerminalRuntime {
+    recorder: Option<crate::record::SessionRecorder>,
     clock: Clock,
     rx: Receiver<Msg>,
     control: Option<ControlThread>,
@@ -159,10 +160,22 @@ impl Runtime for TerminalRuntime {
             c.send(command);
         }
     }
+
+    fn observing(&self) -> bool {
+        self.recorder.is_some()
+    }
+
+    fn observe(&mut self, now_s: f64, msg: &Msg, model: &Model, command: &OperatorCommand) {
+        if let Some(r) = &mut self.recorder {
+            r.observe(now_s, msg, model, command);
+        }
+    }
 }
 
 /// Summary printed after the console closed.
 pub struct Session {
+    /// Where the session was recorded, and how the recording ended.
+    pub recording: Option<(std::path::PathBuf, Result<(), String>)>,
     pub depth_mm: f64,
     pub angle_deg: f64,
     pub handovers: u64,
@@ -181,6 +194,7 @@ pub fn run_console(
     config: &Config,
     release: KeyRelease,
     choice: LinkChoice,
+    record: Option<&std::path::Path>,
 ) -> Result<Session, String> {
     let clock = Clock::start();
     // The link first: a robot that does not answer, or answers wrongly, is
@@ -211,6 +225,18 @@ pub fn run_console(
 
     let control = ControlLoop::new(config, link);
     let link_name = control.link_name();
+    // The recording before the robot can move: a session that cannot be
+    // recorded does not start (the operator asked for a recording).
+    let recorder = match record {
+        Some(dir) => {
+            let info = crate::record::SessionInfo::new("console", config, &link_name);
+            let path = dir.join(crate::record::file_name("session", info.started_unix_s));
+            Some(crate::record::SessionRecorder::new(
+                crate::record::Recorder::create(&path, &info)?,
+            ))
+        }
+        None => None,
+    };
     install_panic_hook(config.control_period_s());
 
     let (tx, rx) = mpsc::channel();
@@ -234,6 +260,7 @@ pub fn run_console(
     spawn_input_thread(tx);
     let mut model = Model::new(config, keymap, mode, Theme::from_env(), link_name);
     let mut rt = TerminalRuntime {
+        recorder,
         clock,
         rx,
         control: Some(control),
@@ -245,9 +272,19 @@ pub fn run_console(
         c.shutdown();
     }
     restore_terminal();
+    let recording = rt.recorder.take().map(|r| {
+        let path = r.recorder.path().to_path_buf();
+        let dropped = r.recorder.dropped;
+        let closed = r.recorder.close().and_then(|()| match dropped {
+            0 => Ok(()),
+            n => Err(format!("{n} messages could not be recorded (the disk fell behind)")),
+        });
+        (path, closed)
+    });
     result.map_err(|e| format!("terminal error: {e}"))?;
     let r = model.report.as_ref();
     Ok(Session {
+        recording,
         depth_mm: r.map_or(0.0, |r| r.instrument.trans),
         angle_deg: r.map_or(0.0, |r| r.instrument.rot),
         handovers: r.map_or(0, |r| r.handovers),

@@ -108,6 +108,7 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
                 .map_or(String::new(), |l| format!(" ASSIST {l} ")),
             t.leader(),
         ),
+        Span::styled(trial_label(m), t.leader()),
         Span::styled(
             format!(" keys: {release} "),
             if keys_active {
@@ -134,6 +135,26 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
 }
 
 /// The serial link's health: the wire's round trip, rate and errors.
+/// The running trial: number, target, clock against its limit, branch
+/// insertions.
+fn trial_label(m: &Model) -> String {
+    let Some(a) = &m.trials.active else {
+        return String::new();
+    };
+    let clock = |s: f64| {
+        let s = s.max(0.0) as u64;
+        format!("{}:{:02}", s / 60, s % 60)
+    };
+    format!(
+        " TRIAL {} {} {}/{} br {} ",
+        a.number,
+        a.target,
+        clock(m.now_s - a.started_s),
+        clock(m.trials.time_limit_s),
+        a.branch_insertions
+    )
+}
+
 fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mut Buffer) {
     let t = &m.theme;
     let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
@@ -463,9 +484,9 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
 /// The main keys, most important first; as many as fit. A pending prompt
 /// takes the footer's place.
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
-    if let Some(p) = m.pending {
+    if let Some(p) = m.prompt_text() {
         Paragraph::new(Line::from(Span::styled(
-            format!(" {} ", p.prompt()),
+            format!(" {p} "),
             m.theme.alarm(),
         )))
         .render(area, buf);

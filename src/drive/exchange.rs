@@ -14,10 +14,10 @@ use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
     Telemetry,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Where the exchange is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ExchangePhase {
     /// The follower goes to the loading pose; the leader holds the
     /// instrument still.
@@ -62,7 +62,7 @@ impl ExchangePhase {
 }
 
 /// What the operator asks of an exchange.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ExchangeRequest {
     /// No exchange.
     None,

@@ -15,10 +15,10 @@ use crate::config::AxisParams;
 use crate::robot::{
     Axis, AxisCommand, CartId, GripCommand, GripState, PerCart, Setpoint, Telemetry,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Which rules the guard had to enforce on a step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GuardReport {
     /// A velocity was cut to keep a cart clear of its hard end.
     pub envelope: PerCart<bool>,

@@ -18,10 +18,10 @@ use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, PerAxis, PerCart,
     Setpoint, Telemetry,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// What the operator wants the instrument to do.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Intent {
     /// Instrument velocity: mm/s insertion (+) or retraction (-), deg/s.
     pub velocity: PerAxis<f64>,
@@ -56,7 +56,7 @@ impl Intent {
 }
 
 /// What the drive is doing.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Phase {
     /// The leader drives; the follower releases and returns home.
     Normal,
@@ -176,7 +176,7 @@ pub fn strategy(name: StrategyName) -> Box<dyn Strategy> {
 }
 
 /// The drive's output for one control period.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DriveOutput {
     pub setpoint: Setpoint,
     pub leader: CartId,

@@ -15,7 +15,7 @@ use crate::robot::{PerAxis, Setpoint, Telemetry};
 use std::fmt;
 
 /// Why the link cannot deliver telemetry.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum LinkError {
     /// No valid telemetry for too long.
     Stale { age_s: f64 },
@@ -83,7 +83,7 @@ pub trait Link: Send {
 }
 
 /// The health of a serial link, for the screen.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LinkHealth {
     /// From a setpoint written to the telemetry that reports it applied.
     pub rtt_ms: Option<f64>,

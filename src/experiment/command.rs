@@ -1,0 +1,436 @@
+//! The `export` and `experiment` subcommands.
+
+use super::{Pace, Progress, Protocol, Step, Truth, analyze, report};
+use crate::cli::{AnalyzeArgs, AxesChoice, CliError, ExportArgs, TrackingArgs, TrialsArgs};
+use crate::config::Config;
+use crate::console::trial::{self, TrialKind, TrialResult};
+use crate::control::{Clock, ControlLoop};
+use crate::record::{self, Entry, Recorder, Recording, SessionInfo};
+use std::io::{BufRead, IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+fn io(e: std::io::Error) -> CliError {
+    CliError::Runtime(format!("cannot write the output: {e}"))
+}
+
+/// Reads a recording; damage is told on stderr and the rest is used.
+pub fn read_recording(path: &Path) -> Result<Recording, CliError> {
+    let rec = Recording::read(path).map_err(CliError::Runtime)?;
+    if let Some(d) = &rec.damage {
+        eprintln!("roboevi: warning: {d}");
+    }
+    Ok(rec)
+}
+
+pub fn export(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let rec = read_recording(&args.file)?;
+    let rows = if args.csv.as_os_str() == "-" {
+        let mut w = std::io::BufWriter::new(out);
+        record::export::csv(&rec, &mut w).map_err(io)?
+    } else {
+        let f = std::fs::File::create(&args.csv).map_err(|e| {
+            CliError::Runtime(format!("cannot create {}: {e}", args.csv.display()))
+        })?;
+        let mut w = std::io::BufWriter::new(f);
+        let n = record::export::csv(&rec, &mut w)
+            .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", args.csv.display())))?;
+        writeln!(
+            out,
+            "{} rows ({:.2} s) written to {}",
+            n,
+            rec.end_s(),
+            args.csv.display()
+        )
+        .map_err(io)?;
+        n
+    };
+    if rows == 0 {
+        eprintln!("roboevi: warning: the recording holds no control reports");
+    }
+    Ok(())
+}
+
+/// A report folder that does not exist yet, or is empty.
+fn report_dir(given: &Option<PathBuf>, prefix: &str) -> Result<PathBuf, CliError> {
+    let dir = given.clone().unwrap_or_else(|| {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        PathBuf::from(format!("{prefix}-{}", record::utc_stamp(now).replace(':', "-")))
+    });
+    if let Ok(mut entries) = std::fs::read_dir(&dir) {
+        if entries.next().is_some() {
+            return Err(CliError::Usage(format!(
+                "{} exists and is not empty: choose another --out",
+                dir.display()
+            )));
+        }
+    } else if dir.exists() {
+        return Err(CliError::Usage(format!(
+            "{} exists and is not a folder: choose another --out",
+            dir.display()
+        )));
+    }
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", dir.display())))?;
+    Ok(dir)
+}
+
+static INTERRUPT: AtomicBool = AtomicBool::new(false);
+
+fn protocol(config: &Config, args: &TrackingArgs) -> Result<Protocol, CliError> {
+    let mut p = Protocol::paper(config);
+    if !args.trans_mm_s.is_empty() {
+        p.trans_mm_s = args.trans_mm_s.clone();
+    }
+    if !args.rot_deg_s.is_empty() {
+        p.rot_deg_s = args.rot_deg_s.clone();
+    }
+    match args.axes {
+        AxesChoice::Both => {}
+        AxesChoice::Translation => p.rot_deg_s.clear(),
+        AxesChoice::Rotation => p.trans_mm_s.clear(),
+    }
+    p.distance_mm = args.distance_mm;
+    p.angle_deg = args.angle_deg;
+    p.repetitions = args.repetitions;
+    if !args.instrument.is_empty() {
+        p.instruments = args
+            .instrument
+            .iter()
+            .map(|name| {
+                config
+                    .instruments
+                    .iter()
+                    .position(|i| i.name.eq_ignore_ascii_case(name))
+                    .ok_or_else(|| {
+                        CliError::Usage(format!(
+                            "--instrument {name:?}: no such instrument profile; the configuration has {}",
+                            config
+                                .instruments
+                                .iter()
+                                .map(|i| format!("{:?}", i.name))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ))
+                    })
+            })
+            .collect::<Result<_, _>>()?;
+    }
+    p.check(config).map_err(CliError::Usage)?;
+    Ok(p)
+}
+
+fn clock_text(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    if s >= 3600 {
+        format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+    } else {
+        format!("{}:{:02}", s / 60, s % 60)
+    }
+}
+
+/// Progress on stderr: one line rewritten on a terminal, one line per step
+/// otherwise.
+struct StderrProgress {
+    tty: bool,
+    last_step: Option<u32>,
+}
+
+impl Progress for StderrProgress {
+    fn step(&mut self, step: &Step, of: usize, fraction: f64, left_s: f64) {
+        let line = format!(
+            "step {}/{of}: {} (run {}), {:5.1} % done, {} left",
+            step.index + 1,
+            step.label(),
+            step.repetition,
+            100.0 * fraction,
+            clock_text(left_s)
+        );
+        if self.tty {
+            eprint!("\r\x1b[2K{line}");
+        } else if self.last_step != Some(step.index) {
+            eprintln!("{line}");
+        }
+        self.last_step = Some(step.index);
+    }
+}
+
+/// The operator confirms on the terminal before a real robot moves.
+fn confirm_real_run(port: &str, p: &Protocol, config: &Config) -> Result<(), CliError> {
+    if !std::io::stdin().is_terminal() || !std::io::stderr().is_terminal() {
+        return Err(CliError::Usage(
+            "a tracking run on a real robot needs an operator at a terminal to confirm it".into(),
+        ));
+    }
+    let steps = p.steps(config);
+    let vmax_t = p.trans_mm_s.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    let vmax_r = p.rot_deg_s.iter().map(|v| v.abs()).fold(0.0, f64::max);
+    eprintln!("roboevi: tracking run on the REAL ROBOT at {port}:");
+    eprintln!(
+        "  {} steps, {} in all; up to {vmax_t} mm/s over {} mm and {vmax_r} deg/s over {} deg per step",
+        steps.len(),
+        clock_text(p.duration_s(config)),
+        p.distance_mm,
+        p.angle_deg
+    );
+    eprintln!(
+        "  the instrument moves {} mm in and out in turn: load it with that much free travel",
+        p.distance_mm
+    );
+    eprintln!("  Ctrl-C stops the robot (grips kept) and writes the report of the steps done.");
+    eprint!("Type yes to start: ");
+    let mut answer = String::new();
+    std::io::stdin()
+        .lock()
+        .read_line(&mut answer)
+        .map_err(|e| CliError::Runtime(format!("cannot read the answer: {e}")))?;
+    if answer.trim() != "yes" {
+        return Err(CliError::Usage("not confirmed: the robot did not move".into()));
+    }
+    Ok(())
+}
+
+pub fn tracking(
+    config: &Config,
+    args: &TrackingArgs,
+    port: Option<(String, u32)>,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    let p = protocol(config, args)?;
+    let steps = p.steps(config);
+    let clock = Clock::start();
+    let (link, truth, pace): (Box<dyn crate::link::Link>, Truth, Pace) = match &port {
+        None => (
+            Box::new(crate::link::SimLink::new(config)),
+            Truth::Simulator,
+            Pace::Virtual,
+        ),
+        Some((path, baud)) => {
+            confirm_real_run(path, &p, config)?;
+            let link = crate::link::serial::SerialLink::connect(path, *baud, config, clock)
+                .map_err(CliError::Runtime)?;
+            (Box::new(link), Truth::Estimate, Pace::RealTime(clock))
+        }
+    };
+    let dir = report_dir(&args.out, "tracking")?;
+    let mut control = ControlLoop::new(config, link);
+    let info = SessionInfo::new("experiment tracking", config, &control.link_name());
+    let mut recorder =
+        Recorder::create(&dir.join("recording.mcap"), &info).map_err(CliError::Runtime)?;
+    // Ctrl-C asks the run to stop; the run brings the robot to rest.
+    let _ = ctrlc::set_handler(|| INTERRUPT.store(true, Ordering::SeqCst));
+    INTERRUPT.store(false, Ordering::SeqCst);
+    let mut progress = StderrProgress {
+        tty: std::io::stderr().is_terminal(),
+        last_step: None,
+    };
+    let run = super::run(
+        &mut control,
+        &steps,
+        truth,
+        pace,
+        Some(&mut recorder),
+        &INTERRUPT,
+        &mut progress,
+    );
+    if progress.tty {
+        eprintln!();
+    }
+    let dropped = recorder.dropped;
+    recorder.close().map_err(CliError::Runtime)?;
+    if dropped > 0 {
+        eprintln!("roboevi: warning: {dropped} messages could not be recorded");
+    }
+    let source = match truth {
+        Truth::Simulator => "simulator (the simulated instrument's true position)".to_string(),
+        Truth::Estimate => "the console's estimate from the clamped carts; for the truth, measure externally and run `roboevi experiment analyze`".to_string(),
+    };
+    let written = report::write(&dir, &run.results, &source).map_err(CliError::Runtime)?;
+    let table = report::table(&run.results);
+    writeln!(out, "{}", table.markdown(&source)).map_err(io)?;
+    writeln!(
+        out,
+        "report in {}: recording.mcap, {}",
+        dir.display(),
+        written.join(", ")
+    )
+    .map_err(io)?;
+    for problem in &run.problems {
+        eprintln!("roboevi: {problem}");
+    }
+    if run.interrupted {
+        return Err(CliError::Interrupted(format!(
+            "interrupted after {} of {} steps: the robot was brought to rest with its grips as they were; the report covers the steps done",
+            run.results.len(),
+            steps.len()
+        )));
+    }
+    if run.results.len() < steps.len() {
+        return Err(CliError::Runtime(format!(
+            "the run stopped after {} of {} steps (see above); the report covers the steps done",
+            run.results.len(),
+            steps.len()
+        )));
+    }
+    Ok(())
+}
+
+pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let rec = read_recording(&args.recording)?;
+    let mut results = Vec::new();
+    let mut notes = Vec::new();
+    let mut axes_seen = Vec::new();
+    for path in &args.measured {
+        let m = analyze::Measurement::read(path).map_err(CliError::Usage)?;
+        if axes_seen.contains(&m.axis) {
+            return Err(CliError::Usage(format!(
+                "{}: a second {} measurement; give one file per axis",
+                path.display(),
+                m.axis.name()
+            )));
+        }
+        axes_seen.push(m.axis);
+        let (a, r) = analyze::align(&m, &rec).map_err(CliError::Usage)?;
+        notes.push(format!(
+            "{}: {} {} steps, time offset {:+.3} s, RMS difference from the console's estimate {:.3} {}",
+            path.display(),
+            a.steps,
+            m.axis.name(),
+            a.offset_s,
+            a.rms,
+            m.axis.unit()
+        ));
+        results.extend(r);
+    }
+    results.sort_by_key(|r| r.step.index);
+    let dir = report_dir(&args.out, "analysis")?;
+    let source = format!(
+        "external measurement ({})",
+        args.measured
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let written = report::write(&dir, &results, &source).map_err(CliError::Runtime)?;
+    for n in notes {
+        writeln!(out, "{n}").map_err(io)?;
+    }
+    writeln!(out, "{}", report::table(&results).markdown(&source)).map_err(io)?;
+    writeln!(out, "report in {}: {}", dir.display(), written.join(", ")).map_err(io)
+}
+
+/// The finished trials of a recording.
+pub fn trial_results(rec: &Recording) -> Vec<TrialResult> {
+    let session = rec
+        .path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    rec.entries
+        .iter()
+        .filter_map(|e| match &e.entry {
+            Entry::Trial(t) => match &t.kind {
+                TrialKind::Ended {
+                    number,
+                    target,
+                    method,
+                    outcome,
+                    duration_s,
+                    branch_insertions,
+                } => Some(TrialResult {
+                    session: session.clone(),
+                    number: *number,
+                    target: target.clone(),
+                    method: *method,
+                    outcome: *outcome,
+                    duration_s: *duration_s,
+                    branch_insertions: *branch_insertions,
+                }),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
+pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let mut results = Vec::new();
+    let mut unfinished = 0;
+    for path in &args.sessions {
+        let rec = read_recording(path)?;
+        let started = rec
+            .entries
+            .iter()
+            .filter(|e| {
+                matches!(
+                    &e.entry,
+                    Entry::Trial(t) if matches!(t.kind, TrialKind::Started { .. })
+                )
+            })
+            .count();
+        let r = trial_results(&rec);
+        unfinished += started - r.len();
+        results.extend(r);
+    }
+    if results.is_empty() {
+        return Err(CliError::Usage(format!(
+            "no finished trial in {} session(s): start one in the console with the trial key (t)",
+            args.sessions.len()
+        )));
+    }
+    if unfinished > 0 {
+        eprintln!("roboevi: warning: {unfinished} trial(s) never ended (the session closed first); not counted");
+    }
+    if let Some(path) = &args.csv {
+        let mut s = String::from("session,number,target,method,outcome,duration_s,branch_insertions\n");
+        for r in &results {
+            s.push_str(&format!(
+                "{},{},{},{},{:?},{:.2},{}\n",
+                report::csv_field(&r.session),
+                r.number,
+                report::csv_field(&r.target),
+                r.method.as_str(),
+                r.outcome,
+                r.duration_s,
+                r.branch_insertions
+            ));
+        }
+        std::fs::write(path, s)
+            .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", path.display())))?;
+    }
+    let summary = trial::summarise(&results);
+    if args.json {
+        let v = serde_json::json!({"trials": results, "summary": summary});
+        return writeln!(out, "{}", serde_json::to_string_pretty(&v).unwrap_or_default())
+            .map_err(io);
+    }
+    writeln!(
+        out,
+        "| Target | Method | Trials | Success | Time to target [s] | Branch insertions |\n|---|---|---:|---:|---:|---:|"
+    )
+    .map_err(io)?;
+    for s in &summary {
+        let time = match (s.mean_time_s, s.sd_time_s) {
+            (Some(m), Some(sd)) => format!("{m:.1} +- {sd:.1}"),
+            (Some(m), None) => format!("{m:.1}"),
+            _ => "-".into(),
+        };
+        writeln!(
+            out,
+            "| {} | {} | {} | {}/{} ({:.0} %) | {} | {} ({:.1} per trial) |",
+            s.target,
+            s.method.as_str(),
+            s.trials,
+            s.successes,
+            s.trials,
+            s.success_rate_pct,
+            time,
+            s.branch_insertions,
+            s.mean_branch_insertions
+        )
+        .map_err(io)?;
+    }
+    Ok(())
+}

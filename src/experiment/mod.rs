@@ -1,0 +1,403 @@
+//! The paper's motion-tracking experiment as a command: each step holds one
+//! velocity on one axis over a distance, for each instrument, velocity and
+//! repetition, through the same control loop the console uses, on the
+//! simulator (in simulated time, much faster than real time) or on the real
+//! robot (in real time). Each step's samples give the tracking error; the
+//! report folder gets the table and the figures.
+
+pub mod analyze;
+pub mod command;
+pub mod plot;
+pub mod report;
+
+use crate::config::Config;
+use crate::control::{AxisJog, ControlLoop, OperatorCommand};
+use crate::drive::ExchangeRequest;
+use crate::record::{Recorder, Topic};
+use crate::robot::{Axis, PerAxis};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// At rest before each step's motion, and after it to let the robot settle
+/// (the settle time counts in the error, as in `roboevi sim`).
+pub const REST_S: f64 = 0.5;
+
+/// What to run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Protocol {
+    /// Translation velocities, mm/s, signed.
+    pub trans_mm_s: Vec<f64>,
+    pub distance_mm: f64,
+    /// Rotation velocities, deg/s, signed.
+    pub rot_deg_s: Vec<f64>,
+    pub angle_deg: f64,
+    pub repetitions: u32,
+    /// Indices into the configured instrument profiles.
+    pub instruments: Vec<usize>,
+}
+
+impl Protocol {
+    /// The paper's: +-5, 10, 15, 19 mm/s over 200 mm; +-5, 20, 35, 52 deg/s
+    /// over 360 deg; once each; every configured instrument.
+    pub fn paper(config: &Config) -> Self {
+        Protocol {
+            trans_mm_s: vec![-19.0, -15.0, -10.0, -5.0, 5.0, 10.0, 15.0, 19.0],
+            distance_mm: 200.0,
+            rot_deg_s: vec![-52.0, -35.0, -20.0, -5.0, 5.0, 20.0, 35.0, 52.0],
+            angle_deg: 360.0,
+            repetitions: 1,
+            instruments: (0..config.instruments.len()).collect(),
+        }
+    }
+
+    /// Every step, in the order run: per instrument, translation then
+    /// rotation, velocities as given, repetitions together.
+    pub fn steps(&self, config: &Config) -> Vec<Step> {
+        let mut out = Vec::new();
+        for &i in &self.instruments {
+            let name = config.instruments[i].name.clone();
+            for (axis, velocities, distance) in [
+                (Axis::Translation, &self.trans_mm_s, self.distance_mm),
+                (Axis::Rotation, &self.rot_deg_s, self.angle_deg),
+            ] {
+                for &v in velocities {
+                    for r in 0..self.repetitions {
+                        out.push(Step {
+                            index: out.len() as u32,
+                            instrument: name.clone(),
+                            instrument_index: i,
+                            axis,
+                            velocity: v,
+                            distance,
+                            repetition: r + 1,
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Problems that make the protocol unrunnable, each naming its value.
+    pub fn check(&self, config: &Config) -> Result<(), String> {
+        let mut problems = Vec::new();
+        let axes = config.axes();
+        for (name, list, limit, unit) in [
+            ("translation", &self.trans_mm_s, axes.trans.velocity_limit, "mm/s"),
+            ("rotation", &self.rot_deg_s, axes.rot.velocity_limit, "deg/s"),
+        ] {
+            for &v in list.iter() {
+                if !v.is_finite() || v == 0.0 || v.abs() > limit {
+                    problems.push(format!(
+                        "{name} velocity {v} {unit}: must be non-zero and within the limit of +-{limit} {unit}"
+                    ));
+                }
+            }
+        }
+        for (name, d, unit) in [
+            ("distance", self.distance_mm, "mm"),
+            ("angle", self.angle_deg, "deg"),
+        ] {
+            if !d.is_finite() || d <= 0.0 || d > 100_000.0 {
+                problems.push(format!("{name} {d} {unit}: must be above 0"));
+            }
+        }
+        if self.repetitions == 0 {
+            problems.push("repetitions: must be at least 1".into());
+        }
+        if self.trans_mm_s.is_empty() && self.rot_deg_s.is_empty() {
+            problems.push("no velocities to run".into());
+        }
+        if self.instruments.is_empty() {
+            problems.push("no instrument to run with".into());
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems.join("; "))
+        }
+    }
+
+    /// Robot time the steps take.
+    pub fn duration_s(&self, config: &Config) -> f64 {
+        self.steps(config).iter().map(Step::duration_s).sum()
+    }
+}
+
+/// One velocity held on one axis over a distance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    pub index: u32,
+    pub instrument: String,
+    pub instrument_index: usize,
+    #[serde(with = "axis_name")]
+    pub axis: Axis,
+    /// Axis units per second, signed.
+    pub velocity: f64,
+    /// Axis units, > 0.
+    pub distance: f64,
+    pub repetition: u32,
+}
+
+impl Step {
+    pub fn motion_s(&self) -> f64 {
+        self.distance / self.velocity.abs()
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        2.0 * REST_S + self.motion_s() + REST_S
+    }
+
+    pub fn label(&self) -> String {
+        format!(
+            "{} {} {:+} {}/s",
+            self.instrument,
+            self.axis.name(),
+            self.velocity,
+            self.axis.unit()
+        )
+    }
+}
+
+mod axis_name {
+    use crate::robot::Axis;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(a: &Axis, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(match a {
+            Axis::Translation => "translation",
+            Axis::Rotation => "rotation",
+        })
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Axis, D::Error> {
+        match String::deserialize(d)?.as_str() {
+            "translation" => Ok(Axis::Translation),
+            "rotation" => Ok(Axis::Rotation),
+            other => Err(serde::de::Error::custom(format!(
+                "unknown axis {other:?}"
+            ))),
+        }
+    }
+}
+
+/// A step's start (its motion begins) and end (settled), on `/experiment`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StepEvent {
+    Start { step: Step },
+    End { index: u32 },
+    Interrupted { index: u32 },
+}
+
+/// One control tick of a step, relative to the step's start.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StepSample {
+    /// Since the motion began.
+    pub t_s: f64,
+    /// Displacement of the ideal profile (axis units).
+    pub ideal: f64,
+    /// Measured displacement: the simulator's truth, a camera's, or the
+    /// console's estimate from the clamped carts.
+    pub measured: f64,
+    pub handover: bool,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    pub step: Step,
+    pub samples: Vec<StepSample>,
+    pub handovers: u64,
+}
+
+impl StepResult {
+    pub fn abs_errors(&self) -> impl Iterator<Item = f64> + '_ {
+        self.samples.iter().map(|s| (s.measured - s.ideal).abs())
+    }
+}
+
+/// Where a step's measurement comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Truth {
+    /// The simulator's instrument.
+    Simulator,
+    /// The console's estimate (integrated clamped-cart motion), to be
+    /// replaced by an external measurement with `experiment analyze`.
+    Estimate,
+}
+
+/// How the run goes: simulated time or the wall clock.
+pub enum Pace {
+    Virtual,
+    RealTime(crate::control::Clock),
+}
+
+/// What a run reports as it goes.
+pub trait Progress {
+    fn step(&mut self, step: &Step, of: usize, fraction: f64, left_s: f64);
+}
+
+impl<F: FnMut(&Step, usize, f64, f64)> Progress for F {
+    fn step(&mut self, step: &Step, of: usize, fraction: f64, left_s: f64) {
+        self(step, of, fraction, left_s)
+    }
+}
+
+pub struct Run {
+    pub results: Vec<StepResult>,
+    /// Interrupted by the operator (the robot brought to rest first).
+    pub interrupted: bool,
+    /// Faults and link errors seen, with their times.
+    pub problems: Vec<String>,
+}
+
+/// Runs the steps through `control`. Every control report goes to the
+/// recorder. An interrupt (or a link fault) brings the robot to rest and
+/// ends the run after the steps completed so far.
+pub fn run(
+    control: &mut ControlLoop,
+    steps: &[Step],
+    truth: Truth,
+    pace: Pace,
+    mut recorder: Option<&mut Recorder>,
+    interrupt: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Run {
+    let period = control.period_s();
+    let total_s: f64 = steps.iter().map(Step::duration_s).sum();
+    let mut done_s = 0.0;
+    let mut now = match &pace {
+        Pace::Virtual => 0.0,
+        Pace::RealTime(c) => c.now_s(),
+    };
+    let mut next_tick = std::time::Instant::now();
+    let mut command = OperatorCommand::halt(now);
+    command.halt = false;
+    let mut out = Run {
+        results: Vec::new(),
+        interrupted: false,
+        problems: Vec::new(),
+    };
+    // One control tick at `now`: the command re-issued, the report recorded.
+    let mut tick = |command: &mut OperatorCommand,
+                    now: &mut f64,
+                    recorder: &mut Option<&mut Recorder>| {
+        match &pace {
+            Pace::Virtual => *now += period,
+            Pace::RealTime(clock) => {
+                next_tick += std::time::Duration::from_secs_f64(period);
+                let wait = next_tick.saturating_duration_since(std::time::Instant::now());
+                if wait.is_zero() {
+                    next_tick = std::time::Instant::now();
+                } else {
+                    std::thread::sleep(wait);
+                }
+                *now = clock.now_s();
+            }
+        }
+        command.issued_s = *now;
+        let report = control.tick(*now, command);
+        if let Some(r) = recorder.as_deref_mut() {
+            r.write(Topic::Control, report.time_s, &report);
+        }
+        report
+    };
+    'steps: for (k, step) in steps.iter().enumerate() {
+        let axis = step.axis;
+        command.instrument = step.instrument_index;
+        command.exchange = ExchangeRequest::None;
+        command.jog = PerAxis::default();
+        command.zero_seq += 1;
+        // Rest: the follower reaches where the strategy keeps it.
+        let rest_until = now + 2.0 * REST_S;
+        let mut last = None;
+        while now < rest_until - 1e-9 {
+            last = Some(tick(&mut command, &mut now, &mut recorder));
+        }
+        let start_s = now;
+        let base = last.as_ref().map(|r| {
+            let m = match truth {
+                Truth::Simulator => r.truth.unwrap_or(r.instrument)[axis],
+                Truth::Estimate => r.instrument[axis],
+            };
+            (r.ideal[axis], m)
+        });
+        let (ideal0, measured0) = base.unwrap_or((0.0, 0.0));
+        if let Some(r) = recorder.as_deref_mut() {
+            r.write(Topic::Experiment, start_s, &EventBody { event: &StepEvent::Start { step: step.clone() } });
+        }
+        command.jog[axis] = AxisJog {
+            velocity: step.velocity,
+            until_s: start_s + step.motion_s(),
+            since_s: start_s,
+            exact: false,
+        };
+        let end_s = start_s + step.motion_s() + REST_S;
+        let mut result = StepResult {
+            step: step.clone(),
+            samples: Vec::new(),
+            handovers: 0,
+        };
+        let handovers0 = last.as_ref().map_or(0, |r| r.handovers);
+        let mut last_progress = f64::NEG_INFINITY;
+        while now < end_s - 1e-9 {
+            if interrupt.load(Ordering::Relaxed) {
+                out.interrupted = true;
+                if let Some(r) = recorder.as_deref_mut() {
+                    r.write(Topic::Experiment, now, &EventBody { event: &StepEvent::Interrupted { index: step.index } });
+                }
+                break 'steps;
+            }
+            let r = tick(&mut command, &mut now, &mut recorder);
+            if let Some(e) = &r.link_error {
+                out.problems.push(format!("{:.2} s: {e}", r.time_s));
+                break 'steps;
+            }
+            for f in &r.faults {
+                out.problems.push(format!("{:.2} s: {f}", r.time_s));
+            }
+            let m = match truth {
+                Truth::Simulator => r.truth.unwrap_or(r.instrument)[axis],
+                Truth::Estimate => r.instrument[axis],
+            };
+            result.samples.push(StepSample {
+                t_s: now - start_s,
+                ideal: r.ideal[axis] - ideal0,
+                measured: m - measured0,
+                handover: r.drive.is_some_and(|d| d.handover),
+            });
+            result.handovers = r.handovers - handovers0;
+            if now - last_progress > 0.1 {
+                last_progress = now;
+                let into = 2.0 * REST_S + (now - start_s);
+                progress.step(
+                    step,
+                    steps.len(),
+                    (k as f64 + into / step.duration_s()) / steps.len() as f64,
+                    (total_s - done_s - into).max(0.0),
+                );
+            }
+        }
+        if let Some(r) = recorder.as_deref_mut() {
+            r.write(Topic::Experiment, now, &EventBody { event: &StepEvent::End { index: step.index } });
+        }
+        done_s += step.duration_s();
+        out.results.push(result);
+    }
+    // To rest, grippers as they are, however the run ended.
+    command.halt = true;
+    command.jog = PerAxis::default();
+    let halt_until = now + 2.0;
+    while now < halt_until {
+        let r = tick(&mut command, &mut now, &mut recorder);
+        if r.at_rest {
+            break;
+        }
+    }
+    out
+}
+
+#[derive(Serialize)]
+struct EventBody<'a> {
+    event: &'a StepEvent,
+}

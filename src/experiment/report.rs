@@ -1,0 +1,295 @@
+//! The tracking report: the paper's Table 1 (mean absolute error +- SD per
+//! velocity and instrument), the overall MAE per axis, the relative error,
+//! as Markdown and CSV, and the figures.
+
+use super::{StepResult, plot};
+use crate::console::trial::sample_sd;
+use crate::robot::Axis;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One cell of the table: a velocity and an instrument, over its
+/// repetitions.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Cell {
+    pub axis: &'static str,
+    pub unit: &'static str,
+    pub velocity: f64,
+    pub instrument: String,
+    pub runs: usize,
+    pub samples: usize,
+    /// Mean of the absolute error over every sample of the runs.
+    pub mae: f64,
+    /// Its (sample) standard deviation.
+    pub sd: f64,
+    pub max_error: f64,
+    /// MAE over the distance, percent.
+    pub relative_error_pct: f64,
+    pub handovers: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Overall {
+    pub axis: &'static str,
+    pub unit: &'static str,
+    pub runs: usize,
+    pub mae: f64,
+    pub sd: f64,
+    /// Mean and SD over the runs of each run's relative error.
+    pub relative_error_pct: f64,
+    pub relative_error_sd_pct: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Table {
+    pub cells: Vec<Cell>,
+    pub overall: Vec<Overall>,
+    pub instruments: Vec<String>,
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        0.0
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+fn axis_key(a: Axis) -> &'static str {
+    match a {
+        Axis::Translation => "translation",
+        Axis::Rotation => "rotation",
+    }
+}
+
+/// Builds the table from the steps' results.
+pub fn table(results: &[StepResult]) -> Table {
+    let mut instruments: Vec<String> = Vec::new();
+    for r in results {
+        if !instruments.contains(&r.step.instrument) {
+            instruments.push(r.step.instrument.clone());
+        }
+    }
+    let mut cells = Vec::new();
+    let mut overall = Vec::new();
+    for axis in Axis::ALL {
+        let mut velocities: Vec<f64> = results
+            .iter()
+            .filter(|r| r.step.axis == axis)
+            .map(|r| r.step.velocity)
+            .collect();
+        velocities.sort_by(f64::total_cmp);
+        velocities.dedup();
+        for &v in &velocities {
+            for inst in &instruments {
+                let runs: Vec<&StepResult> = results
+                    .iter()
+                    .filter(|r| r.step.axis == axis && r.step.velocity == v && &r.step.instrument == inst)
+                    .collect();
+                if runs.is_empty() {
+                    continue;
+                }
+                let errors: Vec<f64> = runs.iter().flat_map(|r| r.abs_errors()).collect();
+                let mae = mean(&errors);
+                let distance = runs[0].step.distance;
+                cells.push(Cell {
+                    axis: axis_key(axis),
+                    unit: axis.unit(),
+                    velocity: v,
+                    instrument: inst.clone(),
+                    runs: runs.len(),
+                    samples: errors.len(),
+                    mae,
+                    sd: sample_sd(&errors).unwrap_or(0.0),
+                    max_error: errors.iter().copied().fold(0.0, f64::max),
+                    relative_error_pct: 100.0 * mae / distance,
+                    handovers: runs.iter().map(|r| r.handovers).sum(),
+                });
+            }
+        }
+        let runs: Vec<&StepResult> = results.iter().filter(|r| r.step.axis == axis).collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let errors: Vec<f64> = runs.iter().flat_map(|r| r.abs_errors()).collect();
+        let relative: Vec<f64> = runs
+            .iter()
+            .map(|r| {
+                let e: Vec<f64> = r.abs_errors().collect();
+                100.0 * mean(&e) / r.step.distance
+            })
+            .collect();
+        overall.push(Overall {
+            axis: axis_key(axis),
+            unit: axis.unit(),
+            runs: runs.len(),
+            mae: mean(&errors),
+            sd: sample_sd(&errors).unwrap_or(0.0),
+            relative_error_pct: mean(&relative),
+            relative_error_sd_pct: sample_sd(&relative).unwrap_or(0.0),
+        });
+    }
+    Table {
+        cells,
+        overall,
+        instruments,
+    }
+}
+
+impl Table {
+    /// Table 1 as Markdown: a row per velocity, a column per instrument.
+    pub fn markdown(&self, source: &str) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "Mean absolute tracking error +- SD ({source})\n"
+        );
+        let mut head = "| Velocity |".to_string();
+        let mut rule = "|---:|".to_string();
+        for i in &self.instruments {
+            let _ = write!(head, " {i} |");
+            rule.push_str("---:|");
+        }
+        for axis in Axis::ALL {
+            let key = axis_key(axis);
+            let cells: Vec<&Cell> = self.cells.iter().filter(|c| c.axis == key).collect();
+            if cells.is_empty() {
+                continue;
+            }
+            let _ = writeln!(s, "**{}** [{}/s]\n", capitalised(key), axis.unit());
+            let _ = writeln!(s, "{head}\n{rule}");
+            let mut velocities: Vec<f64> = cells.iter().map(|c| c.velocity).collect();
+            velocities.dedup();
+            for v in velocities {
+                let mut row = format!("| {v} |");
+                for i in &self.instruments {
+                    match cells.iter().find(|c| c.velocity == v && &c.instrument == i) {
+                        Some(c) => {
+                            let _ = write!(row, " {:.2} +- {:.2} {} |", c.mae, c.sd, c.unit);
+                        }
+                        None => row.push_str(" - |"),
+                    }
+                }
+                let _ = writeln!(s, "{row}");
+            }
+            s.push('\n');
+        }
+        for o in &self.overall {
+            let _ = writeln!(
+                s,
+                "Overall {}: MAE {:.2} +- {:.2} {} over {} runs; relative error {:.2} +- {:.2} %",
+                o.axis, o.mae, o.sd, o.unit, o.runs, o.relative_error_pct, o.relative_error_sd_pct
+            );
+            s.push('\n');
+        }
+        s
+    }
+
+    pub fn csv(&self) -> String {
+        let mut s = String::from(
+            "axis,unit,velocity,instrument,runs,samples,mae,sd,max_error,relative_error_pct,handovers\n",
+        );
+        for c in &self.cells {
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
+                c.axis,
+                c.unit,
+                c.velocity,
+                csv_field(&c.instrument),
+                c.runs,
+                c.samples,
+                c.mae,
+                c.sd,
+                c.max_error,
+                c.relative_error_pct,
+                c.handovers
+            );
+        }
+        s
+    }
+}
+
+fn capitalised(s: &str) -> String {
+    let mut c = s.chars();
+    c.next()
+        .map(|f| f.to_uppercase().collect::<String>() + c.as_str())
+        .unwrap_or_default()
+}
+
+/// A CSV field, quoted when it must be.
+pub fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// Writes table.md, table.csv, the per-step samples and one figure per
+/// instrument and axis (SVG and PNG) into `dir`. Returns the files written.
+pub fn write(dir: &Path, results: &[StepResult], source: &str) -> Result<Vec<String>, String> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| format!("cannot create the report folder {}: {e}", dir.display()))?;
+    let t = table(results);
+    let mut written = Vec::new();
+    let mut put = |name: &str, bytes: &[u8]| -> Result<(), String> {
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+        written.push(name.to_string());
+        Ok(())
+    };
+    put("table.md", t.markdown(source).as_bytes())?;
+    put("table.csv", t.csv().as_bytes())?;
+    let mut samples = String::from("step,instrument,axis,velocity,repetition,t_s,ideal,measured,abs_error,handover\n");
+    for r in results {
+        for s in &r.samples {
+            let _ = writeln!(
+                samples,
+                "{},{},{},{},{},{:.4},{:.5},{:.5},{:.5},{}",
+                r.step.index,
+                csv_field(&r.step.instrument),
+                axis_key(r.step.axis),
+                r.step.velocity,
+                r.step.repetition,
+                s.t_s,
+                s.ideal,
+                s.measured,
+                (s.measured - s.ideal).abs(),
+                u8::from(s.handover)
+            );
+        }
+    }
+    put("samples.csv", samples.as_bytes())?;
+    for inst in &t.instruments {
+        for axis in Axis::ALL {
+            let runs: Vec<&StepResult> = results
+                .iter()
+                .filter(|r| &r.step.instrument == inst && r.step.axis == axis)
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let stem = format!("{}-{}", slug(inst), axis_key(axis));
+            let svg = plot::figure(inst, axis, &runs, source);
+            put(&format!("{stem}.svg"), svg.as_bytes())?;
+            let png = plot::png(&svg)?;
+            put(&format!("{stem}.png"), &png)?;
+        }
+    }
+    Ok(written)
+}
+
+/// "vertebral artery V2" -> "vertebral-artery-v2".
+pub fn slug(s: &str) -> String {
+    let mut out = String::new();
+    for c in s.chars() {
+        if c.is_ascii_alphanumeric() {
+            out.push(c.to_ascii_lowercase());
+        } else if !out.ends_with('-') && !out.is_empty() {
+            out.push('-');
+        }
+    }
+    out.trim_end_matches('-').to_string()
+}

@@ -1,0 +1,677 @@
+//! Session recordings: every message the console's event loop sees (operator
+//! input, control reports with telemetry and setpoints), the operator
+//! commands (intent), the event log, mode changes and trial events, written
+//! as MCAP with JSON messages and JSON Schemas so that Foxglove opens them.
+//!
+//! Writing happens on its own thread, so that a slow disk never delays the
+//! console; the file is flushed at least once a second, and every record is
+//! whole once flushed, so a console killed at any point leaves a file that
+//! reads up to its last second.
+
+pub mod export;
+pub mod mcap;
+
+use crate::config::Config;
+use crate::console::model::{Input, LogEntry, Model, Msg};
+use crate::console::pad::PadEvent;
+use crate::control::{ControlReport, OperatorCommand};
+use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// The recorder flushes at least this often.
+pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
+
+/// What a recording holds, one channel each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Topic {
+    Session,
+    Control,
+    Input,
+    Pad,
+    Command,
+    Log,
+    Mode,
+    Trial,
+    Experiment,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 9] = [
+        Topic::Session,
+        Topic::Control,
+        Topic::Input,
+        Topic::Pad,
+        Topic::Command,
+        Topic::Log,
+        Topic::Mode,
+        Topic::Trial,
+        Topic::Experiment,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Session => "/session",
+            Topic::Control => "/control",
+            Topic::Input => "/input",
+            Topic::Pad => "/pad",
+            Topic::Command => "/command",
+            Topic::Log => "/log",
+            Topic::Mode => "/mode",
+            Topic::Trial => "/trial",
+            Topic::Experiment => "/experiment",
+        }
+    }
+
+    fn id(self) -> u16 {
+        Topic::ALL.iter().position(|&t| t == self).unwrap_or(0) as u16 + 1
+    }
+
+    fn from_id(id: u16) -> Option<Topic> {
+        Topic::ALL.get((id as usize).checked_sub(1)?).copied()
+    }
+
+    /// The JSON Schema of its messages: the fields tools plot, with units.
+    /// Nested objects are described by their fields' names in the README.
+    pub fn schema(self) -> serde_json::Value {
+        use serde_json::json;
+        let num = |d: &str| json!({"type": "number", "description": d});
+        let obj = |d: &str| json!({"type": "object", "description": d});
+        let time = num("console time, seconds since the session started");
+        let (title, props) = match self {
+            Topic::Session => (
+                "roboevi.Session",
+                json!({
+                    "kind": {"type": "string", "description": "console or experiment"},
+                    "version": {"type": "string"},
+                    "protocol_version": {"type": "integer"},
+                    "fingerprint": {"type": "string"},
+                    "link": {"type": "string"},
+                    "started_unix_s": num("wall-clock start, seconds since 1970 (UTC)"),
+                    "config_toml": {"type": "string", "description": "the configuration in force"},
+                    "instrument": obj("the instrument profile loaded at the start"),
+                }),
+            ),
+            Topic::Control => (
+                "roboevi.ControlReport",
+                json!({
+                    "time_s": time,
+                    "telemetry": obj("measured state: time_s, carts[2].axes.{trans,rot}.{position,velocity} (mm, mm/s, deg, deg/s), carts[2].grip"),
+                    "drive": obj("setpoint sent, leader, phase, commanded velocity (mm/s, deg/s), handover"),
+                    "instrument": obj("instrument depth (mm) and angle (deg), from the clamped carts' motion"),
+                    "ideal": obj("integral of the commanded velocity: depth (mm), angle (deg)"),
+                    "truth": obj("the simulator's true instrument depth and angle (null on a real robot)"),
+                    "instrument_velocity": obj("mm/s, deg/s"),
+                    "handovers": {"type": "integer"},
+                    "link_error": obj("why the link could not deliver telemetry"),
+                    "faults": {"type": "array", "items": {"type": "string"}},
+                }),
+            ),
+            Topic::Input => (
+                "roboevi.Input",
+                json!({"time_s": time, "input": obj("a key (code, modifiers, kind), a focus change or a resize")}),
+            ),
+            Topic::Pad => (
+                "roboevi.PadEvent",
+                json!({"time_s": time, "event": obj("a gamepad connect, disconnect, button, stick or heartbeat")}),
+            ),
+            Topic::Command => (
+                "roboevi.OperatorCommand",
+                json!({
+                    "time_s": time,
+                    "command": obj("jog per axis (velocity, until_s, since_s), halt, instrument, exchange request"),
+                }),
+            ),
+            Topic::Log => (
+                "roboevi.LogEntry",
+                json!({"time_s": time, "severity": {"type": "string"}, "text": {"type": "string"}}),
+            ),
+            Topic::Mode => (
+                "roboevi.Mode",
+                json!({"time_s": time, "mode": {"type": "string", "description": "READY, RUN, HOLD, E-STOP, EXCHANGE"}}),
+            ),
+            Topic::Trial => (
+                "roboevi.TrialEvent",
+                json!({"time_s": time, "event": obj("a navigation trial's start, branch insertion or end")}),
+            ),
+            Topic::Experiment => (
+                "roboevi.ExperimentStep",
+                json!({"time_s": time, "event": obj("a tracking experiment step's start or end: axis, velocity, distance, instrument")}),
+            ),
+        };
+        json!({"title": title, "type": "object", "properties": props})
+    }
+}
+
+/// What a recording says about itself, on `/session` and as MCAP metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SessionInfo {
+    pub kind: String,
+    pub version: String,
+    pub protocol_version: u16,
+    pub fingerprint: String,
+    pub link: String,
+    pub started_unix_s: f64,
+    pub config_toml: String,
+    pub instrument: crate::config::InstrumentProfile,
+}
+
+impl SessionInfo {
+    pub fn new(kind: &str, config: &Config, link: &str) -> Self {
+        SessionInfo {
+            kind: kind.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            protocol_version: crate::link::protocol::PROTOCOL_VERSION,
+            fingerprint: format!("{:08X}", crate::link::protocol::fingerprint()),
+            link: link.into(),
+            started_unix_s: SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            config_toml: config.to_toml(),
+            instrument: config.instruments.first().cloned().unwrap_or_else(|| {
+                Config::default()
+                    .instruments
+                    .first()
+                    .cloned()
+                    .expect("the built-in configuration has an instrument")
+            }),
+        }
+    }
+
+    /// The configuration the session ran with.
+    pub fn config(&self) -> Result<Config, String> {
+        Config::from_toml(&self.config_toml, "the recording's configuration")
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// A message with its console time.
+#[derive(Serialize)]
+struct Stamped<'a, T: Serialize> {
+    time_s: f64,
+    #[serde(flatten)]
+    body: &'a T,
+}
+
+enum Job {
+    Record(Vec<u8>),
+    Close,
+}
+
+/// Writes a recording on its own thread.
+pub struct Recorder {
+    tx: SyncSender<Job>,
+    handle: Option<std::thread::JoinHandle<Result<(), String>>>,
+    path: PathBuf,
+    started_unix_ns: u64,
+    sequence: u32,
+    /// Records the writer could not take (it fell behind or failed).
+    pub dropped: u64,
+}
+
+impl Recorder {
+    /// Creates the file (and its folder) and writes the header, schemas,
+    /// channels and the session.
+    pub fn create(path: &Path, session: &SessionInfo) -> Result<Recorder, String> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| format!("cannot create the folder {}: {e}", dir.display()))?;
+        }
+        let file = File::create_new(path)
+            .map_err(|e| format!("cannot create the recording {}: {e}", path.display()))?;
+        let mut out = BufWriter::with_capacity(256 << 10, file);
+        let mut head = mcap::MAGIC.to_vec();
+        head.extend(mcap::header(
+            "",
+            concat!("roboevi ", env!("CARGO_PKG_VERSION")),
+        ));
+        head.extend(mcap::metadata(
+            "roboevi.session",
+            &[
+                ("kind".into(), session.kind.clone()),
+                ("version".into(), session.version.clone()),
+                ("link".into(), session.link.clone()),
+                ("config_toml".into(), session.config_toml.clone()),
+            ],
+        ));
+        for t in Topic::ALL {
+            let schema = serde_json::to_vec(&t.schema()).expect("a schema serialises");
+            let title = t.schema()["title"].as_str().unwrap_or("").to_string();
+            head.extend(mcap::schema(t.id(), &title, "jsonschema", &schema));
+            head.extend(mcap::channel(t.id(), t.id(), t.name(), "json"));
+        }
+        out.write_all(&head)
+            .and_then(|_| out.flush())
+            .map_err(|e| format!("cannot write the recording {}: {e}", path.display()))?;
+        // Bounded: a stuck disk drops records rather than memory growing.
+        let (tx, rx) = mpsc::sync_channel::<Job>(16_384);
+        let shown = path.display().to_string();
+        let handle = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                let fail = |e: std::io::Error| format!("cannot write the recording {shown}: {e}");
+                let mut last_flush = Instant::now();
+                loop {
+                    match rx.recv_timeout(FLUSH_EVERY) {
+                        Ok(Job::Record(r)) => out.write_all(&r).map_err(fail)?,
+                        Ok(Job::Close) | Err(RecvTimeoutError::Disconnected) => {
+                            out.write_all(&mcap::trailer()).map_err(fail)?;
+                            out.flush().map_err(fail)?;
+                            let _ = out.get_ref().sync_data();
+                            return Ok(());
+                        }
+                        Err(RecvTimeoutError::Timeout) => {}
+                    }
+                    if last_flush.elapsed() >= FLUSH_EVERY {
+                        out.flush().map_err(fail)?;
+                        last_flush = Instant::now();
+                    }
+                }
+            })
+            .map_err(|e| format!("cannot start the recorder: {e}"))?;
+        let started_unix_ns = (session.started_unix_s * 1e9) as u64;
+        let mut r = Recorder {
+            tx,
+            handle: Some(handle),
+            path: path.to_path_buf(),
+            started_unix_ns,
+            sequence: 0,
+            dropped: 0,
+        };
+        r.write(Topic::Session, 0.0, session);
+        Ok(r)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Queues one message; never blocks.
+    pub fn write<T: Serialize>(&mut self, topic: Topic, time_s: f64, body: &T) {
+        let Ok(data) = serde_json::to_vec(&Stamped { time_s, body }) else {
+            self.dropped += 1;
+            return;
+        };
+        let log_time = self.started_unix_ns + (time_s.max(0.0) * 1e9) as u64;
+        let record = mcap::message(topic.id(), self.sequence, log_time, &data);
+        self.sequence = self.sequence.wrapping_add(1);
+        if self.tx.try_send(Job::Record(record)).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// Writes the trailer and waits for the file to be complete.
+    pub fn close(mut self) -> Result<(), String> {
+        self.finish()
+    }
+
+    fn finish(&mut self) -> Result<(), String> {
+        let Some(h) = self.handle.take() else {
+            return Ok(());
+        };
+        let _ = self.tx.send(Job::Close);
+        h.join()
+            .unwrap_or_else(|_| Err("the recorder thread panicked".into()))
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        let _ = self.finish();
+    }
+}
+
+/// What the console's event loop hands the recorder: the message, the model
+/// after it, and the command that followed.
+pub struct SessionRecorder {
+    pub recorder: Recorder,
+    last_command: Option<OperatorCommand>,
+    last_mode: Option<&'static str>,
+    log_seen: u64,
+    trial_seen: usize,
+}
+
+#[derive(Serialize)]
+struct InputBody<'a> {
+    input: &'a Input,
+}
+#[derive(Serialize)]
+struct PadBody<'a> {
+    event: &'a PadEvent,
+}
+#[derive(Serialize)]
+struct CommandBody<'a> {
+    command: &'a OperatorCommand,
+}
+#[derive(Serialize)]
+struct ModeBody {
+    mode: &'static str,
+}
+#[derive(Serialize)]
+struct TextBody<'a> {
+    severity: &'a crate::console::model::Severity,
+    text: &'a str,
+}
+
+impl SessionRecorder {
+    pub fn new(recorder: Recorder) -> Self {
+        SessionRecorder {
+            recorder,
+            last_command: None,
+            last_mode: None,
+            log_seen: 0,
+            trial_seen: 0,
+        }
+    }
+
+    pub fn observe(&mut self, now_s: f64, msg: &Msg, model: &Model, command: &OperatorCommand) {
+        let r = &mut self.recorder;
+        match msg {
+            Msg::Control(report) => r.write(Topic::Control, now_s, report.as_ref()),
+            Msg::Input(input) => r.write(Topic::Input, now_s, &InputBody { input }),
+            Msg::Pad(event) => {
+                // Heartbeats only say the pad thread lives.
+                if *event != PadEvent::Heartbeat {
+                    r.write(Topic::Pad, now_s, &PadBody { event })
+                }
+            }
+            Msg::PadUnavailable(_) | Msg::Tick => {}
+        }
+        // The command's issue time changes every update; record changes of
+        // what it asks.
+        let changed = self.last_command.is_none_or(|c| {
+            OperatorCommand {
+                issued_s: command.issued_s,
+                ..c
+            } != *command
+        });
+        if changed {
+            r.write(Topic::Command, now_s, &CommandBody { command });
+            self.last_command = Some(*command);
+        }
+        let mode = model.mode().label();
+        if self.last_mode != Some(mode) {
+            r.write(Topic::Mode, now_s, &ModeBody { mode });
+            self.last_mode = Some(mode);
+        }
+        let new = (model.log_total - self.log_seen).min(model.log.len() as u64) as usize;
+        for e in model.log.iter().skip(model.log.len() - new) {
+            r.write(
+                Topic::Log,
+                e.time_s,
+                &TextBody {
+                    severity: &e.severity,
+                    text: &e.text,
+                },
+            );
+        }
+        self.log_seen = model.log_total;
+        for e in &model.trials.events[self.trial_seen..] {
+            r.write(Topic::Trial, e.time_s, &TrialBody { event: e });
+        }
+        self.trial_seen = model.trials.events.len();
+    }
+}
+
+#[derive(Serialize)]
+struct TrialBody<'a> {
+    event: &'a crate::console::trial::TrialEvent,
+}
+
+/// One message read back.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Entry {
+    Session(Box<SessionInfo>),
+    Control(Box<ControlReport>),
+    Input(Input),
+    Pad(PadEvent),
+    Command(OperatorCommand),
+    Log(LogEntry),
+    Mode(String),
+    Trial(crate::console::trial::TrialEvent),
+    Experiment(crate::experiment::StepEvent),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stamp {
+    pub time_s: f64,
+    pub entry: Entry,
+}
+
+/// A recording read back, up to its end or its damage.
+#[derive(Clone, Debug)]
+pub struct Recording {
+    pub path: PathBuf,
+    pub session: SessionInfo,
+    pub entries: Vec<Stamp>,
+    /// Why the reading stopped early: to be told to the user.
+    pub damage: Option<String>,
+}
+
+#[derive(Deserialize)]
+struct Wrapped<T> {
+    time_s: f64,
+    #[serde(flatten)]
+    body: T,
+}
+#[derive(Deserialize)]
+struct InputIn {
+    input: Input,
+}
+#[derive(Deserialize)]
+struct PadIn {
+    event: PadEvent,
+}
+#[derive(Deserialize)]
+struct CommandIn {
+    command: OperatorCommand,
+}
+#[derive(Deserialize)]
+struct ModeIn {
+    mode: String,
+}
+#[derive(Deserialize)]
+struct TrialIn {
+    event: crate::console::trial::TrialEvent,
+}
+#[derive(Deserialize)]
+struct ExperimentIn {
+    event: crate::experiment::StepEvent,
+}
+
+fn parse<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<(f64, T), String> {
+    serde_json::from_slice::<Wrapped<T>>(data)
+        .map(|w| (w.time_s, w.body))
+        .map_err(|e| e.to_string())
+}
+
+fn decode(topic: Topic, data: &[u8]) -> Result<Stamp, String> {
+    let (time_s, entry) = match topic {
+        Topic::Session => parse::<SessionInfo>(data).map(|(t, s)| (t, Entry::Session(Box::new(s))))?,
+        Topic::Control => {
+            // The report carries its own time field; it is the stamp.
+            let r: ControlReport = serde_json::from_slice(data).map_err(|e| e.to_string())?;
+            let t = r.time_s;
+            (t, Entry::Control(Box::new(r)))
+        }
+        Topic::Input => parse::<InputIn>(data).map(|(t, b)| (t, Entry::Input(b.input)))?,
+        Topic::Pad => parse::<PadIn>(data).map(|(t, b)| (t, Entry::Pad(b.event)))?,
+        Topic::Command => parse::<CommandIn>(data).map(|(t, b)| (t, Entry::Command(b.command)))?,
+        Topic::Log => parse::<LogIn>(data).map(|(t, b)| {
+            (
+                t,
+                Entry::Log(LogEntry {
+                    time_s: t,
+                    severity: b.severity,
+                    text: b.text,
+                }),
+            )
+        })?,
+        Topic::Mode => parse::<ModeIn>(data).map(|(t, b)| (t, Entry::Mode(b.mode)))?,
+        Topic::Trial => parse::<TrialIn>(data).map(|(t, b)| (t, Entry::Trial(b.event)))?,
+        Topic::Experiment => {
+            parse::<ExperimentIn>(data).map(|(t, b)| (t, Entry::Experiment(b.event)))?
+        }
+    };
+    Ok(Stamp { time_s, entry })
+}
+
+#[derive(Deserialize)]
+struct LogIn {
+    severity: crate::console::model::Severity,
+    text: String,
+}
+
+impl Recording {
+    /// Reads a recording. A file that is not a recording, or has no session,
+    /// is an error; a damaged or cut one reads up to the damage, which
+    /// `damage` describes.
+    pub fn read(path: &Path) -> Result<Recording, String> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| format!("cannot read the recording {}: {e}", path.display()))?;
+        let read = mcap::read(&bytes);
+        let shown = path.display();
+        if read.damage == Some(mcap::Damage::NotMcap) {
+            return Err(format!(
+                "{shown} is not a recording: {}",
+                mcap::Damage::NotMcap
+            ));
+        }
+        let mut session = None;
+        let mut entries = Vec::new();
+        let mut damage = read.damage.as_ref().map(|d| d.to_string());
+        let mut channels = std::collections::HashMap::new();
+        for record in read.records {
+            match record {
+                mcap::Record::Channel { id, topic, .. } => {
+                    channels.insert(id, topic);
+                }
+                mcap::Record::Message { channel, data, .. } => {
+                    let topic = channels
+                        .get(&channel)
+                        .and_then(|name| Topic::ALL.into_iter().find(|t| t.name() == name))
+                        .filter(|t| Topic::from_id(channel) == Some(*t));
+                    let Some(topic) = topic else {
+                        // A channel of another writer: not ours to read.
+                        continue;
+                    };
+                    match decode(topic, &data) {
+                        Ok(Stamp {
+                            entry: Entry::Session(s),
+                            ..
+                        }) => session = Some(*s),
+                        Ok(stamp) => entries.push(stamp),
+                        Err(e) => {
+                            damage = Some(format!(
+                                "damaged: message {} on {} does not parse ({e})",
+                                entries.len() + 1,
+                                topic.name()
+                            ));
+                            break;
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        let Some(session) = session else {
+            return Err(match damage {
+                Some(d) => format!("{shown} holds no session: {d}"),
+                None => format!("{shown} is an MCAP file but not a roboevi recording (no /session)"),
+            });
+        };
+        if let Some(d) = &mut damage {
+            let last = entries.last().map_or(0.0, |e| e.time_s);
+            *d = format!(
+                "{shown} is {d}; read {} messages, up to {last:.2} s",
+                entries.len()
+            );
+        }
+        Ok(Recording {
+            path: path.to_path_buf(),
+            session,
+            entries,
+            damage,
+        })
+    }
+
+    pub fn controls(&self) -> impl Iterator<Item = &ControlReport> {
+        self.entries.iter().filter_map(|e| match &e.entry {
+            Entry::Control(r) => Some(r.as_ref()),
+            _ => None,
+        })
+    }
+
+    /// Console time of the last message.
+    pub fn end_s(&self) -> f64 {
+        self.entries.last().map_or(0.0, |e| e.time_s)
+    }
+}
+
+/// Where recordings go unless told otherwise: the user's data directory.
+pub fn default_dir() -> Result<PathBuf, String> {
+    let env = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty()).map(PathBuf::from);
+    let base = if let Some(d) = env("XDG_DATA_HOME") {
+        d
+    } else if let Some(h) = env("HOME") {
+        if cfg!(target_os = "macos") {
+            h.join("Library/Application Support")
+        } else {
+            h.join(".local/share")
+        }
+    } else if let Some(a) = env("APPDATA") {
+        a
+    } else {
+        return Err(
+            "no data directory: set XDG_DATA_HOME or HOME, or pass --record-dir".into(),
+        );
+    };
+    Ok(base.join("roboevi").join("recordings"))
+}
+
+/// `session-2026-12-14T18-20-51Z.mcap`: sorts by start time.
+pub fn file_name(prefix: &str, unix_s: f64) -> String {
+    format!("{prefix}-{}.mcap", utc_stamp(unix_s).replace(':', "-"))
+}
+
+/// ISO 8601 UTC, to the second.
+pub fn utc_stamp(unix_s: f64) -> String {
+    let secs = unix_s.max(0.0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_stamps_are_calendar_dates() {
+        assert_eq!(utc_stamp(0.0), "1970-01-01T00:00:00Z");
+        // 2026-12-14 18:20:51 UTC.
+        assert_eq!(utc_stamp(1_797_272_451.0), "2026-12-14T18:20:51Z");
+        assert_eq!(utc_stamp(951_782_400.0), "2000-02-29T00:00:00Z");
+        assert_eq!(
+            file_name("session", 1_797_272_451.0),
+            "session-2026-12-14T18-20-51Z.mcap"
+        );
+    }
+}
