@@ -143,14 +143,14 @@ pub struct TrackingArgs {
     pub out: Option<PathBuf>,
     /// Translation velocities, comma-separated (default the paper's:
     /// -19,-15,-10,-5,5,10,15,19)
-    #[arg(long, value_name = "MM_S,...", value_delimiter = ',', allow_negative_numbers = true, value_parser = finite)]
+    #[arg(long, value_name = "MM_S,...", value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
     pub trans_mm_s: Vec<f64>,
     /// Distance per translation step
     #[arg(long, value_name = "MM", default_value_t = 200.0, value_parser = positive)]
     pub distance_mm: f64,
     /// Rotation velocities, comma-separated (default the paper's:
     /// -52,-35,-20,-5,5,20,35,52)
-    #[arg(long, value_name = "DEG_S,...", value_delimiter = ',', allow_negative_numbers = true, value_parser = finite)]
+    #[arg(long, value_name = "DEG_S,...", value_delimiter = ',', allow_hyphen_values = true, value_parser = finite)]
     pub rot_deg_s: Vec<f64>,
     /// Angle per rotation step
     #[arg(long, value_name = "DEG", default_value_t = 360.0, value_parser = positive)]

@@ -85,6 +85,8 @@ pub struct Harness {
     /// Times at which each command was sent, with the command.
     pub sent: Vec<(f64, OperatorCommand)>,
     pub keep_sent: bool,
+    /// Records the session as the terminal console does.
+    pub recorder: Option<crate::record::SessionRecorder>,
 }
 
 impl Harness {
@@ -100,6 +102,7 @@ impl Harness {
             command: OperatorCommand::halt(0.0),
             sent: Vec::new(),
             keep_sent: false,
+            recorder: None,
         }
     }
 
@@ -155,6 +158,16 @@ impl Runtime for Harness {
         }
         self.next_tick_s += self.ui_tick_s;
         AppEvent::Msg(Msg::Tick)
+    }
+
+    fn observing(&self) -> bool {
+        self.recorder.is_some()
+    }
+
+    fn observe(&mut self, now_s: f64, msg: &Msg, model: &Model, command: &OperatorCommand) {
+        if let Some(r) = &mut self.recorder {
+            r.observe(now_s, msg, model, command);
+        }
     }
 
     fn send(&mut self, command: OperatorCommand) {

@@ -201,22 +201,37 @@ pub fn tracking(
     let p = protocol(config, args)?;
     let steps = p.steps(config);
     let clock = Clock::start();
-    let (link, truth, pace): (Box<dyn crate::link::Link>, Truth, Pace) = match &port {
-        None => (
-            Box::new(crate::link::SimLink::new(config)),
-            Truth::Simulator,
-            Pace::Virtual,
-        ),
+    let (mut link, truth, pace): (Option<Box<dyn crate::link::Link>>, Truth, Pace) = match &port {
+        None => (None, Truth::Simulator, Pace::Virtual),
         Some((path, baud)) => {
+            if p.instruments.len() > 1 {
+                return Err(CliError::Usage(format!(
+                    "a run on the real robot uses the one instrument loaded: pass --instrument with its name ({})",
+                    config.instruments.iter().map(|i| format!("{:?}", i.name)).collect::<Vec<_>>().join(", ")
+                )));
+            }
             confirm_real_run(path, &p, config)?;
             let link = crate::link::serial::SerialLink::connect(path, *baud, config, clock)
                 .map_err(CliError::Runtime)?;
-            (Box::new(link), Truth::Estimate, Pace::RealTime(clock))
+            (Some(Box::new(link)), Truth::Estimate, Pace::RealTime(clock))
         }
     };
     let dir = report_dir(&args.out, "tracking")?;
-    let mut control = ControlLoop::new(config, link);
-    let info = SessionInfo::new("experiment tracking", config, &control.link_name());
+    let link_name = match &port {
+        None => "simulator".to_string(),
+        Some((path, _)) => format!("serial {path}"),
+    };
+    // The simulator gets a fresh robot per instrument, as if exchanged; the
+    // real robot keeps its one link.
+    let mut make_control = |_instrument: usize| -> Result<ControlLoop, String> {
+        let l: Box<dyn crate::link::Link> = match link.take() {
+            Some(l) => l,
+            None if port.is_none() => Box::new(crate::link::SimLink::new(config)),
+            None => return Err("the serial link is in use".into()),
+        };
+        Ok(ControlLoop::new(config, l))
+    };
+    let info = SessionInfo::new("experiment tracking", config, &link_name);
     let mut recorder =
         Recorder::create(&dir.join("recording.mcap"), &info).map_err(CliError::Runtime)?;
     // Ctrl-C asks the run to stop; the run brings the robot to rest.
@@ -227,7 +242,7 @@ pub fn tracking(
         last_step: None,
     };
     let run = super::run(
-        &mut control,
+        &mut make_control,
         &steps,
         truth,
         pace,

@@ -11,7 +11,7 @@ pub mod plot;
 pub mod report;
 
 use crate::config::Config;
-use crate::control::{AxisJog, ControlLoop, OperatorCommand};
+use crate::control::{AxisJog, ControlLoop, ControlReport, OperatorCommand};
 use crate::drive::ExchangeRequest;
 use crate::record::{Recorder, Topic};
 use crate::robot::{Axis, PerAxis};
@@ -60,7 +60,7 @@ impl Protocol {
                 (Axis::Translation, &self.trans_mm_s, self.distance_mm),
                 (Axis::Rotation, &self.rot_deg_s, self.angle_deg),
             ] {
-                for &v in velocities {
+                for v in run_order(velocities) {
                     for r in 0..self.repetitions {
                         out.push(Step {
                             index: out.len() as u32,
@@ -102,6 +102,17 @@ impl Protocol {
                 problems.push(format!("{name} {d} {unit}: must be above 0"));
             }
         }
+        // Translation travel from the loading point never goes below 0.
+        let mut depth = 0.0;
+        for v in run_order(&self.trans_mm_s) {
+            depth += v.signum() * self.distance_mm * f64::from(self.repetitions.max(1));
+            if depth < -1e-9 {
+                problems.push(format!(
+                    "translation velocity {v} mm/s: the retraction would pull the instrument back past where it was loaded; give as many insertions (positive velocities) as retractions"
+                ));
+                break;
+            }
+        }
         if self.repetitions == 0 {
             problems.push("repetitions: must be at least 1".into());
         }
@@ -122,6 +133,15 @@ impl Protocol {
     pub fn duration_s(&self, config: &Config) -> f64 {
         self.steps(config).iter().map(Step::duration_s).sum()
     }
+}
+
+/// Velocities by magnitude, each insertion before its retraction: the
+/// console never pulls an instrument back past where it was loaded, so a
+/// retraction needs the insertion before it.
+pub fn run_order(velocities: &[f64]) -> Vec<f64> {
+    let mut v = velocities.to_vec();
+    v.sort_by(|a, b| a.abs().total_cmp(&b.abs()).then(b.total_cmp(a)));
+    v
 }
 
 /// One velocity held on one axis over a distance.
@@ -251,81 +271,137 @@ pub struct Run {
     pub problems: Vec<String>,
 }
 
-/// Runs the steps through `control`. Every control report goes to the
-/// recorder. An interrupt (or a link fault) brings the robot to rest and
-/// ends the run after the steps completed so far.
+/// Makes the control loop for an instrument: on the simulator a fresh robot
+/// per instrument (as if it were exchanged); on a real robot the one link.
+pub type MakeControl<'a> = dyn FnMut(usize) -> Result<ControlLoop, String> + 'a;
+
+/// One control tick at the pace's next time: the command re-issued, the
+/// report recorded.
+struct Ticker<'a> {
+    pace: Pace,
+    period: f64,
+    next_tick: std::time::Instant,
+    now: f64,
+    recorder: Option<&'a mut Recorder>,
+}
+
+impl Ticker<'_> {
+    fn tick(&mut self, control: &mut ControlLoop, command: &mut OperatorCommand) -> ControlReport {
+        match &self.pace {
+            Pace::Virtual => self.now += self.period,
+            Pace::RealTime(clock) => {
+                self.next_tick += std::time::Duration::from_secs_f64(self.period);
+                let wait = self
+                    .next_tick
+                    .saturating_duration_since(std::time::Instant::now());
+                if wait.is_zero() {
+                    self.next_tick = std::time::Instant::now();
+                } else {
+                    std::thread::sleep(wait);
+                }
+                self.now = clock.now_s();
+            }
+        }
+        command.issued_s = self.now;
+        let report = control.tick(self.now, command);
+        if let Some(r) = self.recorder.as_deref_mut() {
+            r.write_report(&report);
+        }
+        report
+    }
+
+    fn event(&mut self, event: &StepEvent) {
+        let now = self.now;
+        if let Some(r) = self.recorder.as_deref_mut() {
+            r.write(Topic::Experiment, now, &EventBody { event });
+        }
+    }
+
+    /// Every axis to rest, grippers as they are.
+    fn halt(&mut self, control: &mut ControlLoop, command: &mut OperatorCommand) {
+        command.halt = true;
+        command.jog = PerAxis::default();
+        let until = self.now + 2.0;
+        while self.now < until {
+            if self.tick(control, command).at_rest {
+                break;
+            }
+        }
+    }
+}
+
+/// Runs the steps. Every control report goes to the recorder. An interrupt
+/// (or a link fault) brings the robot to rest and ends the run after the
+/// steps completed so far.
 pub fn run(
-    control: &mut ControlLoop,
+    make_control: &mut MakeControl,
     steps: &[Step],
     truth: Truth,
     pace: Pace,
-    mut recorder: Option<&mut Recorder>,
+    recorder: Option<&mut Recorder>,
     interrupt: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Run {
-    let period = control.period_s();
     let total_s: f64 = steps.iter().map(Step::duration_s).sum();
     let mut done_s = 0.0;
-    let mut now = match &pace {
+    let now = match &pace {
         Pace::Virtual => 0.0,
         Pace::RealTime(c) => c.now_s(),
     };
-    let mut next_tick = std::time::Instant::now();
-    let mut command = OperatorCommand::halt(now);
-    command.halt = false;
+    let mut t = Ticker {
+        pace,
+        period: 0.0,
+        next_tick: std::time::Instant::now(),
+        now,
+        recorder,
+    };
     let mut out = Run {
         results: Vec::new(),
         interrupted: false,
         problems: Vec::new(),
     };
-    // One control tick at `now`: the command re-issued, the report recorded.
-    let mut tick = |command: &mut OperatorCommand,
-                    now: &mut f64,
-                    recorder: &mut Option<&mut Recorder>| {
-        match &pace {
-            Pace::Virtual => *now += period,
-            Pace::RealTime(clock) => {
-                next_tick += std::time::Duration::from_secs_f64(period);
-                let wait = next_tick.saturating_duration_since(std::time::Instant::now());
-                if wait.is_zero() {
-                    next_tick = std::time::Instant::now();
-                } else {
-                    std::thread::sleep(wait);
-                }
-                *now = clock.now_s();
-            }
-        }
-        command.issued_s = *now;
-        let report = control.tick(*now, command);
-        if let Some(r) = recorder.as_deref_mut() {
-            r.write(Topic::Control, report.time_s, &report);
-        }
-        report
-    };
+    let mut control: Option<(usize, ControlLoop)> = None;
+    let mut command = OperatorCommand::halt(now);
     'steps: for (k, step) in steps.iter().enumerate() {
+        if control.as_ref().is_none_or(|(i, _)| *i != step.instrument_index) {
+            if let Some((_, c)) = &mut control {
+                t.halt(c, &mut command);
+            }
+            match make_control(step.instrument_index) {
+                Ok(c) => {
+                    t.period = c.period_s();
+                    control = Some((step.instrument_index, c));
+                }
+                Err(e) => {
+                    out.problems.push(e);
+                    break 'steps;
+                }
+            }
+            command = OperatorCommand::halt(t.now);
+            command.instrument = step.instrument_index;
+        }
+        let Some((_, c)) = &mut control else { break };
         let axis = step.axis;
-        command.instrument = step.instrument_index;
+        command.halt = false;
         command.exchange = ExchangeRequest::None;
         command.jog = PerAxis::default();
         command.zero_seq += 1;
         // Rest: the follower reaches where the strategy keeps it.
-        let rest_until = now + 2.0 * REST_S;
+        let rest_until = t.now + 2.0 * REST_S;
         let mut last = None;
-        while now < rest_until - 1e-9 {
-            last = Some(tick(&mut command, &mut now, &mut recorder));
+        while t.now < rest_until - 1e-9 {
+            last = Some(t.tick(c, &mut command));
         }
-        let start_s = now;
-        let base = last.as_ref().map(|r| {
-            let m = match truth {
-                Truth::Simulator => r.truth.unwrap_or(r.instrument)[axis],
-                Truth::Estimate => r.instrument[axis],
-            };
-            (r.ideal[axis], m)
-        });
-        let (ideal0, measured0) = base.unwrap_or((0.0, 0.0));
-        if let Some(r) = recorder.as_deref_mut() {
-            r.write(Topic::Experiment, start_s, &EventBody { event: &StepEvent::Start { step: step.clone() } });
-        }
+        let start_s = t.now;
+        let measured_of = |r: &ControlReport| match truth {
+            Truth::Simulator => r.truth.unwrap_or(r.instrument)[axis],
+            Truth::Estimate => r.instrument[axis],
+        };
+        let (ideal0, measured0) = last
+            .as_ref()
+            .map_or((0.0, 0.0), |r| (r.ideal[axis], measured_of(r)));
+        let handovers0 = last.as_ref().map_or(0, |r| r.handovers);
+        t.event(&StepEvent::Start { step: step.clone() });
         command.jog[axis] = AxisJog {
             velocity: step.velocity,
             until_s: start_s + step.motion_s(),
@@ -338,38 +414,32 @@ pub fn run(
             samples: Vec::new(),
             handovers: 0,
         };
-        let handovers0 = last.as_ref().map_or(0, |r| r.handovers);
         let mut last_progress = f64::NEG_INFINITY;
-        while now < end_s - 1e-9 {
+        while t.now < end_s - 1e-9 {
             if interrupt.load(Ordering::Relaxed) {
                 out.interrupted = true;
-                if let Some(r) = recorder.as_deref_mut() {
-                    r.write(Topic::Experiment, now, &EventBody { event: &StepEvent::Interrupted { index: step.index } });
-                }
+                t.event(&StepEvent::Interrupted { index: step.index });
                 break 'steps;
             }
-            let r = tick(&mut command, &mut now, &mut recorder);
+            let r = t.tick(c, &mut command);
             if let Some(e) = &r.link_error {
                 out.problems.push(format!("{:.2} s: {e}", r.time_s));
+                t.event(&StepEvent::Interrupted { index: step.index });
                 break 'steps;
             }
             for f in &r.faults {
                 out.problems.push(format!("{:.2} s: {f}", r.time_s));
             }
-            let m = match truth {
-                Truth::Simulator => r.truth.unwrap_or(r.instrument)[axis],
-                Truth::Estimate => r.instrument[axis],
-            };
             result.samples.push(StepSample {
-                t_s: now - start_s,
+                t_s: t.now - start_s,
                 ideal: r.ideal[axis] - ideal0,
-                measured: m - measured0,
+                measured: measured_of(&r) - measured0,
                 handover: r.drive.is_some_and(|d| d.handover),
             });
             result.handovers = r.handovers - handovers0;
-            if now - last_progress > 0.1 {
-                last_progress = now;
-                let into = 2.0 * REST_S + (now - start_s);
+            if t.now - last_progress > 0.1 {
+                last_progress = t.now;
+                let into = 2.0 * REST_S + (t.now - start_s);
                 progress.step(
                     step,
                     steps.len(),
@@ -378,21 +448,13 @@ pub fn run(
                 );
             }
         }
-        if let Some(r) = recorder.as_deref_mut() {
-            r.write(Topic::Experiment, now, &EventBody { event: &StepEvent::End { index: step.index } });
-        }
+        t.event(&StepEvent::End { index: step.index });
         done_s += step.duration_s();
         out.results.push(result);
     }
     // To rest, grippers as they are, however the run ended.
-    command.halt = true;
-    command.jog = PerAxis::default();
-    let halt_until = now + 2.0;
-    while now < halt_until {
-        let r = tick(&mut command, &mut now, &mut recorder);
-        if r.at_rest {
-            break;
-        }
+    if let Some((_, c)) = &mut control {
+        t.halt(c, &mut command);
     }
     out
 }

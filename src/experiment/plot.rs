@@ -118,11 +118,8 @@ impl Frame {
 }
 
 fn fmt_tick(v: f64, step: f64) -> String {
-    if step >= 1.0 {
-        format!("{v:.0}")
-    } else {
-        format!("{v:.1}")
-    }
+    let decimals = (-step.log10().floor()).max(0.0) as usize;
+    format!("{v:.decimals$}")
 }
 
 fn polyline(s: &mut String, points: impl Iterator<Item = (f64, f64)>, style: &str) {

@@ -291,12 +291,23 @@ impl Recorder {
 
     /// Queues one message; never blocks.
     pub fn write<T: Serialize>(&mut self, topic: Topic, time_s: f64, body: &T) {
-        let Ok(data) = serde_json::to_vec(&Stamped { time_s, body }) else {
-            self.dropped += 1;
-            return;
-        };
+        match serde_json::to_vec(&Stamped { time_s, body }) {
+            Ok(data) => self.push(topic, time_s, &data),
+            Err(_) => self.dropped += 1,
+        }
+    }
+
+    /// A control report: it carries its own time.
+    pub fn write_report(&mut self, report: &ControlReport) {
+        match serde_json::to_vec(report) {
+            Ok(data) => self.push(Topic::Control, report.time_s, &data),
+            Err(_) => self.dropped += 1,
+        }
+    }
+
+    fn push(&mut self, topic: Topic, time_s: f64, data: &[u8]) {
         let log_time = self.started_unix_ns + (time_s.max(0.0) * 1e9) as u64;
-        let record = mcap::message(topic.id(), self.sequence, log_time, &data);
+        let record = mcap::message(topic.id(), self.sequence, log_time, data);
         self.sequence = self.sequence.wrapping_add(1);
         if self.tx.try_send(Job::Record(record)).is_err() {
             self.dropped += 1;
@@ -370,7 +381,7 @@ impl SessionRecorder {
     pub fn observe(&mut self, now_s: f64, msg: &Msg, model: &Model, command: &OperatorCommand) {
         let r = &mut self.recorder;
         match msg {
-            Msg::Control(report) => r.write(Topic::Control, now_s, report.as_ref()),
+            Msg::Control(report) => r.write_report(report),
             Msg::Input(input) => r.write(Topic::Input, now_s, &InputBody { input }),
             Msg::Pad(event) => {
                 // Heartbeats only say the pad thread lives.
