@@ -10,6 +10,16 @@ use std::time::{Duration, Instant};
 const ROWS: u16 = 30;
 const COLS: u16 = 100;
 
+/// A new folder for one test.
+fn scratch(what: &str) -> std::path::PathBuf {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let d = std::env::temp_dir().join(format!("roboevi-e2e-{}-{what}-{n}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
 struct Console {
     parser: vt100::Parser,
     raw: Vec<u8>,
@@ -22,6 +32,24 @@ impl Console {
     /// Starts `sh -c '<roboevi> ARGS; stty -a'` so that the terminal's
     /// settings after the console exits end up on screen.
     fn start(args: &str) -> Console {
+        let script = format!(
+            "\"$0\" {args}; code=$?; echo; echo \"roboevi exited $code\"; stty -a; sleep 1; exit $code"
+        );
+        let mut cmd = CommandBuilder::new("sh");
+        cmd.args(["-c", &script, env!("CARGO_BIN_EXE_roboevi")]);
+        // Sessions record by default: into a folder of the test's own.
+        cmd.env("XDG_DATA_HOME", scratch("data"));
+        Console::spawn(cmd)
+    }
+
+    /// The binary itself on the terminal, so that it can be killed.
+    fn start_direct(args: &[&str]) -> Console {
+        let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_roboevi"));
+        cmd.args(args);
+        Console::spawn(cmd)
+    }
+
+    fn spawn(mut cmd: CommandBuilder) -> Console {
         let pty = native_pty_system()
             .openpty(PtySize {
                 rows: ROWS,
@@ -30,11 +58,6 @@ impl Console {
                 pixel_height: 0,
             })
             .expect("a pseudo-terminal");
-        let script = format!(
-            "\"$0\" {args}; code=$?; echo; echo \"roboevi exited $code\"; stty -a; sleep 1; exit $code"
-        );
-        let mut cmd = CommandBuilder::new("sh");
-        cmd.args(["-c", &script, env!("CARGO_BIN_EXE_roboevi")]);
         cmd.env("TERM", "xterm-256color");
         cmd.env_remove("NO_COLOR");
         let child = pty.slave.spawn_command(cmd).expect("the console starts");
@@ -390,4 +413,55 @@ fn a_firmware_speaking_another_protocol_version_is_refused() {
         err.contains("refusing to arm: protocol version differs: firmware 9, console"),
         "{err}"
     );
+}
+
+/// The recorder survives a kill at any point: the console is killed (no
+/// chance to close the file) at several moments while jogging, and every
+/// file reads back up to at most a second before the kill.
+#[test]
+fn a_killed_console_leaves_a_recording_readable_to_its_last_second() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    for (k, kill_after_ms) in [300u64, 1300, 2700].into_iter().enumerate() {
+        let dir = scratch(&format!("kill{k}"));
+        let dir_s = dir.to_string_lossy().into_owned();
+        let mut c = Console::start_direct(&["--key-release", "repeat", "--record-dir", &dir_s]);
+        c.wait_for("READY", Duration::from_secs(20));
+        let shown = Instant::now();
+        c.hold_key(b"w", Duration::from_millis(kill_after_ms));
+        let before_kill = shown.elapsed().as_secs_f64();
+        let pid = c.child.process_id().expect("a pid") as i32;
+        let status = std::process::Command::new("kill")
+            .args(["-KILL", &pid.to_string()])
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let _ = c.child.wait();
+        let files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
+        assert_eq!(files.len(), 1, "one recording in {dir:?}");
+        let rec = roboevi::record::Recording::read(&files[0].path())
+            .unwrap_or_else(|e| panic!("killed after {kill_after_ms} ms: {e}"));
+        // Killed: no trailer, so the reader says where the file ends.
+        let damage = rec.damage.clone().expect("a killed recording is incomplete");
+        assert!(damage.contains("truncated at byte"), "{damage}");
+        assert_eq!(rec.session.kind, "console");
+        // The console's clock started before its screen showed; the recorder
+        // flushes every quarter second, and at most the last second may be
+        // lost.
+        assert!(
+            rec.end_s() > before_kill - 1.0,
+            "killed after {before_kill:.2} s on screen, recording ends at {:.2} s",
+            rec.end_s()
+        );
+        // Key presses made it too (the operator's input).
+        let keys = rec
+            .entries
+            .iter()
+            .filter(|e| matches!(e.entry, roboevi::record::Entry::Input(_)))
+            .count();
+        if kill_after_ms > 1000 {
+            assert!(keys > 0, "no input recorded");
+            assert!(rec.controls().count() > 100, "too few control reports");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -23,7 +23,7 @@ use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The recorder flushes at least this often.
-pub const FLUSH_EVERY: Duration = Duration::from_millis(500);
+pub const FLUSH_EVERY: Duration = Duration::from_millis(250);
 
 /// What a recording holds, one channel each.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -243,6 +243,15 @@ impl Recorder {
             head.extend(mcap::schema(t.id(), &title, "jsonschema", &schema));
             head.extend(mcap::channel(t.id(), t.id(), t.name(), "json"));
         }
+        // The session goes out with the header, flushed: a recording killed
+        // at once still says what it is.
+        let body = serde_json::to_vec(&Stamped {
+            time_s: 0.0,
+            body: session,
+        })
+        .map_err(|e| format!("cannot record the session: {e}"))?;
+        let started_unix_ns = (session.started_unix_s * 1e9) as u64;
+        head.extend(mcap::message(Topic::Session.id(), 0, started_unix_ns, &body));
         out.write_all(&head)
             .and_then(|_| out.flush())
             .map_err(|e| format!("cannot write the recording {}: {e}", path.display()))?;
@@ -272,17 +281,14 @@ impl Recorder {
                 }
             })
             .map_err(|e| format!("cannot start the recorder: {e}"))?;
-        let started_unix_ns = (session.started_unix_s * 1e9) as u64;
-        let mut r = Recorder {
+        Ok(Recorder {
             tx,
             handle: Some(handle),
             path: path.to_path_buf(),
             started_unix_ns,
-            sequence: 0,
+            sequence: 1,
             dropped: 0,
-        };
-        r.write(Topic::Session, 0.0, session);
-        Ok(r)
+        })
     }
 
     pub fn path(&self) -> &Path {
