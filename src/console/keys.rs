@@ -142,8 +142,8 @@ impl Action {
             Action::StepRotateNegative => "assist: step rotate -",
             Action::Mark => "mark position (then 1-4)",
             Action::GoTo => "go to position (then 1-4)",
-            Action::Trial => "navigation trial (then target 1-9)",
-            Action::Branch => "trial: unintended branch insertion",
+            Action::Trial => "trial: start (then target)",
+            Action::Branch => "trial: wrong branch entered",
             Action::TrialSuccess => "trial: target reached",
             Action::TrialFailure => "trial: failed",
         }

@@ -618,17 +618,17 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
         })
         .collect();
     lines.push(Line::from(""));
-    lines.push(Line::from(format!("keyboard: {}", m.jog.mode().describe())));
     let step = m.step();
-    lines.push(Line::from(match m.jog.mode() {
-        super::jog::ReleaseMode::Native => "motion lasts while a key is held".to_string(),
-        super::jog::ReleaseMode::RepeatTimeout { .. } => {
-            format!(
-                "one press: {} mm / {} deg; hold for continuous motion",
-                step.trans, step.rot
-            )
+    lines.push(Line::from(format!(
+        "keyboard: {}: {}",
+        m.jog.mode().describe(),
+        match m.jog.mode() {
+            super::jog::ReleaseMode::Native => "motion lasts while a key is held".to_string(),
+            super::jog::ReleaseMode::RepeatTimeout { .. } => {
+                format!("a press {} mm / {} deg, hold to move", step.trans, step.rot)
+            }
         }
-    }));
+    )));
     if m.pad_support == super::model::PadSupport::On {
         let p = &m.pads.mapping;
         lines.push(Line::from(vec![
@@ -651,10 +651,21 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
         presets.join(", ")
     )));
     let w = 78.min(area.width);
-    let h = (lines.len() as u16 + 2).min(area.height);
+    // Between the status bar and the footer (the mode stays in sight) when
+    // it fits there, without the blank line if need be; else over them.
+    let inner = area.height.saturating_sub(2);
+    if lines.len() as u16 + 2 > inner && lines.len() as u16 + 1 <= inner {
+        lines.remove(half);
+    }
+    let (top, room) = if lines.len() as u16 + 2 <= inner {
+        (area.y + 1, inner)
+    } else {
+        (area.y, area.height)
+    };
+    let h = (lines.len() as u16 + 2).min(room);
     let r = Rect {
         x: area.x + (area.width - w) / 2,
-        y: area.y + (area.height - h) / 2,
+        y: top + (room - h) / 2,
         width: w,
         height: h,
     };
