@@ -1,0 +1,519 @@
+//! Recordings, the tracking experiment, the analysis of external
+//! measurements and the navigation trials, through the library and the
+//! binary.
+
+use roboevi::config::Config;
+use roboevi::control::ControlLoop;
+use roboevi::experiment::analyze::{self, Measurement};
+use roboevi::experiment::{self, Pace, Protocol, StepEvent, Truth, report};
+use roboevi::link::SimLink;
+use roboevi::record::{Entry, Recorder, Recording, SessionInfo};
+use roboevi::robot::Axis;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+
+fn scratch(what: &str) -> PathBuf {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let d = std::env::temp_dir().join(format!(
+        "roboevi-experiment-{}-{what}-{n}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A short protocol: one instrument, +-10 mm/s over 20 mm, +30 deg/s over
+/// 45 deg.
+fn short_protocol(config: &Config) -> Protocol {
+    Protocol {
+        trans_mm_s: vec![-10.0, 10.0],
+        distance_mm: 20.0,
+        rot_deg_s: vec![30.0],
+        angle_deg: 45.0,
+        repetitions: 1,
+        instruments: vec![0],
+    }
+    .tap_check(config)
+}
+
+trait Checked {
+    fn tap_check(self, config: &Config) -> Self;
+}
+
+impl Checked for Protocol {
+    fn tap_check(self, config: &Config) -> Self {
+        self.check(config).unwrap();
+        self
+    }
+}
+
+/// Runs the protocol on the simulator, recording into `dir`.
+fn run_recorded(dir: &Path, p: &Protocol) -> (experiment::Run, Recording) {
+    let config = Config::default();
+    let path = dir.join("recording.mcap");
+    let info = SessionInfo::new("experiment tracking", &config, "simulator");
+    let mut recorder = Recorder::create(&path, &info).unwrap();
+    let mut make = |_: usize| Ok(ControlLoop::new(&config, Box::new(SimLink::new(&config))));
+    let mut progress = |_: &experiment::Step, _: usize, _: f64, _: f64| {};
+    let run = experiment::run(
+        &mut make,
+        &p.steps(&config),
+        Truth::Simulator,
+        Pace::Virtual,
+        Some(&mut recorder),
+        &AtomicBool::new(false),
+        &mut progress,
+    );
+    recorder.close().unwrap();
+    let rec = Recording::read(&path).unwrap();
+    assert_eq!(rec.damage, None, "a closed recording reads whole");
+    (run, rec)
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+    (m, var.sqrt())
+}
+
+#[test]
+fn retractions_follow_insertions_and_impossible_protocols_are_named() {
+    let config = Config::default();
+    let p = short_protocol(&config);
+    let order: Vec<(Axis, f64)> = p
+        .steps(&config)
+        .iter()
+        .map(|s| (s.axis, s.velocity))
+        .collect();
+    assert_eq!(
+        order,
+        vec![
+            (Axis::Translation, 10.0),
+            (Axis::Translation, -10.0),
+            (Axis::Rotation, 30.0)
+        ]
+    );
+    let only_back = Protocol {
+        trans_mm_s: vec![-5.0],
+        ..p.clone()
+    };
+    let e = only_back.check(&config).unwrap_err();
+    assert!(e.contains("past where it was loaded"), "{e}");
+    let too_fast = Protocol {
+        rot_deg_s: vec![500.0],
+        ..p
+    };
+    let e = too_fast.check(&config).unwrap_err();
+    assert!(e.contains("rotation velocity 500 deg/s"), "{e}");
+}
+
+/// The table's figures, computed again here from the recording's raw
+/// control reports: each step's true displacement against its ideal, from
+/// the step's start event to its end event.
+#[test]
+fn the_report_matches_values_computed_from_the_recording_and_the_headless_simulator() {
+    let dir = scratch("report");
+    let config = Config::default();
+    let p = short_protocol(&config);
+    let (run, rec) = run_recorded(&dir, &p);
+    assert!(!run.interrupted && run.problems.is_empty(), "{:?}", run.problems);
+    assert_eq!(run.results.len(), 3);
+
+    // Independently: walk the recording.
+    let mut per_step: Vec<(f64, Axis, Vec<f64>)> = Vec::new();
+    let mut open: Option<(f64, Axis, Vec<f64>, Option<(f64, f64)>)> = None;
+    let mut last_control = None;
+    for e in &rec.entries {
+        match &e.entry {
+            Entry::Experiment(StepEvent::Start { step }) => {
+                let base = last_control
+                    .as_ref()
+                    .map(|r: &roboevi::control::ControlReport| {
+                        (r.ideal[step.axis], r.truth.unwrap()[step.axis])
+                    });
+                open = Some((step.velocity, step.axis, Vec::new(), base));
+            }
+            Entry::Experiment(StepEvent::End { .. }) => {
+                let (v, a, errors, _) = open.take().unwrap();
+                per_step.push((v, a, errors));
+            }
+            Entry::Control(r) => {
+                if let Some((_, a, errors, Some((i0, t0)))) = &mut open {
+                    let ideal = r.ideal[*a] - *i0;
+                    let truth = r.truth.unwrap()[*a] - *t0;
+                    errors.push((truth - ideal).abs());
+                }
+                last_control = Some((**r).clone());
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(per_step.len(), 3);
+    let table = report::table(&run.results);
+    for (v, axis, errors) in &per_step {
+        let cell = table
+            .cells
+            .iter()
+            .find(|c| c.velocity == *v && c.unit == axis.unit())
+            .unwrap();
+        let (mae, sd) = mean_sd(errors);
+        assert_eq!(cell.samples, errors.len());
+        assert!((cell.mae - mae).abs() < 1e-9, "{v}: {} vs {mae}", cell.mae);
+        assert!((cell.sd - sd).abs() < 1e-9, "{v}: {} vs {sd}", cell.sd);
+        let distance = if *axis == Axis::Translation { 20.0 } else { 45.0 };
+        assert!((cell.relative_error_pct - 100.0 * mae / distance).abs() < 1e-9);
+    }
+    // The overall translation MAE pools the samples of both runs.
+    let all: Vec<f64> = per_step
+        .iter()
+        .filter(|s| s.1 == Axis::Translation)
+        .flat_map(|s| s.2.clone())
+        .collect();
+    let o = table.overall.iter().find(|o| o.axis == "translation").unwrap();
+    assert!((o.mae - mean_sd(&all).0).abs() < 1e-9);
+    assert_eq!(o.runs, 2);
+
+    // And against the headless protocol runner (drive and simulator stepped
+    // together, no control loop): the same physics gives the same error to
+    // within a tenth of a millimetre, and a moving instrument's error is not
+    // zero (the one-period lag).
+    let spec = roboevi::tracking::TrackingSpec {
+        trans: Some(roboevi::tracking::Move {
+            velocity: 10.0,
+            distance: 20.0,
+        }),
+        rot: None,
+    };
+    let headless = roboevi::tracking::run(&config, config.drive.strategy, &spec, |_| {});
+    let cell = table.cells.iter().find(|c| c.velocity == 10.0).unwrap();
+    assert!(cell.mae > 0.0);
+    assert!(
+        (cell.mae - headless.mae_mm).abs() < 0.1,
+        "experiment {} mm, headless {} mm",
+        cell.mae,
+        headless.mae_mm
+    );
+
+    // The folder: table, samples, and a figure per axis as SVG and PNG with
+    // a circle per handover.
+    let written = report::write(&dir, &run.results, "simulator").unwrap();
+    for f in ["table.md", "table.csv", "samples.csv"] {
+        assert!(written.iter().any(|w| w == f), "{written:?}");
+    }
+    let md = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    assert!(md.contains(&format!("| 10 | {:.2} +- {:.2} mm |", cell.mae, cell.sd)), "{md}");
+    let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 3);
+    let stem = report::slug(&config.instruments[0].name);
+    let svg = std::fs::read_to_string(dir.join(format!("{stem}-translation.svg"))).unwrap();
+    let handovers: u64 = run
+        .results
+        .iter()
+        .filter(|r| r.step.axis == Axis::Translation)
+        .map(|r| r.samples.iter().filter(|s| s.handover).count() as u64)
+        .sum();
+    assert!(handovers > 0);
+    // One circle per handover plus the legend's.
+    assert_eq!(svg.matches("<circle").count() as u64, handovers + 1);
+    let png = std::fs::read(dir.join(format!("{stem}-rotation.png"))).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_recording_exports_every_control_report_as_csv() {
+    let dir = scratch("export");
+    let config = Config::default();
+    let (_, rec) = run_recorded(&dir, &short_protocol(&config));
+    let out = dir.join("series.csv");
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["export", rec.path.to_str().unwrap(), "--csv", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let controls: Vec<_> = rec.controls().collect();
+    assert_eq!(rows.len(), controls.len());
+    assert!(rows.len() > 1000);
+    for (row, r) in rows.iter().zip(&controls) {
+        assert_eq!(row.len(), header.len());
+        let num = |name: &str| row[col(name)].parse::<f64>().unwrap();
+        assert!((num("time_s") - r.time_s).abs() < 1e-5);
+        assert!((num("depth_mm") - r.instrument.trans).abs() < 1e-5);
+        assert!((num("true_angle_deg") - r.truth.unwrap().rot).abs() < 1e-5);
+        let t = r.telemetry.unwrap();
+        assert!((num("b_trans_mm") - t.carts.0[1].axes.trans.position).abs() < 1e-5);
+        assert_eq!(row[col("a_grip")], t.carts.0[0].grip.label());
+        assert_eq!(num("handovers") as u64, r.handovers);
+    }
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains(&format!("{} rows", rows.len())),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn damaged_and_foreign_files_are_named_and_read_up_to_the_damage() {
+    let dir = scratch("damage");
+    let config = Config::default();
+    let (_, rec) = run_recorded(&dir, &short_protocol(&config));
+    let bytes = std::fs::read(&rec.path).unwrap();
+    let whole = rec.controls().count();
+
+    // Cut in the middle.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let r = Recording::read(&cut).unwrap();
+    let d = r.damage.clone().unwrap();
+    assert!(d.contains("truncated at byte") && d.contains("cut.mcap"), "{d}");
+    let n = r.controls().count();
+    assert!(n > whole / 3 && n < whole, "{n} of {whole}");
+    // Export says so and writes what there is.
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["export", cut.to_str().unwrap(), "--csv", "-"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("warning:"));
+    assert_eq!(String::from_utf8_lossy(&o.stdout).lines().count(), n + 1);
+
+    // Garbage in the middle.
+    let mut bad = bytes.clone();
+    let at = bytes.len() / 2;
+    bad[at..at + 64].fill(0);
+    let garbled = dir.join("garbled.mcap");
+    std::fs::write(&garbled, &bad).unwrap();
+    let r = Recording::read(&garbled).unwrap();
+    let d = r.damage.clone().unwrap();
+    assert!(d.contains("damaged"), "{d}");
+    assert!(r.controls().count() < whole);
+
+    // Not a recording at all.
+    let other = dir.join("notes.mcap");
+    std::fs::write(&other, "time_s,depth_mm\n").unwrap();
+    let e = Recording::read(&other).unwrap_err();
+    assert!(e.contains("not a recording"), "{e}");
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["export", other.to_str().unwrap(), "--csv", "-"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is not a recording"));
+    let e = Recording::read(&dir.join("missing.mcap")).unwrap_err();
+    assert!(e.contains("cannot read the recording"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A camera's view of the run: its own clock (offset), its own zero, 240
+/// frames a second, from the simulator's truth.
+fn camera_csv(rec: &Recording, axis: Axis, offset_s: f64, zero: f64) -> String {
+    let column = if axis == Axis::Translation {
+        "depth_mm"
+    } else {
+        "angle_deg"
+    };
+    let truth: Vec<(f64, f64)> = rec
+        .controls()
+        .map(|r| (r.time_s, r.truth.unwrap()[axis]))
+        .collect();
+    let mut s = format!("time_s,{column}\n");
+    let (t0, t1) = (truth[0].0, truth.last().unwrap().0);
+    let mut t = t0;
+    let mut i = 0;
+    while t < t1 {
+        while truth[i + 1].0 < t {
+            i += 1;
+        }
+        let (ta, va) = truth[i];
+        let (tb, vb) = truth[i + 1];
+        let v = va + (vb - va) * (t - ta) / (tb - ta);
+        s.push_str(&format!("{:.5},{:.4}\n", t - offset_s, v + zero));
+        t += 1.0 / 240.0;
+    }
+    s
+}
+
+#[test]
+fn an_external_measurement_aligns_and_gives_the_same_table() {
+    let dir = scratch("analyze");
+    let config = Config::default();
+    let (run, rec) = run_recorded(&dir, &short_protocol(&config));
+    let csv = camera_csv(&rec, Axis::Translation, -12.345, 100.0);
+    let m = Measurement::parse("camera.csv", &csv).unwrap();
+    assert_eq!(m.axis, Axis::Translation);
+    let (a, results) = analyze::align(&m, &rec).unwrap();
+    assert!((a.offset_s - -12.345).abs() < 0.01, "offset {}", a.offset_s);
+    assert_eq!(a.steps, 2);
+    let direct = report::table(&run.results);
+    let measured = report::table(&results);
+    for c in measured.cells.iter() {
+        let d = direct
+            .cells
+            .iter()
+            .find(|d| d.velocity == c.velocity && d.axis == c.axis)
+            .unwrap();
+        assert!(
+            (c.mae - d.mae).abs() < 0.05,
+            "{} mm/s: measured {} direct {}",
+            c.velocity,
+            c.mae,
+            d.mae
+        );
+    }
+    // The binary writes the same report.
+    let file = dir.join("camera.csv");
+    std::fs::write(&file, &csv).unwrap();
+    let out = dir.join("analysis");
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["experiment", "analyze", rec.path.to_str().unwrap(), "--measured"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("2 translation steps, time offset -12.3"), "{stdout}");
+    assert!(out.join("table.md").exists() && out.join("table.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_measurement_files_get_errors_that_name_the_problem() {
+    let dir = scratch("badmeasure");
+    let config = Config::default();
+    let (_, rec) = run_recorded(&dir, &short_protocol(&config));
+    let good = camera_csv(&rec, Axis::Translation, 3.0, 0.0);
+    let lines: Vec<&str> = good.lines().collect();
+    let parse = |text: &str| Measurement::parse("m.csv", text);
+    let align = |text: &str| analyze::align(&parse(text)?, &rec).map(|_| ());
+
+    // Unsorted: file lines 501 and 502 swapped; 502 is the first out of order.
+    let mut swapped = lines.clone();
+    swapped.swap(500, 501);
+    let e = parse(&swapped.join("\n")).unwrap_err();
+    assert!(e.contains("line 502") && e.contains("sorted by time"), "{e}");
+    // Repeated time.
+    let mut repeated = lines.clone();
+    repeated[600] = repeated[599];
+    let e = parse(&repeated.join("\n")).unwrap_err();
+    assert!(e.contains("line 601") && e.contains("not after"), "{e}");
+    // Partial: the second half only.
+    let mut partial = vec![lines[0]];
+    partial.extend(&lines[lines.len() / 2..]);
+    let e = align(&partial.join("\n")).unwrap_err();
+    assert!(e.contains("partial"), "{e}");
+    // Misaligned: the motion reversed (wrong sign or another run).
+    let reversed: String = std::iter::once(lines[0].to_string())
+        .chain(lines[1..].iter().map(|l| {
+            let (t, v) = l.split_once(',').unwrap();
+            format!("{t},{}", -v.parse::<f64>().unwrap())
+        }))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let e = align(&reversed).unwrap_err();
+    assert!(e.contains("does not match the recording"), "{e}");
+    // A header without units, a cell that is not a number, a cut line.
+    let e = parse("t,pos\n0,1\n").unwrap_err();
+    assert!(e.contains("no time column"), "{e}");
+    let e = parse("time_s,pos\n0,1\n").unwrap_err();
+    assert!(e.contains("depth_mm"), "{e}");
+    let mut nan = lines.clone();
+    nan[10] = "0.5,abc";
+    let e = parse(&nan.join("\n")).unwrap_err();
+    assert!(e.contains("line 11") && e.contains("\"abc\" is not a number"), "{e}");
+    let mut short = lines[..40].to_vec();
+    short.push("9999");
+    let e = parse(&short.join("\n")).unwrap_err();
+    assert!(e.contains("line 41 has 1 fields"), "{e}");
+    // A rotation measurement goes with the rotation step.
+    let rot = camera_csv(&rec, Axis::Rotation, 0.0, 0.0);
+    assert!(align(&rot).is_ok(), "the rotation step aligns");
+    // Through the binary: exit 2 and the message.
+    let file = dir.join("unsorted.csv");
+    std::fs::write(&file, swapped.join("\n")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["experiment", "analyze", rec.path.to_str().unwrap(), "--measured"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("unsorted.csv: line 502"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tracking_through_the_binary_writes_the_report_folder_and_refuses_bad_runs() {
+    let dir = scratch("binary");
+    let out = dir.join("report");
+    let bin = env!("CARGO_BIN_EXE_roboevi");
+    let o = Command::new(bin)
+        .args([
+            "experiment",
+            "tracking",
+            "--trans-mm-s",
+            "-15,15",
+            "--distance-mm",
+            "25",
+            "--axes",
+            "translation",
+            "--instrument",
+            "catheter 5.2 fr",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("| Velocity | Catheter 5.2 Fr |"), "{stdout}");
+    assert!(stdout.contains("| -15 |") && stdout.contains("| 15 |"), "{stdout}");
+    for f in [
+        "recording.mcap",
+        "table.md",
+        "table.csv",
+        "catheter-5-2-fr-translation.svg",
+        "catheter-5-2-fr-translation.png",
+    ] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    assert!(!out.join("catheter-5-2-fr-rotation.svg").exists());
+    // The same folder again: refused, nothing overwritten.
+    let again = Command::new(bin)
+        .args(["experiment", "tracking", "--axes", "translation", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(again.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("is not empty"));
+    for (args, says) in [
+        (vec!["--trans-mm-s", "0"], "must be non-zero"),
+        (vec!["--trans-mm-s", "-5"], "past where it was loaded"),
+        (vec!["--instrument", "stent"], "no such instrument profile"),
+        (vec!["--rot-deg-s", "x"], "is not a number"),
+    ] {
+        let o = Command::new(bin)
+            .args(["experiment", "tracking"])
+            .args(&args)
+            .arg("--out")
+            .arg(dir.join("never"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+        assert!(!dir.join("never").exists(), "{args:?} created the folder");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
