@@ -318,9 +318,7 @@ impl CliError {
 impl fmt::Display for CliError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CliError::Usage(m) | CliError::Runtime(m) | CliError::Interrupted(m) => {
-                f.write_str(m)
-            }
+            CliError::Usage(m) | CliError::Runtime(m) | CliError::Interrupted(m) => f.write_str(m),
             CliError::Config(e) => write!(f, "{e}"),
         }
     }

@@ -615,7 +615,9 @@ impl Config {
             ));
         }
         if let Some(t) = tr.targets.iter().find(|t| t.trim().is_empty()) {
-            c.problems.push(format!("trials.targets: a target has an empty name ({t:?})"));
+            c.problems.push(format!(
+                "trials.targets: a target has an empty name ({t:?})"
+            ));
         }
         let g = &self.gamepad;
         c.range("gamepad.deadzone", g.deadzone, 0.0, 0.5, "");

@@ -441,7 +441,10 @@ fn a_killed_console_leaves_a_recording_readable_to_its_last_second() {
         let rec = roboevi::record::Recording::read(&files[0].path())
             .unwrap_or_else(|e| panic!("killed after {kill_after_ms} ms: {e}"));
         // Killed: no trailer, so the reader says where the file ends.
-        let damage = rec.damage.clone().expect("a killed recording is incomplete");
+        let damage = rec
+            .damage
+            .clone()
+            .expect("a killed recording is incomplete");
         assert!(damage.contains("truncated at byte"), "{damage}");
         assert_eq!(rec.session.kind, "console");
         // The console's clock started before its screen showed; the recorder

@@ -55,7 +55,7 @@ fn run_recorded(dir: &Path, p: &Protocol) -> (experiment::Run, Recording) {
     let config = Config::default();
     let path = dir.join("recording.mcap");
     let info = SessionInfo::new("experiment tracking", &config, "simulator");
-    let mut recorder = Recorder::create(&path, &info).unwrap();
+    let mut recorder = Recorder::create(&path, &info).unwrap().lossless();
     let mut make = |_: usize| Ok(ControlLoop::new(&config, Box::new(SimLink::new(&config))));
     let mut progress = |_: &experiment::Step, _: usize, _: f64, _: f64| {};
     let run = experiment::run(
@@ -120,12 +120,18 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
     let config = Config::default();
     let p = short_protocol(&config);
     let (run, rec) = run_recorded(&dir, &p);
-    assert!(!run.interrupted && run.problems.is_empty(), "{:?}", run.problems);
+    assert!(
+        !run.interrupted && run.problems.is_empty(),
+        "{:?}",
+        run.problems
+    );
     assert_eq!(run.results.len(), 3);
 
     // Independently: walk the recording.
     let mut per_step: Vec<(f64, Axis, Vec<f64>)> = Vec::new();
-    let mut open: Option<(f64, Axis, Vec<f64>, Option<(f64, f64)>)> = None;
+    // The step under way: velocity, axis, its errors, (ideal, truth) at its start.
+    type Open = (f64, Axis, Vec<f64>, Option<(f64, f64)>);
+    let mut open: Option<Open> = None;
     let mut last_control = None;
     for e in &rec.entries {
         match &e.entry {
@@ -164,7 +170,11 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
         assert_eq!(cell.samples, errors.len());
         assert!((cell.mae - mae).abs() < 1e-9, "{v}: {} vs {mae}", cell.mae);
         assert!((cell.sd - sd).abs() < 1e-9, "{v}: {} vs {sd}", cell.sd);
-        let distance = if *axis == Axis::Translation { 20.0 } else { 45.0 };
+        let distance = if *axis == Axis::Translation {
+            20.0
+        } else {
+            45.0
+        };
         assert!((cell.relative_error_pct - 100.0 * mae / distance).abs() < 1e-9);
     }
     // The overall translation MAE pools the samples of both runs.
@@ -173,7 +183,11 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
         .filter(|s| s.1 == Axis::Translation)
         .flat_map(|s| s.2.clone())
         .collect();
-    let o = table.overall.iter().find(|o| o.axis == "translation").unwrap();
+    let o = table
+        .overall
+        .iter()
+        .find(|o| o.axis == "translation")
+        .unwrap();
     assert!((o.mae - mean_sd(&all).0).abs() < 1e-9);
     assert_eq!(o.runs, 2);
 
@@ -205,7 +219,10 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
         assert!(written.iter().any(|w| w == f), "{written:?}");
     }
     let md = std::fs::read_to_string(dir.join("table.md")).unwrap();
-    assert!(md.contains(&format!("| 10 | {:.2} +- {:.2} mm |", cell.mae, cell.sd)), "{md}");
+    assert!(
+        md.contains(&format!("| 10 | {:.2} +- {:.2} mm |", cell.mae, cell.sd)),
+        "{md}"
+    );
     let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 3);
     let stem = report::slug(&config.instruments[0].name);
@@ -231,7 +248,12 @@ fn a_recording_exports_every_control_report_as_csv() {
     let (_, rec) = run_recorded(&dir, &short_protocol(&config));
     let out = dir.join("series.csv");
     let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args(["export", rec.path.to_str().unwrap(), "--csv", out.to_str().unwrap()])
+        .args([
+            "export",
+            rec.path.to_str().unwrap(),
+            "--csv",
+            out.to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -275,7 +297,10 @@ fn damaged_and_foreign_files_are_named_and_read_up_to_the_damage() {
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let r = Recording::read(&cut).unwrap();
     let d = r.damage.clone().unwrap();
-    assert!(d.contains("truncated at byte") && d.contains("cut.mcap"), "{d}");
+    assert!(
+        d.contains("truncated at byte") && d.contains("cut.mcap"),
+        "{d}"
+    );
     let n = r.controls().count();
     assert!(n > whole / 3 && n < whole, "{n} of {whole}");
     // Export says so and writes what there is.
@@ -375,7 +400,12 @@ fn an_external_measurement_aligns_and_gives_the_same_table() {
     std::fs::write(&file, &csv).unwrap();
     let out = dir.join("analysis");
     let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args(["experiment", "analyze", rec.path.to_str().unwrap(), "--measured"])
+        .args([
+            "experiment",
+            "analyze",
+            rec.path.to_str().unwrap(),
+            "--measured",
+        ])
         .arg(&file)
         .arg("--out")
         .arg(&out)
@@ -383,7 +413,10 @@ fn an_external_measurement_aligns_and_gives_the_same_table() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("2 translation steps, time offset -12.3"), "{stdout}");
+    assert!(
+        stdout.contains("2 translation steps, time offset -12.3"),
+        "{stdout}"
+    );
     assert!(out.join("table.md").exists() && out.join("table.csv").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -402,7 +435,10 @@ fn bad_measurement_files_get_errors_that_name_the_problem() {
     let mut swapped = lines.clone();
     swapped.swap(500, 501);
     let e = parse(&swapped.join("\n")).unwrap_err();
-    assert!(e.contains("line 502") && e.contains("sorted by time"), "{e}");
+    assert!(
+        e.contains("line 502") && e.contains("sorted by time"),
+        "{e}"
+    );
     // Repeated time.
     let mut repeated = lines.clone();
     repeated[600] = repeated[599];
@@ -431,7 +467,10 @@ fn bad_measurement_files_get_errors_that_name_the_problem() {
     let mut nan = lines.clone();
     nan[10] = "0.5,abc";
     let e = parse(&nan.join("\n")).unwrap_err();
-    assert!(e.contains("line 11") && e.contains("\"abc\" is not a number"), "{e}");
+    assert!(
+        e.contains("line 11") && e.contains("\"abc\" is not a number"),
+        "{e}"
+    );
     let mut short = lines[..40].to_vec();
     short.push("9999");
     let e = parse(&short.join("\n")).unwrap_err();
@@ -443,7 +482,12 @@ fn bad_measurement_files_get_errors_that_name_the_problem() {
     let file = dir.join("unsorted.csv");
     std::fs::write(&file, swapped.join("\n")).unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args(["experiment", "analyze", rec.path.to_str().unwrap(), "--measured"])
+        .args([
+            "experiment",
+            "analyze",
+            rec.path.to_str().unwrap(),
+            "--measured",
+        ])
         .arg(&file)
         .output()
         .unwrap();
@@ -477,8 +521,14 @@ fn tracking_through_the_binary_writes_the_report_folder_and_refuses_bad_runs() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("| Velocity | Catheter 5.2 Fr |"), "{stdout}");
-    assert!(stdout.contains("| -15 |") && stdout.contains("| 15 |"), "{stdout}");
+    assert!(
+        stdout.contains("| Velocity | Catheter 5.2 Fr |"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("| -15 |") && stdout.contains("| 15 |"),
+        "{stdout}"
+    );
     for f in [
         "recording.mcap",
         "table.md",

@@ -98,7 +98,10 @@ impl Replay {
     fn advance_to(&mut self, t: f64) {
         let t = t.min(self.end_s);
         loop {
-            let next_msg = self.messages.get(self.cursor).map_or(f64::INFINITY, |m| m.0);
+            let next_msg = self
+                .messages
+                .get(self.cursor)
+                .map_or(f64::INFINITY, |m| m.0);
             let next = next_msg.min(self.next_tick_s);
             if next > t {
                 break;

@@ -277,7 +277,9 @@ pub fn run_console(
         let dropped = r.recorder.dropped;
         let closed = r.recorder.close().and_then(|()| match dropped {
             0 => Ok(()),
-            n => Err(format!("{n} messages could not be recorded (the disk fell behind)")),
+            n => Err(format!(
+                "{n} messages could not be recorded (the disk fell behind)"
+            )),
         });
         (path, closed)
     });

@@ -485,11 +485,8 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
 /// takes the footer's place.
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     if let Some(p) = m.prompt_text() {
-        Paragraph::new(Line::from(Span::styled(
-            format!(" {p} "),
-            m.theme.alarm(),
-        )))
-        .render(area, buf);
+        Paragraph::new(Line::from(Span::styled(format!(" {p} "), m.theme.alarm())))
+            .render(area, buf);
         return;
     }
     let k = &m.keymap;
@@ -654,7 +651,7 @@ fn help_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
     // Between the status bar and the footer (the mode stays in sight) when
     // it fits there, without the blank line if need be; else over them.
     let inner = area.height.saturating_sub(2);
-    if lines.len() as u16 + 2 > inner && lines.len() as u16 + 1 <= inner {
+    if lines.len() as u16 + 2 > inner && (lines.len() as u16) < inner {
         lines.remove(half);
     }
     let (top, room) = if lines.len() as u16 + 2 <= inner {

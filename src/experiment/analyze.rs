@@ -29,13 +29,20 @@ impl Measurement {
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
         let Some((_, header)) = lines.next() else {
-            return Err(format!("{name}: empty file: expected a header such as \"time_s,depth_mm\""));
+            return Err(format!(
+                "{name}: empty file: expected a header such as \"time_s,depth_mm\""
+            ));
         };
-        let cols: Vec<String> = header.split(',').map(|c| c.trim().to_ascii_lowercase()).collect();
+        let cols: Vec<String> = header
+            .split(',')
+            .map(|c| c.trim().to_ascii_lowercase())
+            .collect();
         let time_col = cols
             .iter()
             .position(|c| c == "time_s" || c == "t_s")
-            .ok_or_else(|| format!("{name}: header \"{header}\" has no time column: name it time_s (seconds)"))?;
+            .ok_or_else(|| {
+                format!("{name}: header \"{header}\" has no time column: name it time_s (seconds)")
+            })?;
         let (value_col, axis) = cols
             .iter()
             .enumerate()
@@ -68,7 +75,12 @@ impl Measurement {
                     .parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
-                    .ok_or_else(|| format!("{name}: line {n}, column {}: \"{}\" is not a number", cols[c], fields[c]))
+                    .ok_or_else(|| {
+                        format!(
+                            "{name}: line {n}, column {}: \"{}\" is not a number",
+                            cols[c], fields[c]
+                        )
+                    })
             };
             let (t, v) = (num(time_col)?, num(value_col)?);
             if let Some(&prev) = times_s.last() {
@@ -204,7 +216,10 @@ pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepRes
         ));
     }
     let first = steps[0].ticks[0].0;
-    let last = steps.last().and_then(|s| s.ticks.last()).map_or(first, |t| t.0);
+    let last = steps
+        .last()
+        .and_then(|s| s.ticks.last())
+        .map_or(first, |t| t.0);
     let (m_first, m_last) = (m.times_s[0], *m.times_s.last().unwrap_or(&0.0));
     let span_rec = last - first;
     let span_m = m_last - m_first;
@@ -234,13 +249,16 @@ pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepRes
     };
     let coarse_step = 0.1;
     let (o, _) = search(lo, hi, coarse_step, 20).ok_or_else(|| {
-        format!("{}: no time offset puts every {axis_name} step inside the measurement", m.name)
+        format!(
+            "{}: no time offset puts every {axis_name} step inside the measurement",
+            m.name
+        )
     })?;
     let (offset_s, _) = search((o - 0.2).max(lo), (o + 0.2).min(hi), 0.002, 4).unwrap_or((o, 0.0));
     let rms = cost(m, &steps, offset_s, 1).unwrap_or(f64::INFINITY);
     let distance = steps.iter().map(|s| s.step.distance).fold(0.0, f64::max);
     let limit = 0.1 * distance;
-    if !(rms <= limit) {
+    if rms.is_nan() || rms > limit {
         return Err(format!(
             "{}: the measurement does not match the recording: the best time offset ({offset_s:+.3} s) leaves an RMS difference of {rms:.2} {} from the console's estimate, above {limit:.1} {} (10 % of the step distance); is it the right file, axis and sign?",
             m.name,

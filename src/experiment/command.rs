@@ -29,9 +29,8 @@ pub fn export(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
         let mut w = std::io::BufWriter::new(out);
         record::export::csv(&rec, &mut w).map_err(io)?
     } else {
-        let f = std::fs::File::create(&args.csv).map_err(|e| {
-            CliError::Runtime(format!("cannot create {}: {e}", args.csv.display()))
-        })?;
+        let f = std::fs::File::create(&args.csv)
+            .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", args.csv.display())))?;
         let mut w = std::io::BufWriter::new(f);
         let n = record::export::csv(&rec, &mut w)
             .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", args.csv.display())))?;
@@ -57,7 +56,10 @@ fn report_dir(given: &Option<PathBuf>, prefix: &str) -> Result<PathBuf, CliError
         let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
-        PathBuf::from(format!("{prefix}-{}", record::utc_stamp(now).replace(':', "-")))
+        PathBuf::from(format!(
+            "{prefix}-{}",
+            record::utc_stamp(now).replace(':', "-")
+        ))
     });
     if let Ok(mut entries) = std::fs::read_dir(&dir) {
         if entries.next().is_some() {
@@ -187,7 +189,9 @@ fn confirm_real_run(port: &str, p: &Protocol, config: &Config) -> Result<(), Cli
         .read_line(&mut answer)
         .map_err(|e| CliError::Runtime(format!("cannot read the answer: {e}")))?;
     if answer.trim() != "yes" {
-        return Err(CliError::Usage("not confirmed: the robot did not move".into()));
+        return Err(CliError::Usage(
+            "not confirmed: the robot did not move".into(),
+        ));
     }
     Ok(())
 }
@@ -207,7 +211,12 @@ pub fn tracking(
             if p.instruments.len() > 1 {
                 return Err(CliError::Usage(format!(
                     "a run on the real robot uses the one instrument loaded: pass --instrument with its name ({})",
-                    config.instruments.iter().map(|i| format!("{:?}", i.name)).collect::<Vec<_>>().join(", ")
+                    config
+                        .instruments
+                        .iter()
+                        .map(|i| format!("{:?}", i.name))
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )));
             }
             confirm_real_run(path, &p, config)?;
@@ -232,8 +241,15 @@ pub fn tracking(
         Ok(ControlLoop::new(config, l))
     };
     let info = SessionInfo::new("experiment tracking", config, &link_name);
-    let mut recorder =
+    let recorder =
         Recorder::create(&dir.join("recording.mcap"), &info).map_err(CliError::Runtime)?;
+    // In simulated time reports come faster than real time: wait for the
+    // disk. A real robot's run is paced by its clock like the console.
+    let mut recorder = if port.is_none() {
+        recorder.lossless()
+    } else {
+        recorder
+    };
     // Ctrl-C asks the run to stop; the run brings the robot to rest.
     let _ = ctrlc::set_handler(|| INTERRUPT.store(true, Ordering::SeqCst));
     INTERRUPT.store(false, Ordering::SeqCst);
@@ -396,10 +412,13 @@ pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
         )));
     }
     if unfinished > 0 {
-        eprintln!("roboevi: warning: {unfinished} trial(s) never ended (the session closed first); not counted");
+        eprintln!(
+            "roboevi: warning: {unfinished} trial(s) never ended (the session closed first); not counted"
+        );
     }
     if let Some(path) = &args.csv {
-        let mut s = String::from("session,number,target,method,outcome,duration_s,branch_insertions\n");
+        let mut s =
+            String::from("session,number,target,method,outcome,duration_s,branch_insertions\n");
         for r in &results {
             s.push_str(&format!(
                 "{},{},{},{},{:?},{:.2},{}\n",
@@ -418,8 +437,12 @@ pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let summary = trial::summarise(&results);
     if args.json {
         let v = serde_json::json!({"trials": results, "summary": summary});
-        return writeln!(out, "{}", serde_json::to_string_pretty(&v).unwrap_or_default())
-            .map_err(io);
+        return writeln!(
+            out,
+            "{}",
+            serde_json::to_string_pretty(&v).unwrap_or_default()
+        )
+        .map_err(io);
     }
     writeln!(
         out,

@@ -83,8 +83,18 @@ impl Protocol {
         let mut problems = Vec::new();
         let axes = config.axes();
         for (name, list, limit, unit) in [
-            ("translation", &self.trans_mm_s, axes.trans.velocity_limit, "mm/s"),
-            ("rotation", &self.rot_deg_s, axes.rot.velocity_limit, "deg/s"),
+            (
+                "translation",
+                &self.trans_mm_s,
+                axes.trans.velocity_limit,
+                "mm/s",
+            ),
+            (
+                "rotation",
+                &self.rot_deg_s,
+                axes.rot.velocity_limit,
+                "deg/s",
+            ),
         ] {
             for &v in list.iter() {
                 if !v.is_finite() || v == 0.0 || v.abs() > limit {
@@ -194,9 +204,7 @@ mod axis_name {
         match String::deserialize(d)?.as_str() {
             "translation" => Ok(Axis::Translation),
             "rotation" => Ok(Axis::Rotation),
-            other => Err(serde::de::Error::custom(format!(
-                "unknown axis {other:?}"
-            ))),
+            other => Err(serde::de::Error::custom(format!("unknown axis {other:?}"))),
         }
     }
 }
@@ -363,7 +371,10 @@ pub fn run(
     let mut control: Option<(usize, ControlLoop)> = None;
     let mut command = OperatorCommand::halt(now);
     'steps: for (k, step) in steps.iter().enumerate() {
-        if control.as_ref().is_none_or(|(i, _)| *i != step.instrument_index) {
+        if control
+            .as_ref()
+            .is_none_or(|(i, _)| *i != step.instrument_index)
+        {
             if let Some((_, c)) = &mut control {
                 t.halt(c, &mut command);
             }

@@ -127,7 +127,11 @@ fn polyline(s: &mut String, points: impl Iterator<Item = (f64, f64)>, style: &st
     for (x, y) in points {
         let _ = write!(d, "{x:.1},{y:.1} ");
     }
-    let _ = writeln!(s, r#"<polyline fill="none" {style} points="{}"/>"#, d.trim_end());
+    let _ = writeln!(
+        s,
+        r#"<polyline fill="none" {style} points="{}"/>"#,
+        d.trim_end()
+    );
 }
 
 /// The SVG of one instrument and axis: every velocity (repetitions drawn
@@ -259,8 +263,12 @@ pub fn png(svg: &str) -> Result<Vec<u8>, String> {
     opt.fontdb_mut().load_font_data(FONT.to_vec());
     let tree = resvg::usvg::Tree::from_str(svg, &opt).map_err(|e| format!("figure: {e}"))?;
     let size = tree.size().to_int_size();
-    let mut pixmap = resvg::tiny_skia::Pixmap::new(size.width(), size.height())
-        .ok_or("figure: empty size")?;
-    resvg::render(&tree, resvg::tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    let mut pixmap =
+        resvg::tiny_skia::Pixmap::new(size.width(), size.height()).ok_or("figure: empty size")?;
+    resvg::render(
+        &tree,
+        resvg::tiny_skia::Transform::default(),
+        &mut pixmap.as_mut(),
+    );
     pixmap.encode_png().map_err(|e| format!("figure: {e}"))
 }

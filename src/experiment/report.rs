@@ -85,7 +85,9 @@ pub fn table(results: &[StepResult]) -> Table {
             for inst in &instruments {
                 let runs: Vec<&StepResult> = results
                     .iter()
-                    .filter(|r| r.step.axis == axis && r.step.velocity == v && &r.step.instrument == inst)
+                    .filter(|r| {
+                        r.step.axis == axis && r.step.velocity == v && &r.step.instrument == inst
+                    })
                     .collect();
                 if runs.is_empty() {
                     continue;
@@ -141,10 +143,7 @@ impl Table {
     /// Table 1 as Markdown: a row per velocity, a column per instrument.
     pub fn markdown(&self, source: &str) -> String {
         let mut s = String::new();
-        let _ = writeln!(
-            s,
-            "Mean absolute tracking error +- SD ({source})\n"
-        );
+        let _ = writeln!(s, "Mean absolute tracking error +- SD ({source})\n");
         let mut head = "| Velocity |".to_string();
         let mut rule = "|---:|".to_string();
         for i in &self.instruments {
@@ -242,7 +241,9 @@ pub fn write(dir: &Path, results: &[StepResult], source: &str) -> Result<Vec<Str
     };
     put("table.md", t.markdown(source).as_bytes())?;
     put("table.csv", t.csv().as_bytes())?;
-    let mut samples = String::from("step,instrument,axis,velocity,repetition,t_s,ideal,measured,abs_error,handover\n");
+    let mut samples = String::from(
+        "step,instrument,axis,velocity,repetition,t_s,ideal,measured,abs_error,handover\n",
+    );
     for r in results {
         for s in &r.samples {
             let _ = writeln!(

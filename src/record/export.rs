@@ -63,7 +63,11 @@ pub fn write_row(w: &mut impl Write, r: &ControlReport) -> io::Result<()> {
         r.handovers,
         r.instrument_index,
         u8::from(r.stale_command),
-        quoted(&r.link_error.as_ref().map_or(String::new(), |e| e.to_string())),
+        quoted(
+            &r.link_error
+                .as_ref()
+                .map_or(String::new(), |e| e.to_string())
+        ),
         quoted(&r.faults.join("; ")),
     )
 }

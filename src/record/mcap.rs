@@ -140,17 +140,27 @@ pub enum Record {
 pub enum Damage {
     NotMcap,
     /// The file ends inside a record: a recorder that was killed.
-    Truncated { at_byte: u64 },
+    Truncated {
+        at_byte: u64,
+    },
     /// A record does not make sense.
-    Corrupt { at_byte: u64, why: String },
+    Corrupt {
+        at_byte: u64,
+        why: String,
+    },
 }
 
 impl fmt::Display for Damage {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Damage::NotMcap => f.write_str("not an MCAP file (its first 8 bytes are not the MCAP magic)"),
+            Damage::NotMcap => {
+                f.write_str("not an MCAP file (its first 8 bytes are not the MCAP magic)")
+            }
             Damage::Truncated { at_byte } => {
-                write!(f, "truncated at byte {at_byte}, inside a record (the recorder was stopped while writing?)")
+                write!(
+                    f,
+                    "truncated at byte {at_byte}, inside a record (the recorder was stopped while writing?)"
+                )
             }
             Damage::Corrupt { at_byte, why } => write!(f, "damaged at byte {at_byte}: {why}"),
         }
@@ -363,7 +373,10 @@ mod tests {
             let r = read(&f[..cut]);
             let expected = whole.iter().filter(|&&e| e <= cut).count();
             assert_eq!(r.records.len(), expected, "cut at {cut}");
-            assert!(matches!(r.damage, Some(Damage::Truncated { .. })), "cut at {cut}");
+            assert!(
+                matches!(r.damage, Some(Damage::Truncated { .. })),
+                "cut at {cut}"
+            );
         }
     }
 

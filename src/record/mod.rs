@@ -210,6 +210,9 @@ pub struct Recorder {
     sequence: u32,
     /// Records the writer could not take (it fell behind or failed).
     pub dropped: u64,
+    /// Wait for the writer rather than drop (runs in simulated time, which
+    /// make records faster than any disk).
+    lossless: bool,
 }
 
 impl Recorder {
@@ -251,7 +254,12 @@ impl Recorder {
         })
         .map_err(|e| format!("cannot record the session: {e}"))?;
         let started_unix_ns = (session.started_unix_s * 1e9) as u64;
-        head.extend(mcap::message(Topic::Session.id(), 0, started_unix_ns, &body));
+        head.extend(mcap::message(
+            Topic::Session.id(),
+            0,
+            started_unix_ns,
+            &body,
+        ));
         out.write_all(&head)
             .and_then(|_| out.flush())
             .map_err(|e| format!("cannot write the recording {}: {e}", path.display()))?;
@@ -288,7 +296,15 @@ impl Recorder {
             started_unix_ns,
             sequence: 1,
             dropped: 0,
+            lossless: false,
         })
+    }
+
+    /// Never drops a record: writing waits for the disk. Not for a console
+    /// in real time, whose loop must not wait.
+    pub fn lossless(mut self) -> Self {
+        self.lossless = true;
+        self
     }
 
     pub fn path(&self) -> &Path {
@@ -315,7 +331,12 @@ impl Recorder {
         let log_time = self.started_unix_ns + (time_s.max(0.0) * 1e9) as u64;
         let record = mcap::message(topic.id(), self.sequence, log_time, data);
         self.sequence = self.sequence.wrapping_add(1);
-        if self.tx.try_send(Job::Record(record)).is_err() {
+        let sent = if self.lossless {
+            self.tx.send(Job::Record(record)).is_ok()
+        } else {
+            self.tx.try_send(Job::Record(record)).is_ok()
+        };
+        if !sent {
             self.dropped += 1;
         }
     }
@@ -507,7 +528,9 @@ fn parse<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<(f64, T), String> 
 
 fn decode(topic: Topic, data: &[u8]) -> Result<Stamp, String> {
     let (time_s, entry) = match topic {
-        Topic::Session => parse::<SessionInfo>(data).map(|(t, s)| (t, Entry::Session(Box::new(s))))?,
+        Topic::Session => {
+            parse::<SessionInfo>(data).map(|(t, s)| (t, Entry::Session(Box::new(s))))?
+        }
         Topic::Control => {
             // The report carries its own time field; it is the stamp.
             let r: ControlReport = serde_json::from_slice(data).map_err(|e| e.to_string())?;
@@ -597,7 +620,9 @@ impl Recording {
         let Some(session) = session else {
             return Err(match damage {
                 Some(d) => format!("{shown} holds no session: {d}"),
-                None => format!("{shown} is an MCAP file but not a roboevi recording (no /session)"),
+                None => {
+                    format!("{shown} is an MCAP file but not a roboevi recording (no /session)")
+                }
             });
         };
         if let Some(d) = &mut damage {
@@ -630,7 +655,11 @@ impl Recording {
 
 /// Where recordings go unless told otherwise: the user's data directory.
 pub fn default_dir() -> Result<PathBuf, String> {
-    let env = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty()).map(PathBuf::from);
+    let env = |k: &str| {
+        std::env::var_os(k)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
     let base = if let Some(d) = env("XDG_DATA_HOME") {
         d
     } else if let Some(h) = env("HOME") {
@@ -642,9 +671,7 @@ pub fn default_dir() -> Result<PathBuf, String> {
     } else if let Some(a) = env("APPDATA") {
         a
     } else {
-        return Err(
-            "no data directory: set XDG_DATA_HOME or HOME, or pass --record-dir".into(),
-        );
+        return Err("no data directory: set XDG_DATA_HOME or HOME, or pass --record-dir".into());
     };
     Ok(base.join("roboevi").join("recordings"))
 }

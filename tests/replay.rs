@@ -1,0 +1,306 @@
+//! A console session recorded through the same event loop as in real use
+//! (virtual clock, simulator, `TestBackend`): navigation trials marked with
+//! keys, the recording read back, the trial summary, and the replay showing
+//! what the live console showed.
+
+use crossterm::event::KeyCode;
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use roboevi::config::Config;
+use roboevi::console::jog::ReleaseMode;
+use roboevi::console::replay::Replay;
+use roboevi::console::theme::Theme;
+use roboevi::console::trial::{Method, Outcome};
+use roboevi::console::{Harness, Input, Model, run};
+use roboevi::control::{ControlLoop, ControlReport};
+use roboevi::record::{Recorder, Recording, SessionInfo, SessionRecorder};
+use std::path::PathBuf;
+
+struct Session {
+    model: Model,
+    harness: Harness,
+    terminal: Terminal<TestBackend>,
+    now: f64,
+    path: PathBuf,
+}
+
+impl Session {
+    fn new(name: &str) -> Session {
+        let config = Config::default();
+        let control = ControlLoop::new(&config, Box::new(roboevi::link::SimLink::new(&config)));
+        let model = Model::new(
+            &config,
+            config.keymap().unwrap(),
+            ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+            Theme::MONO,
+            control.link_name(),
+        );
+        // Tests run at once: a file each.
+        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!(
+            "roboevi-replay-{}-{name}-{n}.mcap",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_file(&path);
+        let mut harness = Harness::new(control);
+        let info = SessionInfo::new("console", &config, "SIM");
+        harness.recorder = Some(SessionRecorder::new(
+            Recorder::create(&path, &info).unwrap().lossless(),
+        ));
+        Session {
+            model,
+            harness,
+            terminal: Terminal::new(TestBackend::new(160, 48)).unwrap(),
+            now: 0.0,
+            path,
+        }
+    }
+
+    fn run_to(&mut self, t: f64) -> &mut Self {
+        self.harness.until(t);
+        run(&mut self.terminal, &mut self.model, &mut self.harness).unwrap();
+        self.now = t;
+        self
+    }
+
+    fn key(&mut self, code: KeyCode) -> &mut Self {
+        let t = self.now + 1e-3;
+        self.harness.input(t, Input::press(code));
+        self.run_to(t)
+    }
+
+    fn hold(&mut self, code: KeyCode, duration_s: f64) -> &mut Self {
+        let end = self.now + duration_s;
+        let mut t = self.now;
+        while t < end {
+            t += 1.0 / 30.0;
+            self.harness.input(t, Input::press(code));
+        }
+        self.run_to(end)
+    }
+
+    fn screen(&self) -> String {
+        let buf = self.terminal.backend().buffer();
+        (0..buf.area.height)
+            .map(|y| {
+                (0..buf.area.width)
+                    .map(|x| buf[(x, y)].symbol())
+                    .collect::<String>()
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
+    /// Closes the recording and reads it back.
+    fn close(&mut self) -> Recording {
+        let r = self.harness.recorder.take().unwrap();
+        r.recorder.close().unwrap();
+        Recording::read(&self.path).unwrap()
+    }
+}
+
+fn trials_session() -> (Recording, Vec<(f64, ControlReport)>) {
+    let mut s = Session::new("trials");
+    let mut snapshots = Vec::new();
+    s.run_to(0.5);
+    // Trial 1: aortic root, robotic; one branch insertion; reached.
+    s.key(KeyCode::Char('t'));
+    assert!(
+        s.screen()
+            .contains("Trial target: 1 aortic root, 2 vertebral artery V2 (robotic"),
+        "{}",
+        s.screen()
+    );
+    s.key(KeyCode::Char('1'));
+    s.hold(KeyCode::Char('w'), 1.5);
+    assert!(
+        s.screen().contains("TRIAL 1 aortic root 0:01/2:00 br 0"),
+        "{}",
+        s.screen()
+    );
+    s.key(KeyCode::Char('b'));
+    s.run_to(2.5);
+    snapshots.push((2.5, s.model.report.clone().unwrap()));
+    s.key(KeyCode::Char('y'));
+    // Trial 2: vertebral artery, runs out of time.
+    s.run_to(4.0);
+    s.key(KeyCode::Char('t'));
+    s.key(KeyCode::Char('2'));
+    s.hold(KeyCode::Char('w'), 1.0);
+    s.key(KeyCode::Char('b'));
+    s.key(KeyCode::Char('b'));
+    s.run_to(125.5);
+    assert!(s.model.trials.active.is_none(), "the time limit ended it");
+    // Trial 3: manual (the trial key switches the method in the prompt),
+    // given up.
+    s.key(KeyCode::Char('t'));
+    s.key(KeyCode::Char('t'));
+    assert!(s.screen().contains("(manual;"), "{}", s.screen());
+    s.key(KeyCode::Char('1'));
+    s.run_to(135.0);
+    s.key(KeyCode::Char('f'));
+    s.run_to(136.0);
+    snapshots.push((136.0, s.model.report.clone().unwrap()));
+    // Marks without a trial are refused, with the key that starts one.
+    s.key(KeyCode::Char('y'));
+    assert!(
+        s.screen().contains("no trial runs: t starts one"),
+        "{}",
+        s.screen()
+    );
+    s.run_to(137.0);
+    let rec = s.close();
+    let _ = std::fs::remove_file(&s.path);
+    (rec, snapshots)
+}
+
+#[test]
+fn trials_are_recorded_and_summarised_per_target_and_method() {
+    let (rec, _) = trials_session();
+    assert_eq!(rec.damage, None);
+    let results = roboevi::experiment::command::trial_results(&rec);
+    assert_eq!(results.len(), 3, "{results:?}");
+    let r1 = &results[0];
+    assert_eq!(
+        (r1.target.as_str(), r1.method, r1.outcome),
+        ("aortic root", Method::Robotic, Outcome::Success)
+    );
+    assert_eq!(r1.branch_insertions, 1);
+    // Started at 0.502 s, reached at 2.501 s.
+    assert!((r1.duration_s - 1.999).abs() < 0.002, "{}", r1.duration_s);
+    let r2 = &results[1];
+    assert_eq!(
+        (r2.target.as_str(), r2.outcome),
+        ("vertebral artery V2", Outcome::TimeLimit)
+    );
+    assert_eq!(r2.duration_s, 120.0);
+    assert_eq!(r2.branch_insertions, 2);
+    let r3 = &results[2];
+    assert_eq!((r3.method, r3.outcome), (Method::Manual, Outcome::Failure));
+
+    // Through the binary, from two copies of the session: per target and
+    // method, success rate, time and branch insertions.
+    let dir = std::env::temp_dir().join(format!("roboevi-trials-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let bytes = {
+        // Write the recording again: `rec` was read from a removed file.
+        let config = Config::default();
+        let p = dir.join("a.mcap");
+        let mut w = Recorder::create(&p, &SessionInfo::new("console", &config, "SIM")).unwrap();
+        for e in &rec.entries {
+            if let roboevi::record::Entry::Trial(t) = &e.entry {
+                w.write(
+                    roboevi::record::Topic::Trial,
+                    e.time_s,
+                    &serde_json::json!({"event": t}),
+                );
+            }
+        }
+        w.close().unwrap();
+        std::fs::read(&p).unwrap()
+    };
+    std::fs::write(dir.join("b.mcap"), &bytes).unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["experiment", "trials"])
+        .arg(dir.join("a.mcap"))
+        .arg(dir.join("b.mcap"))
+        .arg("--csv")
+        .arg(dir.join("trials.csv"))
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let row = |start: &str| {
+        out.lines()
+            .find(|l| l.starts_with(start))
+            .unwrap_or_else(|| panic!("no row {start:?} in\n{out}"))
+            .to_string()
+    };
+    let aortic = row("| aortic root | robotic |");
+    assert!(
+        aortic.contains("| 2 | 2/2 (100 %) | 2.0 +- 0.0 | 2 (1.0 per trial) |"),
+        "{aortic}"
+    );
+    let vertebral = row("| vertebral artery V2 | robotic |");
+    assert!(
+        vertebral.contains("| 2 | 0/2 (0 %) | - | 4 (2.0 per trial) |"),
+        "{vertebral}"
+    );
+    let manual = row("| aortic root | manual |");
+    assert!(manual.contains("0/2 (0 %)"), "{manual}");
+    let csv = std::fs::read_to_string(dir.join("trials.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 6);
+    assert!(
+        csv.contains(",vertebral artery V2,robotic,TimeLimit,120.00,2"),
+        "{csv}"
+    );
+    // A session without trials says how to make one.
+    let config = Config::default();
+    let empty = dir.join("empty.mcap");
+    Recorder::create(&empty, &SessionInfo::new("console", &config, "SIM"))
+        .unwrap()
+        .close()
+        .unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["experiment", "trials"])
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no finished trial"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_replay_shows_what_the_live_console_showed_and_seeks_both_ways() {
+    let (rec, snapshots) = trials_session();
+    let mut replay = Replay::new(&rec).unwrap();
+    for &(t, ref live) in &snapshots {
+        replay.seek(t);
+        assert_eq!(replay.model.report.as_ref(), Some(live), "at {t} s");
+    }
+    // Back, then forward again to the same instant: the same state.
+    replay.seek(1.0);
+    assert!(replay.model.report.as_ref().unwrap().time_s <= 1.0);
+    assert_eq!(
+        replay.model.trials.active.as_ref().map(|a| a.number),
+        Some(1)
+    );
+    replay.seek(snapshots[0].0);
+    assert_eq!(replay.model.report.as_ref(), Some(&snapshots[0].1));
+    // The trial events were replayed from the keys: the same log lines.
+    replay.seek(replay.end_s);
+    let log: Vec<&str> = replay.model.log.iter().map(|e| e.text.as_str()).collect();
+    assert!(
+        log.iter()
+            .any(|l| l.starts_with("trial 2 failed: time limit")),
+        "{log:?}"
+    );
+    // Keys: pause, speed, the status line says so; q quits.
+    replay.seek(10.0);
+    assert!(!replay.key(KeyCode::Char(' ')));
+    assert!(replay.paused);
+    replay.elapse(5.0);
+    assert_eq!(replay.time_s, 10.0, "paused");
+    replay.key(KeyCode::Char('+'));
+    replay.key(KeyCode::Char('+'));
+    assert_eq!(replay.speed, 4.0);
+    replay.key(KeyCode::Char(' '));
+    replay.elapse(0.5);
+    assert!((replay.time_s - 12.0).abs() < 1e-9);
+    replay.key(KeyCode::Left);
+    assert!((replay.time_s - 7.0).abs() < 1e-9);
+    let mut t = Terminal::new(TestBackend::new(160, 48)).unwrap();
+    t.draw(|f| f.render_widget(&replay, f.area())).unwrap();
+    let buf = t.backend().buffer();
+    let last: String = (0..160).map(|x| buf[(x, 47)].symbol()).collect();
+    assert!(
+        last.contains("REPLAY") && last.contains("7.0 /") && last.contains("x4 PLAYING"),
+        "{last}"
+    );
+    let top: String = (0..160).map(|x| buf[(x, 0)].symbol()).collect();
+    assert!(top.contains("REPLAY SIM"), "{top}");
+    assert!(replay.key(KeyCode::Char('q')));
+}
