@@ -1,9 +1,10 @@
-//! The part of MCAP (https://mcap.dev/spec) a recording needs: an
-//! unchunked file of Header, Metadata, Schema, Channel and Message records,
-//! closed by DataEnd, Footer and the magic. Unchunked files need no index:
-//! Foxglove and the `mcap` tools read them from the start, and a file cut
-//! anywhere is valid up to its last whole record, which is what a recorder
-//! that may be killed needs.
+//! The part of MCAP (https://mcap.dev/spec) a recording needs: Header,
+//! Metadata, Schema and Channel records, then Message records in LZ4
+//! compressed Chunks (one every quarter second, when the recorder flushes),
+//! closed by DataEnd, Footer and the magic. There is no index (no summary,
+//! no message indexes): Foxglove and the `mcap` tools read such files from
+//! the start, and a file cut anywhere is valid up to its last whole chunk,
+//! which is what a recorder that may be killed needs.
 //!
 //! The reader reads what it can and says where and why it stopped.
 
@@ -16,6 +17,7 @@ pub const OP_FOOTER: u8 = 0x02;
 pub const OP_SCHEMA: u8 = 0x03;
 pub const OP_CHANNEL: u8 = 0x04;
 pub const OP_MESSAGE: u8 = 0x05;
+pub const OP_CHUNK: u8 = 0x06;
 pub const OP_METADATA: u8 = 0x0C;
 pub const OP_DATA_END: u8 = 0x0F;
 
@@ -92,6 +94,31 @@ pub fn message(channel: u16, sequence: u32, log_time_ns: u64, data: &[u8]) -> Ve
     record(OP_MESSAGE, &b)
 }
 
+/// A Chunk of whole records (messages), LZ4-compressed, with the log time
+/// span of its messages.
+pub fn chunk(records: &[u8], start_ns: u64, end_ns: u64) -> Vec<u8> {
+    use std::io::Write;
+    // The frame's content checksum makes a damaged chunk fail to open,
+    // rather than open to wrong bytes.
+    let info = lz4_flex::frame::FrameInfo::new().content_checksum(true);
+    let mut enc = lz4_flex::frame::FrameEncoder::with_frame_info(info, Vec::new());
+    // Writing into a Vec cannot fail.
+    let compressed = enc
+        .write_all(records)
+        .map_err(lz4_flex::frame::Error::from)
+        .and_then(|_| enc.finish())
+        .unwrap_or_default();
+    let mut b = Vec::with_capacity(40 + compressed.len());
+    b.extend_from_slice(&start_ns.to_le_bytes());
+    b.extend_from_slice(&end_ns.to_le_bytes());
+    b.extend_from_slice(&(records.len() as u64).to_le_bytes());
+    b.extend_from_slice(&0u32.to_le_bytes());
+    put_str(&mut b, "lz4");
+    b.extend_from_slice(&(compressed.len() as u64).to_le_bytes());
+    b.extend_from_slice(&compressed);
+    record(OP_CHUNK, &b)
+}
+
 /// DataEnd, an empty summary's Footer and the closing magic. CRCs are 0:
 /// "not computed", which the format allows.
 pub fn trailer() -> Vec<u8> {
@@ -128,6 +155,12 @@ pub enum Record {
         channel: u16,
         log_time_ns: u64,
         data: Vec<u8>,
+    },
+    /// The compressed records of a chunk, still to be opened.
+    Chunk {
+        compression: String,
+        uncompressed_size: u64,
+        records: Vec<u8>,
     },
     DataEnd,
     Footer,
@@ -245,12 +278,55 @@ fn parse_body(op: u8, body: &[u8]) -> Option<Record> {
                 data: body[c.at..].to_vec(),
             }
         }
+        OP_CHUNK => {
+            let _start = c.u64()?;
+            let _end = c.u64()?;
+            let uncompressed_size = c.u64()?;
+            let _crc = c.u32()?;
+            let compression = c.string()?;
+            let n = c.u64()? as usize;
+            Record::Chunk {
+                compression,
+                uncompressed_size,
+                records: c.take(n)?.to_vec(),
+            }
+        }
         OP_DATA_END => Record::DataEnd,
         OP_FOOTER => Record::Footer,
         // Opcode 0 is reserved: a run of zero bytes is damage, not records.
         0 => return None,
         other => Record::Other(other),
     })
+}
+
+fn open_chunk(compression: &str, size: u64, records: &[u8]) -> Result<Vec<u8>, String> {
+    use std::io::Read as _;
+    if size > MAX_RECORD {
+        return Err(format!("a chunk claims {size} bytes uncompressed"));
+    }
+    let inner = match compression {
+        "" => records.to_vec(),
+        "lz4" => {
+            let mut out = Vec::with_capacity(size as usize);
+            lz4_flex::frame::FrameDecoder::new(records)
+                .take(MAX_RECORD)
+                .read_to_end(&mut out)
+                .map_err(|e| format!("a chunk does not decompress: {e}"))?;
+            out
+        }
+        other => {
+            return Err(format!(
+                "a chunk is compressed with {other:?}, which this reader does not read"
+            ));
+        }
+    };
+    if inner.len() as u64 != size {
+        return Err(format!(
+            "a chunk holds {} bytes, its header says {size}",
+            inner.len()
+        ));
+    }
+    Ok(inner)
 }
 
 /// Reads the records of a whole or cut file.
@@ -306,6 +382,38 @@ pub fn read(bytes: &[u8]) -> Read {
             return out;
         };
         match parse_body(op, body) {
+            Some(Record::Chunk {
+                compression,
+                uncompressed_size,
+                records,
+            }) => {
+                let inner = match open_chunk(&compression, uncompressed_size, &records) {
+                    Ok(inner) => inner,
+                    Err(why) => {
+                        out.damage = Some(Damage::Corrupt {
+                            at_byte: start,
+                            why,
+                        });
+                        return out;
+                    }
+                };
+                // The chunk's records, read as a file's are.
+                let mut file = MAGIC.to_vec();
+                file.extend_from_slice(&inner);
+                let r = read(&file);
+                out.records.extend(r.records);
+                match r.damage {
+                    Some(Damage::Truncated { at_byte }) if at_byte as usize == file.len() => {}
+                    Some(d) => {
+                        out.damage = Some(Damage::Corrupt {
+                            at_byte: start,
+                            why: format!("inside the chunk: {d}"),
+                        });
+                        return out;
+                    }
+                    None => {}
+                }
+            }
             Some(r) => out.records.push(r),
             None => {
                 out.damage = Some(Damage::Corrupt {
@@ -378,6 +486,39 @@ mod tests {
                 "cut at {cut}"
             );
         }
+    }
+
+    #[test]
+    fn chunks_open_to_their_messages_and_a_bad_one_is_damage() {
+        let mut inner = Vec::new();
+        for i in 0..50u64 {
+            inner.extend(message(1, i as u32, i, format!("{{\"i\":{i}}}").as_bytes()));
+        }
+        let mut f = file();
+        f.extend(chunk(&inner, 0, 49));
+        f.extend(trailer());
+        let r = read(&f);
+        assert!(r.closed, "{:?}", r.damage);
+        let messages: Vec<_> = r
+            .records
+            .iter()
+            .filter_map(|r| match r {
+                Record::Message { log_time_ns, .. } => Some(*log_time_ns),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(messages.len(), 52);
+        assert_eq!(messages[2..], (0..50).collect::<Vec<_>>()[..]);
+        // Flip a byte inside the compressed data.
+        let at = f.len() - trailer().len() - 20;
+        f[at] ^= 0x5a;
+        let r = read(&f);
+        assert!(
+            matches!(r.damage, Some(Damage::Corrupt { .. })),
+            "{:?}",
+            r.damage
+        );
+        assert_eq!(r.records.len(), 5, "the records before the chunk");
     }
 
     #[test]

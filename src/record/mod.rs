@@ -197,9 +197,35 @@ struct Stamped<'a, T: Serialize> {
 }
 
 enum Job {
-    Record(Vec<u8>),
+    /// A message record and its log time.
+    Record(u64, Vec<u8>),
     Close,
 }
+
+/// Messages gathered for the next chunk.
+struct Pending {
+    records: Vec<u8>,
+    span: Option<(u64, u64)>,
+}
+
+impl Pending {
+    fn add(&mut self, log_time: u64, record: &[u8]) {
+        self.records.extend_from_slice(record);
+        let (a, b) = self.span.unwrap_or((log_time, log_time));
+        self.span = Some((a.min(log_time), b.max(log_time)));
+    }
+
+    /// The chunk to write, if any messages wait.
+    fn take(&mut self) -> Option<Vec<u8>> {
+        let (a, b) = self.span.take()?;
+        let c = mcap::chunk(&self.records, a, b);
+        self.records.clear();
+        Some(c)
+    }
+}
+
+/// A chunk is closed at this size even before the flush is due.
+const CHUNK_BYTES: usize = 1 << 20;
 
 /// Writes a recording on its own thread.
 pub struct Recorder {
@@ -271,10 +297,24 @@ impl Recorder {
             .spawn(move || {
                 let fail = |e: std::io::Error| format!("cannot write the recording {shown}: {e}");
                 let mut last_flush = Instant::now();
+                let mut pending = Pending {
+                    records: Vec::with_capacity(CHUNK_BYTES + 4096),
+                    span: None,
+                };
                 loop {
                     match rx.recv_timeout(FLUSH_EVERY) {
-                        Ok(Job::Record(r)) => out.write_all(&r).map_err(fail)?,
+                        Ok(Job::Record(t, r)) => {
+                            pending.add(t, &r);
+                            if pending.records.len() >= CHUNK_BYTES {
+                                if let Some(c) = pending.take() {
+                                    out.write_all(&c).map_err(fail)?;
+                                }
+                            }
+                        }
                         Ok(Job::Close) | Err(RecvTimeoutError::Disconnected) => {
+                            if let Some(c) = pending.take() {
+                                out.write_all(&c).map_err(fail)?;
+                            }
                             out.write_all(&mcap::trailer()).map_err(fail)?;
                             out.flush().map_err(fail)?;
                             let _ = out.get_ref().sync_data();
@@ -283,6 +323,9 @@ impl Recorder {
                         Err(RecvTimeoutError::Timeout) => {}
                     }
                     if last_flush.elapsed() >= FLUSH_EVERY {
+                        if let Some(c) = pending.take() {
+                            out.write_all(&c).map_err(fail)?;
+                        }
                         out.flush().map_err(fail)?;
                         last_flush = Instant::now();
                     }
@@ -332,9 +375,9 @@ impl Recorder {
         let record = mcap::message(topic.id(), self.sequence, log_time, data);
         self.sequence = self.sequence.wrapping_add(1);
         let sent = if self.lossless {
-            self.tx.send(Job::Record(record)).is_ok()
+            self.tx.send(Job::Record(log_time, record)).is_ok()
         } else {
-            self.tx.try_send(Job::Record(record)).is_ok()
+            self.tx.try_send(Job::Record(log_time, record)).is_ok()
         };
         if !sent {
             self.dropped += 1;
