@@ -239,9 +239,86 @@ fn bench_link_rtt(config: &Config) {
 }
 
 fn bench_cpu() {
-    bench_cpu_with(&[], "simulator");
+    // Sessions record by default; with and without, to see what it costs.
+    let dir = std::env::temp_dir().join(format!("roboevi-bench-{}", std::process::id()));
+    let dir_s = dir.to_string_lossy().into_owned();
+    bench_cpu_with(&["--no-record"], "simulator, not recording");
+    bench_cpu_with(&["--record-dir", &dir_s], "simulator, recording");
     let fw = FirmwareSim::start();
-    bench_cpu_with(&["--port", &fw.1], "serial link to firmware-sim");
+    bench_cpu_with(
+        &["--record-dir", &dir_s, "--port", &fw.1],
+        "serial link to firmware-sim, recording",
+    );
+    let bytes: u64 = std::fs::read_dir(&dir)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0);
+    println!(
+        "recordings of those two sessions (about 22 s each): {:.2} MB",
+        bytes as f64 / 1e6
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The recorder's own cost: control reports of a jog, written (serialised,
+/// compressed, to a file) as fast as it takes them.
+fn bench_record(config: &Config) {
+    use roboevi::control::{AxisJog, OperatorCommand};
+    use roboevi::record::{Recorder, SessionInfo};
+    let mut control = ControlLoop::new(config, Box::new(SimLink::new(config)));
+    let mut reports = Vec::new();
+    let mut t = 0.0;
+    for i in 0..20_000 {
+        t += control.period_s();
+        let mut c = OperatorCommand::halt(t);
+        c.halt = false;
+        // Insert and rotate, reversing every 10 s: handovers throughout.
+        let dir = if (i / 2000) % 2 == 0 { 1.0 } else { -1.0 };
+        c.jog.trans = AxisJog {
+            velocity: 10.0 * dir,
+            until_s: t + 1.0,
+            since_s: 0.0,
+            exact: false,
+        };
+        c.jog.rot = AxisJog {
+            velocity: 30.0 * dir,
+            until_s: t + 1.0,
+            since_s: 0.0,
+            exact: false,
+        };
+        reports.push(control.tick(t, &c));
+    }
+    let path = std::env::temp_dir().join(format!("roboevi-bench-{}.mcap", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let start = Instant::now();
+    let mut r = Recorder::create(&path, &SessionInfo::new("bench", config, "SIM"))
+        .unwrap()
+        .lossless();
+    for rep in &reports {
+        r.write_report(rep);
+    }
+    r.close().unwrap();
+    let s = start.elapsed().as_secs_f64();
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    let json: usize = reports
+        .iter()
+        .map(|r| serde_json::to_vec(r).unwrap().len())
+        .sum();
+    let _ = std::fs::remove_file(&path);
+    let n = reports.len() as f64;
+    println!(
+        "recorder: {:.1} us per control report (serialise, compress, write), {:.0} bytes each on disk ({:.0} as JSON, {:.1}x compressed): {:.0} kB/s, {:.0} MB an hour at 200 Hz",
+        1e6 * s / n,
+        bytes as f64 / n,
+        json as f64 / n,
+        json as f64 / bytes as f64,
+        bytes as f64 / n * 200.0 / 1e3,
+        bytes as f64 / n * 200.0 * 3600.0 / 1e6
+    );
 }
 
 fn bench_cpu_with(extra: &[&str], label: &str) {
@@ -303,6 +380,9 @@ fn main() {
     }
     if want("cpu") {
         bench_cpu();
+    }
+    if want("record") {
+        bench_record(&config);
     }
     if want("rtt") {
         bench_link_rtt(&config);
