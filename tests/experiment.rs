@@ -388,7 +388,7 @@ fn an_external_measurement_aligns_and_gives_the_same_table() {
             .find(|d| d.velocity == c.velocity && d.axis == c.axis)
             .unwrap();
         assert!(
-            (c.mae - d.mae).abs() < 0.05,
+            (c.mae - d.mae).abs() < 0.01,
             "{} mm/s: measured {} direct {}",
             c.velocity,
             c.mae,

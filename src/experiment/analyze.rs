@@ -132,6 +132,9 @@ impl Measurement {
 struct RecordedStep {
     step: Step,
     start_s: f64,
+    /// The last tick before the step: (console time, ideal, estimate), from
+    /// which its displacements count, as in the run itself.
+    base: (f64, f64, f64),
     /// (console time, ideal, estimate), absolute.
     ticks: Vec<(f64, f64, f64)>,
     handovers: Vec<bool>,
@@ -143,12 +146,18 @@ fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
     let mut current: Option<RecordedStep> = None;
     let mut last_handovers = 0;
     let mut base = None;
+    let mut last_tick = None;
     for e in &rec.entries {
         match &e.entry {
             Entry::Experiment(StepEvent::Start { step }) => {
+                let a = step.axis;
                 current = Some(RecordedStep {
                     step: step.clone(),
                     start_s: e.time_s,
+                    base: last_tick
+                        .map_or((e.time_s, 0.0, 0.0), |r: &crate::control::ControlReport| {
+                            (r.time_s, r.ideal[a], r.instrument[a])
+                        }),
                     ticks: Vec::new(),
                     handovers: Vec::new(),
                     handover_total: 0,
@@ -163,6 +172,7 @@ fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
             Entry::Experiment(StepEvent::Interrupted { .. }) => current = None,
             Entry::Control(r) => {
                 last_handovers = r.handovers;
+                last_tick = Some(r.as_ref());
                 if let Some(s) = &mut current {
                     let a = s.step.axis;
                     s.ticks.push((r.time_s, r.ideal[a], r.instrument[a]));
@@ -190,7 +200,7 @@ fn cost(m: &Measurement, steps: &[&RecordedStep], offset: f64, stride: usize) ->
     let mut sum = 0.0;
     let mut n = 0usize;
     for s in steps {
-        let (t0, _, e0) = *s.ticks.first()?;
+        let (t0, _, e0) = s.base;
         let m0 = m.at(t0 - offset)?;
         for &(t, _, e) in s.ticks.iter().step_by(stride) {
             let v = m.at(t - offset)?;
@@ -215,7 +225,7 @@ pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepRes
             m.name
         ));
     }
-    let first = steps[0].ticks[0].0;
+    let first = steps[0].base.0;
     let last = steps
         .last()
         .and_then(|s| s.ticks.last())
@@ -254,7 +264,9 @@ pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepRes
             m.name
         )
     })?;
-    let (offset_s, _) = search((o - 0.2).max(lo), (o + 0.2).min(hi), 0.002, 4).unwrap_or((o, 0.0));
+    let (o, _) = search((o - 0.2).max(lo), (o + 0.2).min(hi), 0.002, 4).unwrap_or((o, 0.0));
+    let (offset_s, _) =
+        search((o - 0.004).max(lo), (o + 0.004).min(hi), 0.0002, 1).unwrap_or((o, 0.0));
     let rms = cost(m, &steps, offset_s, 1).unwrap_or(f64::INFINITY);
     let distance = steps.iter().map(|s| s.step.distance).fold(0.0, f64::max);
     let limit = 0.1 * distance;
@@ -269,7 +281,7 @@ pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepRes
     let results = steps
         .iter()
         .map(|s| {
-            let (t0, i0, _) = s.ticks[0];
+            let (t0, i0, _) = s.base;
             let m0 = m.at(t0 - offset_s).unwrap_or(0.0);
             let samples = s
                 .ticks
