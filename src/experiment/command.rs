@@ -102,10 +102,17 @@ fn protocol(config: &Config, args: &TrackingArgs) -> Result<Protocol, CliError> 
             .instrument
             .iter()
             .map(|name| {
-                config
+                // The whole name, or the start of just one.
+                let lower = name.to_lowercase();
+                let exact = config
                     .instruments
                     .iter()
-                    .position(|i| i.name.eq_ignore_ascii_case(name))
+                    .position(|i| i.name.to_lowercase() == lower);
+                let starts: Vec<usize> = (0..config.instruments.len())
+                    .filter(|&i| config.instruments[i].name.to_lowercase().starts_with(&lower))
+                    .collect();
+                exact
+                    .or(if starts.len() == 1 { Some(starts[0]) } else { None })
                     .ok_or_else(|| {
                         CliError::Usage(format!(
                             "--instrument {name:?}: no such instrument profile; the configuration has {}",
