@@ -468,3 +468,63 @@ fn a_killed_console_leaves_a_recording_readable_to_its_last_second() {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
+
+/// A recording played back in a real terminal: the console's screen with
+/// the replay's line, pause and seek, and the terminal restored after.
+#[test]
+fn a_recording_replays_in_the_terminal() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = scratch("replay");
+    let out = dir.join("run");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args([
+            "experiment",
+            "tracking",
+            "--axes",
+            "translation",
+            "--trans-mm-s",
+            "15",
+        ])
+        .args(["--distance-mm", "60", "--instrument", "catheter", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let file = out.join("recording.mcap");
+    let mut c = Console::start(&format!("replay {} --speed 2", file.display()));
+    let s = c.wait_for("REPLAY recording.mcap", Duration::from_secs(20));
+    assert!(s.contains("x2 PLAYING"), "{s}");
+    // It plays: the instrument goes in, handing over on the way.
+    c.wait_for("handover: cart", Duration::from_secs(10));
+    c.send(b" ");
+    let paused = c.wait_for("PAUSED", Duration::from_secs(5));
+    let depth = c.number_after("depth");
+    c.pump(Duration::from_millis(500));
+    assert_eq!(c.number_after("depth"), depth, "paused:\n{paused}");
+    // End, then Home: back to the start, at rest.
+    c.send(b"\x1b[4~");
+    c.wait_for("END", Duration::from_secs(5));
+    assert!(c.number_after("depth") > 59.0, "{}", c.screen());
+    // Still paused (since the space above): Home goes to the start and
+    // stays there.
+    c.send(b"\x1b[1~");
+    c.wait_for(
+        "recording.mcap 0.0 / 5.5 s x2 PAUSED",
+        Duration::from_secs(5),
+    );
+    c.pump(Duration::from_millis(300));
+    assert!(
+        c.screen().contains("0.0 / 5.5 s x2 PAUSED"),
+        "{}",
+        c.screen()
+    );
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+    assert!(
+        after.contains(" icanon") && !after.contains("-icanon"),
+        "{after}"
+    );
+    let _ = c.child.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -567,3 +567,61 @@ fn tracking_through_the_binary_writes_the_report_folder_and_refuses_bad_runs() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A recording with any bytes changed or cut off reads without a panic: up
+/// to the damage, or with a message that names it.
+mod damage {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn recording() -> &'static Vec<u8> {
+        static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+        BYTES.get_or_init(|| {
+            let dir = scratch("prop");
+            let config = Config::default();
+            let p = Protocol {
+                trans_mm_s: vec![10.0],
+                distance_mm: 5.0,
+                rot_deg_s: vec![],
+                angle_deg: 10.0,
+                repetitions: 1,
+                instruments: vec![0],
+            };
+            let (_, rec) = run_recorded(&dir, &p);
+            let b = std::fs::read(&rec.path).unwrap();
+            let _ = std::fs::remove_dir_all(&dir);
+            b
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        #[test]
+        fn any_damage_is_read_up_to_or_named(
+            flips in proptest::collection::vec((0.0..1.0f64, any::<u8>()), 0..6),
+            keep in 0.0..1.0f64,
+        ) {
+            let mut b = recording().clone();
+            for (at, byte) in flips {
+                let i = ((b.len() - 1) as f64 * at) as usize;
+                b[i] = byte;
+            }
+            b.truncate(((b.len() as f64) * keep) as usize);
+            let path = std::env::temp_dir().join(format!(
+                "roboevi-prop-{}-{:?}.mcap",
+                std::process::id(),
+                std::thread::current().id()
+            ));
+            std::fs::write(&path, &b).unwrap();
+            match Recording::read(&path) {
+                Ok(rec) => {
+                    let whole = recording().len();
+                    prop_assert!(rec.damage.is_some() || b.len() == whole);
+                    prop_assert!(rec.controls().count() <= 1000);
+                }
+                Err(e) => prop_assert!(!e.is_empty()),
+            }
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+}
