@@ -578,7 +578,6 @@ mod damage {
         static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
         BYTES.get_or_init(|| {
             let dir = scratch("prop");
-            let config = Config::default();
             let p = Protocol {
                 trans_mm_s: vec![10.0],
                 distance_mm: 5.0,
