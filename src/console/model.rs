@@ -151,6 +151,8 @@ pub enum Msg {
     Pad(PadEvent),
     /// Gamepads cannot be read on this machine (why).
     PadUnavailable(String),
+    /// The session's recording stopped or lost messages (why).
+    RecordingProblem(String),
     Control(Box<ControlReport>),
     /// Regular UI tick: refresh held keys, check time-outs.
     Tick,
@@ -799,6 +801,10 @@ impl Model {
             }
             Msg::Control(report) => self.control(*report, now_s),
             Msg::Pad(ev) => self.pad(ev, now_s),
+            Msg::RecordingProblem(why) => {
+                // Not a fault of the robot: motion is unaffected.
+                self.log(now_s, Severity::Warning, format!("recording: {why}"));
+            }
             Msg::PadUnavailable(why) => {
                 self.log(
                     now_s,

@@ -144,6 +144,9 @@ impl Runtime for TerminalRuntime {
     }
 
     fn next_event(&mut self) -> AppEvent {
+        if let Some(why) = self.recorder.as_mut().and_then(|r| r.recorder.problem()) {
+            return AppEvent::Msg(Msg::RecordingProblem(why));
+        }
         let wait = self.next_tick.saturating_duration_since(Instant::now());
         match self.rx.recv_timeout(wait) {
             Ok(msg) => AppEvent::Msg(msg),

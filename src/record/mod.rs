@@ -230,6 +230,10 @@ const CHUNK_BYTES: usize = 1 << 20;
 /// Writes a recording on its own thread.
 pub struct Recorder {
     tx: SyncSender<Job>,
+    /// Set by the writer thread when it fails.
+    failure: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    /// What `problem` last told: the failure, the messages lost, when.
+    told: (bool, u64, Option<Instant>),
     handle: Option<std::thread::JoinHandle<Result<(), String>>>,
     path: PathBuf,
     started_unix_ns: u64,
@@ -292,48 +296,29 @@ impl Recorder {
         // Bounded: a stuck disk drops records rather than memory growing.
         let (tx, rx) = mpsc::sync_channel::<Job>(16_384);
         let shown = path.display().to_string();
+        let failure = std::sync::Arc::new(std::sync::Mutex::new(None));
+        let failed = failure.clone();
+        let synced = path.to_path_buf();
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
-                let fail = |e: std::io::Error| format!("cannot write the recording {shown}: {e}");
-                let mut last_flush = Instant::now();
-                let mut pending = Pending {
-                    records: Vec::with_capacity(CHUNK_BYTES + 4096),
-                    span: None,
-                };
-                loop {
-                    match rx.recv_timeout(FLUSH_EVERY) {
-                        Ok(Job::Record(t, r)) => {
-                            pending.add(t, &r);
-                            if pending.records.len() >= CHUNK_BYTES {
-                                if let Some(c) = pending.take() {
-                                    out.write_all(&c).map_err(fail)?;
-                                }
-                            }
-                        }
-                        Ok(Job::Close) | Err(RecvTimeoutError::Disconnected) => {
-                            if let Some(c) = pending.take() {
-                                out.write_all(&c).map_err(fail)?;
-                            }
-                            out.write_all(&mcap::trailer()).map_err(fail)?;
-                            out.flush().map_err(fail)?;
-                            let _ = out.get_ref().sync_data();
-                            return Ok(());
-                        }
-                        Err(RecvTimeoutError::Timeout) => {}
-                    }
-                    if last_flush.elapsed() >= FLUSH_EVERY {
-                        if let Some(c) = pending.take() {
-                            out.write_all(&c).map_err(fail)?;
-                        }
-                        out.flush().map_err(fail)?;
-                        last_flush = Instant::now();
+                let result = write_loop(rx, out, &shown);
+                // The writer is gone with the loop; the file is synced here.
+                if let Ok(f) = File::open(&synced) {
+                    let _ = f.sync_all();
+                }
+                if let Err(e) = &result {
+                    if let Ok(mut f) = failed.lock() {
+                        *f = Some(e.clone());
                     }
                 }
+                result
             })
             .map_err(|e| format!("cannot start the recorder: {e}"))?;
         Ok(Recorder {
             tx,
+            failure,
+            told: (false, 0, None),
             handle: Some(handle),
             path: path.to_path_buf(),
             started_unix_ns,
@@ -342,7 +327,51 @@ impl Recorder {
             lossless: false,
         })
     }
+}
 
+/// The writer thread: gathers messages into chunks, writes one at least
+/// every `FLUSH_EVERY`, and the trailer at the end.
+fn write_loop<W: Write>(
+    rx: mpsc::Receiver<Job>,
+    mut out: BufWriter<W>,
+    shown: &str,
+) -> Result<(), String> {
+    let fail = |e: std::io::Error| format!("cannot write the recording {shown}: {e}");
+    let mut last_flush = Instant::now();
+    let mut pending = Pending {
+        records: Vec::with_capacity(CHUNK_BYTES + 4096),
+        span: None,
+    };
+    loop {
+        match rx.recv_timeout(FLUSH_EVERY) {
+            Ok(Job::Record(t, r)) => {
+                pending.add(t, &r);
+                if pending.records.len() >= CHUNK_BYTES {
+                    if let Some(c) = pending.take() {
+                        out.write_all(&c).map_err(fail)?;
+                    }
+                }
+            }
+            Ok(Job::Close) | Err(RecvTimeoutError::Disconnected) => {
+                if let Some(c) = pending.take() {
+                    out.write_all(&c).map_err(fail)?;
+                }
+                out.write_all(&mcap::trailer()).map_err(fail)?;
+                return out.flush().map_err(fail);
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+        if last_flush.elapsed() >= FLUSH_EVERY {
+            if let Some(c) = pending.take() {
+                out.write_all(&c).map_err(fail)?;
+            }
+            out.flush().map_err(fail)?;
+            last_flush = Instant::now();
+        }
+    }
+}
+
+impl Recorder {
     /// Never drops a record: writing waits for the disk. Not for a console
     /// in real time, whose loop must not wait.
     pub fn lossless(mut self) -> Self {
@@ -360,6 +389,31 @@ impl Recorder {
             Ok(data) => self.push(topic, time_s, &data),
             Err(_) => self.dropped += 1,
         }
+    }
+
+    /// Something new to tell the operator: the writer failed, or messages
+    /// were lost since the last time.
+    pub fn problem(&mut self) -> Option<String> {
+        if self.told.0 {
+            return None;
+        }
+        let failed = self.failure.lock().ok().and_then(|f| f.clone());
+        if let Some(e) = failed {
+            self.told.0 = true;
+            return Some(format!("{e}; the session goes on without it"));
+        }
+        // Losses at most every few seconds, not on every message.
+        let due = self
+            .told
+            .2
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(5));
+        if self.dropped > self.told.1 && due {
+            let lost = self.dropped - self.told.1;
+            self.told.1 = self.dropped;
+            self.told.2 = Some(Instant::now());
+            return Some(format!("{lost} messages lost: the disk falls behind"));
+        }
+        None
     }
 
     /// A control report: it carries its own time.
@@ -459,7 +513,7 @@ impl SessionRecorder {
                     r.write(Topic::Pad, now_s, &PadBody { event })
                 }
             }
-            Msg::PadUnavailable(_) | Msg::Tick => {}
+            Msg::PadUnavailable(_) | Msg::RecordingProblem(_) | Msg::Tick => {}
         }
         // The command's issue time changes every update; record changes of
         // what it asks.
@@ -749,6 +803,50 @@ pub fn utc_stamp(unix_s: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A writer whose disk is full.
+    struct Full;
+    impl Write for Full {
+        fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
+            Err(std::io::Error::other("No space left on device"))
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_failing_disk_is_an_error_naming_the_file_and_told_once() {
+        let (tx, rx) = mpsc::sync_channel(4);
+        tx.send(Job::Record(0, vec![0; 10])).unwrap();
+        tx.send(Job::Close).unwrap();
+        let e = write_loop(rx, BufWriter::with_capacity(4, Full), "s.mcap").unwrap_err();
+        assert_eq!(
+            e,
+            "cannot write the recording s.mcap: No space left on device"
+        );
+
+        let path = std::env::temp_dir().join(format!("roboevi-unit-{}.mcap", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let info = SessionInfo::new("console", &Config::default(), "SIM");
+        let mut r = Recorder::create(&path, &info).unwrap();
+        assert_eq!(r.problem(), None);
+        r.dropped = 3;
+        assert_eq!(
+            r.problem().as_deref(),
+            Some("3 messages lost: the disk falls behind")
+        );
+        r.dropped = 5;
+        assert_eq!(r.problem(), None, "not again within seconds");
+        *r.failure.lock().unwrap() = Some("cannot write the recording x: full".into());
+        assert_eq!(
+            r.problem().as_deref(),
+            Some("cannot write the recording x: full; the session goes on without it")
+        );
+        assert_eq!(r.problem(), None, "told once");
+        drop(r);
+        let _ = std::fs::remove_file(&path);
+    }
 
     #[test]
     fn utc_stamps_are_calendar_dates() {
