@@ -927,6 +927,13 @@ mod tests {
             p,
             vec!["gamepad.deadzone = 0.9: must be between 0 and 0.5".to_string()]
         );
+        let p = problems("[trials]\ntargets = []\n");
+        assert_eq!(
+            p,
+            vec!["trials.targets: needs 1 to 9 targets (chosen by digit), has 0".to_string()]
+        );
+        let p = problems("[trials]\ntime_limit_s = 0\n");
+        assert!(p[0].starts_with("trials.time_limit_s = 0"), "{p:?}");
         let p = problems("[keys]\nestop = []\n");
         assert_eq!(p, vec!["keys.estop: needs at least one key".to_string()]);
         let p = problems("[keys]\nhold = [\"Uup\"]\n");

@@ -21,11 +21,21 @@ fn scratch(what: &str) -> std::path::PathBuf {
 }
 
 struct Console {
+    /// The console's data folder (its recordings), removed with it.
+    data: Option<std::path::PathBuf>,
     parser: vt100::Parser,
     raw: Vec<u8>,
     rx: mpsc::Receiver<Vec<u8>>,
     writer: Box<dyn Write + Send>,
     child: Box<dyn portable_pty::Child + Send + Sync>,
+}
+
+impl Drop for Console {
+    fn drop(&mut self) {
+        if let Some(d) = &self.data {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
 }
 
 impl Console {
@@ -38,8 +48,11 @@ impl Console {
         let mut cmd = CommandBuilder::new("sh");
         cmd.args(["-c", &script, env!("CARGO_BIN_EXE_roboevi")]);
         // Sessions record by default: into a folder of the test's own.
-        cmd.env("XDG_DATA_HOME", scratch("data"));
-        Console::spawn(cmd)
+        let data = scratch("data");
+        cmd.env("XDG_DATA_HOME", &data);
+        let mut c = Console::spawn(cmd);
+        c.data = Some(data);
+        c
     }
 
     /// The binary itself on the terminal, so that it can be killed.
@@ -76,6 +89,7 @@ impl Console {
         // Keep the master alive as long as the console runs.
         std::mem::forget(pty.master);
         Console {
+            data: None,
             parser: vt100::Parser::new(
                 std::num::NonZero::new(ROWS).unwrap(),
                 std::num::NonZero::new(COLS).unwrap(),
@@ -86,6 +100,14 @@ impl Console {
             writer,
             child,
         }
+    }
+
+    /// The recordings the console made.
+    fn recordings(&self) -> Vec<std::path::PathBuf> {
+        let Some(d) = &self.data else { return vec![] };
+        std::fs::read_dir(d.join("roboevi/recordings"))
+            .map(|r| r.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default()
     }
 
     fn pump(&mut self, wait: Duration) {
@@ -193,6 +215,16 @@ fn jog_hand_over_quit_and_the_terminal_is_restored() {
     let after = c.wait_for("roboevi exited", Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");
     assert!(after.contains("session ended at depth"), "{after}");
+    // Recorded by default, in the data directory, and closed whole.
+    assert!(after.contains("recorded to "), "{after}");
+    let files = c.recordings();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let rec = roboevi::record::Recording::read(&files[0]).unwrap();
+    assert_eq!(
+        rec.damage, None,
+        "a console that quits closes its recording"
+    );
+    assert!(rec.controls().count() > 100);
     // Raw mode is off again: canonical input and echo.
     assert!(
         after.contains(" icanon") && after.contains(" echo "),

@@ -199,8 +199,14 @@ impl Replay {
         } else {
             "PLAYING"
         };
+        // A damaged file plays up to the damage; the line says so.
+        let damaged = if self.damage.is_some() {
+            " (damaged: read up to here)"
+        } else {
+            ""
+        };
         format!(
-            " REPLAY {} {:.1} / {:.1} s x{} {state} | Space pause, +/- speed, Left/Right 5 s, PgUp/PgDn 60 s, Home/End, q quit ",
+            " REPLAY {} {:.1} / {:.1} s{damaged} x{} {state} | Space pause, +/- speed, Left/Right 5 s, PgUp/PgDn 60 s, Home/End, q quit ",
             self.name, self.time_s, self.end_s, self.speed
         )
     }
