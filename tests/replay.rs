@@ -304,3 +304,23 @@ fn the_replay_shows_what_the_live_console_showed_and_seeks_both_ways() {
     assert!(top.contains("REPLAY SIM"), "{top}");
     assert!(replay.key(KeyCode::Char('q')));
 }
+
+#[test]
+fn a_damaged_recording_replays_up_to_the_damage_and_says_so() {
+    let (mut rec, _) = trials_session();
+    let whole = Replay::new(&rec).unwrap();
+    assert!(!whole.status().contains("damaged"), "{}", whole.status());
+    // As the reader leaves a cut file: the entries up to the cut, and why.
+    let keep = rec.entries.len() / 2;
+    rec.entries.truncate(keep);
+    rec.damage = Some("x.mcap is truncated at byte 100".into());
+    let mut cut = Replay::new(&rec).unwrap();
+    assert!(cut.end_s < whole.end_s);
+    cut.seek(f64::INFINITY);
+    assert_eq!(cut.time_s, cut.end_s);
+    assert!(
+        cut.status().contains("(damaged: read up to here)"),
+        "{}",
+        cut.status()
+    );
+}
