@@ -331,55 +331,68 @@ fn open_chunk(compression: &str, size: u64, records: &[u8]) -> Result<Vec<u8>, S
 
 /// Reads the records of a whole or cut file.
 pub fn read(bytes: &[u8]) -> Read {
-    let mut out = Read {
-        records: Vec::new(),
-        closed: false,
-        damage: None,
-    };
+    let mut records = Vec::new();
+    let (closed, damage) = visit(bytes, &mut |r| {
+        records.push(r);
+        true
+    });
+    Read {
+        records,
+        closed,
+        damage,
+    }
+}
+
+/// Hands each record of a whole or cut file to `f`, chunks opened, in
+/// order, until `f` returns false or the file ends; returns whether the
+/// file was closed, and the damage that stopped the reading. Nothing is
+/// kept: a long recording reads in the memory of what `f` keeps.
+pub fn visit(bytes: &[u8], f: &mut dyn FnMut(Record) -> bool) -> (bool, Option<Damage>) {
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        out.damage = Some(if bytes.is_empty() || MAGIC.starts_with(bytes) {
+        let d = if bytes.is_empty() || MAGIC.starts_with(bytes) {
             Damage::Truncated { at_byte: 0 }
         } else {
             Damage::NotMcap
-        });
-        return out;
+        };
+        return (false, Some(d));
     }
     let mut c = Cursor {
         b: bytes,
         at: MAGIC.len(),
     };
+    let mut after_footer = false;
     loop {
         let start = c.at as u64;
         if c.at == bytes.len() {
             // A file cut exactly between records.
-            out.damage = Some(Damage::Truncated { at_byte: start });
-            return out;
+            return (false, Some(Damage::Truncated { at_byte: start }));
         }
-        if out.records.last() == Some(&Record::Footer) {
+        if after_footer {
             if &bytes[c.at..] == MAGIC {
-                out.closed = true;
-            } else {
-                out.damage = Some(Damage::Corrupt {
+                return (true, None);
+            }
+            return (
+                false,
+                Some(Damage::Corrupt {
                     at_byte: start,
                     why: "bytes after the footer are not the closing magic".into(),
-                });
-            }
-            return out;
+                }),
+            );
         }
         let (Some(op), Some(len)) = (c.take(1).map(|b| b[0]), c.u64()) else {
-            out.damage = Some(Damage::Truncated { at_byte: start });
-            return out;
+            return (false, Some(Damage::Truncated { at_byte: start }));
         };
         if len > MAX_RECORD {
-            out.damage = Some(Damage::Corrupt {
-                at_byte: start,
-                why: format!("record 0x{op:02x} claims {len} bytes"),
-            });
-            return out;
+            return (
+                false,
+                Some(Damage::Corrupt {
+                    at_byte: start,
+                    why: format!("record 0x{op:02x} claims {len} bytes"),
+                }),
+            );
         }
         let Some(body) = c.take(len as usize) else {
-            out.damage = Some(Damage::Truncated { at_byte: start });
-            return out;
+            return (false, Some(Damage::Truncated { at_byte: start }));
         };
         match parse_body(op, body) {
             Some(Record::Chunk {
@@ -390,37 +403,56 @@ pub fn read(bytes: &[u8]) -> Read {
                 let inner = match open_chunk(&compression, uncompressed_size, &records) {
                     Ok(inner) => inner,
                     Err(why) => {
-                        out.damage = Some(Damage::Corrupt {
-                            at_byte: start,
-                            why,
-                        });
-                        return out;
+                        return (
+                            false,
+                            Some(Damage::Corrupt {
+                                at_byte: start,
+                                why,
+                            }),
+                        );
                     }
                 };
                 // The chunk's records, read as a file's are.
                 let mut file = MAGIC.to_vec();
                 file.extend_from_slice(&inner);
-                let r = read(&file);
-                out.records.extend(r.records);
-                match r.damage {
+                drop(inner);
+                let mut stopped = false;
+                let (_, damage) = visit(&file, &mut |r| {
+                    let go_on = f(r);
+                    stopped |= !go_on;
+                    go_on
+                });
+                if stopped {
+                    return (false, None);
+                }
+                match damage {
                     Some(Damage::Truncated { at_byte }) if at_byte as usize == file.len() => {}
                     Some(d) => {
-                        out.damage = Some(Damage::Corrupt {
-                            at_byte: start,
-                            why: format!("inside the chunk: {d}"),
-                        });
-                        return out;
+                        return (
+                            false,
+                            Some(Damage::Corrupt {
+                                at_byte: start,
+                                why: format!("inside the chunk: {d}"),
+                            }),
+                        );
                     }
                     None => {}
                 }
             }
-            Some(r) => out.records.push(r),
+            Some(r) => {
+                after_footer = r == Record::Footer;
+                if !f(r) {
+                    return (false, None);
+                }
+            }
             None => {
-                out.damage = Some(Damage::Corrupt {
-                    at_byte: start,
-                    why: format!("record 0x{op:02x} of {len} bytes does not parse"),
-                });
-                return out;
+                return (
+                    false,
+                    Some(Damage::Corrupt {
+                        at_byte: start,
+                        why: format!("record 0x{op:02x} of {len} bytes does not parse"),
+                    }),
+                );
             }
         }
     }

@@ -669,19 +669,12 @@ impl Recording {
     pub fn read(path: &Path) -> Result<Recording, String> {
         let bytes = std::fs::read(path)
             .map_err(|e| format!("cannot read the recording {}: {e}", path.display()))?;
-        let read = mcap::read(&bytes);
         let shown = path.display();
-        if read.damage == Some(mcap::Damage::NotMcap) {
-            return Err(format!(
-                "{shown} is not a recording: {}",
-                mcap::Damage::NotMcap
-            ));
-        }
         let mut session = None;
         let mut entries = Vec::new();
-        let mut damage = read.damage.as_ref().map(|d| d.to_string());
         let mut channels = std::collections::HashMap::new();
-        for record in read.records {
+        let mut bad_message = None;
+        let (_, damage) = mcap::visit(&bytes, &mut |record| {
             match record {
                 mcap::Record::Channel { id, topic, .. } => {
                     channels.insert(id, topic);
@@ -691,10 +684,8 @@ impl Recording {
                         .get(&channel)
                         .and_then(|name| Topic::ALL.into_iter().find(|t| t.name() == name))
                         .filter(|t| Topic::from_id(channel) == Some(*t));
-                    let Some(topic) = topic else {
-                        // A channel of another writer: not ours to read.
-                        continue;
-                    };
+                    // A channel of another writer is not ours to read.
+                    let Some(topic) = topic else { return true };
                     match decode(topic, &data) {
                         Ok(Stamp {
                             entry: Entry::Session(s),
@@ -702,18 +693,27 @@ impl Recording {
                         }) => session = Some(*s),
                         Ok(stamp) => entries.push(stamp),
                         Err(e) => {
-                            damage = Some(format!(
+                            bad_message = Some(format!(
                                 "damaged: message {} on {} does not parse ({e})",
                                 entries.len() + 1,
                                 topic.name()
                             ));
-                            break;
+                            return false;
                         }
                     }
                 }
                 _ => {}
             }
+            true
+        });
+        drop(bytes);
+        if damage == Some(mcap::Damage::NotMcap) {
+            return Err(format!(
+                "{shown} is not a recording: {}",
+                mcap::Damage::NotMcap
+            ));
         }
+        let mut damage = bad_message.or(damage.map(|d| d.to_string()));
         let Some(session) = session else {
             return Err(match damage {
                 Some(d) => format!("{shown} holds no session: {d}"),
