@@ -1222,3 +1222,20 @@ fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
         "old telemetry is an alarm"
     );
 }
+
+/// A navigation trial: the target prompt, then the trial on the status bar
+/// with its clock and branch insertions.
+#[test]
+fn trial_prompt_and_running_trial() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.5);
+    app.key(KeyCode::Char('t'));
+    snapshot_both(&mut app, "trial_prompt");
+    app.key(KeyCode::Char('2'));
+    app.hold_key(KeyCode::Char('w'), 1.0);
+    app.key(KeyCode::Char('b'));
+    app.run_to(35.6);
+    let a = app.model.trials.active.as_ref().expect("a trial runs");
+    assert_eq!((a.number, a.branch_insertions), (1, 1));
+    snapshot_both(&mut app, "trial_running");
+}

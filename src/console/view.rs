@@ -108,7 +108,7 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
                 .map_or(String::new(), |l| format!(" ASSIST {l} ")),
             t.leader(),
         ),
-        Span::styled(trial_label(m), t.leader()),
+        Span::styled(trial_label(m, wide), t.leader()),
         Span::styled(
             format!(" keys: {release} "),
             if keys_active {
@@ -135,9 +135,9 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
 }
 
 /// The serial link's health: the wire's round trip, rate and errors.
-/// The running trial: number, target, clock against its limit, branch
-/// insertions.
-fn trial_label(m: &Model) -> String {
+/// The running trial: number, target (when wide: the log names it too),
+/// clock against its limit, branch insertions.
+fn trial_label(m: &Model, wide: bool) -> String {
     let Some(a) = &m.trials.active else {
         return String::new();
     };
@@ -146,9 +146,13 @@ fn trial_label(m: &Model) -> String {
         format!("{}:{:02}", s / 60, s % 60)
     };
     format!(
-        " TRIAL {} {} {}/{} br {} ",
+        " TRIAL {}{} {}/{} br {} ",
         a.number,
-        a.target,
+        if wide {
+            format!(" {}", a.target)
+        } else {
+            String::new()
+        },
         clock(m.now_s - a.started_s),
         clock(m.trials.time_limit_s),
         a.branch_insertions
