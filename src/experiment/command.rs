@@ -81,6 +81,16 @@ fn report_dir(given: &Option<PathBuf>, prefix: &str) -> Result<PathBuf, CliError
 
 static INTERRUPT: AtomicBool = AtomicBool::new(false);
 
+/// `"Guidewire ...", "Catheter ..."`, for messages.
+fn instrument_names(config: &Config) -> String {
+    config
+        .instruments
+        .iter()
+        .map(|i| format!("{:?}", i.name))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn protocol(config: &Config, args: &TrackingArgs) -> Result<Protocol, CliError> {
     let mut p = Protocol::paper(config);
     if !args.trans_mm_s.is_empty() {
@@ -116,12 +126,7 @@ fn protocol(config: &Config, args: &TrackingArgs) -> Result<Protocol, CliError> 
                     .ok_or_else(|| {
                         CliError::Usage(format!(
                             "--instrument {name:?}: no such instrument profile; the configuration has {}",
-                            config
-                                .instruments
-                                .iter()
-                                .map(|i| format!("{:?}", i.name))
-                                .collect::<Vec<_>>()
-                                .join(", ")
+                            instrument_names(config)
                         ))
                     })
             })
@@ -218,12 +223,7 @@ pub fn tracking(
             if p.instruments.len() > 1 {
                 return Err(CliError::Usage(format!(
                     "a run on the real robot uses the one instrument loaded: pass --instrument with its name ({})",
-                    config
-                        .instruments
-                        .iter()
-                        .map(|i| format!("{:?}", i.name))
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                    instrument_names(config)
                 )));
             }
             confirm_real_run(path, &p, config)?;
