@@ -378,4 +378,31 @@ fn a_console_that_cannot_record_where_asked_does_not_start() {
         "{}",
         stderr(&o)
     );
+    // A real recording, but no terminal to play it on.
+    let dir = std::env::temp_dir().join(format!("roboevi-cli-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_string_lossy().into_owned();
+    let o = roboevi(&[
+        "experiment",
+        "tracking",
+        "--axes",
+        "rotation",
+        "--rot-deg-s",
+        "30",
+        "--angle-deg",
+        "30",
+        "--instrument",
+        "guidewire",
+        "--out",
+        &out,
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = roboevi(&["replay", &format!("{out}/recording.mcap")]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("replay needs a terminal"),
+        "{}",
+        stderr(&o)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
