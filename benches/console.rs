@@ -111,7 +111,12 @@ fn bench_latency(config: &Config) {
         first_motion: first.clone(),
     };
     let clock = Clock::start();
-    let control = ControlThread::spawn(ControlLoop::new(config, Box::new(link)), clock, |_| true);
+    let control = ControlThread::spawn(
+        ControlLoop::new(config, Box::new(link)),
+        clock,
+        roboevi::control::StopLatch::new(),
+        |_| true,
+    );
     let mut model = Model::new(
         config,
         config.keymap().unwrap(),

@@ -468,6 +468,61 @@ pub struct ControlThread {
 /// Set by a panic anywhere in the console: the control loop halts the robot.
 pub static PANIC_HALT: AtomicBool = AtomicBool::new(false);
 
+/// Stops that reach the control thread directly, without waiting for the
+/// console's event loop (which may be busy drawing, blocked on a terminal
+/// that stopped reading, or far behind a burst of input).
+///
+/// - An E-STOP key is counted by the input thread the moment it is read;
+///   the control loop halts while any E-STOP read has not yet been taken in
+///   by the console model (`estops_seen`), after which the model's own latch
+///   keeps the halt (and its reset ends it, as an operator action).
+/// - `halt` is set by a signal (terminate, suspend): the robot halts until
+///   it is cleared.
+#[derive(Debug, Default)]
+pub struct StopLatch {
+    estops_read: std::sync::atomic::AtomicU64,
+    estops_seen: std::sync::atomic::AtomicU64,
+    halt: AtomicBool,
+    /// Every axis was at rest on the last control step.
+    at_rest: AtomicBool,
+}
+
+impl StopLatch {
+    pub fn new() -> Arc<Self> {
+        Arc::new(StopLatch::default())
+    }
+
+    /// An E-STOP was read from an input device.
+    pub fn estop_read(&self) {
+        self.estops_read.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// The E-STOPs read so far, for the console to take in.
+    pub fn estops_read(&self) -> u64 {
+        self.estops_read.load(Ordering::SeqCst)
+    }
+
+    /// The console has taken in the E-STOPs up to `n` (and commands the halt
+    /// itself from now on).
+    pub fn estops_seen(&self, n: u64) {
+        self.estops_seen.fetch_max(n, Ordering::SeqCst);
+    }
+
+    pub fn set_halt(&self, halt: bool) {
+        self.halt.store(halt, Ordering::SeqCst);
+    }
+
+    /// Whether the control loop must halt whatever the command says.
+    pub fn halting(&self) -> bool {
+        self.halt.load(Ordering::SeqCst)
+            || self.estops_read.load(Ordering::SeqCst) > self.estops_seen.load(Ordering::SeqCst)
+    }
+
+    pub fn at_rest(&self) -> bool {
+        self.at_rest.load(Ordering::SeqCst)
+    }
+}
+
 impl ControlThread {
     /// Starts `control` stepping every period, handing each report to
     /// `deliver` (false: nobody listens any more). It ends when `stop` is set
@@ -475,6 +530,7 @@ impl ControlThread {
     pub fn spawn(
         mut control: ControlLoop,
         clock: Clock,
+        latch: Arc<StopLatch>,
         mut deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
     ) -> Self {
         let command = Arc::new(Mutex::new(OperatorCommand::halt(clock.now_s())));
@@ -494,7 +550,7 @@ impl ControlThread {
                         Ok(c) => *c,
                         Err(p) => *p.into_inner(),
                     };
-                    if stopping || PANIC_HALT.load(Ordering::Relaxed) {
+                    if stopping || PANIC_HALT.load(Ordering::Relaxed) || latch.halting() {
                         // Halt, keeping what the command says of the loaded
                         // instrument and of an exchange.
                         command.halt = true;
@@ -502,6 +558,7 @@ impl ControlThread {
                     }
                     let report = control.tick(now, &command);
                     let at_rest = report.at_rest;
+                    latch.at_rest.store(at_rest, Ordering::SeqCst);
                     if !deliver(report) && !stopping {
                         // The console is gone: halt the robot, then end.
                         stop_flag.store(true, Ordering::Relaxed);

@@ -96,7 +96,20 @@ fn console(cli: &Cli) -> ExitCode {
                 "roboevi: session ended at depth {:+.2} mm, angle {:+.1} deg, {} handovers, {} faults",
                 s.depth_mm, s.angle_deg, s.handovers, s.faults
             );
-            ExitCode::SUCCESS
+            match s.signal {
+                None => ExitCode::SUCCESS,
+                Some((sig, in_exchange)) => {
+                    eprintln!("roboevi: ended by {}: axes at rest, grips kept", sig.name());
+                    if in_exchange {
+                        let (a, b) = s.grips.unwrap_or(("unknown", "unknown"));
+                        eprintln!(
+                            "roboevi: an instrument exchange was open: the grippers are left as they are (cart A {a}, cart B {b}); the instrument may be unheld"
+                        );
+                    }
+                    // The shell's convention for a death by signal.
+                    ExitCode::from((128 + sig.number()) as u8)
+                }
+            }
         }
         Err(e) => {
             eprintln!("roboevi: {e}");

@@ -5,7 +5,6 @@
 use super::model::Msg;
 use super::pad::{PadButton, PadEvent, PadStick};
 use gilrs::{Axis, Button, EventType, GilrsBuilder};
-use std::sync::mpsc::Sender;
 use std::time::Duration;
 
 fn button(b: Button) -> Option<PadButton> {
@@ -78,7 +77,15 @@ fn events(id: usize, ev: EventType, out: &mut Vec<PadEvent>) {
 
 /// Starts reading gamepads. If gilrs cannot start, the console is told why
 /// and runs on the keyboard.
-pub fn spawn(tx: Sender<Msg>) {
+///
+/// `send` blocks while the console is behind (the gamepad's state changes
+/// are never dropped: the last one is where the stick is). `estop`: the
+/// E-STOP button, counted on `latch` the moment it is read.
+pub fn spawn(
+    send: impl Fn(Msg) -> bool + Send + 'static,
+    estop: PadButton,
+    latch: std::sync::Arc<crate::control::StopLatch>,
+) {
     let _ = std::thread::Builder::new()
         .name("gamepad".into())
         .spawn(move || {
@@ -86,7 +93,7 @@ pub fn spawn(tx: Sender<Msg>) {
             let mut gilrs = match GilrsBuilder::new().with_default_filters(false).build() {
                 Ok(g) => g,
                 Err(e) => {
-                    let _ = tx.send(Msg::PadUnavailable(e.to_string()));
+                    let _ = send(Msg::PadUnavailable(e.to_string()));
                     return;
                 }
             };
@@ -125,7 +132,17 @@ pub fn spawn(tx: Sender<Msg>) {
                     None => out.push(PadEvent::Heartbeat),
                 }
                 for e in out.drain(..) {
-                    if tx.send(Msg::Pad(e)).is_err() {
+                    if let PadEvent::Button {
+                        button,
+                        pressed: true,
+                        ..
+                    } = e
+                    {
+                        if button == estop {
+                            latch.estop_read();
+                        }
+                    }
+                    if !send(Msg::Pad(e)) {
                         return;
                     }
                 }

@@ -125,6 +125,62 @@ pub enum Input {
     },
     Focus(bool),
     Resize,
+    /// The terminal's size in cells (at start and on every resize).
+    Size {
+        cols: u16,
+        rows: u16,
+    },
+    /// An E-STOP read by the input thread, taken in ahead of everything
+    /// queued with it.
+    EStop,
+    /// A signal from outside (session manager, shell, `kill`).
+    Signal(Signal),
+}
+
+/// The signals the console handles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Signal {
+    Term,
+    Hup,
+    Int,
+    Quit,
+    /// Job control: stop (Ctrl-Z in a shell that owns the terminal, `kill -TSTP`).
+    Tstp,
+    /// Continued after a stop (ours or `kill -STOP`).
+    Cont,
+}
+
+impl Signal {
+    pub fn name(self) -> &'static str {
+        match self {
+            Signal::Term => "SIGTERM",
+            Signal::Hup => "SIGHUP",
+            Signal::Int => "SIGINT",
+            Signal::Quit => "SIGQUIT",
+            Signal::Tstp => "SIGTSTP",
+            Signal::Cont => "SIGCONT",
+        }
+    }
+
+    /// The signal's number on this system.
+    pub fn number(self) -> i32 {
+        match self {
+            Signal::Term => 15,
+            Signal::Hup => 1,
+            Signal::Int => 2,
+            Signal::Quit => 3,
+            Signal::Tstp => 20,
+            Signal::Cont => 18,
+        }
+    }
+
+    /// Whether it ends the console.
+    pub fn terminates(self) -> bool {
+        matches!(
+            self,
+            Signal::Term | Signal::Hup | Signal::Int | Signal::Quit
+        )
+    }
 }
 
 impl Input {
@@ -243,6 +299,24 @@ pub struct Model {
     pub hold: bool,
     /// Stopped by the stop key: halted until the next motion key.
     pub stopped: bool,
+    /// The signal that ended the session, if one did.
+    pub ended_by: Option<Signal>,
+    /// The session ended by a signal while an exchange had the grippers open.
+    pub ended_in_exchange: bool,
+    /// A job-control stop was asked at this time: the console suspends
+    /// itself once the robot is at rest.
+    suspend_asked: Option<f64>,
+    /// Suspended by the console itself (the continue is expected).
+    suspended_self: bool,
+    /// The terminal's modes must be set again (continued by someone else).
+    reenter: bool,
+    /// The terminal's size, once known.
+    pub screen_size: Option<(u16, u16)>,
+    /// Motion input older than this when taken in is dropped (s).
+    stale_input_s: f64,
+    /// Stale inputs dropped since the last log line, and that line's time.
+    dropped_inputs: u64,
+    last_drop_log_s: f64,
     pub quitting: Option<f64>,
     pub quit_done: bool,
     pub help: bool,
@@ -317,6 +391,15 @@ impl Model {
             estop: false,
             hold: false,
             stopped: false,
+            ended_by: None,
+            ended_in_exchange: false,
+            suspend_asked: None,
+            suspended_self: false,
+            reenter: false,
+            screen_size: None,
+            stale_input_s: config.console.repeat_timeout_ms / 1000.0,
+            dropped_inputs: 0,
+            last_drop_log_s: f64::NEG_INFINITY,
             quitting: None,
             quit_done: false,
             help: false,
@@ -704,8 +787,142 @@ impl Model {
             ))
         } else if self.quitting.is_some() {
             Some("quitting".to_string())
+        } else if let Some((cols, rows)) = self.too_small() {
+            Some(format!(
+                "the terminal is too small to show the robot ({cols}x{rows}, need {}x{})",
+                super::view::MIN_WIDTH,
+                super::view::MIN_HEIGHT
+            ))
         } else {
             None
+        }
+    }
+
+    /// The terminal's size while it is too small to show the console.
+    pub fn too_small(&self) -> Option<(u16, u16)> {
+        self.screen_size
+            .filter(|&(c, r)| c < super::view::MIN_WIDTH || r < super::view::MIN_HEIGHT)
+    }
+
+    /// Whether an input read `age_s` ago is motion input too old to act on:
+    /// a key that a stalled console (or a burst from a laggy link) would
+    /// otherwise turn into fresh motion. Releases, stops and everything that
+    /// is not a key are always taken in.
+    pub fn stale_input(&self, msg: &Msg, age_s: f64) -> bool {
+        let Msg::Input(Input::Key {
+            code,
+            modifiers,
+            kind: KeyKind::Press | KeyKind::Repeat,
+        }) = msg
+        else {
+            return false;
+        };
+        if !(age_s > self.stale_input_s) {
+            return false;
+        }
+        !matches!(
+            self.keymap.action(*code, *modifiers),
+            Some(Action::EStop | Action::Stop | Action::Hold | Action::Quit)
+        )
+    }
+
+    /// A stale input was dropped: said in the log, once a second at most.
+    pub fn input_dropped(&mut self, now_s: f64) {
+        self.dropped_inputs += 1;
+        if now_s - self.last_drop_log_s >= 1.0 {
+            let n = std::mem::take(&mut self.dropped_inputs);
+            self.last_drop_log_s = now_s;
+            self.log(
+                now_s,
+                Severity::Warning,
+                format!(
+                    "{n} key press{} older than {:.0} ms dropped: not turned into motion",
+                    if n == 1 { "" } else { "es" },
+                    self.stale_input_s * 1000.0
+                ),
+            );
+        }
+    }
+
+    /// Whether the console should stop itself now (a job-control stop was
+    /// asked and the robot is at rest, or a second has passed).
+    pub fn take_suspend(&mut self, now_s: f64) -> bool {
+        let Some(since) = self.suspend_asked else {
+            return false;
+        };
+        let at_rest = self.report.as_ref().is_none_or(|r| r.at_rest);
+        if at_rest || now_s - since > 1.0 {
+            self.suspend_asked = None;
+            self.suspended_self = true;
+            return true;
+        }
+        false
+    }
+
+    /// Whether the terminal's modes must be set again.
+    pub fn take_reenter(&mut self) -> bool {
+        std::mem::take(&mut self.reenter)
+    }
+
+    /// Every motion to rest and the stick disarmed: the common part of all
+    /// stops (keys, pad, signals, link faults, a screen too small).
+    fn stop_motion(&mut self, now_s: f64, why: &str) {
+        self.cancel_assist(now_s, why);
+        self.cancel_modifiers(now_s, why);
+        self.jog.stop_all(now_s);
+        self.pads.disarm();
+        self.pad_moving = false;
+    }
+
+    fn signal(&mut self, sig: Signal, now_s: f64) {
+        match sig {
+            Signal::Tstp => {
+                self.stop_motion(now_s, sig.name());
+                self.hold = true;
+                self.suspend_asked = Some(now_s);
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    format!("{}: HOLD, axes to rest, grips kept; suspending", sig.name()),
+                );
+            }
+            Signal::Cont => {
+                self.stop_motion(now_s, sig.name());
+                self.hold = true;
+                if !std::mem::take(&mut self.suspended_self) {
+                    self.reenter = true;
+                }
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    format!(
+                        "continued: HOLD until {} resumes",
+                        self.keymap.label(Action::Hold)
+                    ),
+                );
+            }
+            _ => {
+                self.stop_motion(now_s, sig.name());
+                if self.ended_by.is_none() {
+                    self.ended_by = Some(sig);
+                    self.ended_in_exchange = self.exchange.is_some();
+                    let text = if self.ended_in_exchange {
+                        format!(
+                            "{}: axes to rest, then the console ends; the exchange stays open, grippers as they are",
+                            sig.name()
+                        )
+                    } else {
+                        format!(
+                            "{}: axes to rest, grips kept, then the console ends",
+                            sig.name()
+                        )
+                    };
+                    self.log(now_s, Severity::Fault, text);
+                }
+                if self.quitting.is_none() {
+                    self.quitting = Some(now_s);
+                }
+            }
         }
     }
 
@@ -842,6 +1059,20 @@ impl Model {
     fn input(&mut self, input: Input, now_s: f64) {
         match input {
             Input::Resize => {}
+            Input::Size { cols, rows } => {
+                self.screen_size = Some((cols, rows));
+                if self.too_small().is_some() && (self.moving() || self.assist.is_some()) {
+                    self.stop_motion(now_s, "terminal too small");
+                    self.stopped = true;
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        format!("terminal too small ({cols}x{rows}): motion stopped"),
+                    );
+                }
+            }
+            Input::EStop => self.key(Action::EStop, KeyKind::Press, now_s),
+            Input::Signal(sig) => self.signal(sig, now_s),
             Input::Focus(focused) => {
                 self.focused = focused;
                 if !focused && self.jog.active(now_s) {
@@ -860,6 +1091,18 @@ impl Model {
                 modifiers,
                 kind,
             } => {
+                let action = self.keymap.action(code, modifiers);
+                // A stop is a stop whatever a prompt waits for.
+                let stop = matches!(action, Some(Action::EStop | Action::Stop | Action::Hold));
+                if stop && kind == KeyKind::Press {
+                    if self.pending.take().is_some() {
+                        self.log(now_s, Severity::Info, "prompt cancelled".into());
+                    }
+                    if let Some(action) = action {
+                        self.key(action, kind, now_s);
+                    }
+                    return;
+                }
                 if kind == KeyKind::Press {
                     if let KeyCode::Char(c @ '1'..='9') = code {
                         if self.digit(c as usize - '1' as usize, now_s) {
@@ -867,7 +1110,6 @@ impl Model {
                         }
                     }
                 }
-                let action = self.keymap.action(code, modifiers);
                 // A prompt waits for its answer; any other key drops it (and
                 // still does what it does: E-STOP always works).
                 if let (Some(p), KeyKind::Press) = (self.pending, kind) {
@@ -1107,9 +1349,7 @@ impl Model {
         }
         match action {
             Action::Stop => {
-                self.cancel_assist(now_s, "stop");
-                self.cancel_modifiers(now_s, "stop");
-                self.jog.stop_all(now_s);
+                self.stop_motion(now_s, "stop");
                 self.stopped = true;
                 self.log(
                     now_s,
@@ -1140,9 +1380,9 @@ impl Model {
                     self.log(now_s, Severity::Info, "re-armed".into());
                 }
                 self.hold = !self.hold;
-                self.cancel_assist(now_s, "hold");
-                self.cancel_modifiers(now_s, "hold");
-                self.jog.stop_all(now_s);
+                // Into HOLD and out of it: the stick must be centred again
+                // before it commands anything.
+                self.stop_motion(now_s, "hold");
                 let text = if self.hold {
                     "HOLD: axes to rest, grips kept"
                 } else {
@@ -1151,9 +1391,7 @@ impl Model {
                 self.log(now_s, Severity::Info, text.into());
             }
             Action::EStop => {
-                self.cancel_assist(now_s, "E-STOP");
-                self.cancel_modifiers(now_s, "E-STOP");
-                self.jog.stop_all(now_s);
+                self.stop_motion(now_s, "E-STOP");
                 if !self.estop {
                     self.estop = true;
                     self.log(
@@ -1168,6 +1406,7 @@ impl Model {
             }
             Action::Reset => {
                 if self.estop {
+                    self.pads.disarm();
                     self.estop = false;
                     self.stopped = true;
                     self.log(now_s, Severity::Info, "E-STOP reset: READY".into());
@@ -1197,7 +1436,18 @@ impl Model {
             }
             Action::Help => self.help = !self.help,
             Action::Quit => {
-                if self.quitting.is_none() {
+                if self.exchange.is_some() {
+                    // Quitting now would leave the instrument unheld.
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        format!(
+                            "quit refused: an instrument exchange is open; finish it ({}) or cancel it ({}) first",
+                            self.keymap.label(Action::Confirm),
+                            self.keymap.label(Action::Cancel)
+                        ),
+                    );
+                } else if self.quitting.is_none() {
                     self.jog.stop_all(now_s);
                     self.quitting = Some(now_s);
                     self.log(now_s, Severity::Info, "quit: stopping motion".into());
@@ -1403,7 +1653,7 @@ impl Model {
                 // HOLD until the operator re-arms: motion never resumes by itself.
                 self.hold = true;
                 self.link_fault = true;
-                self.jog.stop_all(now_s);
+                self.stop_motion(now_s, "link fault");
                 let key = self.keymap.label(Action::Hold);
                 self.log(
                     t,

@@ -10,15 +10,36 @@ use ratatui::backend::Backend;
 /// What the event loop waits for.
 pub enum AppEvent {
     Msg(Msg),
+    /// Operator input, stamped with the console time at which it was read
+    /// from its device: motion input that waited too long is dropped.
+    Read {
+        at_s: f64,
+        msg: Msg,
+    },
     /// Nothing left: end the loop (scripts end; real consoles quit).
     End,
 }
+
+/// At most this many events are taken in before the command is sent and
+/// the screen drawn, however many are queued.
+const MAX_BATCH: usize = 4096;
 
 /// Where events come from and where operator commands go.
 pub trait Runtime {
     fn now_s(&self) -> f64;
     /// Blocks until the next event.
     fn next_event(&mut self) -> AppEvent;
+    /// The next event if one is already waiting: the loop takes in all that
+    /// is queued (an E-STOP among it included) before it commands anything.
+    fn poll_event(&mut self) -> Option<AppEvent> {
+        None
+    }
+    /// Stops the process until it is continued (job control), with the
+    /// terminal given back to the shell meanwhile and taken again after.
+    fn suspend(&mut self) {}
+    /// Takes the terminal's modes again (after the process was stopped and
+    /// continued by someone else).
+    fn reenter(&mut self) {}
     /// The operator command in force from now on.
     fn send(&mut self, command: OperatorCommand);
     /// Whether `observe` wants to see the messages (a recorder).
@@ -30,9 +51,10 @@ pub trait Runtime {
     fn observe(&mut self, _now_s: f64, _msg: &Msg, _model: &Model, _command: &OperatorCommand) {}
 }
 
-/// Runs the console until it quits or the runtime ends. Renders only when
-/// the model changed, at most `max_fps` times a second, and a last time on
-/// the way out.
+/// Runs the console until it quits or the runtime ends. Takes in every
+/// event already queued, then sends one command and renders, only when the
+/// model changed, at most `max_fps` times a second, and a last time on the
+/// way out.
 pub fn run<B: Backend>(
     terminal: &mut Terminal<B>,
     model: &mut Model,
@@ -40,33 +62,86 @@ pub fn run<B: Backend>(
 ) -> Result<(), B::Error> {
     let min_frame_s = 1.0 / model.settings.max_fps;
     let mut last_draw = f64::NEG_INFINITY;
-    loop {
-        let event = rt.next_event();
-        let now = rt.now_s();
-        match event {
-            AppEvent::End => break,
-            AppEvent::Msg(msg) => {
-                let is_input = matches!(msg, Msg::Input(_) | Msg::Pad(_));
-                let copy = rt.observing().then(|| msg.clone());
-                model.update(msg, now);
+    'outer: loop {
+        let mut next = Some(rt.next_event());
+        let mut now = rt.now_s();
+        let mut is_input = false;
+        let mut taken = 0;
+        while let Some(event) = next.take() {
+            now = rt.now_s();
+            let msg = match event {
+                AppEvent::End => break 'outer,
+                AppEvent::Msg(msg) => msg,
+                AppEvent::Read { at_s, msg } => {
+                    if model.stale_input(&msg, now - at_s) {
+                        model.input_dropped(now);
+                        continue;
+                    }
+                    msg
+                }
+            };
+            is_input |= matches!(msg, Msg::Input(_) | Msg::Pad(_));
+            let copy = rt.observing().then(|| msg.clone());
+            model.update(msg, now);
+            if let Some(msg) = copy {
                 let command = model.command(now);
-                if let Some(msg) = copy {
-                    rt.observe(now, &msg, model, &command);
-                }
-                rt.send(command);
-                // Input is drawn at once; the rest at the frame cap.
-                if model.dirty && (is_input || now - last_draw >= min_frame_s) {
-                    terminal.draw(|f| f.render_widget(&*model, f.area()))?;
-                    model.dirty = false;
-                    last_draw = now;
-                }
+                rt.observe(now, &msg, model, &command);
             }
+            taken += 1;
+            if taken < MAX_BATCH && !model.quit_done {
+                next = rt.poll_event();
+            }
+        }
+        rt.send(model.command(now));
+        if model.take_suspend(now) {
+            // Drawn first, so that the screen says why, then the terminal
+            // goes back to the shell until the process is continued.
+            terminal.draw(|f| f.render_widget(&*model, f.area()))?;
+            rt.suspend();
+            repaint_all(terminal)?;
+            let now = rt.now_s();
+            model.update(
+                Msg::Input(super::model::Input::Signal(super::model::Signal::Cont)),
+                now,
+            );
+            rt.send(model.command(now));
+            is_input = true;
+        } else if model.take_reenter() {
+            rt.reenter();
+            repaint_all(terminal)?;
+            is_input = true;
+        }
+        // Input is drawn at once; the rest at the frame cap.
+        if model.dirty && (is_input || now - last_draw >= min_frame_s) {
+            terminal.draw(|f| f.render_widget(&*model, f.area()))?;
+            model.dirty = false;
+            last_draw = now;
         }
         if model.quit_done {
             break;
         }
     }
     terminal.draw(|f| f.render_widget(&*model, f.area()))?;
+    Ok(())
+}
+
+/// Makes the next draw write every cell: after the process was stopped the
+/// screen shows whatever the shell left there, not the last frame. (Not
+/// `Terminal::clear`, which asks the terminal for the cursor position: the
+/// input thread owns the terminal's input.)
+fn repaint_all<B: Backend>(terminal: &mut Terminal<B>) -> Result<(), B::Error> {
+    terminal.draw(|f| {
+        let area = f.area();
+        let buf = f.buffer_mut();
+        for y in area.top()..area.bottom() {
+            for x in area.left()..area.right() {
+                if let Some(cell) = buf.cell_mut((x, y)) {
+                    // A cell no frame of the console ever draws.
+                    cell.set_symbol("\u{7f}");
+                }
+            }
+        }
+    })?;
     Ok(())
 }
 
@@ -87,6 +162,10 @@ pub struct Harness {
     pub keep_sent: bool,
     /// Records the session as the terminal console does.
     pub recorder: Option<crate::record::SessionRecorder>,
+    /// (taken-in time, read time) of inputs queued with `input_read`.
+    late: Vec<(f64, f64)>,
+    /// Times at which the console suspended itself.
+    pub suspended: Vec<f64>,
 }
 
 impl Harness {
@@ -103,11 +182,20 @@ impl Harness {
             sent: Vec::new(),
             keep_sent: false,
             recorder: None,
+            late: Vec::new(),
+            suspended: Vec::new(),
         }
     }
 
     /// Queues an input at virtual time `at_s` (in order).
     pub fn input(&mut self, at_s: f64, input: super::model::Input) -> &mut Self {
+        self.message(at_s, Msg::Input(input))
+    }
+
+    /// Queues an input read from its device at `read_s` but taken in only
+    /// at `at_s` (a console that fell behind).
+    pub fn input_read(&mut self, at_s: f64, read_s: f64, input: super::model::Input) -> &mut Self {
+        self.late.push((at_s, read_s));
         self.message(at_s, Msg::Input(input))
     }
 
@@ -148,7 +236,11 @@ impl Runtime for Harness {
         }
         self.now_s = t;
         if next_input <= t {
-            let (_, msg) = self.script.pop_front().expect("an input is due");
+            let (at_s, msg) = self.script.pop_front().expect("an input is due");
+            if let Some(i) = self.late.iter().position(|&(a, _)| a == at_s) {
+                let (_, read_s) = self.late.remove(i);
+                return AppEvent::Read { at_s: read_s, msg };
+            }
             return AppEvent::Msg(msg);
         }
         if self.next_control_s <= t {
@@ -168,6 +260,10 @@ impl Runtime for Harness {
         if let Some(r) = &mut self.recorder {
             r.observe(now_s, msg, model, command);
         }
+    }
+
+    fn suspend(&mut self) {
+        self.suspended.push(self.now_s);
     }
 
     fn send(&mut self, command: OperatorCommand) {

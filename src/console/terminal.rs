@@ -3,11 +3,14 @@
 //! control thread, and the runtime that joins them for the event loop.
 
 use super::jog::ReleaseMode;
-use super::model::{Input, KeyKind, Model, Msg};
+use super::keys::{Action, KeyMap};
+use super::model::{Input, KeyKind, Model, Msg, Signal};
 use super::runtime::{self, AppEvent, Runtime};
 use super::theme::Theme;
 use crate::config::Config;
-use crate::control::{Clock, ControlLoop, ControlThread, OperatorCommand, PANIC_HALT};
+use crate::control::{
+    Clock, ControlLoop, ControlReport, ControlThread, OperatorCommand, PANIC_HALT, StopLatch,
+};
 use crate::link::SimLink;
 use crossterm::event::{
     self, Event, KeyEventKind, KeyboardEnhancementFlags, PopKeyboardEnhancementFlags,
@@ -18,8 +21,14 @@ use ratatui::Terminal;
 use ratatui::backend::CrosstermBackend;
 use std::io::{self, IsTerminal, Stdout};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// Events queued for the console's event loop at most; the input thread
+/// drops what does not fit (it would be stale by the time it is taken in)
+/// and never blocks, so it always sees an E-STOP.
+const QUEUE: usize = 1024;
 
 /// How the console detects key releases.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -57,6 +66,13 @@ pub fn restore_terminal() {
 }
 
 pub(crate) fn set_up_terminal(push_flags: bool) -> io::Result<Terminal<CrosstermBackend<Stdout>>> {
+    enter_terminal_modes(push_flags)?;
+    Terminal::new(CrosstermBackend::new(io::stdout()))
+}
+
+/// Raw mode, the alternate screen, focus reports, the cursor hidden and, in
+/// native key mode, the keyboard flags.
+fn enter_terminal_modes(push_flags: bool) -> io::Result<()> {
     terminal::enable_raw_mode()?;
     TERMINAL_SET_UP.store(true, Ordering::SeqCst);
     let mut out = io::stdout();
@@ -73,11 +89,15 @@ pub(crate) fn set_up_terminal(push_flags: bool) -> io::Result<Terminal<Crossterm
                 KeyboardEnhancementFlags::DISAMBIGUATE_ESCAPE_CODES
                     | KeyboardEnhancementFlags::REPORT_EVENT_TYPES
                     | KeyboardEnhancementFlags::REPORT_ALL_KEYS_AS_ESCAPE_CODES
+                    // Shifted keys as the character they type ('}' rather
+                    // than Shift+']'), so that the key table means the same
+                    // in both key modes.
+                    | KeyboardEnhancementFlags::REPORT_ALTERNATE_KEYS
             )
         )?;
         FLAGS_PUSHED.store(true, Ordering::SeqCst);
     }
-    Terminal::new(CrosstermBackend::new(io::stdout()))
+    Ok(())
 }
 
 /// Every panic halts the robot and restores the terminal before the report
@@ -106,8 +126,26 @@ fn key_input(e: event::KeyEvent) -> Input {
     }
 }
 
+/// What the threads around the event loop hand it.
+enum UiEvent {
+    /// Input, with the console time it was read at.
+    Read { at_s: f64, msg: Msg },
+    /// A message that is not operator input.
+    Msg(Msg),
+    /// A control report (or a signal) is waiting: look at the mailbox.
+    Wake,
+}
+
 /// Reads terminal events on its own thread. It lives as long as the process.
-fn spawn_input_thread(tx: mpsc::Sender<Msg>) {
+/// Each event is stamped where it is read; an E-STOP key is counted on the
+/// latch at once, so the control loop halts within a period of the read,
+/// whatever is queued before it.
+fn spawn_input_thread(
+    tx: SyncSender<UiEvent>,
+    keymap: KeyMap,
+    latch: Arc<StopLatch>,
+    clock: Clock,
+) {
     let _ = std::thread::Builder::new()
         .name("input".into())
         .spawn(move || {
@@ -116,26 +154,181 @@ fn spawn_input_thread(tx: mpsc::Sender<Msg>) {
                     Ok(Event::Key(k)) => key_input(k),
                     Ok(Event::FocusGained) => Input::Focus(true),
                     Ok(Event::FocusLost) => Input::Focus(false),
-                    Ok(Event::Resize(..)) => Input::Resize,
+                    Ok(Event::Resize(cols, rows)) => Input::Size { cols, rows },
                     Ok(_) => continue,
                     // The terminal is gone: nothing will ever come again; the
                     // console stops motion as input goes stale.
                     Err(_) => return,
                 };
-                if tx.send(Msg::Input(input)).is_err() {
-                    return;
+                if let Input::Key {
+                    code,
+                    modifiers,
+                    kind: KeyKind::Press,
+                } = input
+                {
+                    if keymap.action(code, modifiers) == Some(Action::EStop) {
+                        latch.estop_read();
+                    }
+                }
+                let ev = UiEvent::Read {
+                    at_s: clock.now_s(),
+                    msg: Msg::Input(input),
+                };
+                match tx.try_send(ev) {
+                    // Full: the console is far behind; this input would be
+                    // stale when taken in (an E-STOP is on the latch).
+                    Ok(()) | Err(TrySendError::Full(_)) => {}
+                    Err(TrySendError::Disconnected(_)) => return,
                 }
             }
         });
 }
 
+/// The latest control report, waiting for the event loop. A console that
+/// falls behind sees the newest report, never a backlog; what the skipped
+/// reports said that must not be lost (faults, handovers) is carried on.
+#[derive(Default)]
+struct Mailbox {
+    report: Mutex<Option<ControlReport>>,
+    /// Signals not yet taken in, oldest first.
+    signals: Mutex<Vec<Signal>>,
+}
+
+impl Mailbox {
+    /// Leaves `r` for the event loop; true if the box was empty (the loop
+    /// must be woken).
+    fn put(&self, mut r: ControlReport) -> bool {
+        let mut slot = self.report.lock().unwrap_or_else(|p| p.into_inner());
+        match slot.take() {
+            None => {
+                *slot = Some(r);
+                true
+            }
+            Some(old) => {
+                let mut faults = old.faults;
+                faults.append(&mut r.faults);
+                r.faults = faults;
+                if let (Some(d), Some(o)) = (&mut r.drive, &old.drive) {
+                    d.handover |= o.handover;
+                }
+                *slot = Some(r);
+                false
+            }
+        }
+    }
+
+    fn take(&self) -> Option<ControlReport> {
+        self.report.lock().unwrap_or_else(|p| p.into_inner()).take()
+    }
+
+    fn signal(&self, s: Signal) {
+        self.signals
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(s);
+    }
+
+    fn take_signal(&self) -> Option<Signal> {
+        let mut v = self.signals.lock().unwrap_or_else(|p| p.into_inner());
+        (!v.is_empty()).then(|| v.remove(0))
+    }
+}
+
+/// Signals on a thread of their own (signal-hook): each is handed to the
+/// event loop, and those that stop the console halt the robot at once, on
+/// the latch, before the event loop has seen them.
+fn spawn_signal_thread(
+    mailbox: Arc<Mailbox>,
+    tx: SyncSender<UiEvent>,
+    latch: Arc<StopLatch>,
+) -> io::Result<()> {
+    use signal_hook::consts::signal::{SIGCONT, SIGHUP, SIGINT, SIGQUIT, SIGTERM, SIGTSTP};
+    let mut signals =
+        signal_hook::iterator::Signals::new([SIGTERM, SIGHUP, SIGINT, SIGQUIT, SIGTSTP, SIGCONT])?;
+    std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let mut ending = false;
+            for n in signals.forever() {
+                let sig = match n {
+                    SIGTERM => Signal::Term,
+                    SIGHUP => Signal::Hup,
+                    SIGINT => Signal::Int,
+                    SIGQUIT => Signal::Quit,
+                    SIGTSTP => Signal::Tstp,
+                    _ => Signal::Cont,
+                };
+                if sig.terminates() {
+                    latch.set_halt(true);
+                    if !std::mem::replace(&mut ending, true) {
+                        // An event loop that cannot take it in (blocked on a
+                        // terminal that does not read) still ends: the robot
+                        // is halted by the latch and has had time to stop.
+                        std::thread::spawn(move || {
+                            std::thread::sleep(Duration::from_secs(5));
+                            restore_terminal();
+                            eprintln!(
+                                "roboevi: {}: the console did not end within 5 s; axes halted, grips kept",
+                                sig.name()
+                            );
+                            std::process::exit(128 + sig.number());
+                        });
+                    }
+                } else if sig == Signal::Tstp {
+                    latch.set_halt(true);
+                }
+                mailbox.signal(sig);
+                let _ = tx.try_send(UiEvent::Wake);
+            }
+        })?;
+    Ok(())
+}
+
 struct TerminalRuntime {
     recorder: Option<crate::record::SessionRecorder>,
     clock: Clock,
-    rx: Receiver<Msg>,
+    rx: Receiver<UiEvent>,
+    mailbox: Arc<Mailbox>,
+    latch: Arc<StopLatch>,
+    /// E-STOPs read and handed to the model; acknowledged to the control
+    /// thread with the command that follows.
+    estops_delivered: u64,
     control: Option<ControlThread>,
     ui_tick: Duration,
     next_tick: Instant,
+    native: bool,
+    /// A SIGCONT before then ends our own suspension (already handled).
+    own_cont_until: Option<Instant>,
+}
+
+impl TerminalRuntime {
+    /// What is waiting, most urgent first: an E-STOP read ahead of the
+    /// queue, a signal, queued input and messages, the latest report.
+    fn ready(&mut self) -> Option<AppEvent> {
+        let read = self.latch.estops_read();
+        if read > self.estops_delivered {
+            self.estops_delivered = read;
+            return Some(AppEvent::Msg(Msg::Input(Input::EStop)));
+        }
+        while let Some(sig) = self.mailbox.take_signal() {
+            if sig == Signal::Cont && self.own_cont_until.is_some_and(|t| Instant::now() < t) {
+                self.own_cont_until = None;
+                continue;
+            }
+            return Some(AppEvent::Msg(Msg::Input(Input::Signal(sig))));
+        }
+        loop {
+            match self.rx.try_recv() {
+                Ok(UiEvent::Read { at_s, msg }) => return Some(AppEvent::Read { at_s, msg }),
+                Ok(UiEvent::Msg(msg)) => return Some(AppEvent::Msg(msg)),
+                Ok(UiEvent::Wake) => continue,
+                Err(_) => break,
+            }
+        }
+        self.mailbox
+            .take()
+            .map(|r| AppEvent::Msg(Msg::Control(Box::new(r))))
+    }
 }
 
 impl Runtime for TerminalRuntime {
@@ -147,21 +340,55 @@ impl Runtime for TerminalRuntime {
         if let Some(why) = self.recorder.as_mut().and_then(|r| r.recorder.problem()) {
             return AppEvent::Msg(Msg::RecordingProblem(why));
         }
-        let wait = self.next_tick.saturating_duration_since(Instant::now());
-        match self.rx.recv_timeout(wait) {
-            Ok(msg) => AppEvent::Msg(msg),
-            Err(RecvTimeoutError::Timeout) => {
-                self.next_tick = Instant::now() + self.ui_tick;
-                AppEvent::Msg(Msg::Tick)
+        loop {
+            if let Some(ev) = self.ready() {
+                return ev;
             }
-            Err(RecvTimeoutError::Disconnected) => AppEvent::End,
+            let wait = self.next_tick.saturating_duration_since(Instant::now());
+            match self.rx.recv_timeout(wait) {
+                Ok(UiEvent::Read { at_s, msg }) => return AppEvent::Read { at_s, msg },
+                Ok(UiEvent::Msg(msg)) => return AppEvent::Msg(msg),
+                Ok(UiEvent::Wake) => continue,
+                Err(RecvTimeoutError::Timeout) => {
+                    self.next_tick = Instant::now() + self.ui_tick;
+                    return AppEvent::Msg(Msg::Tick);
+                }
+                Err(RecvTimeoutError::Disconnected) => return AppEvent::End,
+            }
         }
+    }
+
+    fn poll_event(&mut self) -> Option<AppEvent> {
+        self.ready()
     }
 
     fn send(&mut self, command: OperatorCommand) {
         if let Some(c) = &self.control {
             c.send(command);
         }
+        // The model has taken in the E-STOPs delivered so far and halts by
+        // itself from now on.
+        self.latch.estops_seen(self.estops_delivered);
+    }
+
+    fn suspend(&mut self) {
+        restore_terminal();
+        // The SIGCONT that wakes us is ours: the screen is set up below.
+        self.own_cont_until = Some(Instant::now() + Duration::from_secs(365 * 24 * 3600));
+        // Stops every thread of the process; the robot is at rest and its own
+        // watchdog holds it meanwhile. Returns once the process is continued.
+        let _ = signal_hook::low_level::raise(signal_hook::consts::signal::SIGSTOP);
+        self.own_cont_until = Some(Instant::now() + Duration::from_secs(1));
+        self.reenter();
+    }
+
+    fn reenter(&mut self) {
+        // Modes may be half set (a shell put its own back): start afresh.
+        restore_terminal();
+        TERMINAL_SET_UP.store(true, Ordering::SeqCst);
+        let _ = enter_terminal_modes(self.native);
+        // Motion stays halted: the model is in HOLD until the operator resumes.
+        self.latch.set_halt(false);
     }
 
     fn observing(&self) -> bool {
@@ -183,6 +410,10 @@ pub struct Session {
     pub angle_deg: f64,
     pub handovers: u64,
     pub faults: usize,
+    /// The signal that ended the session, and whether an exchange was open.
+    pub signal: Option<(Signal, bool)>,
+    /// What the grippers reported last (A, B).
+    pub grips: Option<(&'static str, &'static str)>,
 }
 
 /// Opens the console on the simulated robot and runs it until the operator
@@ -242,11 +473,23 @@ pub fn run_console(
     };
     install_panic_hook(config.control_period_s());
 
-    let (tx, rx) = mpsc::channel();
-    let control_tx = tx.clone();
-    let control = ControlThread::spawn(control, clock, move |r| {
-        control_tx.send(Msg::Control(Box::new(r))).is_ok()
+    let (tx, rx) = mpsc::sync_channel(QUEUE);
+    let mailbox = Arc::new(Mailbox::default());
+    let latch = StopLatch::new();
+    let (wake, boxed) = (tx.clone(), mailbox.clone());
+    let control = ControlThread::spawn(control, clock, latch.clone(), move |r| {
+        if boxed.put(r) {
+            return !matches!(
+                wake.try_send(UiEvent::Wake),
+                Err(TrySendError::Disconnected(_))
+            );
+        }
+        true
     });
+    if let Err(e) = spawn_signal_thread(mailbox.clone(), tx.clone(), latch.clone()) {
+        control.shutdown();
+        return Err(format!("cannot handle signals: {e}"));
+    }
     // The terminal first: setting it up reads replies from the terminal,
     // which the input thread would otherwise take.
     let mut terminal = match set_up_terminal(native) {
@@ -258,17 +501,34 @@ pub fn run_console(
         }
     };
     if config.gamepad.enabled {
-        super::gamepad::spawn(tx.clone());
+        let pads = tx.clone();
+        let estop = config
+            .pad_mapping()
+            .map(|m| m.estop)
+            .unwrap_or(super::pad::PadButton::East);
+        super::gamepad::spawn(
+            move |msg| pads.send(UiEvent::Msg(msg)).is_ok(),
+            estop,
+            latch.clone(),
+        );
     }
-    spawn_input_thread(tx);
+    spawn_input_thread(tx, keymap.clone(), latch.clone(), clock);
     let mut model = Model::new(config, keymap, mode, Theme::from_env(), link_name);
+    if let Ok((cols, rows)) = terminal::size() {
+        model.update(Msg::Input(Input::Size { cols, rows }), clock.now_s());
+    }
     let mut rt = TerminalRuntime {
         recorder,
         clock,
         rx,
+        mailbox,
+        latch,
+        estops_delivered: 0,
         control: Some(control),
         ui_tick: Duration::from_millis(20),
         next_tick: Instant::now(),
+        native,
+        own_cont_until: None,
     };
     let result = runtime::run(&mut terminal, &mut model, &mut rt);
     if let Some(c) = rt.control.take() {
@@ -294,5 +554,13 @@ pub fn run_console(
         angle_deg: r.map_or(0.0, |r| r.instrument.rot),
         handovers: r.map_or(0, |r| r.handovers),
         faults: model.fault_count,
+        signal: model.ended_by.map(|s| (s, model.ended_in_exchange)),
+        grips: r.and_then(|r| r.telemetry.as_ref()).map(|t| {
+            use crate::robot::CartId;
+            (
+                t.carts[CartId::A].grip.label(),
+                t.carts[CartId::B].grip.label(),
+            )
+        }),
     })
 }
