@@ -207,6 +207,7 @@ impl ControlLoop {
     pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
         let mut drive = Drive::new(config);
         drive.set_latency(link.latency_s());
+        drive.set_setpoint_ttl(link.setpoint_ttl_s());
         ControlLoop {
             drive,
             link,
@@ -254,6 +255,26 @@ impl ControlLoop {
 
     pub fn period_s(&self) -> f64 {
         self.period_s
+    }
+
+    /// A copy in the same state, where the link can be copied (the
+    /// simulator): tests branch one run into many from a common start.
+    pub fn try_clone(&self) -> Option<ControlLoop> {
+        Some(ControlLoop {
+            drive: self.drive.clone(),
+            link: self.link.try_clone()?,
+            period_s: self.period_s,
+            last_tick_s: self.last_tick_s,
+            periods: self.periods.clone(),
+            last_telemetry: self.last_telemetry,
+            instruments: self.instruments.clone(),
+            active: self.active,
+            zero_seq: self.zero_seq,
+            arm_seq: self.arm_seq,
+            profiles: self.profiles.clone(),
+            ideal: self.ideal,
+            jog_start: self.jog_start,
+        })
     }
 
     pub fn link_name(&self) -> String {

@@ -44,6 +44,7 @@ const MOVING: f64 = 1e-9;
 /// A follower within this of its target (axis units), at rest, has arrived.
 const SETTLED: f64 = 0.01;
 
+#[derive(Clone)]
 pub struct Adaptive {
     leader: CartId,
     /// Directions (signs per axis) for which the follower has launched.
@@ -78,7 +79,12 @@ impl Adaptive {
 /// `speed` must begin to release: releasing and braking then end at the
 /// end margin.
 pub(crate) fn release_point(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
-    p.half_stroke() - p.end_margin - speed * d.release_time_s - p.braking_distance(speed)
+    // After the coasting release the leader must still be able to run on for
+    // the stall horizon and brake (the guard's envelope).
+    p.half_stroke()
+        - p.end_margin
+        - speed * (d.release_time_s + d.horizon_s())
+        - p.braking_distance(speed)
 }
 
 /// Whole control steps before `cart`, moving at `v`, reaches its release
@@ -163,6 +169,10 @@ impl Strategy for Adaptive {
 
     fn leader(&self) -> CartId {
         self.leader
+    }
+
+    fn box_clone(&self) -> Box<dyn Strategy> {
+        Box::new(self.clone())
     }
 
     fn step(&mut self, v: PerAxis<f64>, telemetry: &Telemetry, d: &DriveParams) -> StrategyStep {
@@ -319,7 +329,7 @@ impl Strategy for Adaptive {
                         vr,
                         tel[f].axes[a].position,
                         &d.axes[a],
-                        d.control_period_s,
+                        d.horizon_s(),
                     )
                 })
             };

@@ -6,7 +6,9 @@
 //!   velocity than the clamped cart;
 //! - carts whose grippers touch the instrument get the same velocity;
 //! - no axis is commanded faster than it can brake before its hard end
-//!   (less the end margin) within the next control period.
+//!   (less the end margin) after running on at that speed for the horizon
+//!   the robot applies a setpoint by itself (`DriveParams::horizon_s`): a
+//!   console that stalls cannot drive a cart into its end.
 //!
 //! A strategy that works never triggers it; each intervention is reported.
 
@@ -38,21 +40,26 @@ impl GuardReport {
 }
 
 /// Highest speed towards an end `room` away that still allows braking to
-/// rest before it after one more control period at that speed.
-fn envelope_speed(room: f64, a: f64, period_s: f64) -> f64 {
-    if room <= 0.0 {
+/// rest before it after running on at that speed for `horizon_s`.
+fn envelope_speed(room: f64, a: f64, horizon_s: f64) -> f64 {
+    // Written so that a room that is not a number gives 0, not NaN.
+    if !(room > 0.0) {
         0.0
     } else {
-        a * (-period_s + (period_s * period_s + 2.0 * room / a).sqrt())
+        a * (-horizon_s + (horizon_s * horizon_s + 2.0 * room / a).sqrt())
     }
 }
 
 /// `v` cut, if need be, so that an axis at `position` can still stop clear
-/// of the hard end it moves towards (less the end margin).
-pub fn envelope(v: f64, position: f64, p: &AxisParams, period_s: f64) -> f64 {
+/// of the hard end it moves towards (less the end margin) after `horizon_s`
+/// at that speed. A position or velocity that is not a number gives 0.
+pub fn envelope(v: f64, position: f64, p: &AxisParams, horizon_s: f64) -> f64 {
+    if !v.is_finite() || !position.is_finite() {
+        return 0.0;
+    }
     let room = p.half_stroke() - p.end_margin - v.signum() * position;
-    let max = envelope_speed(room, p.acceleration, period_s);
-    if v.abs() > max { v.signum() * max } else { v }
+    let max = envelope_speed(room, p.acceleration, horizon_s);
+    if v.abs() <= max { v } else { v.signum() * max }
 }
 
 /// `instrument_free`: an operator-confirmed exchange has opened the
@@ -74,7 +81,7 @@ pub fn apply(
             let cmd = &mut sp.carts[id].axes[axis];
             match *cmd {
                 AxisCommand::Velocity(v) => {
-                    let cut = envelope(v, pos, p, d.control_period_s);
+                    let cut = envelope(v, pos, p, d.horizon_s());
                     if cut != v {
                         *cmd = AxisCommand::Velocity(cut);
                         report.envelope[id] = true;
@@ -295,7 +302,7 @@ mod tests {
         };
         let room = 8.75 - 0.1 - 8.5;
         assert!(v < 19.0 && v > 0.0);
-        let travel = v * d.control_period_s + v * v / (2.0 * 1000.0);
+        let travel = v * d.horizon_s() + v * v / (2.0 * 1000.0);
         assert!((travel - room).abs() < 1e-9, "{travel} vs {room}");
         assert!(r.envelope[CartId::A]);
         // Moving away from the end is not limited.

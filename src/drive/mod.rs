@@ -77,6 +77,10 @@ pub struct DriveParams {
     /// Delay from a setpoint leaving the console to it acting on the robot:
     /// 0 on the simulator; a real link measures it.
     pub latency_s: f64,
+    /// How long the robot keeps applying a setpoint by itself (its watchdog)
+    /// when no newer one comes: a console that stalls leaves every axis at
+    /// its last velocity that long before the robot brakes.
+    pub setpoint_ttl_s: f64,
 }
 
 impl DriveParams {
@@ -87,7 +91,17 @@ impl DriveParams {
             clamp_time_s: c.gripper_clamp_time_s(),
             release_time_s: c.gripper_release_time_s(),
             latency_s: 0.0,
+            setpoint_ttl_s: crate::link::firmware::WATCHDOG_S,
         }
+    }
+
+    /// The time an axis may run on at its commanded velocity before the
+    /// robot brakes by itself: the setpoint's lifetime plus the link's
+    /// delay, never less than one control period. Every velocity near a
+    /// hard end is kept low enough to brake clear of it after that long, so
+    /// no stall of the console (up to the watchdog and beyond) reaches one.
+    pub fn horizon_s(&self) -> f64 {
+        (self.setpoint_ttl_s + self.latency_s).max(self.control_period_s)
     }
 
     /// The operator's velocity clamped to the limits (Algorithm 1, lines 1-2).
@@ -135,6 +149,8 @@ pub trait Strategy: Send {
         params: &DriveParams,
     ) -> StrategyStep;
     fn leader(&self) -> CartId;
+    /// A copy in the same state (for tests that branch a run).
+    fn box_clone(&self) -> Box<dyn Strategy>;
 }
 
 /// Velocity to command for the last control period of a motion at `v`, so
@@ -165,6 +181,12 @@ pub fn usable_end_at(name: StrategyName, d: &DriveParams, axis: Axis, speed: f64
             Some(paper::usable_end(p, d, speed, p.time_to_change_s(speed)))
         }
         StrategyName::Adaptive => Some(adaptive::release_point(&d.axes[axis], d, speed)),
+    }
+}
+
+impl Clone for Box<dyn Strategy> {
+    fn clone(&self) -> Self {
+        self.box_clone()
     }
 }
 
@@ -204,6 +226,7 @@ impl DriveOutput {
 }
 
 /// A strategy behind the safety guard.
+#[derive(Clone)]
 pub struct Drive {
     params: DriveParams,
     strategy: Box<dyn Strategy>,
@@ -239,6 +262,11 @@ impl Drive {
     /// The link's delay from setpoint to robot, for the handover schedule.
     pub fn set_latency(&mut self, latency_s: f64) {
         self.params.latency_s = latency_s.max(0.0);
+    }
+
+    /// How long the link's robot keeps a setpoint without a newer one.
+    pub fn set_setpoint_ttl(&mut self, ttl_s: f64) {
+        self.params.setpoint_ttl_s = ttl_s.max(0.0);
     }
 
     pub fn strategy_name(&self) -> StrategyName {
@@ -355,7 +383,7 @@ pub(crate) fn instrument_velocity(
     let f = leader.other();
     v.map(|a, va| {
         let cut = |c: CartId| {
-            guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.control_period_s)
+            guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.horizon_s())
         };
         let lead = cut(leader);
         if tel[f].grip.is_engaged() {

@@ -33,6 +33,7 @@ use crate::robot::{
 /// Below this an axis is not commanded to move (axis units per second).
 const MOVING: f64 = 1e-9;
 
+#[derive(Clone)]
 pub struct Paper {
     leader: CartId,
     /// The command for which a handover is under way.
@@ -52,7 +53,12 @@ impl Paper {
 /// usable stroke ends for speed `speed` (>= 0), when the follower needs
 /// `match_s` to reach the instrument's velocity.
 pub(crate) fn usable_end(p: &AxisParams, d: &DriveParams, speed: f64, match_s: f64) -> f64 {
-    let lookahead_s = match_s + d.clamp_time_s + d.release_time_s + 4.0 * d.control_period_s;
+    // The stall horizon: the guard's envelope keeps that much of the stroke.
+    let lookahead_s = match_s
+        + d.clamp_time_s
+        + d.release_time_s
+        + 4.0 * d.control_period_s
+        + d.horizon_s();
     p.half_stroke() - p.end_margin - speed * lookahead_s - p.braking_distance(speed)
 }
 
@@ -104,6 +110,10 @@ impl Strategy for Paper {
 
     fn leader(&self) -> CartId {
         self.leader
+    }
+
+    fn box_clone(&self) -> Box<dyn Strategy> {
+        Box::new(self.clone())
     }
 
     fn step(&mut self, v: PerAxis<f64>, telemetry: &Telemetry, d: &DriveParams) -> StrategyStep {

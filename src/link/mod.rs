@@ -68,6 +68,12 @@ pub trait Link: Send {
     fn latency_s(&self) -> f64 {
         0.0
     }
+    /// How long the robot applies a setpoint by itself before its watchdog
+    /// brakes every axis (the drive keeps every axis able to stop clear of
+    /// its hard ends within that time).
+    fn setpoint_ttl_s(&self) -> f64 {
+        firmware::WATCHDOG_S
+    }
     /// The operator re-arms after a fault (the firmware's "exit safe start").
     fn arm(&mut self) {}
     /// An exchange has opened both grippers on purpose (or closed them again).
@@ -75,6 +81,11 @@ pub trait Link: Send {
     /// Fault events the robot detected since the last call, as text.
     fn take_faults(&mut self) -> Vec<String> {
         Vec::new()
+    }
+    /// A copy of the robot in its present state, where the link can make
+    /// one (the simulator), for tests that branch a run.
+    fn try_clone(&self) -> Option<Box<dyn Link>> {
+        None
     }
     /// How the link is doing, where there is a wire to watch.
     fn health(&self, _now_s: f64) -> Option<LinkHealth> {

@@ -476,6 +476,10 @@ impl Link for SerialLink {
             .map_err(|_| LinkError::Lost("the serial thread ended".into()))
     }
 
+    fn setpoint_ttl_s(&self) -> f64 {
+        f64::from(SETPOINT_TTL_MS) / 1000.0
+    }
+
     fn latency_s(&self) -> f64 {
         // Telemetry is up to one firmware cycle old and a setpoint waits up
         // to one cycle to be applied.

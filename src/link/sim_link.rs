@@ -1,21 +1,37 @@
 //! The in-process simulated robot behind the `Link` trait: each read advances
 //! the simulator to the console's time with the setpoint in force.
+//!
+//! It keeps the firmware's watchdog: a setpoint is applied for at most
+//! `WATCHDOG_S` after it was written; if no newer one comes by then, every
+//! axis decelerates to rest with the grippers as they are, and the robot
+//! stays halted until the console re-arms it. A console that stalls gets
+//! exactly what a real robot would do, not more of the stale setpoint.
 
+use super::firmware::WATCHDOG_S;
 use super::{Link, LinkError};
 use crate::config::Config;
-use crate::robot::{CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint, Telemetry};
+use crate::robot::{
+    AxisCommand, CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint, Telemetry,
+};
 use crate::sim::SimRobot;
 
 /// Longest stretch the simulator is advanced in one read; a console that
-/// stalled longer than this does not make the robot jump.
-const MAX_STEP_S: f64 = 0.1;
+/// stalled longer than this does not cost that much simulation (the robot
+/// has long been at rest by then).
+const MAX_STEP_S: f64 = 10.0;
 
+#[derive(Clone)]
 pub struct SimLink {
     sim: SimRobot,
     setpoint: Setpoint,
     /// Console time of the simulator's time 0.
     offset_s: Option<f64>,
     faults_seen: usize,
+    /// Robot time until which the last setpoint applies; None before the
+    /// first setpoint (the robot rests, clamped, as at power-up).
+    valid_until_s: Option<f64>,
+    /// The watchdog tripped: halted until re-armed.
+    tripped: bool,
 }
 
 impl SimLink {
@@ -27,6 +43,8 @@ impl SimLink {
             },
             offset_s: None,
             faults_seen: 0,
+            valid_until_s: None,
+            tripped: false,
         }
     }
 
@@ -37,6 +55,21 @@ impl SimLink {
 
     pub fn sim(&self) -> &SimRobot {
         &self.sim
+    }
+
+    /// Whether the watchdog has tripped and waits for a re-arm.
+    pub fn tripped(&self) -> bool {
+        self.tripped
+    }
+
+    /// The setpoint a watchdog applies: every axis to rest, grips as they
+    /// were commanded.
+    fn halted(sp: &Setpoint) -> Setpoint {
+        let mut h = *sp;
+        for c in CartId::ALL {
+            h.carts[c].axes = PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0));
+        }
+        h
     }
 }
 
@@ -49,7 +82,21 @@ impl Link for SimLink {
         let offset = *self.offset_s.get_or_insert(now_s - self.sim.time_s());
         let dt = (now_s - offset - self.sim.time_s()).min(MAX_STEP_S);
         if dt > 0.0 {
-            self.sim.step(&self.setpoint, dt);
+            let t0 = self.sim.time_s();
+            match self.valid_until_s {
+                Some(until) if !self.tripped && t0 + dt > until + 1e-12 => {
+                    // The setpoint runs out inside this stretch: the rest of
+                    // it the robot brakes by itself.
+                    let on = (until - t0).max(0.0);
+                    if on > 0.0 {
+                        self.sim.step(&self.setpoint, on);
+                    }
+                    self.tripped = true;
+                    self.setpoint = Self::halted(&self.setpoint);
+                    self.sim.step(&self.setpoint, dt - on);
+                }
+                _ => self.sim.step(&self.setpoint, dt),
+            }
         }
         // A stall longer than MAX_STEP_S is dropped from robot time.
         self.offset_s = Some(now_s - self.sim.time_s());
@@ -59,12 +106,42 @@ impl Link for SimLink {
         for c in CartId::ALL {
             t.carts[c].grip_since_s += now_s - self.sim.time_s();
         }
+        if self.tripped {
+            return Err(LinkError::Halted {
+                why: format!(
+                    "simulator watchdog: no setpoint for {:.0} ms: axes stopped, grips kept",
+                    WATCHDOG_S * 1000.0
+                ),
+                telemetry: Some(Box::new(t)),
+            });
+        }
         Ok(t)
     }
 
     fn write(&mut self, setpoint: &Setpoint, _now_s: f64) -> Result<(), LinkError> {
-        self.setpoint = *setpoint;
+        // A tripped robot ignores setpoints until it is armed again.
+        if !self.tripped {
+            self.setpoint = *setpoint;
+            self.valid_until_s = Some(self.sim.time_s() + WATCHDOG_S);
+        }
         Ok(())
+    }
+
+    fn arm(&mut self) {
+        if self.tripped {
+            self.tripped = false;
+            // Armed at rest: the next setpoint starts the watchdog again.
+            self.valid_until_s = None;
+            self.setpoint = Self::halted(&self.setpoint);
+        }
+    }
+
+    fn setpoint_ttl_s(&self) -> f64 {
+        WATCHDOG_S
+    }
+
+    fn try_clone(&self) -> Option<Box<dyn Link>> {
+        Some(Box::new(self.clone()))
     }
 
     fn set_exchange(&mut self, instrument_free: bool) {
@@ -84,5 +161,65 @@ impl Link for SimLink {
             .collect();
         self.faults_seen = faults.len();
         new
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::GripState;
+
+    fn jog(v: f64) -> Setpoint {
+        let mut sp = Setpoint {
+            carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
+        };
+        for c in CartId::ALL {
+            sp.carts[c].axes.trans = AxisCommand::Velocity(v);
+        }
+        sp
+    }
+
+    #[test]
+    fn a_stale_setpoint_runs_out_after_the_watchdog_and_the_robot_brakes_and_latches() {
+        let c = Config::default();
+        let mut l = SimLink::new(&c);
+        let mut t = 0.0;
+        // At 10 mm/s for a while, every 5 ms.
+        while t < 0.5 {
+            l.read(t).unwrap();
+            l.write(&jog(10.0), t).unwrap();
+            t += 0.005;
+        }
+        let before = l.read(t).unwrap().carts[CartId::A].axes.trans;
+        l.write(&jog(10.0), t).unwrap();
+        // The console stalls for a second.
+        let after = match l.read(t + 1.0) {
+            Err(LinkError::Halted {
+                telemetry: Some(tel),
+                ..
+            }) => tel,
+            other => panic!("expected a watchdog halt, got {other:?}"),
+        };
+        let a = after.carts[CartId::A];
+        assert_eq!(a.axes.trans.velocity, 0.0);
+        assert_eq!(a.grip, GripState::Clamped);
+        // 50 ms at 10 mm/s, then braking at 1000 mm/s^2 (0.05 mm).
+        let ran = a.axes.trans.position - before.position;
+        assert!((ran - (0.5 + 0.05)).abs() < 0.02, "ran {ran} mm");
+        // Setpoints are ignored until re-armed; then they apply again.
+        l.write(&jog(10.0), t + 1.0).unwrap();
+        assert!(l.read(t + 1.1).is_err());
+        l.arm();
+        l.write(&jog(10.0), t + 1.1).unwrap();
+        let tel = l.read(t + 1.14).unwrap();
+        assert!(tel.carts[CartId::A].axes.trans.velocity > 1.0);
+    }
+
+    #[test]
+    fn before_the_first_setpoint_nothing_trips() {
+        let c = Config::default();
+        let mut l = SimLink::new(&c);
+        assert!(l.read(0.0).is_ok());
+        assert!(l.read(5.0).is_ok());
     }
 }
