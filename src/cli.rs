@@ -226,6 +226,13 @@ pub struct FirmwareSimArgs {
     /// Hold every telemetry frame this long before sending it (fault injection)
     #[arg(long, value_name = "MS", default_value_t = 0)]
     pub delay_ms: u64,
+    /// Send telemetry that cannot be true (fault injection), from
+    /// --lie-after-s on
+    #[arg(long, value_name = "KIND")]
+    pub lie: Option<crate::link::firmware::Lie>,
+    /// When --lie starts, seconds after the first hello
+    #[arg(long, value_name = "S", value_parser = positive)]
+    pub lie_after_s: Option<f64>,
 }
 
 fn hex_u32(s: &str) -> Result<u32, String> {

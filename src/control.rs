@@ -423,6 +423,11 @@ impl ControlLoop {
                 }
             }
             drive_out = Some(out);
+        } else {
+            // Nothing to decide on (no telemetry, or telemetry that cannot be
+            // true): the robot is still told to rest, grips as they are,
+            // rather than left to its watchdog.
+            let _ = self.link.write(&self.drive.hold_setpoint(), now_s);
         }
 
         // The instrument moves with the cart(s) clamped over the whole step.

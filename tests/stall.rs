@@ -45,7 +45,11 @@ fn sweep(strategy: StrategyName, v: PerAxis<f64>) -> (usize, usize, Vec<String>)
     let mut t = 0.0;
     while t < 1.0 {
         let r = base.tick(t, &jog(v, t));
-        assert!(r.faults.is_empty(), "a fault before any stall: {:?}", r.faults);
+        assert!(
+            r.faults.is_empty(),
+            "a fault before any stall: {:?}",
+            r.faults
+        );
         t += period;
     }
     // One handover cycle: the leader's stroke at the slower of the axes'
@@ -88,7 +92,11 @@ fn sweep(strategy: StrategyName, v: PerAxis<f64>) -> (usize, usize, Vec<String>)
             tried += 1;
         }
         let r = base.tick(t, &jog(v, t));
-        assert!(r.faults.is_empty(), "a fault without a stall: {:?}", r.faults);
+        assert!(
+            r.faults.is_empty(),
+            "a fault without a stall: {:?}",
+            r.faults
+        );
         t += period;
         k += 1;
     }

@@ -325,12 +325,7 @@ impl Strategy for Adaptive {
             } else {
                 // The ramp, kept clear of the follower's own hard ends.
                 ramp(current, lead_v, d).map(|a, vr| {
-                    super::guard::envelope(
-                        vr,
-                        tel[f].axes[a].position,
-                        &d.axes[a],
-                        d.horizon_s(),
-                    )
+                    super::guard::envelope(vr, tel[f].axes[a].position, &d.axes[a], d.horizon_s())
                 })
             };
             velocities(target, grip)

@@ -87,8 +87,12 @@ pub fn apply(
                         report.envelope[id] = true;
                     }
                 }
-                AxisCommand::Position(x) => {
+                AxisCommand::Position(x) if x.is_finite() && pos.is_finite() => {
                     *cmd = AxisCommand::Position(x.clamp(-limit, limit));
+                }
+                AxisCommand::Position(_) => {
+                    *cmd = AxisCommand::Velocity(0.0);
+                    report.envelope[id] = true;
                 }
             }
         }
@@ -112,9 +116,12 @@ pub fn apply(
                 if tel.carts[id].grip == GripState::Released
                     && tel.carts[other].grip == GripState::Clamped =>
             {
+                // Written so that a velocity that is not a number is a
+                // mismatch.
                 let mismatch = Axis::ALL.iter().any(|&axis| {
-                    (tel.carts[id].axes[axis].velocity - tel.carts[other].axes[axis].velocity).abs()
-                        > d.axes[axis].match_tolerance
+                    !((tel.carts[id].axes[axis].velocity - tel.carts[other].axes[axis].velocity)
+                        .abs()
+                        <= d.axes[axis].match_tolerance)
                 });
                 if mismatch {
                     sp.carts[id].grip = GripCommand::Release;
@@ -319,5 +326,37 @@ mod tests {
             AxisCommand::Velocity(-19.0)
         );
         assert!(!r.any());
+    }
+
+    #[test]
+    fn telemetry_that_is_not_a_number_stops_the_axis_and_vetoes_the_clamp() {
+        let d = params();
+        // A leader whose position is not known: no velocity passes.
+        let t = tel(
+            cart(f64::NAN, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        let (out, r) = apply(
+            sp(
+                vel(100.0, GripCommand::Clamp),
+                vel(0.0, GripCommand::Release),
+            ),
+            &t,
+            &d,
+        );
+        assert_eq!(out.carts[CartId::A].axes.trans, AxisCommand::Velocity(0.0));
+        assert!(r.envelope[CartId::A]);
+        // A follower whose velocity is not known may not clamp.
+        let t = tel(
+            cart(0.0, 10.0, GripState::Clamped),
+            cart(0.0, f64::NAN, GripState::Released),
+        );
+        let (out, r) = apply(
+            sp(vel(10.0, GripCommand::Clamp), vel(10.0, GripCommand::Clamp)),
+            &t,
+            &d,
+        );
+        assert_eq!(out.carts[CartId::B].grip, GripCommand::Release);
+        assert!(r.grip_vetoed[CartId::B]);
     }
 }

@@ -259,6 +259,16 @@ impl Drive {
         &self.params
     }
 
+    /// What to tell the robot when there is no telemetry to decide on:
+    /// every axis to rest, every gripper as last commanded.
+    pub fn hold_setpoint(&self) -> Setpoint {
+        let mut sp = self.last;
+        for c in CartId::ALL {
+            sp.carts[c].axes = PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0));
+        }
+        sp
+    }
+
     /// The link's delay from setpoint to robot, for the handover schedule.
     pub fn set_latency(&mut self, latency_s: f64) {
         self.params.latency_s = latency_s.max(0.0);
@@ -382,9 +392,8 @@ pub(crate) fn instrument_velocity(
 ) -> PerAxis<f64> {
     let f = leader.other();
     v.map(|a, va| {
-        let cut = |c: CartId| {
-            guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.horizon_s())
-        };
+        let cut =
+            |c: CartId| guard::envelope(va, tel[c].axes[a].position, &d.axes[a], d.horizon_s());
         let lead = cut(leader);
         if tel[f].grip.is_engaged() {
             let follow = cut(f);

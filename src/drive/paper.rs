@@ -54,11 +54,8 @@ impl Paper {
 /// `match_s` to reach the instrument's velocity.
 pub(crate) fn usable_end(p: &AxisParams, d: &DriveParams, speed: f64, match_s: f64) -> f64 {
     // The stall horizon: the guard's envelope keeps that much of the stroke.
-    let lookahead_s = match_s
-        + d.clamp_time_s
-        + d.release_time_s
-        + 4.0 * d.control_period_s
-        + d.horizon_s();
+    let lookahead_s =
+        match_s + d.clamp_time_s + d.release_time_s + 4.0 * d.control_period_s + d.horizon_s();
     p.half_stroke() - p.end_margin - speed * lookahead_s - p.braking_distance(speed)
 }
 

@@ -34,6 +34,22 @@ pub struct FirmwareSim {
     time_s: f64,
     /// Console-clock time of the last boot: the firmware's clock counts from it.
     booted_at_s: f64,
+    /// Untrue telemetry it sends (fault injection).
+    pub lie: Option<Lie>,
+    faults_seen: usize,
+}
+
+/// Telemetry a broken firmware might send (fault injection).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Lie {
+    /// Cart A's translation position is not a number.
+    Nan,
+    /// Cart A reports a Tic driver error (low VIN, bit 2).
+    DriverError,
+    /// A firmware state the protocol does not define.
+    State,
+    /// A grip code the protocol does not define.
+    Grip,
 }
 
 fn wire_to_cart(c: &WireCart) -> CartSetpoint {
@@ -73,6 +89,8 @@ impl FirmwareSim {
         let t = &config.translation;
         let r = &config.rotation;
         FirmwareSim {
+            lie: None,
+            faults_seen: 0,
             sim: SimRobot::from_config(config),
             parameters: RobotParameters {
                 stroke_mm: t.stroke_mm as f32,
@@ -182,6 +200,17 @@ impl FirmwareSim {
         out
     }
 
+    /// Fault events of its simulated robot since the last call, as text.
+    pub fn take_faults(&mut self) -> Vec<String> {
+        let faults = self.sim.faults();
+        let new = faults[self.faults_seen.min(faults.len())..]
+            .iter()
+            .map(|f| f.to_string())
+            .collect();
+        self.faults_seen = faults.len();
+        new
+    }
+
     /// Advances the robot to `now_s`, runs the watchdog and returns the
     /// telemetry frame of this cycle.
     pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
@@ -214,11 +243,20 @@ impl FirmwareSim {
                 driver_errors: 0,
             }
         };
+        let mut carts = [cart(CartId::A), cart(CartId::B)];
+        let mut fw_state = self.state;
+        match self.lie {
+            Some(Lie::Nan) => carts[0].trans_mm = f32::NAN,
+            Some(Lie::DriverError) => carts[0].driver_errors = 1 << 2,
+            Some(Lie::State) => fw_state = 7,
+            Some(Lie::Grip) => carts[1].grip = 9,
+            None => {}
+        }
         Message::Telemetry {
             applied_seq: self.applied_seq,
             firmware_time_ms: ((now_s - self.booted_at_s).max(0.0) * 1000.0) as u32,
-            carts: [cart(CartId::A), cart(CartId::B)],
-            state: self.state,
+            carts,
+            state: fw_state,
             watchdog_trips: self.watchdog_trips,
             bad_frames: self.decoder.bad_frames.min(u16::MAX as u64) as u16,
         }

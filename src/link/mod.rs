@@ -4,6 +4,7 @@
 //! later, the firmware over serial.
 
 pub mod firmware;
+pub mod monitor;
 pub mod protocol;
 pub mod pty;
 pub mod serial;
@@ -24,6 +25,9 @@ pub enum LinkError {
     Late { round_trip_s: f64 },
     /// The robot went away (port closed, device unplugged).
     Lost(String),
+    /// The robot reports what cannot be true (a value that is not a number,
+    /// an undefined code): nothing it says is used.
+    Bad(String),
     /// The link works but the robot has stopped itself (its watchdog, a
     /// restart) and waits for the operator to re-arm.
     Halted {
@@ -45,6 +49,7 @@ impl fmt::Display for LinkError {
                 )
             }
             LinkError::Lost(why) => write!(f, "link lost: {why}"),
+            LinkError::Bad(why) => write!(f, "{why}"),
             LinkError::Halted { why, .. } => write!(f, "{why}"),
         }
     }

@@ -5,7 +5,7 @@ use super::firmware::FirmwareSim;
 use crate::cli::{CliError, FirmwareSimArgs};
 use crate::config::Config;
 use crate::control::Clock;
-use std::io::{Read, Write};
+use std::io::{self, Read, Write};
 use std::time::{Duration, Instant};
 
 /// Firmware cycle: telemetry every 5 ms.
@@ -59,6 +59,9 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
             fw.restart(boot_id.rotate_left(13) ^ 0x5A5A_5A5A, now);
             let _ = writeln!(out, "firmware restarted (fault injection)");
         }
+        if fw.lie.is_none() && args.lie.is_some() && after(Some(args.lie_after_s.unwrap_or(0.0))) {
+            fw.lie = args.lie;
+        }
         let stalled = after(args.stall_after_s);
         match master.read(&mut buf) {
             Ok(n) if n > 0 && stalled => {
@@ -95,6 +98,10 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
         if Instant::now() >= next {
             next += CYCLE;
             let mut t = fw.tick(clock.now_s());
+            // What its robot suffers is said where its operator sees it.
+            for f in fw.take_faults() {
+                let _ = writeln!(io::stderr(), "firmware-sim: fault: {f}");
+            }
             frames_out = frames_out.wrapping_add(1);
             if args.corrupt_every.is_some_and(|e| frames_out % e == 0) {
                 // One bit in the middle of the frame: the CRC must catch it.

@@ -3,7 +3,9 @@
 //! telemetry (positions as the firmware measured them) and hands over
 //! setpoints.
 
-use super::protocol::{Decoder, Message, PROTOCOL_VERSION, WireAxis, WireCart, fingerprint, state};
+use super::protocol::{
+    Decoder, Message, PROTOCOL_VERSION, WireAxis, WireCart, WireCartTelemetry, fingerprint, state,
+};
 use super::{Link, LinkError, LinkHealth};
 use crate::config::Config;
 use crate::control::Clock;
@@ -61,6 +63,66 @@ pub struct SerialLink {
     /// Round trips over the last second: (arrival, rtt).
     rtts: VecDeque<(f64, f64)>,
     last_applied: u32,
+    /// Per cart, the grip state last reported and since when (console time).
+    grips: [(GripState, f64); 2],
+    /// The simulator's fault rules, applied to the telemetry.
+    monitor: super::monitor::TelemetryMonitor,
+}
+
+/// What each bit of a Pololu Tic's "error status" variable means (Tic
+/// user's guide, section 5.4 "Error handling" and the variable reference,
+/// "Error status", offset 0x02).
+pub const TIC_ERROR_BITS: [&str; 9] = [
+    "intentionally de-energized",
+    "motor driver error",
+    "low VIN",
+    "kill switch active",
+    "required input invalid",
+    "serial error",
+    "command timeout",
+    "safe start violation",
+    "ERR line high",
+];
+
+/// The Tic error bits in `bits`, named.
+pub fn driver_errors(bits: u16) -> String {
+    let named: Vec<String> = (0..16)
+        .filter(|b| bits & (1 << b) != 0)
+        .map(|b| match TIC_ERROR_BITS.get(b) {
+            Some(name) => (*name).to_string(),
+            None => format!("bit {b}"),
+        })
+        .collect();
+    format!("0x{bits:04x} ({})", named.join(", "))
+}
+
+/// Telemetry that cannot be true: not a number, codes the protocol does not
+/// define. The robot is then halted as on a lost link.
+fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
+    for (c, w) in CartId::ALL.iter().zip(carts) {
+        for (name, v) in [
+            ("translation position", w.trans_mm),
+            ("translation velocity", w.trans_mm_s),
+            ("rotation position", w.rot_deg),
+            ("rotation velocity", w.rot_deg_s),
+        ] {
+            if !v.is_finite() {
+                return Some(format!("telemetry not a number: cart {c} {name} is {v}"));
+            }
+        }
+        if w.grip > 3 {
+            return Some(format!(
+                "telemetry: cart {c} grip code {} is not defined",
+                w.grip
+            ));
+        }
+    }
+    if fw_state > state::WATCHDOG {
+        return Some(format!(
+            "telemetry: firmware state {fw_state} is not defined"
+        ));
+    }
+    None
 }
 
 fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
@@ -146,6 +208,7 @@ fn io_thread(
     }
 }
 
+/// A grip code (0-3; others are refused before this is asked).
 fn grip(code: u8) -> GripState {
     match code {
         1 => GripState::Clamping,
@@ -262,7 +325,8 @@ impl SerialLink {
                 config.gripper_release_time_s() * 1000.0,
             ),
         ] {
-            if (firmware - ours).abs() > 1e-3 * ours.abs().max(1.0) {
+            // Written so that a value that is not a number never matches.
+            if !((firmware - ours).abs() <= 1e-3 * ours.abs().max(1.0)) {
                 differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
             }
         }
@@ -285,6 +349,8 @@ impl SerialLink {
             sent: VecDeque::new(),
             rtts: VecDeque::new(),
             last_applied: 0,
+            grips: [(GripState::Released, 0.0); 2],
+            monitor: super::monitor::TelemetryMonitor::new(config),
         };
         {
             // Frames the firmware sent before anyone listened are not lost
@@ -403,7 +469,18 @@ impl Link for SerialLink {
         {
             return Err(LinkError::Late { round_trip_s: rtt });
         }
-        let cart = |c: &super::protocol::WireCartTelemetry| CartTelemetry {
+        if let Some(why) = implausible(carts, *fw_state) {
+            return Err(LinkError::Bad(why));
+        }
+        // Time in the grip state: since the first frame that reported it.
+        for (i, w) in carts.iter().enumerate() {
+            let g = grip(w.grip);
+            if self.grips[i].0 != g {
+                self.grips[i] = (g, *at);
+            }
+        }
+        let grips = self.grips;
+        let cart = |i: usize, c: &super::protocol::WireCartTelemetry| CartTelemetry {
             axes: PerAxis::new(
                 AxisTelemetry {
                     position: c.trans_mm as f64,
@@ -415,12 +492,13 @@ impl Link for SerialLink {
                 },
             ),
             grip: grip(c.grip),
-            grip_since_s: now_s,
+            grip_since_s: grips[i].1,
         };
         let telemetry = Telemetry {
             time_s: now_s,
-            carts: PerCart([cart(&carts[0]), cart(&carts[1])]),
+            carts: PerCart([cart(0, &carts[0]), cart(1, &carts[1])]),
         };
+        self.monitor.check(&telemetry);
         // A halted firmware still reports truthfully where it stopped.
         let halted = |why: &str| {
             Err(LinkError::Halted {
@@ -428,11 +506,18 @@ impl Link for SerialLink {
                 telemetry: Some(Box::new(telemetry)),
             })
         };
+        let errors: Vec<String> = CartId::ALL
+            .iter()
+            .zip(carts)
+            .filter(|(_, w)| w.driver_errors != 0)
+            .map(|(c, w)| format!("cart {c} {}", driver_errors(w.driver_errors)))
+            .collect();
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
             state::DISARMED if self.armed_once && !settling => {
                 halted("firmware disarmed itself (restarted?)")
             }
+            _ if !errors.is_empty() => halted(&format!("driver error: {}", errors.join("; "))),
             _ => Ok(telemetry),
         }
     }
@@ -484,6 +569,14 @@ impl Link for SerialLink {
         // Telemetry is up to one firmware cycle old and a setpoint waits up
         // to one cycle to be applied.
         0.010
+    }
+
+    fn set_exchange(&mut self, instrument_free: bool) {
+        self.monitor.set_exchange(instrument_free);
+    }
+
+    fn take_faults(&mut self) -> Vec<String> {
+        self.monitor.take()
     }
 
     fn health(&self, now_s: f64) -> Option<LinkHealth> {

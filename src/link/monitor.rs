@@ -1,0 +1,179 @@
+//! Faults seen in telemetry: the simulator's fault rules applied to what a
+//! robot reports, so that a real robot (or the firmware simulator behind the
+//! wire) shows the same faults as the in-process simulator. Each fault is an
+//! episode, reported once when it begins.
+
+use crate::config::Config;
+use crate::robot::{Axis, CartId, GripState, PerAxis, Telemetry};
+use crate::sim::{FaultEvent, FaultKind, SimParams};
+
+/// A cart within this of its hard end (mm, deg) has reached it: the
+/// steppers' resolution, well inside any end margin.
+const AT_END: PerAxis<f64> = PerAxis::new(1e-3, 1e-2);
+
+type Key = (FaultKind, Option<CartId>, Option<Axis>);
+
+#[derive(Clone, Debug)]
+pub struct TelemetryMonitor {
+    half_stroke: PerAxis<f64>,
+    tolerance: PerAxis<f64>,
+    instrument_free: bool,
+    /// Episodes still going on.
+    open: Vec<Key>,
+    new: Vec<FaultEvent>,
+}
+
+impl TelemetryMonitor {
+    pub fn new(config: &Config) -> Self {
+        let sim = SimParams::from_config(config);
+        TelemetryMonitor {
+            half_stroke: config.axes().map(|_, p| p.half_stroke()),
+            tolerance: sim.fault_tolerance,
+            instrument_free: false,
+            open: Vec::new(),
+            new: Vec::new(),
+        }
+    }
+
+    /// An operator-confirmed exchange has opened the grippers on purpose.
+    pub fn set_exchange(&mut self, instrument_free: bool) {
+        self.instrument_free = instrument_free;
+    }
+
+    /// Looks at one telemetry frame.
+    pub fn check(&mut self, t: &Telemetry) {
+        let mut now: Vec<(Key, f64)> = Vec::new();
+        let carts = &t.carts;
+        let clamped = |c: CartId| carts[c].grip == GripState::Clamped;
+        for axis in Axis::ALL {
+            let tol = self.tolerance[axis];
+            let v = |c: CartId| carts[c].axes[axis].velocity;
+            let instrument = match (clamped(CartId::A), clamped(CartId::B)) {
+                (true, true) => {
+                    let d = (v(CartId::A) - v(CartId::B)).abs();
+                    if d > tol {
+                        now.push(((FaultKind::ClampedCartsDiffer, None, Some(axis)), d));
+                    }
+                    Some(0.5 * (v(CartId::A) + v(CartId::B)))
+                }
+                (true, false) => Some(v(CartId::A)),
+                (false, true) => Some(v(CartId::B)),
+                (false, false) => None,
+            };
+            for c in CartId::ALL {
+                let kind = match carts[c].grip {
+                    GripState::Clamping => Some(FaultKind::ClampMismatch),
+                    GripState::Releasing => Some(FaultKind::ReleaseMismatch),
+                    _ => None,
+                };
+                if let (Some(kind), Some(vi)) = (kind, instrument) {
+                    let d = (v(c) - vi).abs();
+                    if d > tol {
+                        now.push(((kind, Some(c), Some(axis)), d));
+                    }
+                }
+                let pos = carts[c].axes[axis].position;
+                if pos.abs() >= self.half_stroke[axis] - AT_END[axis] {
+                    now.push(((FaultKind::HardEnd, Some(c), Some(axis)), v(c).abs()));
+                }
+            }
+        }
+        if !clamped(CartId::A) && !clamped(CartId::B) && !self.instrument_free {
+            now.push(((FaultKind::InstrumentUnheld, None, None), 0.0));
+        }
+        for &(key, magnitude) in &now {
+            if !self.open.contains(&key) {
+                self.new.push(FaultEvent {
+                    kind: key.0,
+                    cart: key.1,
+                    axis: key.2,
+                    start_s: t.time_s,
+                    end_s: t.time_s,
+                    magnitude,
+                });
+            }
+        }
+        self.open = now.into_iter().map(|(k, _)| k).collect();
+    }
+
+    /// Fault episodes that began since the last call, as text.
+    pub fn take(&mut self) -> Vec<String> {
+        self.new.drain(..).map(|f| f.to_string()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{AxisTelemetry, CartTelemetry, PerCart};
+
+    fn cart(pos: f64, v: f64, grip: GripState) -> CartTelemetry {
+        CartTelemetry {
+            axes: PerAxis::new(
+                AxisTelemetry {
+                    position: pos,
+                    velocity: v,
+                },
+                AxisTelemetry::default(),
+            ),
+            grip,
+            grip_since_s: 0.0,
+        }
+    }
+
+    fn tel(t: f64, a: CartTelemetry, b: CartTelemetry) -> Telemetry {
+        Telemetry {
+            time_s: t,
+            carts: PerCart([a, b]),
+        }
+    }
+
+    #[test]
+    fn each_rule_of_the_simulator_is_seen_in_telemetry_once_per_episode() {
+        let mut m = TelemetryMonitor::new(&Config::default());
+        let ok = tel(
+            0.0,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        m.check(&ok);
+        assert!(m.take().is_empty());
+        // No gripper holds: reported once while it lasts.
+        let unheld = tel(
+            0.1,
+            cart(0.0, 0.0, GripState::Releasing),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        m.check(&unheld);
+        m.check(&unheld);
+        let f = m.take();
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!(f[0].contains("instrument held by no gripper"), "{f:?}");
+        // ... but not in an exchange.
+        m.check(&ok);
+        m.set_exchange(true);
+        m.check(&unheld);
+        assert!(m.take().is_empty());
+        m.set_exchange(false);
+        // Clamped carts that differ; a clamp at a mismatch; a hard end.
+        m.check(&tel(
+            0.2,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 3.0, GripState::Clamped),
+        ));
+        m.check(&tel(
+            0.3,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 3.0, GripState::Clamping),
+        ));
+        m.check(&tel(
+            0.4,
+            cart(8.75, 5.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        ));
+        let f = m.take().join("\n");
+        assert!(f.contains("clamped carts moving differently"), "{f}");
+        assert!(f.contains("clamp at a velocity mismatch, cart B"), "{f}");
+        assert!(f.contains("cart at a hard stroke end, cart A"), "{f}");
+    }
+}
