@@ -565,7 +565,7 @@ fn limits_text(c: &Config) -> String {
         "{} mm/s^2, {} deg/s^2",
         c.translation.acceleration_mm_s2, c.rotation.acceleration_deg_s2
     );
-    let rows: [(String, f64, f64); 6] = [
+    let rows: [(String, f64, f64); 7] = [
         (
             "paper eq. 5: centre homing, instant acceleration".into(),
             t.paper_eq5,
@@ -590,6 +590,14 @@ fn limits_text(c: &Config) -> String {
             "Algorithm 1 as written (follower starts from rest)".into(),
             t.algorithm1_accel,
             r.algorithm1_accel,
+        ),
+        (
+            format!(
+                "whole stroke, ends kept (margins, {:.0} ms stall horizon)",
+                limits::STALL_HORIZON_S * 1000.0
+            ),
+            t.whole_stroke_guarded,
+            r.whole_stroke_guarded,
         ),
         (
             "velocity limit in force".into(),
@@ -626,6 +634,7 @@ fn limits_json(c: &Config) -> String {
             ("centre_accel", b.centre_accel),
             ("whole_stroke_accel", b.whole_stroke_accel),
             ("algorithm1_accel", b.algorithm1_accel),
+            ("whole_stroke_guarded", b.whole_stroke_guarded),
             ("velocity_limit", limit),
         ] {
             m.insert(

@@ -635,7 +635,17 @@ impl Config {
                 ("translation.velocity_limit_mm_s", "mm/s", axes.trans),
                 ("rotation.velocity_limit_deg_s", "deg/s", axes.rot),
             ] {
-                let bound = limits::acceleration_bound(&p, homing);
+                // The adaptive drive is held to what it can keep with the
+                // stall horizon reserved at the ends; `paper`, Algorithm 1 as
+                // written, to the paper's acceleration-aware bound (above the
+                // guarded one it slows the instrument, a reported shortfall,
+                // never a fault).
+                let bound = match homing {
+                    Homing::WholeStroke => {
+                        limits::guarded_bound(&p, homing, limits::STALL_HORIZON_S)
+                    }
+                    Homing::Centre => limits::acceleration_bound(&p, homing),
+                };
                 let homing_name = match homing {
                     Homing::Centre => "centre homing",
                     Homing::WholeStroke => "whole-stroke homing",
@@ -645,8 +655,15 @@ impl Config {
                     || p.velocity_limit > bound
                 {
                     c.problems.push(format!(
-                        "{key} = {}: must be above 0 and at most {bound:.1} {unit}, the acceleration-aware bound of this hardware with {homing_name} (strategy \"{}\"; see `roboevi limits`)",
+                        "{key} = {}: must be above 0 and at most {bound:.1} {unit}, what this hardware holds with {homing_name}{} (strategy \"{}\"; see `roboevi limits`)",
                         fmt_value(p.velocity_limit),
+                        match homing {
+                            Homing::WholeStroke => format!(
+                                ", its acceleration, end margins and {:.0} ms stall horizon",
+                                limits::STALL_HORIZON_S * 1000.0
+                            ),
+                            Homing::Centre => " and its acceleration".into(),
+                        },
                         self.drive.strategy.as_str(),
                     ));
                 }

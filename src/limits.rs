@@ -50,8 +50,15 @@ pub fn rest_to_rest_time_s(distance: f64, a: f64, v_max: f64) -> f64 {
 /// Whether instrument velocity `v` can be held continuously with the given
 /// homing, accounting for the acceleration limit.
 fn feasible_with_acceleration(p: &AxisParams, homing: Homing, v: f64) -> bool {
+    feasible_guarded(p, homing, v, 0.0, 0.0)
+}
+
+/// The same, with the stroke's ends kept: `margin` clear of each hard end,
+/// and at the front room to run on for `horizon_s` before braking (a
+/// console that stalls; see `DriveParams::horizon_s`).
+fn feasible_guarded(p: &AxisParams, homing: Homing, v: f64, margin: f64, horizon_s: f64) -> bool {
     let a = p.acceleration;
-    let overshoot = v * v / (2.0 * a);
+    let overshoot = v * v / (2.0 * a) + v * horizon_s + margin;
     // Travel while moving with the instrument. With centre homing the
     // follower approaches home from the other half of the stroke, so only
     // the braking overshoot past the far end has to fit in the half stroke.
@@ -103,6 +110,16 @@ pub fn acceleration_bound(p: &AxisParams, homing: Homing) -> f64 {
     )
 }
 
+/// The bound the drive can really hold: acceleration-aware, with the end
+/// margins and the stall horizon kept at the ends. Configured velocity
+/// limits are checked against this.
+pub fn guarded_bound(p: &AxisParams, homing: Homing, horizon_s: f64) -> f64 {
+    bisect(
+        |v| feasible_guarded(p, homing, v, p.end_margin, horizon_s),
+        instant_bound(p, homing),
+    )
+}
+
 /// Acceleration-aware bound of Algorithm 1 exactly as the paper writes it
 /// (reactive handover), in continuous time: no control-period delays.
 pub fn algorithm1_bound(p: &AxisParams) -> f64 {
@@ -125,6 +142,9 @@ pub struct AxisBounds {
     pub whole_stroke_accel: f64,
     /// Algorithm 1 as written, with the configured acceleration.
     pub algorithm1_accel: f64,
+    /// Whole stroke with the acceleration, the end margins and the stall
+    /// horizon kept: what the adaptive drive can hold.
+    pub whole_stroke_guarded: f64,
 }
 
 pub fn axis_bounds(p: &AxisParams) -> AxisBounds {
@@ -134,8 +154,13 @@ pub fn axis_bounds(p: &AxisParams) -> AxisBounds {
         centre_accel: acceleration_bound(p, Homing::Centre),
         whole_stroke_accel: acceleration_bound(p, Homing::WholeStroke),
         algorithm1_accel: algorithm1_bound(p),
+        whole_stroke_guarded: guarded_bound(p, Homing::WholeStroke, STALL_HORIZON_S),
     }
 }
+
+/// The stall horizon the configuration is checked against: the firmware's
+/// setpoint lifetime plus a serial link's delay (the longest of the links).
+pub const STALL_HORIZON_S: f64 = crate::link::firmware::WATCHDOG_S + 0.010;
 
 #[cfg(test)]
 mod tests {

@@ -137,3 +137,82 @@ fn adaptive_never_faults_when_the_control_loop_stalls() {
 fn paper_never_faults_when_the_control_loop_stalls() {
     sweep_strategy(StrategyName::Paper);
 }
+
+/// Ordinary jitter: the console's periods vary. Random operator plans on the
+/// drive and the simulator, the robot stepped by the period that really
+/// passed while the drive assumes the nominal one: no fault, ever, and one
+/// gripper always clamped.
+mod jitter {
+    use proptest::prelude::*;
+    use roboevi::config::{Config, StrategyName};
+    use roboevi::drive::{Drive, Intent};
+    use roboevi::sim::SimRobot;
+
+    /// The worst period the status bar reports on a busy machine.
+    const LATE_S: f64 = 0.0076;
+
+    /// (seconds, halt if 0, translation and rotation as fractions of the limits)
+    fn segment() -> impl Strategy<Value = (f64, u8, f64, f64)> {
+        (0.02..2.0f64, 0u8..10, -1.0..1.0f64, -1.0..1.0f64)
+    }
+
+    /// `late`: the fraction of periods that take LATE_S; `spread`: otherwise
+    /// each period is the nominal one times 1 + spread * U(0, 1).
+    fn run(
+        strategy: StrategyName,
+        plan: &[(f64, u8, f64, f64)],
+        late: f64,
+        spread: f64,
+        seed: u64,
+    ) -> Result<(), TestCaseError> {
+        let config = Config::default();
+        let mut robot = SimRobot::from_config(&config);
+        let mut drive = Drive::with_strategy(&config, strategy);
+        let axes = config.axes();
+        let period = config.control_period_s();
+        let mut s = seed | 1;
+        for &(d, k, t, r) in plan {
+            let intent = if k == 0 {
+                Intent::HALT
+            } else {
+                Intent::velocity(t * axes.trans.velocity_limit, r * axes.rot.velocity_limit)
+            };
+            for _ in 0..((d / period).round().max(1.0) as u64) {
+                let o = drive.step(&intent, &robot.telemetry());
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (s >> 11) as f64 / (1u64 << 53) as f64;
+                let dt = if u < late {
+                    LATE_S
+                } else {
+                    period * (1.0 + spread * u)
+                };
+                robot.step(&o.setpoint, dt);
+                prop_assert!(robot.faults().is_empty(), "fault: {}", robot.faults()[0]);
+                prop_assert!(robot.min_clamped() >= 1);
+            }
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 160, max_shrink_iters: 50, failure_persistence: None, .. ProptestConfig::default() })]
+        #[test]
+        fn adaptive_rare_late_periods(plan in prop::collection::vec(segment(), 6..24), seed in any::<u64>()) {
+            run(StrategyName::Adaptive, &plan, 0.02, 0.0, seed)?;
+        }
+        #[test]
+        fn paper_rare_late_periods(plan in prop::collection::vec(segment(), 6..24), seed in any::<u64>()) {
+            run(StrategyName::Paper, &plan, 0.02, 0.0, seed)?;
+        }
+        #[test]
+        fn adaptive_periods_up_to_half_longer(plan in prop::collection::vec(segment(), 6..24), seed in any::<u64>()) {
+            run(StrategyName::Adaptive, &plan, 0.0, 0.5, seed)?;
+        }
+        #[test]
+        fn paper_periods_up_to_half_longer(plan in prop::collection::vec(segment(), 6..24), seed in any::<u64>()) {
+            run(StrategyName::Paper, &plan, 0.0, 0.5, seed)?;
+        }
+    }
+}
