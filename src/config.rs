@@ -392,7 +392,17 @@ impl Config {
     /// Checks every value against its allowed range.
     pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
         let mut c = Checker::default();
-        c.range("control_period_ms", self.control_period_ms, 0.5, 50.0, "ms");
+        // At most 2/5 of the firmware's setpoint lifetime: a robot that gets
+        // a setpoint every period never reaches its watchdog, even with a
+        // period or two late.
+        let period_max_ms = (0.4 * crate::link::firmware::WATCHDOG_S * 1000.0).round();
+        if !(self.control_period_ms >= 0.5 && self.control_period_ms <= period_max_ms) {
+            c.problems.push(format!(
+                "control_period_ms = {}: must be between 0.5 and {period_max_ms} ms (the robot's watchdog stops it {:.0} ms after the last setpoint)",
+                fmt_value(self.control_period_ms),
+                crate::link::firmware::WATCHDOG_S * 1000.0
+            ));
+        }
         let t = &self.translation;
         c.range("translation.stroke_mm", t.stroke_mm, 1.0, 200.0, "mm");
         c.range(
@@ -423,7 +433,14 @@ impl Config {
             2000.0,
             "ms",
         );
-        c.range("translation.end_margin_mm", t.end_margin_mm, 0.0, 5.0, "mm");
+        // Above 0: a cart that stops exactly at its hard end has hit it.
+        c.range(
+            "translation.end_margin_mm",
+            t.end_margin_mm,
+            0.01,
+            5.0,
+            "mm",
+        );
         c.range(
             "translation.velocity_match_tolerance_mm_s",
             t.velocity_match_tolerance_mm_s,
@@ -458,7 +475,7 @@ impl Config {
         c.range(
             "rotation.end_margin_deg",
             r.end_margin_deg,
-            0.0,
+            0.05,
             20.0,
             "deg",
         );
@@ -470,6 +487,43 @@ impl Config {
             "deg/s",
         );
         let s = &self.sim;
+        // A clamp begins once the follower matches within the tolerance and
+        // must stay within the fault tolerance for the whole clamp time:
+        // matching must be much tighter than what counts as a fault.
+        for (key, tol, fault_key, fault, unit) in [
+            (
+                "translation.velocity_match_tolerance_mm_s",
+                t.velocity_match_tolerance_mm_s,
+                "sim.fault_velocity_tolerance_mm_s",
+                s.fault_velocity_tolerance_mm_s,
+                "mm/s",
+            ),
+            (
+                "rotation.velocity_match_tolerance_deg_s",
+                r.velocity_match_tolerance_deg_s,
+                "sim.fault_velocity_tolerance_deg_s",
+                s.fault_velocity_tolerance_deg_s,
+                "deg/s",
+            ),
+        ] {
+            if tol.is_finite() && fault.is_finite() && tol > 0.5 * fault {
+                c.problems.push(format!(
+                    "{key} = {}: must be at most {} {unit}, half of {fault_key} (a clamp that starts at the tolerance would count as a fault)",
+                    fmt_value(tol),
+                    fmt_value(0.5 * fault)
+                ));
+            }
+        }
+        // The loading pose lies inside the rotation stroke, clear of its ends.
+        let reach = 0.5 * r.stroke_deg - r.end_margin_deg;
+        if !(r.loading_angle_deg.is_finite() && r.loading_angle_deg.abs() <= reach) {
+            c.problems.push(format!(
+                "rotation.loading_angle_deg = {}: must be between {} and {} deg (within the stroke, less the end margin)",
+                fmt_value(r.loading_angle_deg),
+                fmt_value(-reach),
+                fmt_value(reach)
+            ));
+        }
         c.range("sim.slip_fraction_a", s.slip_fraction_a, 0.0, 0.5, "");
         c.range("sim.slip_fraction_b", s.slip_fraction_b, 0.0, 0.5, "");
         c.range(
@@ -519,6 +573,24 @@ impl Config {
             c.problems
                 .push("instruments: at least one instrument profile is needed".into());
         }
+        // An exchange chooses a profile with the digits 1 to 9.
+        if self.instruments.len() > 9 {
+            c.problems.push(format!(
+                "instruments: {} profiles, at most 9 (an exchange chooses one with the keys 1 to 9)",
+                self.instruments.len()
+            ));
+        }
+        for (i, p) in self.instruments.iter().enumerate() {
+            if let Some(j) = self.instruments[..i]
+                .iter()
+                .position(|q| q.name.trim() == p.name.trim())
+            {
+                c.problems.push(format!(
+                    "instruments[{i}].name = {:?}: the same as instruments[{j}].name (the screen and recordings name profiles)",
+                    p.name
+                ));
+            }
+        }
         for (i, p) in self.instruments.iter().enumerate() {
             let key = |k: &str| format!("instruments[{i}].{k}");
             if p.name.trim().is_empty() {
@@ -550,20 +622,22 @@ impl Config {
         let a = &self.assists;
         c.range("assists.step_mm", a.step_mm, 0.1, 200.0, "mm");
         c.range("assists.step_deg", a.step_deg, 1.0, 720.0, "deg");
-        c.range(
-            "assists.cruise_mm_s",
-            a.cruise_mm_s,
-            0.1,
-            t.velocity_limit_mm_s,
-            "mm/s",
-        );
-        c.range(
-            "assists.rotate_on_retract_deg_s",
-            a.rotate_on_retract_deg_s,
-            -r.velocity_limit_deg_s,
-            r.velocity_limit_deg_s,
-            "deg/s",
-        );
+        // The velocity limits first: the assists' ranges depend on them, and
+        // a limit that is not a number must be named itself.
+        let t_ok = t.velocity_limit_mm_s.is_finite() && t.velocity_limit_mm_s > 0.0;
+        let r_ok = r.velocity_limit_deg_s.is_finite() && r.velocity_limit_deg_s > 0.0;
+        if !t_ok {
+            c.problems.push(format!(
+                "translation.velocity_limit_mm_s = {}: must be a number above 0 mm/s",
+                fmt_value(t.velocity_limit_mm_s)
+            ));
+        }
+        if !r_ok {
+            c.problems.push(format!(
+                "rotation.velocity_limit_deg_s = {}: must be a number above 0 deg/s",
+                fmt_value(r.velocity_limit_deg_s)
+            ));
+        }
         c.range(
             "assists.wiggle_amplitude_deg",
             a.wiggle_amplitude_deg,
@@ -578,29 +652,47 @@ impl Config {
             5.0,
             "Hz",
         );
-        c.range(
-            "assists.spin_deg_s",
-            a.spin_deg_s,
-            -r.velocity_limit_deg_s,
-            r.velocity_limit_deg_s,
-            "deg/s",
-        );
-        c.range(
-            "assists.return_mm_s",
-            a.return_mm_s,
-            0.1,
-            t.velocity_limit_mm_s,
-            "mm/s",
-        );
-        c.range(
-            "assists.return_deg_s",
-            a.return_deg_s,
-            0.1,
-            r.velocity_limit_deg_s,
-            "deg/s",
-        );
+        if t_ok {
+            c.range(
+                "assists.cruise_mm_s",
+                a.cruise_mm_s,
+                0.1,
+                t.velocity_limit_mm_s,
+                "mm/s",
+            );
+            c.range(
+                "assists.return_mm_s",
+                a.return_mm_s,
+                0.1,
+                t.velocity_limit_mm_s,
+                "mm/s",
+            );
+        }
+        if r_ok {
+            c.range(
+                "assists.rotate_on_retract_deg_s",
+                a.rotate_on_retract_deg_s,
+                -r.velocity_limit_deg_s,
+                r.velocity_limit_deg_s,
+                "deg/s",
+            );
+            c.range(
+                "assists.spin_deg_s",
+                a.spin_deg_s,
+                -r.velocity_limit_deg_s,
+                r.velocity_limit_deg_s,
+                "deg/s",
+            );
+            c.range(
+                "assists.return_deg_s",
+                a.return_deg_s,
+                0.1,
+                r.velocity_limit_deg_s,
+                "deg/s",
+            );
+        }
         let peak = 2.0 * std::f64::consts::PI * a.wiggle_frequency_hz * a.wiggle_amplitude_deg;
-        if peak.is_finite() && peak > r.velocity_limit_deg_s {
+        if r_ok && peak.is_finite() && peak > r.velocity_limit_deg_s {
             c.problems.push(format!(
                 "assists.wiggle_amplitude_deg = {} with assists.wiggle_frequency_hz = {}: peak rotation 2 pi f A = {peak:.1} deg/s is above rotation.velocity_limit_deg_s = {}",
                 a.wiggle_amplitude_deg, a.wiggle_frequency_hz, r.velocity_limit_deg_s
@@ -900,6 +992,108 @@ mod tests {
         );
     }
 
+    /// Values that each passed once and then caused faults, or a robot that
+    /// cannot be jogged: refused, naming the key, the value and the bound.
+    #[test]
+    fn values_that_would_cause_faults_are_refused() {
+        for (toml, expect) in [
+            (
+                "[translation]\nvelocity_match_tolerance_mm_s = 5.0\n",
+                "translation.velocity_match_tolerance_mm_s = 5: must be at most 0.25 mm/s, half of sim.fault_velocity_tolerance_mm_s",
+            ),
+            (
+                "[rotation]\nvelocity_match_tolerance_deg_s = 20\n",
+                "rotation.velocity_match_tolerance_deg_s = 20: must be at most 0.75 deg/s",
+            ),
+            (
+                "[translation]\nend_margin_mm = 0\n",
+                "translation.end_margin_mm = 0: must be between 0.01 and 5 mm",
+            ),
+            (
+                "[rotation]\nend_margin_deg = 0\n",
+                "rotation.end_margin_deg = 0: must be between 0.05 and 20 deg",
+            ),
+            (
+                "control_period_ms = 50\n",
+                "control_period_ms = 50: must be between 0.5 and 20 ms",
+            ),
+            (
+                "[rotation]\nloading_angle_deg = nan\n",
+                "rotation.loading_angle_deg = nan: must be between -38.7 and 38.7 deg",
+            ),
+            (
+                "[rotation]\nloading_angle_deg = 1e9\n",
+                "rotation.loading_angle_deg = 1000000000: must be between",
+            ),
+            (
+                "[rotation]\nloading_angle_deg = -inf\n",
+                "rotation.loading_angle_deg = -inf: must be between",
+            ),
+        ] {
+            let p = problems(toml);
+            assert_eq!(p.len(), 1, "{toml}: {p:?}");
+            assert!(p[0].starts_with(expect), "{toml}: {p:?}");
+        }
+        // Within the bounds all is well.
+        assert!(
+            Config::from_toml(
+                "control_period_ms = 20\n[translation]\nend_margin_mm = 0.01\nvelocity_match_tolerance_mm_s = 0.25\n[rotation]\nloading_angle_deg = 38.7\n",
+                "t"
+            )
+            .is_ok()
+        );
+    }
+
+    /// A velocity limit that is not a number is named itself, not the
+    /// assists whose ranges it bounds.
+    #[test]
+    fn a_bad_velocity_limit_names_its_own_key() {
+        for (toml, key) in [
+            (
+                "[translation]\nvelocity_limit_mm_s = nan\n",
+                "translation.velocity_limit_mm_s = nan",
+            ),
+            (
+                "[translation]\nvelocity_limit_mm_s = -5\n",
+                "translation.velocity_limit_mm_s = -5",
+            ),
+            (
+                "[rotation]\nvelocity_limit_deg_s = nan\n",
+                "rotation.velocity_limit_deg_s = nan",
+            ),
+            (
+                "[rotation]\nvelocity_limit_deg_s = 0\n",
+                "rotation.velocity_limit_deg_s = 0",
+            ),
+        ] {
+            let p = problems(toml);
+            assert_eq!(p.len(), 1, "{toml}: {p:?}");
+            assert!(p[0].starts_with(key), "{p:?}");
+        }
+    }
+
+    #[test]
+    fn more_than_nine_profiles_or_a_repeated_name_are_refused() {
+        let one = |name: &str| {
+            format!(
+                "[[instruments]]\nname = \"{name}\"\nkind = \"guidewire\"\ndiameter_mm = 0.9\nvelocity_limit_mm_s = 10\nvelocity_limit_deg_s = 30\nstep_mm = 1\nstep_deg = 15\n"
+            )
+        };
+        let ten: String = (0..10).map(|i| one(&format!("wire {i}"))).collect();
+        let p = problems(&ten);
+        assert!(
+            p.iter()
+                .any(|l| l.starts_with("instruments: 10 profiles, at most 9")),
+            "{p:?}"
+        );
+        let p = problems(&(one("wire") + &one("wire")));
+        assert!(
+            p.iter().any(|l| l
+                .starts_with("instruments[1].name = \"wire\": the same as instruments[0].name")),
+            "{p:?}"
+        );
+    }
+
     #[test]
     fn every_problem_is_reported_on_its_own_line() {
         let e = Config::from_toml(
@@ -959,12 +1153,15 @@ mod tests {
 
     #[test]
     fn a_velocity_limit_above_the_hardware_bound_is_refused() {
-        // The bound depends on the strategy's homing: whole stroke for
-        // adaptive (30.8 mm/s), centre for paper (19.9 mm/s).
+        // The bound depends on the strategy: whole stroke with the ends kept
+        // for adaptive (25.7 mm/s; 30.8 without the margins and the stall
+        // horizon), centre homing for paper (19.9 mm/s).
         assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 25.0\n", "t").is_ok());
-        let p = problems("[translation]\nvelocity_limit_mm_s = 31.0\n");
+        let p = problems("[translation]\nvelocity_limit_mm_s = 26.0\n");
         assert!(
-            p[0].contains("30.8 mm/s") && p[0].contains("whole-stroke homing"),
+            p[0].contains("25.7 mm/s")
+                && p[0].contains("whole-stroke homing")
+                && p[0].contains("60 ms stall horizon"),
             "{p:?}"
         );
         let p =
