@@ -215,12 +215,26 @@ impl Chord {
 
     /// Shift is not compared: terminals report shifted characters as the
     /// character itself (`?`, `+`), some with SHIFT set and some without.
+    /// But Shift with a character that Shift never produces (on a US layout
+    /// `]`, `/`, a digit) is a terminal reporting the base key of a shifted
+    /// one (the kitty protocol without alternate keys): that key's shifted
+    /// meaning is unknown, so it matches no binding rather than the base
+    /// key's (Shift+`]` must never step the depth when `}` was meant).
     pub fn matches(&self, code: KeyCode, modifiers: KeyModifiers) -> bool {
+        if let KeyCode::Char(c) = code {
+            if modifiers.contains(KeyModifiers::SHIFT) && UNSHIFTED.contains(c) {
+                return false;
+            }
+        }
         code == self.code
             && modifiers.contains(KeyModifiers::CONTROL) == self.ctrl
             && modifiers.contains(KeyModifiers::ALT) == self.alt
     }
 }
+
+/// Characters a US keyboard types without Shift that Shift turns into
+/// another character.
+const UNSHIFTED: &str = "`1234567890-=[]\\;',./";
 
 impl fmt::Display for Chord {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -321,6 +335,72 @@ impl KeyMap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// What a terminal reports for a chord's key: legacy terminals (repeat
+    /// mode) send the character itself, SHIFT set for capitals only; kitty
+    /// with alternate keys (native mode) the shifted character with SHIFT.
+    fn reported(c: &Chord, shifted: bool) -> (KeyCode, KeyModifiers) {
+        let mut m = KeyModifiers::NONE;
+        if c.ctrl {
+            m |= KeyModifiers::CONTROL;
+        }
+        if c.alt {
+            m |= KeyModifiers::ALT;
+        }
+        if let KeyCode::Char(ch) = c.code {
+            let needs_shift = ch.is_ascii_uppercase() || "~!@#$%^&*()_+{}|:\"<>?".contains(ch);
+            if needs_shift && shifted {
+                m |= KeyModifiers::SHIFT;
+            }
+        }
+        (c.code, m)
+    }
+
+    /// The base key of a shifted character on a US layout, as the kitty
+    /// protocol reports it without alternate keys.
+    fn base_key(ch: char) -> Option<char> {
+        let (shifted, base) = ("~!@#$%^&*()_+{}|:\"<>?", "`1234567890-=[]\\;',./");
+        shifted.find(ch).and_then(|i| base.chars().nth(i))
+    }
+
+    #[test]
+    fn every_binding_means_the_same_in_both_key_modes() {
+        let keymap = crate::config::Config::default().keymap().unwrap();
+        for (action, chords) in &keymap.bindings {
+            for c in chords {
+                for shifted in [false, true] {
+                    let (code, m) = reported(c, shifted);
+                    assert_eq!(
+                        keymap.action(code, m),
+                        Some(*action),
+                        "{c} (shift reported: {shifted})"
+                    );
+                }
+                // A terminal that reports only the base key and Shift: never
+                // the base key's action.
+                if let KeyCode::Char(ch) = c.code {
+                    if let Some(base) = base_key(ch) {
+                        let got = keymap.action(KeyCode::Char(base), KeyModifiers::SHIFT);
+                        assert_eq!(got, None, "shift+{base} (meant {c}) did {got:?}");
+                    }
+                }
+            }
+        }
+        // The cases that went wrong once.
+        let shift = KeyModifiers::SHIFT;
+        assert_eq!(
+            keymap.action(KeyCode::Char('}'), shift),
+            Some(Action::StepRotatePositive)
+        );
+        assert_eq!(
+            keymap.action(KeyCode::Char('{'), shift),
+            Some(Action::StepRotateNegative)
+        );
+        assert_eq!(keymap.action(KeyCode::Char('?'), shift), Some(Action::Help));
+        assert_eq!(keymap.action(KeyCode::Char(']'), shift), None);
+        assert_eq!(keymap.action(KeyCode::Char('['), shift), None);
+        assert_eq!(keymap.action(KeyCode::Char('/'), shift), None);
+    }
 
     #[test]
     fn parses_characters_names_and_modifiers() {

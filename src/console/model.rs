@@ -1103,7 +1103,7 @@ impl Model {
                     }
                     return;
                 }
-                if kind == KeyKind::Press {
+                if kind == KeyKind::Press && !modifiers.contains(KeyModifiers::SHIFT) {
                     if let KeyCode::Char(c @ '1'..='9') = code {
                         if self.digit(c as usize - '1' as usize, now_s) {
                             return;

@@ -146,10 +146,53 @@ fn clock_text(s: f64) -> String {
 }
 
 /// Progress on stderr: one line rewritten on a terminal, one line per step
-/// otherwise.
+/// otherwise. Written by a thread of its own: a terminal that stops taking
+/// output (Ctrl-S, a stalled SSH link) never holds up the run's control
+/// steps; lines it cannot take are dropped, the newest kept.
 struct StderrProgress {
     tty: bool,
     last_step: Option<u32>,
+    lines: Option<std::sync::mpsc::SyncSender<String>>,
+    writer: Option<std::thread::JoinHandle<()>>,
+}
+
+impl StderrProgress {
+    fn new() -> Self {
+        let tty = std::io::stderr().is_terminal();
+        let (tx, rx) = std::sync::mpsc::sync_channel::<String>(64);
+        let writer = std::thread::Builder::new()
+            .name("progress".into())
+            .spawn(move || {
+                use std::io::Write;
+                for line in rx {
+                    let mut e = std::io::stderr().lock();
+                    let _ = if tty {
+                        write!(e, "\r\x1b[2K{line}")
+                    } else {
+                        writeln!(e, "{line}")
+                    };
+                    let _ = e.flush();
+                }
+            })
+            .ok();
+        StderrProgress {
+            tty,
+            last_step: None,
+            lines: Some(tx),
+            writer,
+        }
+    }
+
+    /// Waits until every line taken has been written (the run is over).
+    fn finish(&mut self) {
+        self.lines = None;
+        if let Some(w) = self.writer.take() {
+            let _ = w.join();
+        }
+        if self.tty {
+            eprintln!();
+        }
+    }
 }
 
 impl Progress for StderrProgress {
@@ -162,10 +205,11 @@ impl Progress for StderrProgress {
             100.0 * fraction,
             clock_text(left_s)
         );
-        if self.tty {
-            eprint!("\r\x1b[2K{line}");
-        } else if self.last_step != Some(step.index) {
-            eprintln!("{line}");
+        if self.tty || self.last_step != Some(step.index) {
+            if let Some(tx) = &self.lines {
+                // Never waits: a full queue means the terminal is not reading.
+                let _ = tx.try_send(line);
+            }
         }
         self.last_step = Some(step.index);
     }
@@ -260,10 +304,7 @@ pub fn tracking(
     // Ctrl-C asks the run to stop; the run brings the robot to rest.
     let _ = ctrlc::set_handler(|| INTERRUPT.store(true, Ordering::SeqCst));
     INTERRUPT.store(false, Ordering::SeqCst);
-    let mut progress = StderrProgress {
-        tty: std::io::stderr().is_terminal(),
-        last_step: None,
-    };
+    let mut progress = StderrProgress::new();
     let run = super::run(
         &mut make_control,
         &steps,
@@ -273,9 +314,7 @@ pub fn tracking(
         &INTERRUPT,
         &mut progress,
     );
-    if progress.tty {
-        eprintln!();
-    }
+    progress.finish();
     let dropped = recorder.dropped;
     recorder.close().map_err(CliError::Runtime)?;
     if dropped > 0 {

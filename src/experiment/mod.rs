@@ -133,6 +133,22 @@ impl Protocol {
             problems.push("no instrument to run with".into());
         }
         if problems.is_empty() {
+            // Bounded work, as for `roboevi sim`: the run, its samples and its
+            // recording grow with the robot time.
+            let total_s = self.duration_s(config);
+            if !(total_s <= MAX_RUN_S) {
+                problems.push(format!(
+                    "the protocol takes {} of robot time; a run takes at most {:.0} s (an hour): use faster velocities, shorter distances or fewer repetitions",
+                    if total_s.is_finite() && total_s < 1e7 {
+                        format!("{total_s:.0} s")
+                    } else {
+                        format!("{total_s:.2e} s")
+                    },
+                    MAX_RUN_S
+                ));
+            }
+        }
+        if problems.is_empty() {
             Ok(())
         } else {
             Err(problems.join("; "))
@@ -140,10 +156,15 @@ impl Protocol {
     }
 
     /// Robot time the steps take.
+    ///
+    /// (At most `MAX_RUN_S` for a run to be accepted.)
     pub fn duration_s(&self, config: &Config) -> f64 {
         self.steps(config).iter().map(Step::duration_s).sum()
     }
 }
+
+/// Longest run accepted, robot time.
+pub const MAX_RUN_S: f64 = 3600.0;
 
 /// Velocities by magnitude, each insertion before its retraction: the
 /// console never pulls an instrument back past where it was loaded, so a
