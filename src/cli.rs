@@ -230,6 +230,10 @@ pub struct FirmwareSimArgs {
     /// --lie-after-s on
     #[arg(long, value_name = "KIND")]
     pub lie: Option<crate::link::firmware::Lie>,
+    /// The motors accelerate and brake at only this fraction of what the
+    /// firmware reports (fault injection)
+    #[arg(long, value_name = "F", value_parser = positive)]
+    pub weak_acceleration: Option<f64>,
     /// When --lie starts, seconds after the first hello
     #[arg(long, value_name = "S", value_parser = positive)]
     pub lie_after_s: Option<f64>,

@@ -28,6 +28,9 @@ struct Console {
     rx: mpsc::Receiver<Vec<u8>>,
     writer: Box<dyn Write + Send>,
     child: Box<dyn portable_pty::Child + Send + Sync>,
+    /// While set, nobody reads the terminal: the console's output backs up
+    /// as on a terminal that stopped reading.
+    paused: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Drop for Console {
@@ -78,9 +81,16 @@ impl Console {
         let mut reader = pty.master.try_clone_reader().unwrap();
         let writer = pty.master.take_writer().unwrap();
         let (tx, rx) = mpsc::channel();
+        let paused = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let pause = paused.clone();
         std::thread::spawn(move || {
             let mut buf = [0u8; 8192];
-            while let Ok(n) = reader.read(&mut buf) {
+            loop {
+                if pause.load(std::sync::atomic::Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(10));
+                    continue;
+                }
+                let Ok(n) = reader.read(&mut buf) else { break };
                 if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
                     break;
                 }
@@ -99,6 +109,77 @@ impl Console {
             rx,
             writer,
             child,
+            paused,
+        }
+    }
+
+    /// The console's own process: the child of `sh -c` when started with
+    /// `start`, the child itself with `start_direct`.
+    fn console_pid(&self) -> i32 {
+        let sh = self.child.process_id().expect("a process id");
+        let children =
+            std::fs::read_to_string(format!("/proc/{sh}/task/{sh}/children")).unwrap_or_default();
+        match children.split_whitespace().next() {
+            Some(pid) => pid.parse().unwrap(),
+            None => sh as i32,
+        }
+    }
+
+    /// Sends `signal` to the console.
+    fn signal(&self, signal: &str) {
+        let pid = self.console_pid();
+        let ok = std::process::Command::new("kill")
+            .args([&format!("-{signal}"), &pid.to_string()])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -{signal} {pid}");
+    }
+
+    /// The console's resident memory, kB.
+    fn rss_kb(&self) -> u64 {
+        let status =
+            std::fs::read_to_string(format!("/proc/{}/status", self.console_pid())).unwrap();
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap()
+    }
+
+    /// Waits until the number after `label` is `value`.
+    fn wait_for_number(&mut self, label: &str, value: f64, timeout: Duration) {
+        let end = Instant::now() + timeout;
+        while self.number_after(label) != value {
+            assert!(
+                Instant::now() < end,
+                "{label} not {value} within {timeout:?}:\n{}",
+                self.screen()
+            );
+            self.pump(Duration::from_millis(20));
+        }
+    }
+
+    /// The status bar's mode word (the first word on screen).
+    fn mode(&self) -> String {
+        self.screen()
+            .split_whitespace()
+            .next()
+            .unwrap_or_default()
+            .to_string()
+    }
+
+    /// Waits until the status bar shows `mode`.
+    fn wait_for_mode(&mut self, mode: &str, timeout: Duration) {
+        let end = Instant::now() + timeout;
+        while self.mode() != mode {
+            assert!(
+                Instant::now() < end,
+                "mode {mode} not on the status bar within {timeout:?}:\n{}",
+                self.screen()
+            );
+            self.pump(Duration::from_millis(20));
         }
     }
 
@@ -256,6 +337,8 @@ fn without_a_terminal_the_console_says_so() {
 struct FirmwareSim {
     child: std::process::Child,
     path: String,
+    /// Where its stderr goes (the faults of its simulated robot).
+    stderr: std::path::PathBuf,
     /// Kept open: the simulator stops when its output goes away.
     _stdout: std::io::BufReader<std::process::ChildStdout>,
 }
@@ -263,10 +346,12 @@ struct FirmwareSim {
 impl FirmwareSim {
     fn start(args: &[&str]) -> FirmwareSim {
         use std::io::BufRead;
+        let stderr = scratch("fw").join("stderr");
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
             .arg("firmware-sim")
             .args(args)
             .stdout(std::process::Stdio::piped())
+            .stderr(std::fs::File::create(&stderr).unwrap())
             .spawn()
             .expect("the firmware simulator starts");
         let mut line = String::new();
@@ -277,8 +362,13 @@ impl FirmwareSim {
         FirmwareSim {
             child,
             path,
+            stderr,
             _stdout: stdout,
         }
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
     }
 }
 
@@ -559,4 +649,371 @@ fn a_recording_replays_in_the_terminal() {
     );
     let _ = c.child.wait();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The recording the console made, read whole.
+fn only_recording(c: &Console) -> roboevi::record::Recording {
+    let files = c.recordings();
+    assert_eq!(files.len(), 1, "{files:?}");
+    roboevi::record::Recording::read(&files[0]).unwrap()
+}
+
+#[test]
+fn a_burst_of_motion_keys_then_esc_stops_within_a_period_and_nothing_moves_after() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut c = Console::start("--key-release repeat");
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.send(b"\t\t");
+    c.wait_for("P3 100%", Duration::from_secs(5));
+    // 4 KiB of insert keys and an E-STOP in one write: a paste, or a laggy
+    // link delivering what was typed all at once.
+    let mut burst = vec![b'w'; 4096];
+    burst.push(0x1b);
+    c.send(&burst);
+    c.wait_for_mode("E-STOP", Duration::from_secs(2));
+    c.pump(Duration::from_millis(800));
+    let depth = c.number_after("depth");
+    assert!(depth.abs() < 0.2, "moved {depth} mm:\n{}", c.screen());
+    // Another key releases nothing stranded.
+    c.send(b"d");
+    c.pump(Duration::from_millis(500));
+    assert_eq!(c.number_after("depth"), depth);
+    assert_eq!(c.mode(), "E-STOP");
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+
+    // In the recording: from the first key of the burst taken in, the robot
+    // was halted within one control period and stayed so.
+    let rec = only_recording(&c);
+    use roboevi::record::Entry;
+    let first_key = rec
+        .entries
+        .iter()
+        .find(|s| {
+            matches!(
+                s.entry,
+                Entry::Input(roboevi::console::Input::Key {
+                    code: crossterm::event::KeyCode::Char('w'),
+                    ..
+                })
+            )
+        })
+        .map(|s| s.time_s)
+        .unwrap();
+    let halted = |r: &roboevi::control::ControlReport| {
+        r.drive
+            .is_some_and(|d| d.phase == roboevi::drive::Phase::Halted)
+    };
+    let after_burst: Vec<_> = rec.controls().filter(|r| r.time_s > first_key).collect();
+    let first_halt = after_burst.iter().find(|r| halted(r)).unwrap().time_s;
+    assert!(
+        first_halt - first_key <= 0.0051,
+        "halted {:.1} ms after the burst was taken in",
+        (first_halt - first_key) * 1000.0
+    );
+    let moving_after: Vec<_> = after_burst
+        .iter()
+        .filter(|r| r.time_s > first_halt && !halted(r))
+        .map(|r| r.time_s)
+        .collect();
+    assert!(moving_after.is_empty(), "not halted at {moving_after:?}");
+}
+
+#[test]
+fn a_terminal_that_stops_reading_gets_no_replayed_motion_and_memory_stays_bounded() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut c = Console::start("--key-release repeat");
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.send(b"\t\t");
+    c.wait_for("P3 100%", Duration::from_secs(5));
+    c.hold_key(b"w", Duration::from_millis(600));
+    // Nobody reads the console's output for a minute; the operator keeps
+    // holding the key for all but the last second of it.
+    c.paused.store(true, std::sync::atomic::Ordering::SeqCst);
+    std::thread::sleep(Duration::from_secs(2));
+    let rss_before = c.rss_kb();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(59) {
+        c.send(b"w");
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let rss_after = c.rss_kb();
+    c.paused.store(false, std::sync::atomic::Ordering::SeqCst);
+    c.pump(Duration::from_secs(3));
+    let screen = c.screen();
+    assert!(
+        screen.contains("older than 120 ms dropped"),
+        "no stale input dropped:\n{screen}"
+    );
+    assert!(
+        rss_after < rss_before + 2048,
+        "memory grew from {rss_before} kB to {rss_after} kB while the terminal did not read"
+    );
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+
+    // The recording has a gap where the console could not take anything in;
+    // after it, nothing moved: the keys typed meanwhile were not replayed.
+    let rec = only_recording(&c);
+    let controls: Vec<_> = rec.controls().collect();
+    let (i, gap) = controls
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (i, w[1].time_s - w[0].time_s))
+        .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    assert!(gap > 30.0, "no gap in the recording ({gap} s)");
+    let resumed = &controls[i + 1..];
+    let depth0 = resumed[0].instrument.trans;
+    for r in resumed {
+        assert!(
+            (r.instrument.trans - depth0).abs() < 1e-6,
+            "moved to {} mm at {:.2} s after the terminal read again (from {depth0})",
+            r.instrument.trans,
+            r.time_s
+        );
+    }
+}
+
+#[test]
+fn terminating_signals_halt_close_the_recording_and_restore_the_terminal() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    for (signal, code) in [("TERM", 143), ("HUP", 129), ("INT", 130), ("QUIT", 131)] {
+        let mut c = Console::start("--key-release repeat");
+        c.wait_for_mode("READY", Duration::from_secs(20));
+        c.send(b"\t\t");
+        c.wait_for("P3 100%", Duration::from_secs(5));
+        c.hold_key(b"w", Duration::from_millis(500));
+        c.signal(signal);
+        let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+        assert!(
+            after.contains(&format!("roboevi exited {code}")),
+            "{signal}: {after}"
+        );
+        assert!(
+            after.contains(&format!("ended by SIG{signal}: axes at rest, grips kept")),
+            "{after}"
+        );
+        assert!(
+            after.contains(" icanon") && after.contains(" echo ") && !after.contains("-icanon"),
+            "{signal}: {after}"
+        );
+        let raw = String::from_utf8_lossy(&c.raw);
+        let entered = raw.find("\x1b[?1049h").expect("alternate screen entered");
+        let left = raw.rfind("\x1b[?1049l").expect("alternate screen left");
+        assert!(left > entered, "{signal}");
+        assert!(
+            raw[entered..].contains("\x1b[?25h"),
+            "{signal}: cursor not shown"
+        );
+        // Halted before the end: the last report is at rest.
+        let rec = only_recording(&c);
+        assert_eq!(rec.damage, None, "{signal}: recording not closed");
+        let last = rec.controls().last().unwrap();
+        assert!(last.at_rest, "{signal}: not at rest at the end");
+        let _ = c.child.wait();
+    }
+}
+
+#[test]
+fn a_job_control_stop_halts_gives_the_terminal_back_and_continue_holds() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut c = Console::start("--key-release repeat --no-record");
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.hold_key(b"w", Duration::from_millis(400));
+    let pid = c.console_pid();
+    let state = || {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+        stat.rsplit(')')
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .to_string()
+    };
+    let leaves = |c: &Console| {
+        String::from_utf8_lossy(&c.raw)
+            .matches("\x1b[?1049l")
+            .count()
+    };
+    let enters = |c: &Console| {
+        String::from_utf8_lossy(&c.raw)
+            .matches("\x1b[?1049h")
+            .count()
+    };
+    let (left0, entered0) = (leaves(&c), enters(&c));
+    c.signal("TSTP");
+    let end = Instant::now() + Duration::from_secs(3);
+    while state() != "T" {
+        assert!(Instant::now() < end, "not stopped: state {}", state());
+        c.pump(Duration::from_millis(20));
+    }
+    c.pump(Duration::from_millis(200));
+    assert!(
+        leaves(&c) > left0,
+        "the terminal was not given back before stopping"
+    );
+    c.signal("CONT");
+    c.wait_for("continued: HOLD until h resumes", Duration::from_secs(5));
+    assert!(enters(&c) > entered0, "the screen was not taken again");
+    c.wait_for_mode("HOLD", Duration::from_secs(2));
+    // Keys arrive one by one again (raw mode): motion is refused in HOLD,
+    // and an E-STOP is an E-STOP.
+    let depth = c.number_after("depth");
+    c.hold_key(b"w", Duration::from_millis(300));
+    assert_eq!(c.number_after("depth"), depth);
+    c.send(b"\x1b");
+    c.wait_for_mode("E-STOP", Duration::from_secs(2));
+
+    // Stopped from outside (SIGSTOP cannot be caught) and continued: the
+    // same HOLD, modes back.
+    c.send(b"r");
+    c.wait_for("E-STOP reset", Duration::from_secs(2));
+    c.signal("STOP");
+    std::thread::sleep(Duration::from_millis(300));
+    c.signal("CONT");
+    c.wait_for_mode("HOLD", Duration::from_secs(5));
+    c.send(b"\x1b");
+    c.wait_for_mode("E-STOP", Duration::from_secs(2));
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+    assert!(!after.contains("-icanon"), "{after}");
+}
+
+#[test]
+fn shifted_keys_in_a_kitty_terminal_do_what_the_key_table_says() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let mut c = Console::start("--key-release native --no-record");
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    let raw = String::from_utf8_lossy(&c.raw).into_owned();
+    // DISAMBIGUATE | REPORT_EVENT_TYPES | REPORT_ALTERNATE_KEYS |
+    // REPORT_ALL_KEYS_AS_ESCAPE_CODES = 1 + 2 + 4 + 8.
+    assert!(raw.contains("\x1b[>15u"), "keyboard flags not pushed");
+    // Shift+] with its alternate key, as kitty sends it: press, release.
+    c.send(b"\x1b[93:125;2u\x1b[93:125;2:3u");
+    c.wait_for("assist: step", Duration::from_secs(2));
+    c.wait_for_number("angle", 90.0, Duration::from_secs(10));
+    assert_eq!(c.number_after("depth"), 0.0, "{}", c.screen());
+    // Shift+[ : the other way.
+    c.send(b"\x1b[91:123;2u\x1b[91:123;2:3u");
+    c.wait_for_number("angle", 0.0, Duration::from_secs(10));
+    assert_eq!(c.number_after("angle"), 0.0, "{}", c.screen());
+    assert_eq!(c.number_after("depth"), 0.0);
+    // A terminal that reports only the base key with Shift: nothing moves.
+    c.send(b"\x1b[93;2u\x1b[93;2:3u");
+    c.pump(Duration::from_millis(800));
+    assert_eq!(c.number_after("depth"), 0.0, "{}", c.screen());
+    assert_eq!(c.number_after("angle"), 0.0);
+    // Shift+/ opens the help.
+    c.send(b"\x1b[47:63;2u\x1b[47:63;2:3u");
+    c.wait_for("Keys (? closes)", Duration::from_secs(2));
+    c.send(b"\x1b[113u\x1b[113;1:3u");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+}
+
+#[test]
+fn telemetry_that_cannot_be_true_holds_the_robot_and_says_why() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    for (lie, why, rearm) in [
+        (
+            "nan",
+            "telemetry not a number: cart A translation position is NaN",
+            false,
+        ),
+        (
+            "driver-error",
+            "driver error: cart A 0x0004 (low VIN)",
+            true,
+        ),
+        ("state", "telemetry: firmware state 7 is not defined", false),
+        (
+            "grip",
+            "telemetry: cart B grip code 9 is not defined",
+            false,
+        ),
+    ] {
+        let fw = FirmwareSim::start(&["--lie", lie, "--lie-after-s", "2"]);
+        let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+        c.wait_for_mode("READY", Duration::from_secs(20));
+        c.send(b"\t\t");
+        c.hold_key(b"w", Duration::from_secs(3));
+        c.wait_for_mode("HOLD", Duration::from_secs(4));
+        c.pump(Duration::from_millis(300));
+        let depth = c.number_after("depth");
+        c.hold_key(b"w", Duration::from_millis(500));
+        assert_eq!(c.number_after("depth"), depth, "{lie}: moved in HOLD");
+        // Re-arming works only where the telemetry itself is sound (a
+        // driver error is reported truthfully: re-armed, it halts again).
+        c.send(b"h");
+        if rearm {
+            c.wait_for("re-armed", Duration::from_secs(2));
+        } else {
+            c.wait_for(
+                "the link is still down: cannot re-arm",
+                Duration::from_secs(2),
+            );
+        }
+        c.wait_for_mode("HOLD", Duration::from_secs(2));
+        c.send(b"q");
+        let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+        assert!(after.contains("roboevi exited 0"), "{lie}: {after}");
+        // The reason, whole, in the event log.
+        let logged: Vec<String> = only_recording(&c)
+            .entries
+            .iter()
+            .filter_map(|s| match &s.entry {
+                roboevi::record::Entry::Log(l) => Some(l.text.clone()),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            logged
+                .iter()
+                .any(|l| l.starts_with(&format!("{why}: HOLD"))),
+            "{lie}: {logged:#?}"
+        );
+    }
+}
+
+#[test]
+fn faults_over_serial_are_the_faults_the_robot_suffers() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    // Motors that brake at a twentieth of what the firmware claims: no drive
+    // can keep the carts off their ends. The console sees it from telemetry
+    // alone, as the firmware simulator's own robot does.
+    let fw = FirmwareSim::start(&["--weak-acceleration", "0.05"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.send(b"\t\t");
+    c.wait_for("P3 100%", Duration::from_secs(5));
+    c.hold_key(b"w", Duration::from_secs(3));
+    c.pump(Duration::from_millis(500));
+    let faults = c.number_after("faults");
+    let screen = c.screen();
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+    let robot = fw.stderr();
+    let robot_faults = robot.matches("firmware-sim: fault:").count();
+    assert!(robot_faults > 0, "the robot suffered no fault: {robot}");
+    assert!(faults > 0.0, "the console counted no fault:\n{screen}");
+    let logged: Vec<String> = only_recording(&c)
+        .entries
+        .iter()
+        .filter_map(|s| match &s.entry {
+            roboevi::record::Entry::Log(l) if l.text.starts_with("fault: ") => Some(l.text.clone()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        robot.contains("cart at a hard stroke end")
+            && logged
+                .iter()
+                .any(|l| l.contains("cart at a hard stroke end")),
+        "robot: {robot}\nconsole: {logged:#?}"
+    );
 }

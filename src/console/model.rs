@@ -312,6 +312,8 @@ pub struct Model {
     reenter: bool,
     /// The terminal's size, once known.
     pub screen_size: Option<(u16, u16)>,
+    /// When the operator last re-armed after a link fault.
+    rearmed_s: f64,
     /// Motion input older than this when taken in is dropped (s).
     stale_input_s: f64,
     /// Stale inputs dropped since the last log line, and that line's time.
@@ -398,6 +400,7 @@ impl Model {
             reenter: false,
             screen_size: None,
             stale_input_s: config.console.repeat_timeout_ms / 1000.0,
+            rearmed_s: f64::NEG_INFINITY,
             dropped_inputs: 0,
             last_drop_log_s: f64::NEG_INFINITY,
             quitting: None,
@@ -1377,6 +1380,7 @@ impl Model {
                     }
                     self.link_fault = false;
                     self.arm_seq += 1;
+                    self.rearmed_s = now_s;
                     self.log(now_s, Severity::Info, "re-armed".into());
                 }
                 self.hold = !self.hold;
@@ -1645,12 +1649,13 @@ impl Model {
             crate::link::LinkError::Late { .. } => "late".to_string(),
             e => e.to_string(),
         });
-        match (&r.link_error, self.last_link_error.is_some()) {
-            (Some(e), true) if error_key != self.last_link_error => {
-                self.log(t, Severity::Fault, format!("{e}"));
-            }
-            (Some(e), false) => {
-                // HOLD until the operator re-arms: motion never resumes by itself.
+        // Reports computed before a re-arm reached the control loop still
+        // carry the fault it cleared.
+        let before_rearm = t < self.rearmed_s + 2.0 * self.settings.control_period_s;
+        match &r.link_error {
+            Some(e) if !(self.hold && self.link_fault) && !before_rearm => {
+                // HOLD until the operator re-arms: motion never resumes by
+                // itself; and a fault still there after a re-arm holds again.
                 self.hold = true;
                 self.link_fault = true;
                 self.stop_motion(now_s, "link fault");
@@ -1661,7 +1666,12 @@ impl Model {
                     format!("{e}: HOLD; {key} re-arms once the link is back"),
                 );
             }
-            (None, true) => self.log(t, Severity::Info, "link back".into()),
+            Some(e) if self.last_link_error.is_some() && error_key != self.last_link_error => {
+                self.log(t, Severity::Fault, format!("{e}"));
+            }
+            None if self.last_link_error.is_some() => {
+                self.log(t, Severity::Info, "link back".into())
+            }
             _ => {}
         }
         self.last_link_error = error_key;

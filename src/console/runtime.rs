@@ -136,8 +136,13 @@ fn repaint_all<B: Backend>(terminal: &mut Terminal<B>) -> Result<(), B::Error> {
         for y in area.top()..area.bottom() {
             for x in area.left()..area.right() {
                 if let Some(cell) = buf.cell_mut((x, y)) {
-                    // A cell no frame of the console ever draws.
-                    cell.set_symbol("\u{7f}");
+                    // A style no frame of the console ever uses: the next
+                    // frame differs in every cell.
+                    cell.set_symbol(" ").set_style(
+                        ratatui::style::Style::new()
+                            .bg(ratatui::style::Color::Indexed(53))
+                            .add_modifier(ratatui::style::Modifier::SLOW_BLINK),
+                    );
                 }
             }
         }

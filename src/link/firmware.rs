@@ -36,6 +36,7 @@ pub struct FirmwareSim {
     booted_at_s: f64,
     /// Untrue telemetry it sends (fault injection).
     pub lie: Option<Lie>,
+
     faults_seen: usize,
 }
 
@@ -198,6 +199,16 @@ impl FirmwareSim {
             }
         }
         out
+    }
+
+    /// Its motors accelerate and brake only at `fraction` of what it reports
+    /// (a heavier load, a tired motor: fault injection). The console plans
+    /// its braking for the reported figure, so carts overshoot.
+    pub fn weaken_acceleration(&mut self, config: &Config, fraction: f64) {
+        let mut weak = config.clone();
+        weak.translation.acceleration_mm_s2 *= fraction;
+        weak.rotation.acceleration_deg_s2 *= fraction;
+        self.sim = SimRobot::from_config(&weak);
     }
 
     /// Fault events of its simulated robot since the last call, as text.
