@@ -829,10 +829,14 @@ impl Model {
         )
     }
 
-    /// A stale input was dropped: said in the log, once a second at most.
-    pub fn input_dropped(&mut self, now_s: f64) {
+    /// A stale input was dropped: said in the log (on the next tick, so a
+    /// burst is one line; once a second at most).
+    pub fn input_dropped(&mut self, _now_s: f64) {
         self.dropped_inputs += 1;
-        if now_s - self.last_drop_log_s >= 1.0 {
+    }
+
+    fn tell_dropped_inputs(&mut self, now_s: f64) {
+        if self.dropped_inputs > 0 && now_s - self.last_drop_log_s >= 1.0 {
             let n = std::mem::take(&mut self.dropped_inputs);
             self.last_drop_log_s = now_s;
             self.log(
@@ -1034,6 +1038,7 @@ impl Model {
                 self.pad_support = PadSupport::Unavailable(why);
             }
             Msg::Tick => {
+                self.tell_dropped_inputs(now_s);
                 let speed = self.speed();
                 if matches!(self.assist, Some(Assist::Step { .. } | Assist::GoTo { .. })) {
                     self.land(now_s);

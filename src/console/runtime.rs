@@ -171,6 +171,9 @@ pub struct Harness {
     late: Vec<(f64, f64)>,
     /// Times at which the console suspended itself.
     pub suspended: Vec<f64>,
+    /// (from, until): the control loop is not stepped in between (a control
+    /// thread that was not scheduled, a machine that stalled).
+    stalls: Vec<(f64, f64)>,
 }
 
 impl Harness {
@@ -189,6 +192,7 @@ impl Harness {
             recorder: None,
             late: Vec::new(),
             suspended: Vec::new(),
+            stalls: Vec::new(),
         }
     }
 
@@ -202,6 +206,12 @@ impl Harness {
     pub fn input_read(&mut self, at_s: f64, read_s: f64, input: super::model::Input) -> &mut Self {
         self.late.push((at_s, read_s));
         self.message(at_s, Msg::Input(input))
+    }
+
+    /// The control loop takes no step from `at_s` for `duration_s`.
+    pub fn stall(&mut self, at_s: f64, duration_s: f64) -> &mut Self {
+        self.stalls.push((at_s, at_s + duration_s));
+        self
     }
 
     /// Queues a gamepad event at virtual time `at_s` (in order).
@@ -234,6 +244,11 @@ impl Runtime for Harness {
     }
 
     fn next_event(&mut self) -> AppEvent {
+        for &(from, until) in &self.stalls {
+            if self.next_control_s >= from && self.next_control_s < until {
+                self.next_control_s = until;
+            }
+        }
         let next_input = self.script.front().map_or(f64::INFINITY, |&(t, _)| t);
         let t = next_input.min(self.next_control_s).min(self.next_tick_s);
         if t > self.end_s {
