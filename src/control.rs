@@ -184,6 +184,8 @@ pub struct ControlLoop {
     link: Box<dyn Link>,
     period_s: f64,
     last_tick_s: Option<f64>,
+    /// Time of the first step.
+    started_s: Option<f64>,
     /// (time, period) of the steps over the last few seconds.
     periods: VecDeque<(f64, f64)>,
     last_telemetry: Option<Telemetry>,
@@ -213,6 +215,7 @@ impl ControlLoop {
             link,
             period_s: config.control_period_s(),
             last_tick_s: None,
+            started_s: None,
             periods: VecDeque::with_capacity(2048),
             last_telemetry: None,
             instruments: vec![
@@ -265,6 +268,7 @@ impl ControlLoop {
             link: self.link.try_clone()?,
             period_s: self.period_s,
             last_tick_s: self.last_tick_s,
+            started_s: self.started_s,
             periods: self.periods.clone(),
             last_telemetry: self.last_telemetry,
             instruments: self.instruments.clone(),
@@ -332,10 +336,16 @@ impl ControlLoop {
         {
             self.periods.pop_front();
         }
-        // Steps per second over the last second, from the span they cover.
-        let recent = self.periods.iter().filter(|&&(t, _)| t > now_s - 1.0);
+        // Steps per second: those of the last second, once the loop has run
+        // that long (after a stall that is what it is, never a rate from two
+        // steps a few microseconds apart); before, from the span they cover.
+        let started_s = *self.started_s.get_or_insert(now_s);
+        // (A step exactly one second ago is outside, however its time rounds.)
+        let recent = self.periods.iter().filter(|&&(t, _)| t > now_s - 1.0 + 1e-6);
         let (n, first) = recent.fold((0usize, now_s), |(n, first), &(t, _)| (n + 1, first.min(t)));
-        let rate_hz = if n > 1 && now_s > first {
+        let rate_hz = if now_s - started_s >= 1.0 {
+            n as f64
+        } else if n > 1 && now_s > first {
             (n - 1) as f64 / (now_s - first)
         } else {
             0.0
@@ -734,5 +744,24 @@ mod tests {
             (odo - truth).abs() < 0.05,
             "odometry {odo} vs truth {truth}"
         );
+    }
+
+    #[test]
+    fn the_rate_after_a_stall_counts_the_steps_of_the_last_second() {
+        let mut c = control();
+        let mut t = 0.0;
+        let mut r = None;
+        while t < 2.0 {
+            r = Some(c.tick(t, &OperatorCommand::halt(t)));
+            t += 0.005;
+        }
+        let rate = r.unwrap().rate_hz;
+        assert!((rate - 200.0).abs() <= 1.0, "{rate}");
+        // Three seconds without a step, then two at once.
+        t += 3.0;
+        c.tick(t, &OperatorCommand::halt(t));
+        let r = c.tick(t + 20e-6, &OperatorCommand::halt(t));
+        assert_eq!(r.rate_hz, 2.0);
+        assert!(r.worst_period_s > 2.9);
     }
 }

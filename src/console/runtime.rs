@@ -69,20 +69,22 @@ pub fn run<B: Backend>(
         let mut taken = 0;
         while let Some(event) = next.take() {
             now = rt.now_s();
-            let msg = match event {
+            // Input counts from when it was read: a key repeat's deadline
+            // runs from its arrival, however long the console took to see it.
+            let (msg, at) = match event {
                 AppEvent::End => break 'outer,
-                AppEvent::Msg(msg) => msg,
+                AppEvent::Msg(msg) => (msg, now),
                 AppEvent::Read { at_s, msg } => {
                     if model.stale_input(&msg, now - at_s) {
                         model.input_dropped(now);
                         continue;
                     }
-                    msg
+                    (msg, at_s.min(now))
                 }
             };
             is_input |= matches!(msg, Msg::Input(_) | Msg::Pad(_));
             let copy = rt.observing().then(|| msg.clone());
-            model.update(msg, now);
+            model.update(msg, at);
             if let Some(msg) = copy {
                 let command = model.command(now);
                 rt.observe(now, &msg, model, &command);

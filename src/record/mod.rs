@@ -674,6 +674,7 @@ impl Recording {
         let mut entries = Vec::new();
         let mut channels = std::collections::HashMap::new();
         let mut bad_message = None;
+        let mut bad_messages = 0usize;
         let (_, damage) = mcap::visit(&bytes, &mut |record| {
             match record {
                 mcap::Record::Channel { id, topic, .. } => {
@@ -693,12 +694,17 @@ impl Recording {
                         }) => session = Some(*s),
                         Ok(stamp) => entries.push(stamp),
                         Err(e) => {
-                            bad_message = Some(format!(
-                                "damaged: message {} on {} does not parse ({e})",
-                                entries.len() + 1,
-                                topic.name()
-                            ));
-                            return false;
+                            // One message that does not parse (a value that
+                            // was not a number, written as null) costs only
+                            // itself: the rest is read.
+                            bad_messages += 1;
+                            if bad_message.is_none() {
+                                bad_message = Some(format!(
+                                    "message {} on {} does not parse ({e})",
+                                    entries.len() + 1,
+                                    topic.name()
+                                ));
+                            }
                         }
                     }
                 }
@@ -713,7 +719,16 @@ impl Recording {
                 mcap::Damage::NotMcap
             ));
         }
-        let mut damage = bad_message.or(damage.map(|d| d.to_string()));
+        let skipped = bad_message.map(|m| {
+            format!(
+                "damaged: {bad_messages} message{} skipped, the first: {m}",
+                if bad_messages == 1 { "" } else { "s" }
+            )
+        });
+        let mut damage = match (skipped, damage) {
+            (Some(s), Some(d)) => Some(format!("{s}; and {d}")),
+            (s, d) => s.or(d.map(|d| d.to_string())),
+        };
         let Some(session) = session else {
             return Err(match damage {
                 Some(d) => format!("{shown} holds no session: {d}"),
@@ -845,6 +860,39 @@ mod tests {
         );
         assert_eq!(r.problem(), None, "told once");
         drop(r);
+        let _ = std::fs::remove_file(&path);
+    }
+
+    /// A value that is not a number is written as null and cannot be read
+    /// back as one; it costs that message, never the rest of the session.
+    #[test]
+    fn one_bad_value_costs_one_message_not_the_rest() {
+        use crate::control::ControlLoop;
+        let path =
+            std::env::temp_dir().join(format!("roboevi-unit-nan-{}.mcap", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let config = Config::default();
+        let info = SessionInfo::new("console", &config, "SIM");
+        let mut r = Recorder::create(&path, &info).unwrap().lossless();
+        let mut c = ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        let halt = crate::control::OperatorCommand::halt(0.0);
+        for i in 0..30 {
+            let t = i as f64 * 0.005;
+            let mut report = c.tick(t, &crate::control::OperatorCommand { issued_s: t, ..halt });
+            if i == 10 {
+                report.ideal.trans = f64::NAN;
+            }
+            r.write_report(&report);
+        }
+        r.close().unwrap();
+        let rec = Recording::read(&path).unwrap();
+        assert_eq!(rec.controls().count(), 29, "{:?}", rec.damage);
+        assert!((rec.controls().last().unwrap().time_s - 29.0 * 0.005).abs() < 1e-9);
+        let d = rec.damage.unwrap();
+        assert!(
+            d.contains("1 message skipped, the first: message 11 on /control does not parse"),
+            "{d}"
+        );
         let _ = std::fs::remove_file(&path);
     }
 
