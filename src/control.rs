@@ -341,7 +341,10 @@ impl ControlLoop {
         // steps a few microseconds apart); before, from the span they cover.
         let started_s = *self.started_s.get_or_insert(now_s);
         // (A step exactly one second ago is outside, however its time rounds.)
-        let recent = self.periods.iter().filter(|&&(t, _)| t > now_s - 1.0 + 1e-6);
+        let recent = self
+            .periods
+            .iter()
+            .filter(|&&(t, _)| t > now_s - 1.0 + 1e-6);
         let (n, first) = recent.fold((0usize, now_s), |(n, first), &(t, _)| (n + 1, first.min(t)));
         let rate_hz = if now_s - started_s >= 1.0 {
             n as f64

@@ -1017,3 +1017,41 @@ fn faults_over_serial_are_the_faults_the_robot_suffers() {
         "robot: {robot}\nconsole: {logged:#?}"
     );
 }
+
+#[test]
+fn a_terminal_that_stops_output_never_stalls_a_real_robot_tracking_run() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&[]);
+    let out = scratch("xoff");
+    let out_dir = out.join("report");
+    let mut c = Console::start_direct(&[
+        "--port",
+        &fw.path,
+        "experiment",
+        "tracking",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--trans-mm-s",
+        "10,-10",
+        "--distance-mm",
+        "20",
+        "--axes",
+        "translation",
+        "--instrument",
+        "guidewire",
+    ]);
+    c.wait_for("Type yes to start", Duration::from_secs(20));
+    c.send(b"yes\r");
+    c.wait_for("step 1/2", Duration::from_secs(5));
+    // Ctrl-S: the terminal stops taking output (flow control) for 2 s.
+    c.send(b"\x13");
+    std::thread::sleep(Duration::from_secs(2));
+    c.send(b"\x11");
+    c.wait_for("report in", Duration::from_secs(30));
+    let status = c.child.wait().unwrap();
+    let raw = String::from_utf8_lossy(&c.raw).into_owned();
+    assert!(status.success(), "{raw}");
+    assert!(!raw.contains("the run stopped"), "{raw}");
+    assert!(!raw.contains("telemetry late"), "{raw}");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -878,7 +878,13 @@ mod tests {
         let halt = crate::control::OperatorCommand::halt(0.0);
         for i in 0..30 {
             let t = i as f64 * 0.005;
-            let mut report = c.tick(t, &crate::control::OperatorCommand { issued_s: t, ..halt });
+            let mut report = c.tick(
+                t,
+                &crate::control::OperatorCommand {
+                    issued_s: t,
+                    ..halt
+                },
+            );
             if i == 10 {
                 report.ideal.trans = f64::NAN;
             }
