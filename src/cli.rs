@@ -562,8 +562,8 @@ fn sim_summary(r: &TrackingReport) -> String {
 fn limits_text(c: &Config) -> String {
     let axes = c.axes();
     let (t, r) = (
-        limits::axis_bounds(&axes.trans),
-        limits::axis_bounds(&axes.rot),
+        limits::axis_bounds(&axes.trans, c.control_period_s()),
+        limits::axis_bounds(&axes.rot, c.control_period_s()),
     );
     let accel = format!(
         "{} mm/s^2, {} deg/s^2",
@@ -598,7 +598,7 @@ fn limits_text(c: &Config) -> String {
         (
             format!(
                 "whole stroke, ends kept (margins, {:.0} ms stall horizon)",
-                limits::STALL_HORIZON_S * 1000.0
+                limits::stall_horizon_s(c.control_period_s()) * 1000.0
             ),
             t.whole_stroke_guarded,
             r.whole_stroke_guarded,
@@ -651,8 +651,8 @@ fn limits_json(c: &Config) -> String {
     let v = serde_json::json!({
         "strategy": c.drive.strategy.as_str(),
         "control_period_ms": c.control_period_ms,
-        "translation": axis(limits::axis_bounds(&axes.trans), axes.trans.velocity_limit, "mm_s"),
-        "rotation": axis(limits::axis_bounds(&axes.rot), axes.rot.velocity_limit, "deg_s"),
+        "translation": axis(limits::axis_bounds(&axes.trans, c.control_period_s()), axes.trans.velocity_limit, "mm_s"),
+        "rotation": axis(limits::axis_bounds(&axes.rot, c.control_period_s()), axes.rot.velocity_limit, "deg_s"),
     });
     serde_json::to_string_pretty(&v).unwrap_or_default()
 }

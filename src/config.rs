@@ -733,9 +733,11 @@ impl Config {
                 // guarded one it slows the instrument, a reported shortfall,
                 // never a fault).
                 let bound = match homing {
-                    Homing::WholeStroke => {
-                        limits::guarded_bound(&p, homing, limits::STALL_HORIZON_S)
-                    }
+                    Homing::WholeStroke => limits::guarded_bound(
+                        &p,
+                        homing,
+                        limits::stall_horizon_s(self.control_period_s()),
+                    ),
                     Homing::Centre => limits::acceleration_bound(&p, homing),
                 };
                 let homing_name = match homing {
@@ -752,7 +754,7 @@ impl Config {
                         match homing {
                             Homing::WholeStroke => format!(
                                 ", its acceleration, end margins and {:.0} ms stall horizon",
-                                limits::STALL_HORIZON_S * 1000.0
+                                limits::stall_horizon_s(self.control_period_s()) * 1000.0
                             ),
                             Homing::Centre => " and its acceleration".into(),
                         },
@@ -1154,14 +1156,14 @@ mod tests {
     #[test]
     fn a_velocity_limit_above_the_hardware_bound_is_refused() {
         // The bound depends on the strategy: whole stroke with the ends kept
-        // for adaptive (25.7 mm/s; 30.8 without the margins and the stall
-        // horizon), centre homing for paper (19.9 mm/s).
-        assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 25.0\n", "t").is_ok());
-        let p = problems("[translation]\nvelocity_limit_mm_s = 26.0\n");
+        // for adaptive (28.8 mm/s; 30.8 without the margins and the 20 ms
+        // stall horizon), centre homing for paper (19.9 mm/s).
+        assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 28.5\n", "t").is_ok());
+        let p = problems("[translation]\nvelocity_limit_mm_s = 29.0\n");
         assert!(
-            p[0].contains("25.7 mm/s")
+            p[0].contains("28.8 mm/s")
                 && p[0].contains("whole-stroke homing")
-                && p[0].contains("60 ms stall horizon"),
+                && p[0].contains("20 ms stall horizon"),
             "{p:?}"
         );
         let p =

@@ -147,20 +147,27 @@ pub struct AxisBounds {
     pub whole_stroke_guarded: f64,
 }
 
-pub fn axis_bounds(p: &AxisParams) -> AxisBounds {
+pub fn axis_bounds(p: &AxisParams, control_period_s: f64) -> AxisBounds {
     AxisBounds {
         paper_eq5: instant_bound(p, Homing::Centre),
         whole_stroke: instant_bound(p, Homing::WholeStroke),
         centre_accel: acceleration_bound(p, Homing::Centre),
         whole_stroke_accel: acceleration_bound(p, Homing::WholeStroke),
         algorithm1_accel: algorithm1_bound(p),
-        whole_stroke_guarded: guarded_bound(p, Homing::WholeStroke, STALL_HORIZON_S),
+        whole_stroke_guarded: guarded_bound(
+            p,
+            Homing::WholeStroke,
+            stall_horizon_s(control_period_s),
+        ),
     }
 }
 
-/// The stall horizon the configuration is checked against: the firmware's
-/// setpoint lifetime plus a serial link's delay (the longest of the links).
-pub const STALL_HORIZON_S: f64 = crate::link::firmware::WATCHDOG_S + 0.010;
+/// The stall horizon the configuration is checked against, for a control
+/// period: a setpoint's lifetime plus a serial link's delay (the longest of
+/// the links).
+pub fn stall_horizon_s(control_period_s: f64) -> f64 {
+    crate::link::setpoint_ttl_s(control_period_s) + 0.010
+}
 
 #[cfg(test)]
 mod tests {
@@ -174,8 +181,8 @@ mod tests {
     #[test]
     fn paper_figures_for_the_default_hardware() {
         let axes = Config::default().axes();
-        let t = axis_bounds(&axes.trans);
-        let r = axis_bounds(&axes.rot);
+        let t = axis_bounds(&axes.trans, 0.005);
+        let r = axis_bounds(&axes.rot, 0.005);
         // Paper eq. 5 and drive-limits.md.
         assert!(close(t.paper_eq5, 30.43, 0.01), "{t:?}");
         assert!(close(r.paper_eq5, 93.83, 0.01), "{r:?}");

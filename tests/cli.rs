@@ -261,7 +261,7 @@ fn bad_configuration_is_one_line_naming_the_problem() {
 
     let range = temp_file("range.toml", "control_period_ms = 0\n");
     let o = roboevi(&["--config", range.to_str().unwrap(), "limits"]);
-    assert_one_line_error(&o, "control_period_ms = 0: must be between 0.5 and 50 ms");
+    assert_one_line_error(&o, "control_period_ms = 0: must be between 0.5 and 20 ms");
 
     // The bound follows the strategy: 60 deg/s is fine for adaptive (75.3),
     // not for paper (53.1).
@@ -272,7 +272,7 @@ fn bad_configuration_is_one_line_naming_the_problem() {
     let o = roboevi(&["--config", paper.to_str().unwrap(), "limits"]);
     assert_one_line_error(
         &o,
-        "53.1 deg/s, the acceleration-aware bound of this hardware with centre homing",
+        "53.1 deg/s, what this hardware holds with centre homing and its acceleration",
     );
     let fast = temp_file("fast.toml", "[rotation]\nvelocity_limit_deg_s = 80.0\n");
     let o = roboevi(&[

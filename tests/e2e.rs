@@ -1055,3 +1055,15 @@ fn a_terminal_that_stops_output_never_stalls_a_real_robot_tracking_run() {
     assert!(!raw.contains("telemetry late"), "{raw}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn robot_parameters_that_are_not_numbers_are_refused() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--lie", "parameters"]);
+    let err = refusal(&fw);
+    assert!(
+        err.contains("refusing to arm: the robot differs from the configuration")
+            && err.contains("translation.stroke_mm: firmware NaN, configuration 17.5"),
+        "{err}"
+    );
+}

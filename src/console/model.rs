@@ -820,7 +820,7 @@ impl Model {
         else {
             return false;
         };
-        if !(age_s > self.stale_input_s) {
+        if age_s.is_nan() || age_s <= self.stale_input_s {
             return false;
         }
         !matches!(
@@ -1658,7 +1658,7 @@ impl Model {
         // carry the fault it cleared.
         let before_rearm = t < self.rearmed_s + 2.0 * self.settings.control_period_s;
         match &r.link_error {
-            Some(e) if !(self.hold && self.link_fault) && !before_rearm => {
+            Some(e) if !(before_rearm || self.hold && self.link_fault) => {
                 // HOLD until the operator re-arms: motion never resumes by
                 // itself; and a fault still there after a re-arm holds again.
                 self.hold = true;

@@ -42,8 +42,8 @@ impl GuardReport {
 /// Highest speed towards an end `room` away that still allows braking to
 /// rest before it after running on at that speed for `horizon_s`.
 fn envelope_speed(room: f64, a: f64, horizon_s: f64) -> f64 {
-    // Written so that a room that is not a number gives 0, not NaN.
-    if !(room > 0.0) {
+    // A room that is not a number gives 0, not NaN.
+    if room.is_nan() || room <= 0.0 {
         0.0
     } else {
         a * (-horizon_s + (horizon_s * horizon_s + 2.0 * room / a).sqrt())
@@ -116,12 +116,12 @@ pub fn apply(
                 if tel.carts[id].grip == GripState::Released
                     && tel.carts[other].grip == GripState::Clamped =>
             {
-                // Written so that a velocity that is not a number is a
-                // mismatch.
+                // A velocity that is not a number is a mismatch.
                 let mismatch = Axis::ALL.iter().any(|&axis| {
-                    !((tel.carts[id].axes[axis].velocity - tel.carts[other].axes[axis].velocity)
-                        .abs()
-                        <= d.axes[axis].match_tolerance)
+                    let diff = (tel.carts[id].axes[axis].velocity
+                        - tel.carts[other].axes[axis].velocity)
+                        .abs();
+                    diff.is_nan() || diff > d.axes[axis].match_tolerance
                 });
                 if mismatch {
                     sp.carts[id].grip = GripCommand::Release;

@@ -136,7 +136,7 @@ impl Protocol {
             // Bounded work, as for `roboevi sim`: the run, its samples and its
             // recording grow with the robot time.
             let total_s = self.duration_s(config);
-            if !(total_s <= MAX_RUN_S) {
+            if total_s.is_nan() || total_s > MAX_RUN_S {
                 problems.push(format!(
                     "the protocol takes {} of robot time; a run takes at most {:.0} s (an hour): use faster velocities, shorter distances or fewer repetitions",
                     if total_s.is_finite() && total_s < 1e7 {

@@ -28,7 +28,11 @@ pub struct FirmwareSim {
     state: u8,
     setpoint: Setpoint,
     applied_seq: u32,
+    /// The setpoint applies until then (its ttl); after it every axis
+    /// brakes to rest, armed still.
     valid_until_s: f64,
+    /// Without a valid setpoint until then the watchdog trips (latched).
+    watchdog_at_s: f64,
     watchdog_trips: u16,
     decoder: Decoder,
     time_s: f64,
@@ -51,6 +55,9 @@ pub enum Lie {
     State,
     /// A grip code the protocol does not define.
     Grip,
+    /// The translation stroke in the handshake is not a number (from the
+    /// first hello on).
+    Parameters,
 }
 
 fn wire_to_cart(c: &WireCart) -> CartSetpoint {
@@ -115,6 +122,7 @@ impl FirmwareSim {
             },
             applied_seq: 0,
             valid_until_s: 0.0,
+            watchdog_at_s: 0.0,
             watchdog_trips: 0,
             decoder: Decoder::new(),
             time_s: 0.0,
@@ -167,14 +175,21 @@ impl FirmwareSim {
                         fingerprint: self.fingerprint,
                         firmware_version: [0, 1, 0, 0],
                         boot_id: self.boot_id,
-                        parameters: self.parameters,
+                        parameters: match self.lie {
+                            Some(Lie::Parameters) => RobotParameters {
+                                stroke_mm: f32::NAN,
+                                ..self.parameters
+                            },
+                            _ => self.parameters,
+                        },
                     }
                     .frame(),
                 ),
                 Message::Arm { seq } => {
                     self.state = state::ARMED;
                     self.applied_seq = seq.wrapping_sub(1);
-                    self.valid_until_s = now_s + WATCHDOG_S;
+                    self.valid_until_s = now_s;
+                    self.watchdog_at_s = now_s + WATCHDOG_S;
                 }
                 Message::Setpoint {
                     seq,
@@ -187,6 +202,7 @@ impl FirmwareSim {
                     }
                     self.applied_seq = seq;
                     self.valid_until_s = now_s + WATCHDOG_S.min(ttl_ms as f64 / 1000.0);
+                    self.watchdog_at_s = now_s + WATCHDOG_S;
                     for c in CartId::ALL {
                         self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
                     }
@@ -225,11 +241,12 @@ impl FirmwareSim {
     /// Advances the robot to `now_s`, runs the watchdog and returns the
     /// telemetry frame of this cycle.
     pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
-        if self.state == state::ARMED && now_s > self.valid_until_s {
+        if self.state == state::ARMED && now_s > self.watchdog_at_s {
             self.state = state::WATCHDOG;
             self.watchdog_trips = self.watchdog_trips.saturating_add(1);
         }
-        if self.state != state::ARMED {
+        // A setpoint past its ttl: brake, grips kept; the next one resumes.
+        if self.state != state::ARMED || now_s > self.valid_until_s {
             self.hold();
         }
         // Both grippers told to open only happens in an exchange.
@@ -261,7 +278,7 @@ impl FirmwareSim {
             Some(Lie::DriverError) => carts[0].driver_errors = 1 << 2,
             Some(Lie::State) => fw_state = 7,
             Some(Lie::Grip) => carts[1].grip = 9,
-            None => {}
+            Some(Lie::Parameters) | None => {}
         }
         Message::Telemetry {
             applied_seq: self.applied_seq,

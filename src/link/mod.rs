@@ -15,6 +15,15 @@ pub use sim_link::SimLink;
 use crate::robot::{PerAxis, Setpoint, Telemetry};
 use std::fmt;
 
+/// How long a setpoint stays valid on the robot: two control periods (so one
+/// late period costs nothing), never longer than the watchdog. Past it the
+/// robot brakes every axis by itself, grips kept, until a newer setpoint
+/// comes; the drive keeps every axis able to stop clear of its hard ends
+/// within this time, so a console that stalls never drives a cart into one.
+pub fn setpoint_ttl_s(control_period_s: f64) -> f64 {
+    (2.0 * control_period_s).min(firmware::WATCHDOG_S)
+}
+
 /// Why the link cannot deliver telemetry.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum LinkError {
@@ -73,9 +82,10 @@ pub trait Link: Send {
     fn latency_s(&self) -> f64 {
         0.0
     }
-    /// How long the robot applies a setpoint by itself before its watchdog
-    /// brakes every axis (the drive keeps every axis able to stop clear of
-    /// its hard ends within that time).
+    /// How long the robot applies a setpoint by itself before it brakes
+    /// every axis (the drive keeps every axis able to stop clear of its hard
+    /// ends within that time): see `setpoint_ttl_s`. A robot that does not
+    /// say is taken to run on for its whole watchdog time.
     fn setpoint_ttl_s(&self) -> f64 {
         firmware::WATCHDOG_S
     }

@@ -20,6 +20,9 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     let boot_id =
         std::process::id().wrapping_mul(2_654_435_761) ^ (Instant::now().elapsed().subsec_nanos());
     let mut fw = FirmwareSim::new(config, boot_id);
+    if args.lie == Some(super::firmware::Lie::Parameters) {
+        fw.lie = args.lie;
+    }
     if let Some(f) = args.weak_acceleration {
         fw.weaken_acceleration(config, f);
     }

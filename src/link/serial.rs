@@ -21,8 +21,6 @@ use std::time::{Duration, Instant};
 
 /// No valid telemetry for this long is a lost link.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
-/// Time-to-live given to every setpoint.
-pub const SETPOINT_TTL_MS: u16 = 50;
 /// The firmware sends telemetry every cycle (PROTOCOL.md).
 const FIRMWARE_CYCLE_MS: f64 = 5.0;
 /// A firmware clock this far behind the last telemetry means a restart, not
@@ -67,6 +65,8 @@ pub struct SerialLink {
     grips: [(GripState, f64); 2],
     /// The simulator's fault rules, applied to the telemetry.
     monitor: super::monitor::TelemetryMonitor,
+    /// The lifetime each setpoint is sent with (see `setpoint_ttl_s`).
+    ttl_ms: u16,
 }
 
 /// What each bit of a Pololu Tic's "error status" variable means (Tic
@@ -325,8 +325,9 @@ impl SerialLink {
                 config.gripper_release_time_s() * 1000.0,
             ),
         ] {
-            // Written so that a value that is not a number never matches.
-            if !((firmware - ours).abs() <= 1e-3 * ours.abs().max(1.0)) {
+            // A value that is not a number never matches.
+            let diff = (firmware - ours).abs();
+            if diff.is_nan() || diff > 1e-3 * ours.abs().max(1.0) {
                 differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
             }
         }
@@ -351,6 +352,7 @@ impl SerialLink {
             last_applied: 0,
             grips: [(GripState::Released, 0.0); 2],
             monitor: super::monitor::TelemetryMonitor::new(config),
+            ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
         };
         {
             // Frames the firmware sent before anyone listened are not lost
@@ -551,7 +553,7 @@ impl Link for SerialLink {
         }
         let frame = Message::Setpoint {
             seq: self.seq,
-            ttl_ms: SETPOINT_TTL_MS,
+            ttl_ms: self.ttl_ms,
             enable: true,
             carts: [cart(CartId::A), cart(CartId::B)],
         }
@@ -562,7 +564,7 @@ impl Link for SerialLink {
     }
 
     fn setpoint_ttl_s(&self) -> f64 {
-        f64::from(SETPOINT_TTL_MS) / 1000.0
+        f64::from(self.ttl_ms) / 1000.0
     }
 
     fn latency_s(&self) -> f64 {

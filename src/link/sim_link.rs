@@ -1,11 +1,12 @@
 //! The in-process simulated robot behind the `Link` trait: each read advances
 //! the simulator to the console's time with the setpoint in force.
 //!
-//! It keeps the firmware's watchdog: a setpoint is applied for at most
-//! `WATCHDOG_S` after it was written; if no newer one comes by then, every
-//! axis decelerates to rest with the grippers as they are, and the robot
-//! stays halted until the console re-arms it. A console that stalls gets
-//! exactly what a real robot would do, not more of the stale setpoint.
+//! It keeps the firmware's two limits: a setpoint applies for its lifetime
+//! (`setpoint_ttl_s`, two control periods), after which every axis brakes
+//! to rest with the grippers as they are until a newer one comes; and after
+//! `WATCHDOG_S` without any setpoint the watchdog trips, and the robot stays
+//! halted until the console re-arms it. A console that stalls gets exactly
+//! what a real robot would do, not more of the stale setpoint.
 
 use super::firmware::WATCHDOG_S;
 use super::{Link, LinkError};
@@ -27,9 +28,11 @@ pub struct SimLink {
     /// Console time of the simulator's time 0.
     offset_s: Option<f64>,
     faults_seen: usize,
-    /// Robot time until which the last setpoint applies; None before the
-    /// first setpoint (the robot rests, clamped, as at power-up).
-    valid_until_s: Option<f64>,
+    /// Robot time until which the last setpoint applies, and of its
+    /// watchdog; None before the first setpoint (the robot rests, clamped,
+    /// as at power-up).
+    valid_until_s: Option<(f64, f64)>,
+    ttl_s: f64,
     /// The watchdog tripped: halted until re-armed.
     tripped: bool,
 }
@@ -44,6 +47,7 @@ impl SimLink {
             offset_s: None,
             faults_seen: 0,
             valid_until_s: None,
+            ttl_s: super::setpoint_ttl_s(config.control_period_s()),
             tripped: false,
         }
     }
@@ -84,16 +88,18 @@ impl Link for SimLink {
         if dt > 0.0 {
             let t0 = self.sim.time_s();
             match self.valid_until_s {
-                Some(until) if !self.tripped && t0 + dt > until + 1e-12 => {
+                Some((until, watchdog)) if !self.tripped && t0 + dt > until + 1e-12 => {
                     // The setpoint runs out inside this stretch: the rest of
                     // it the robot brakes by itself.
                     let on = (until - t0).max(0.0);
                     if on > 0.0 {
                         self.sim.step(&self.setpoint, on);
                     }
-                    self.tripped = true;
-                    self.setpoint = Self::halted(&self.setpoint);
-                    self.sim.step(&self.setpoint, dt - on);
+                    self.sim.step(&Self::halted(&self.setpoint), dt - on);
+                    if t0 + dt > watchdog + 1e-12 {
+                        self.tripped = true;
+                        self.setpoint = Self::halted(&self.setpoint);
+                    }
                 }
                 _ => self.sim.step(&self.setpoint, dt),
             }
@@ -122,7 +128,8 @@ impl Link for SimLink {
         // A tripped robot ignores setpoints until it is armed again.
         if !self.tripped {
             self.setpoint = *setpoint;
-            self.valid_until_s = Some(self.sim.time_s() + WATCHDOG_S);
+            let now = self.sim.time_s();
+            self.valid_until_s = Some((now + self.ttl_s, now + WATCHDOG_S));
         }
         Ok(())
     }
@@ -137,7 +144,7 @@ impl Link for SimLink {
     }
 
     fn setpoint_ttl_s(&self) -> f64 {
-        WATCHDOG_S
+        self.ttl_s
     }
 
     fn try_clone(&self) -> Option<Box<dyn Link>> {
@@ -203,16 +210,39 @@ mod tests {
         let a = after.carts[CartId::A];
         assert_eq!(a.axes.trans.velocity, 0.0);
         assert_eq!(a.grip, GripState::Clamped);
-        // 50 ms at 10 mm/s, then braking at 1000 mm/s^2 (0.05 mm).
+        // 10 ms (two periods) at 10 mm/s, then braking at 1000 mm/s^2
+        // (0.05 mm).
         let ran = a.axes.trans.position - before.position;
-        assert!((ran - (0.5 + 0.05)).abs() < 0.02, "ran {ran} mm");
+        assert!((ran - (0.1 + 0.05)).abs() < 0.01, "ran {ran} mm");
         // Setpoints are ignored until re-armed; then they apply again.
         l.write(&jog(10.0), t + 1.0).unwrap();
         assert!(l.read(t + 1.1).is_err());
         l.arm();
         l.write(&jog(10.0), t + 1.1).unwrap();
-        let tel = l.read(t + 1.14).unwrap();
-        assert!(tel.carts[CartId::A].axes.trans.velocity > 1.0);
+        let tel = l.read(t + 1.108).unwrap();
+        assert!(tel.carts[CartId::A].axes.trans.velocity > 5.0);
+    }
+
+    #[test]
+    fn a_late_setpoint_brakes_the_robot_without_latching() {
+        let c = Config::default();
+        let mut l = SimLink::new(&c);
+        let mut t = 0.0;
+        while t < 0.5 {
+            l.read(t).unwrap();
+            l.write(&jog(10.0), t).unwrap();
+            t += 0.005;
+        }
+        l.read(t).unwrap();
+        l.write(&jog(10.0), t).unwrap();
+        // 15 ms late: past the setpoint's 10 ms, inside the 50 ms watchdog:
+        // 5 ms of braking at 1000 mm/s^2.
+        let tel = l.read(t + 0.015).expect("no latch within the watchdog");
+        let v = tel.carts[CartId::A].axes.trans.velocity;
+        assert!((v - 5.0).abs() < 0.3, "braking: {v}");
+        l.write(&jog(10.0), t + 0.015).unwrap();
+        let tel = l.read(t + 0.018).unwrap();
+        assert!(tel.carts[CartId::A].axes.trans.velocity > v, "resumed");
     }
 
     #[test]
