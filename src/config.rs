@@ -1156,12 +1156,12 @@ mod tests {
     #[test]
     fn a_velocity_limit_above_the_hardware_bound_is_refused() {
         // The bound depends on the strategy: whole stroke with the ends kept
-        // for adaptive (28.8 mm/s; 30.8 without the margins and the 20 ms
+        // for adaptive (29.9 mm/s; 30.8 without the margins and the 20 ms
         // stall horizon), centre homing for paper (19.9 mm/s).
-        assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 28.5\n", "t").is_ok());
-        let p = problems("[translation]\nvelocity_limit_mm_s = 29.0\n");
+        assert!(Config::from_toml("[translation]\nvelocity_limit_mm_s = 29.5\n", "t").is_ok());
+        let p = problems("[translation]\nvelocity_limit_mm_s = 30.0\n");
         assert!(
-            p[0].contains("28.8 mm/s")
+            p[0].contains("29.9 mm/s")
                 && p[0].contains("whole-stroke homing")
                 && p[0].contains("20 ms stall horizon"),
             "{p:?}"

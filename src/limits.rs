@@ -58,13 +58,16 @@ fn feasible_with_acceleration(p: &AxisParams, homing: Homing, v: f64) -> bool {
 /// console that stalls; see `DriveParams::horizon_s`).
 fn feasible_guarded(p: &AxisParams, homing: Homing, v: f64, margin: f64, horizon_s: f64) -> bool {
     let a = p.acceleration;
-    let overshoot = v * v / (2.0 * a) + v * horizon_s + margin;
+    let overshoot = v * v / (2.0 * a) + margin;
+    // Only the leader's front end needs room to run on: a returning
+    // follower is sent to a position, where the robot stops by itself.
+    let front = v * horizon_s;
     // Travel while moving with the instrument. With centre homing the
     // follower approaches home from the other half of the stroke, so only
     // the braking overshoot past the far end has to fit in the half stroke.
     let travel = match homing {
-        Homing::Centre => p.stroke / 2.0 - overshoot,
-        Homing::WholeStroke => p.stroke - 2.0 * overshoot,
+        Homing::Centre => p.stroke / 2.0 - overshoot - front,
+        Homing::WholeStroke => p.stroke - 2.0 * overshoot - front,
     };
     if travel <= 0.0 {
         return false;

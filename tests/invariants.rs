@@ -295,7 +295,7 @@ invariants_for!(adaptive, StrategyName::Adaptive);
 #[test]
 fn adaptive_waits_for_the_last_direction() {
     let mut config = config();
-    config.translation.velocity_limit_mm_s = 25.0;
+    config.translation.velocity_limit_mm_s = 29.0;
     config.validate("test").unwrap();
     let period = config.control_period_s();
     let short_in_fast_start = |retract_first: bool| {
@@ -306,7 +306,7 @@ fn adaptive_waits_for_the_last_direction() {
         for (intent, duration_s, fast) in [
             (Intent::velocity(slow, 0.0), 0.4, false),
             (Intent::velocity(0.0, 0.0), 1.0, false),
-            (Intent::velocity(-25.0, 0.0), 4.0, true),
+            (Intent::velocity(-29.0, 0.0), 4.0, true),
         ] {
             for _ in 0..(duration_s / period) as usize {
                 let o = drive.step(&intent, &robot.telemetry());
