@@ -25,7 +25,12 @@ struct App {
 
 impl App {
     fn with(config: Config) -> App {
-        let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+        let link = Box::new(SimLink::new(&config));
+        App::with_link(config, link)
+    }
+
+    fn with_link(config: Config, link: Box<dyn roboevi::link::Link>) -> App {
+        let control = ControlLoop::new(&config, link);
         let model = Model::new(
             &config,
             config.keymap().unwrap(),
@@ -323,4 +328,392 @@ fn a_job_control_stop_holds_suspends_at_rest_and_continue_stays_held() {
     assert_eq!(app.depth(), depth, "moved in HOLD after continuing");
     app.key(KeyCode::Char('h')).hold_key(KeyCode::Up, 0.5);
     assert!(app.depth() > depth + 0.5);
+}
+
+/// The simulator behind a link that delivers no telemetry in given windows
+/// of console time (a USB hiccup, a firmware restart).
+struct Dropout {
+    sim: SimLink,
+    off: Vec<(f64, f64)>,
+}
+
+impl roboevi::link::Link for Dropout {
+    fn name(&self) -> String {
+        "DROPOUT".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<roboevi::robot::Telemetry, roboevi::link::LinkError> {
+        let t = self.sim.read(now_s);
+        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
+            Some(&(a, _)) => Err(roboevi::link::LinkError::Stale { age_s: now_s - a }),
+            None => t,
+        }
+    }
+    fn write(
+        &mut self,
+        sp: &roboevi::robot::Setpoint,
+        now_s: f64,
+    ) -> Result<(), roboevi::link::LinkError> {
+        self.sim.write(sp, now_s)
+    }
+    fn set_exchange(&mut self, free: bool) {
+        self.sim.set_exchange(free)
+    }
+    fn arm(&mut self) {
+        self.sim.arm()
+    }
+    fn take_faults(&mut self) -> Vec<String> {
+        self.sim.take_faults()
+    }
+}
+
+fn grips(app: &App) -> Option<(roboevi::robot::GripState, roboevi::robot::GripState)> {
+    use roboevi::robot::CartId;
+    let t = app.model.report.as_ref()?.telemetry.as_ref()?;
+    Some((t.carts[CartId::A].grip, t.carts[CartId::B].grip))
+}
+
+fn both_open(app: &App) -> bool {
+    use roboevi::robot::GripState::Released;
+    grips(app) == Some((Released, Released))
+}
+
+/// Runs until the drive reports `phase` (at most `max_s`).
+fn until_phase(app: &mut App, phase: ExchangePhase, max_s: f64) {
+    let end = app.now + max_s;
+    while app.model.report.as_ref().and_then(|r| r.exchange) != Some(phase) {
+        assert!(app.now < end, "no {phase:?} within {max_s} s");
+        app.wait(0.01);
+    }
+}
+
+#[test]
+fn a_cancelled_exchange_never_completes_later() {
+    // The telemetry drops out while the follower goes to the loading pose.
+    let config = Config::default();
+    let link = Box::new(Dropout {
+        sim: SimLink::new(&config),
+        off: vec![(0.4, 0.9)],
+    });
+    let mut app = App::with_link(config, link);
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    app.run_to(0.5);
+    assert_eq!(app.model.mode(), Mode::Exchange);
+    // Cancelled during the drop-out: nothing may claim it clamped.
+    app.key(KeyCode::Char('n'));
+    app.run_to(0.85);
+    assert!(
+        !app.logged("clamped again"),
+        "claimed clamped without telemetry"
+    );
+    assert!(app.model.exchange.is_some());
+    // The link is back: re-arm, and the drive ends the exchange by clamping.
+    app.run_to(1.0).key(KeyCode::Char('h'));
+    let mut t = app.now;
+    while app.model.exchange.is_some() {
+        t += 0.01;
+        app.run_to(t);
+        assert!(!both_open(&app), "both grippers open at {t:.2} s");
+        assert!(t < 6.0, "the cancel never finished");
+    }
+    assert!(app.logged("clamped again"));
+    // Motion afterwards never finishes the cancelled exchange.
+    app.hold_key(KeyCode::Up, 1.0).wait(1.0);
+    assert!(!both_open(&app));
+    assert!(app.depth() > 0.5, "no motion after the cancelled exchange");
+}
+
+#[test]
+fn enter_during_a_drop_out_does_not_claim_the_instrument_loaded() {
+    let config = Config::default();
+    let link = Box::new(Dropout {
+        sim: SimLink::new(&config),
+        off: vec![(4.0, 4.5)],
+    });
+    let mut app = App::with_link(config, link);
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 3.5);
+    app.run_to(4.1).key(KeyCode::Enter);
+    app.run_to(4.45);
+    assert!(!app.logged("loaded"), "claimed loaded without telemetry");
+    app.run_to(4.6).key(KeyCode::Char('h'));
+    let mut t = app.now;
+    while app.model.exchange.is_some() {
+        t += 0.01;
+        app.run_to(t);
+        assert!(t < 8.0, "the exchange never finished");
+    }
+    assert!(app.logged("loaded"));
+    assert!(!both_open(&app));
+}
+
+#[test]
+fn no_stop_freezes_an_exchange() {
+    type Stop = fn(&mut App);
+    let stops: [(&str, Stop); 3] = [
+        ("stop key", |app| {
+            app.key(KeyCode::Char(' '));
+        }),
+        ("E-STOP and reset", |app| {
+            app.key(KeyCode::Esc).wait(0.3);
+            app.key(KeyCode::Char('r'));
+        }),
+        ("hold and resume", |app| {
+            app.key(KeyCode::Char('h')).wait(0.3);
+            app.key(KeyCode::Char('h'));
+        }),
+    ];
+    // Enter under a latched E-STOP is taken; the reset lets it clamp.
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 4.0);
+    app.key(KeyCode::Esc).wait(0.2).key(KeyCode::Enter);
+    assert!(app.logged("exchange: the grippers clamp once E-STOP is reset"));
+    app.wait(0.5);
+    assert!(both_open(&app), "clamped under E-STOP");
+    app.key(KeyCode::Char('r'));
+    let end = app.now + 3.0;
+    while app.model.exchange.is_some() {
+        assert!(
+            app.now < end,
+            "E-STOP reset: stuck: {:?}",
+            app.model.log.back()
+        );
+        app.wait(0.01);
+    }
+    assert!(!both_open(&app));
+    for (what, stop) in stops {
+        // Stopped while open: Enter still clamps the instrument.
+        let mut app = App::new();
+        app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+        until_phase(&mut app, ExchangePhase::Free, 4.0);
+        stop(&mut app);
+        app.wait(0.3).key(KeyCode::Char('2')).key(KeyCode::Enter);
+        let end = app.now + 3.0;
+        while app.model.exchange.is_some() {
+            assert!(app.now < end, "{what}: stuck: {:?}", app.model.log.back());
+            app.wait(0.01);
+        }
+        assert!(!both_open(&app), "{what}");
+        assert_eq!(app.model.profile().name, "Catheter 5.2 Fr", "{what}");
+        // Stopped on the way to the pose: `n` clamps again.
+        let mut app = App::new();
+        app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+        app.wait(0.05);
+        stop(&mut app);
+        app.wait(0.3).key(KeyCode::Char('n'));
+        let end = app.now + 4.0;
+        while app.model.exchange.is_some() {
+            assert!(
+                app.now < end,
+                "{what}: stuck on the way: {:?}",
+                app.model.log.back()
+            );
+            app.wait(0.01);
+        }
+        assert!(!both_open(&app), "{what}");
+    }
+}
+
+#[test]
+fn an_assist_never_resumes_after_the_console_froze() {
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('c'));
+    app.wait(1.0);
+    let moving = app.depth();
+    assert!(moving > 2.0, "no cruise: {moving}");
+    // The console freezes for 5 s (a terminal that stops reading): the
+    // control loop halts on the stale command.
+    app.harness.freeze(app.now, 5.0);
+    app.wait(5.0);
+    app.wait(0.2);
+    let depth = app.depth();
+    assert!(app.model.assist.is_none(), "the cruise survived the halt");
+    app.wait(3.0);
+    assert_eq!(app.depth(), depth, "moved by itself after the freeze");
+    assert!(app.logged("operator input stale: halted; assists ended"));
+}
+
+#[test]
+fn assists_obey_the_arbitration_rules() {
+    use roboevi::console::pad::{PadButton, PadEvent};
+    // With the stick driving, `c` stops everything instead of cruising.
+    let mut app = App::new();
+    app.pad_driving(0.1, 6.0);
+    app.run_to(1.0);
+    app.key(KeyCode::Char('c'));
+    assert!(app.model.assist.is_none());
+    assert!(app.logged("keyboard and gamepad at once: motion stopped"));
+    app.wait(0.5);
+    let depth = app.depth();
+    app.wait(1.0);
+    assert_eq!(app.depth(), depth, "moved after the conflict stop");
+
+    // A step, then the stick: the conflict stop ends the step too.
+    let mut app = App::new();
+    app.pad_driving(0.1, 6.0);
+    app.harness.pad(
+        0.02,
+        PadEvent::Button {
+            id: 0,
+            button: PadButton::LeftTrigger,
+            pressed: false,
+        },
+    );
+    app.run_to(0.5).key(KeyCode::Char(']'));
+    app.stick(app.now + 0.05, 0.0);
+    app.harness.pad(
+        app.now + 0.1,
+        PadEvent::Button {
+            id: 0,
+            button: PadButton::LeftTrigger,
+            pressed: true,
+        },
+    );
+    app.stick(app.now + 0.15, 1.0);
+    app.wait(0.3);
+    assert!(app.model.assist.is_none(), "the step survived the conflict");
+
+    // Focus lost stops a cruise.
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('c')).wait(0.5);
+    app.input(Input::Focus(false));
+    assert!(app.model.assist.is_none());
+    app.wait(0.3);
+    let depth = app.depth();
+    app.wait(1.0);
+    assert_eq!(app.depth(), depth, "cruised on after focus was lost");
+}
+
+#[test]
+fn a_second_pad_starts_nothing_when_the_first_goes() {
+    use roboevi::console::pad::{PadButton, PadEvent, PadStick};
+    let mut app = App::new();
+    let mut t = 0.0;
+    while t < 4.0 {
+        app.harness.pad(t, PadEvent::Heartbeat);
+        t += 0.05;
+    }
+    for id in [0, 1] {
+        app.harness.pad(
+            0.1,
+            PadEvent::Connected {
+                id,
+                name: format!("pad {id}"),
+            },
+        );
+        for stick in [PadStick::LeftX, PadStick::LeftY] {
+            app.harness.pad(
+                0.1,
+                PadEvent::Stick {
+                    id,
+                    stick,
+                    value: 0.0,
+                },
+            );
+        }
+    }
+    let press = |app: &mut App, at: f64, id: usize, pressed: bool| {
+        app.harness.pad(
+            at,
+            PadEvent::Button {
+                id,
+                button: PadButton::LeftTrigger,
+                pressed,
+            },
+        );
+    };
+    // Pad 1: LB held, stick deflected (something resting on it).
+    press(&mut app, 0.2, 1, true);
+    app.harness.pad(
+        0.3,
+        PadEvent::Stick {
+            id: 1,
+            stick: PadStick::LeftY,
+            value: 0.8,
+        },
+    );
+    // Pad 0 takes over, centred; then its cable comes out.
+    press(&mut app, 0.5, 0, true);
+    app.harness.pad(1.0, PadEvent::Disconnected { id: 0 });
+    app.run_to(1.5);
+    let depth = app.depth();
+    assert!(depth < 0.6, "pad 1 drove after the failover: {depth}");
+    // Its stick centred and deflected again, LB still held from before:
+    // still nothing without a fresh press.
+    app.harness.pad(
+        1.6,
+        PadEvent::Stick {
+            id: 1,
+            stick: PadStick::LeftY,
+            value: 0.0,
+        },
+    );
+    app.harness.pad(
+        1.7,
+        PadEvent::Stick {
+            id: 1,
+            stick: PadStick::LeftY,
+            value: 0.8,
+        },
+    );
+    app.run_to(2.5);
+    assert_eq!(
+        app.depth(),
+        depth,
+        "pad 1 drove without a fresh enabling press"
+    );
+    // A fresh press, centred, deflected: now it drives.
+    press(&mut app, 2.6, 1, false);
+    app.harness.pad(
+        2.6,
+        PadEvent::Stick {
+            id: 1,
+            stick: PadStick::LeftY,
+            value: 0.0,
+        },
+    );
+    press(&mut app, 2.7, 1, true);
+    app.harness.pad(
+        2.8,
+        PadEvent::Stick {
+            id: 1,
+            stick: PadStick::LeftY,
+            value: 0.8,
+        },
+    );
+    app.run_to(3.8);
+    assert!(app.depth() > depth + 1.0, "no motion after a fresh press");
+}
+
+#[test]
+fn marks_follow_a_zero() {
+    let mut app = App::new();
+    app.run_to(0.2);
+    // 10 mm in, mark it, zero there, return to the mark: no motion.
+    app.key(KeyCode::Char(']')).wait(3.0);
+    let before = app.depth();
+    assert!((before - 10.0).abs() < 0.01, "{before}");
+    app.key(KeyCode::Char('m')).key(KeyCode::Char('1'));
+    app.key(KeyCode::Char('z')).key(KeyCode::Enter).wait(0.1);
+    assert!(app.depth().abs() < 1e-9);
+    app.key(KeyCode::Char('j'))
+        .key(KeyCode::Char('1'))
+        .wait(2.0);
+    assert!(
+        app.depth().abs() < 0.01,
+        "went to {} after the zero",
+        app.depth()
+    );
+}
+
+#[test]
+fn a_drift_within_the_deadzone_moves_nothing_on_its_axis() {
+    let config = Config::default();
+    let pads = roboevi::console::pad::Pads::new(config.pad_mapping().unwrap());
+    // Rotating full right with a 0.12 drift forward (inside the 15 % zone).
+    let v = pads.shaped((1.0, 0.12));
+    assert_eq!(v.trans, 0.0, "{v:?}");
+    assert!(v.rot < -0.9);
+    let v = pads.shaped((0.12, 1.0));
+    assert_eq!(v.rot, 0.0, "{v:?}");
 }

@@ -677,10 +677,10 @@ impl Model {
         }
         let v = self.pad_velocity(now_s);
         let pad_cmd = v.trans != 0.0 || v.rot != 0.0;
-        if pad_cmd && self.jog.active(now_s) {
-            self.jog.stop_all(now_s);
-            self.pads.disarm();
-            self.pad_moving = false;
+        let keyboard_motion = self.jog.active(now_s) || self.assist.is_some();
+        if pad_cmd && keyboard_motion {
+            // Assists included: none of them may go on after this stop.
+            self.stop_motion(now_s, "keyboard and gamepad at once");
             self.log(
                 now_s,
                 Severity::Warning,
@@ -798,6 +798,34 @@ impl Model {
             ))
         } else {
             None
+        }
+    }
+
+    /// Enter or `n` during an exchange: both lead to clamping, the safe
+    /// direction, so they are taken whatever stop is in force. A stop key or
+    /// a reset E-STOP is lifted by them (they are the operator's way on);
+    /// under HOLD or a latched E-STOP the clamping waits for the resume.
+    fn exchange_go_on(&mut self, now_s: f64) {
+        let wait = if self.estop {
+            Some(format!(
+                "once E-STOP is reset ({})",
+                self.keymap.label(Action::Reset)
+            ))
+        } else if self.hold {
+            Some(format!(
+                "once resumed from HOLD ({})",
+                self.keymap.label(Action::Hold)
+            ))
+        } else {
+            None
+        };
+        match wait {
+            Some(when) => self.log(
+                now_s,
+                Severity::Warning,
+                format!("exchange: the grippers clamp {when}"),
+            ),
+            None => self.stopped = false,
         }
     }
 
@@ -1083,8 +1111,8 @@ impl Model {
             Input::Signal(sig) => self.signal(sig, now_s),
             Input::Focus(focused) => {
                 self.focused = focused;
-                if !focused && self.jog.active(now_s) {
-                    self.jog.stop_all(now_s);
+                if !focused && (self.jog.active(now_s) || self.assist.is_some()) {
+                    self.stop_motion(now_s, "focus lost");
                     self.log(
                         now_s,
                         Severity::Warning,
@@ -1232,6 +1260,25 @@ impl Model {
             );
             return;
         }
+        // A correction is for the last hundredths that braking left over,
+        // never a second journey: more than a step is left as it is.
+        let step = self.step();
+        if let Some(axis) = Axis::ALL
+            .into_iter()
+            .find(|&a| residual[a].is_some_and(|r| r.abs() > step[a]))
+        {
+            self.assist = None;
+            self.log(
+                now_s,
+                Severity::Warning,
+                format!(
+                    "assist: {:+.3} {} short of the target; not corrected (more than a step)",
+                    residual[axis].unwrap_or(0.0),
+                    axis.unit()
+                ),
+            );
+            return;
+        }
         for axis in Axis::ALL {
             if let Some(r) = residual[axis] {
                 let slow = self.speed()[axis].min(self.limits()[axis] * 0.1);
@@ -1257,6 +1304,15 @@ impl Model {
             self.refuse(why, now_s);
             return;
         }
+        if self.pad_moving {
+            self.stop_motion(now_s, "keyboard and gamepad at once");
+            self.log(
+                now_s,
+                Severity::Warning,
+                "keyboard and gamepad at once: motion stopped; centre the stick".into(),
+            );
+            return;
+        }
         self.cancel_assist(now_s, "new assist");
         let here = self.position();
         let speed = PerAxis::new(
@@ -1278,7 +1334,14 @@ impl Model {
         self.log(
             now_s,
             Severity::Info,
-            format!("returning to position {}", slot + 1),
+            format!(
+                "returning to position {}: depth {:+.2} mm, angle {:+.1} deg ({:+.2} mm, {:+.1} deg from here)",
+                slot + 1,
+                target.trans,
+                target.rot,
+                target.trans - here.trans,
+                target.rot - here.rot
+            ),
         );
     }
 
@@ -1304,6 +1367,12 @@ impl Model {
             }
             Pending::Zero => {
                 self.zero_seq += 1;
+                // Marks keep pointing at the same places: shifted into the
+                // new frame, where here is 0.
+                let here = self.position();
+                for m in self.stored[self.instrument].iter_mut().flatten() {
+                    *m = m.zip(here).map(|_, (m, h)| m - h);
+                }
                 self.log(
                     now_s,
                     Severity::Info,
@@ -1417,7 +1486,13 @@ impl Model {
                 if self.estop {
                     self.pads.disarm();
                     self.estop = false;
-                    self.stopped = true;
+                    // Halted until the next operator action, except an
+                    // exchange already asked to clamp: that goes on, towards
+                    // the safe state only.
+                    let closing = self
+                        .exchange
+                        .is_some_and(|e| e.request == ExchangeRequest::Close);
+                    self.stopped = !closing;
                     self.log(now_s, Severity::Info, "E-STOP reset: READY".into());
                 }
             }
@@ -1479,6 +1554,9 @@ impl Model {
                 }
             }
             Action::Confirm => {
+                if self.exchange.is_some() {
+                    self.exchange_go_on(now_s);
+                }
                 if let Some(e) = &mut self.exchange {
                     if e.request == ExchangeRequest::Open && e.phase == Some(ExchangePhase::Free) {
                         e.request = ExchangeRequest::Close;
@@ -1495,6 +1573,9 @@ impl Model {
                 }
             }
             Action::Cancel => {
+                if self.exchange.is_some() {
+                    self.exchange_go_on(now_s);
+                }
                 if let Some(e) = &mut self.exchange {
                     if e.request == ExchangeRequest::Open {
                         e.request = ExchangeRequest::Close;
@@ -1557,6 +1638,17 @@ impl Model {
                 );
                 self.cancel_assist(now_s, "new assist");
                 if toggling_off {
+                    return;
+                }
+                if self.pad_moving {
+                    // The stick commands motion: keyboard and gamepad never
+                    // command together, an assist no more than a key.
+                    self.stop_motion(now_s, "keyboard and gamepad at once");
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "keyboard and gamepad at once: motion stopped; centre the stick".into(),
+                    );
                     return;
                 }
                 if let Some(why) = self.motion_refusal() {
@@ -1644,7 +1736,20 @@ impl Model {
             self.log(t, Severity::Fault, format!("fault: {f}"));
         }
         if r.stale_command && !self.last_stale {
-            self.log(t, Severity::Warning, "operator input stale: halted".into());
+            // A stop like any other: nothing that generates motion (an assist,
+            // a correction) resumes by itself when the console comes back.
+            let had_assist = self.assist.is_some();
+            self.stop_motion(now_s, "operator input stale");
+            self.stopped = true;
+            self.log(
+                t,
+                Severity::Warning,
+                if had_assist {
+                    "operator input stale: halted; assists ended".into()
+                } else {
+                    "operator input stale: halted".into()
+                },
+            );
         }
         self.last_stale = r.stale_command;
         // A stale link's age grows every step; any other change of error
@@ -1722,9 +1827,10 @@ impl Model {
                 }
             }
             let e = self.exchange.unwrap_or_else(|| unreachable!());
-            let finished = e.request == ExchangeRequest::Close
-                && (r.exchange == Some(ExchangePhase::Done)
-                    || (r.exchange.is_none() && e.phase.is_some()));
+            // Only the drive says an exchange is over: a report without
+            // telemetry (the drive not stepped) says nothing of it.
+            let finished =
+                e.request == ExchangeRequest::Close && r.exchange == Some(ExchangePhase::Done);
             if finished {
                 let took = t - e.started_s;
                 let text = if e.cancelled {

@@ -225,6 +225,10 @@ pub struct Pads {
     pads: Vec<Pad>,
     active: Option<PadId>,
     last_heartbeat_s: f64,
+    /// The active pad took over from one that went away: it commands
+    /// nothing until its enabling button is pressed afresh (and its stick
+    /// seen centred), whatever it held before.
+    takeover: bool,
 }
 
 /// A pad whose thread has not been heard from for this long commands
@@ -238,6 +242,7 @@ impl Pads {
             pads: Vec::new(),
             active: None,
             last_heartbeat_s: f64::NEG_INFINITY,
+            takeover: false,
         }
     }
 
@@ -261,9 +266,11 @@ impl Pads {
 
     /// Whether the active pad's enabling button is held.
     pub fn enabled(&self) -> bool {
-        self.active
-            .and_then(|id| self.pad(id))
-            .is_some_and(|p| p.pressed[self.mapping.enable.index()])
+        !self.takeover
+            && self
+                .active
+                .and_then(|id| self.pad(id))
+                .is_some_and(|p| p.pressed[self.mapping.enable.index()])
     }
 
     /// The active pad's stick (x, y), raw.
@@ -291,9 +298,13 @@ impl Pads {
         let r = ((m - dz) / (1.0 - dz)).min(1.0);
         let e = self.mapping.expo;
         let out = (1.0 - e) * r + e * r * r * r;
+        // The deadzone also per axis: a drift of one axis within it never
+        // leaks into motion while the other axis is deflected.
+        let axis = |v: f64| if v.abs() <= dz { 0.0 } else { v / m * out };
         // Rotation positive to the left, as the paper's gamepad: stick X
         // is positive to the right.
-        PerAxis::new(y / m * out, -x / m * out)
+        // (0 - x, not -x: no negative zero on screen.)
+        PerAxis::new(axis(y), 0.0 - axis(x))
     }
 
     /// Velocity fractions the active pad commands now: nothing unless
@@ -367,6 +378,14 @@ impl Pads {
                 }
                 if self.active == Some(id) {
                     self.active = self.pads.iter().find(|p| p.connected).map(|p| p.id);
+                    if self.active.is_some() {
+                        // Another pad takes over: nothing it does before a
+                        // fresh enabling press counts.
+                        self.takeover = true;
+                        for p in &mut self.pads {
+                            p.armed = false;
+                        }
+                    }
                     return (None, Some(PadNotice::Disconnected { name, moving }));
                 }
                 (None, None)
@@ -416,6 +435,7 @@ impl Pads {
                 let stick = self.pads[idx].stick;
                 let mut notice = None;
                 if button == m.enable && pressed {
+                    self.takeover = false;
                     // The pad whose enabling button is pressed becomes active;
                     // its stick must be centred first.
                     let centred = self.pads[idx].stick_seen == [true; 2]

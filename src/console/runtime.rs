@@ -176,6 +176,12 @@ pub struct Harness {
     /// (from, until): the control loop is not stepped in between (a control
     /// thread that was not scheduled, a machine that stalled).
     stalls: Vec<(f64, f64)>,
+    /// (from, until): the console takes nothing in (blocked on a terminal
+    /// that does not read); the control loop goes on, and afterwards the
+    /// console sees its latest report only, as the terminal's mailbox does.
+    freezes: Vec<(f64, f64)>,
+    /// The latest report made while frozen.
+    held_report: Option<crate::control::ControlReport>,
 }
 
 impl Harness {
@@ -195,6 +201,8 @@ impl Harness {
             late: Vec::new(),
             suspended: Vec::new(),
             stalls: Vec::new(),
+            freezes: Vec::new(),
+            held_report: None,
         }
     }
 
@@ -208,6 +216,12 @@ impl Harness {
     pub fn input_read(&mut self, at_s: f64, read_s: f64, input: super::model::Input) -> &mut Self {
         self.late.push((at_s, read_s));
         self.message(at_s, Msg::Input(input))
+    }
+
+    /// The console takes nothing in from `at_s` for `duration_s`.
+    pub fn freeze(&mut self, at_s: f64, duration_s: f64) -> &mut Self {
+        self.freezes.push((at_s, at_s + duration_s));
+        self
     }
 
     /// The control loop takes no step from `at_s` for `duration_s`.
@@ -246,17 +260,43 @@ impl Runtime for Harness {
     }
 
     fn next_event(&mut self) -> AppEvent {
-        for &(from, until) in &self.stalls {
-            if self.next_control_s >= from && self.next_control_s < until {
-                self.next_control_s = until;
+        loop {
+            for &(from, until) in &self.stalls {
+                if self.next_control_s >= from && self.next_control_s < until {
+                    self.next_control_s = until;
+                }
+            }
+            let next_input = self.script.front().map_or(f64::INFINITY, |&(t, _)| t);
+            let t = next_input.min(self.next_control_s).min(self.next_tick_s);
+            if t > self.end_s {
+                return AppEvent::End;
+            }
+            self.now_s = t;
+            let frozen = self
+                .freezes
+                .iter()
+                .find(|&&(from, until)| t >= from && t < until)
+                .copied();
+            let Some((_, until)) = frozen else { break };
+            // Only the control loop runs; input and ticks wait.
+            if self.next_control_s <= t {
+                self.next_control_s += self.control.period_s();
+                self.held_report = Some(self.control.tick(t, &self.command));
+            } else {
+                self.next_tick_s = self.next_tick_s.max(until);
+                if next_input <= t {
+                    // Input read meanwhile waits too (in time order).
+                    if let Some((_, msg)) = self.script.pop_front() {
+                        self.message(until, msg);
+                    }
+                }
             }
         }
         let next_input = self.script.front().map_or(f64::INFINITY, |&(t, _)| t);
-        let t = next_input.min(self.next_control_s).min(self.next_tick_s);
-        if t > self.end_s {
-            return AppEvent::End;
+        let t = self.now_s;
+        if let Some(report) = self.held_report.take() {
+            return AppEvent::Msg(Msg::Control(Box::new(report)));
         }
-        self.now_s = t;
         if next_input <= t {
             let (at_s, msg) = self.script.pop_front().expect("an input is due");
             if let Some(i) = self.late.iter().position(|&(a, _)| a == at_s) {

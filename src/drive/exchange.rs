@@ -119,7 +119,11 @@ impl Exchange {
         use ExchangePhase::*;
         let (l, f) = (self.leader, self.leader.other());
         let grip = |c: CartId| tel.carts[c].grip;
-        if request == ExchangeRequest::Close && self.phase != Done {
+        // A request that is not "open" any more (closed, or gone: the
+        // console no longer knows of the exchange) ends it the one safe way:
+        // both grippers clamp at rest. Nothing advances towards releasing
+        // unless the console still asks for it.
+        if request != ExchangeRequest::Open && self.phase != Done {
             self.phase = Clamping;
         }
         // Advance as far as the telemetry allows.

@@ -335,12 +335,12 @@ impl Drive {
             self.handovers += 1;
         }
         let phase_now = self.exchange.map(|e| e.phase);
-        if phase_now == Some(ExchangePhase::Done) {
-            // Driving resumes afresh with both carts clamped at the pose.
-            let leader = self.exchange.map_or(CartId::A, |e| e.leader);
+        // Done stays reported until the console has seen it (its request
+        // falls back to none); driving then resumes afresh with both carts
+        // clamped at the pose.
+        if phase_now == Some(ExchangePhase::Done) && intent.exchange == ExchangeRequest::None {
             self.exchange = None;
             self.strategy = strategy(self.strategy.name());
-            let _ = leader;
         }
         self.last = setpoint;
         DriveOutput {
