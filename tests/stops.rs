@@ -397,7 +397,9 @@ fn a_cancelled_exchange_never_completes_later() {
     let mut app = App::with_link(config, link);
     app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
     app.run_to(0.5);
-    assert_eq!(app.model.mode(), Mode::Exchange);
+    // The drop-out holds: HOLD shows through the exchange.
+    assert_eq!(app.model.mode(), Mode::Hold);
+    assert!(app.model.exchange.is_some());
     // Cancelled during the drop-out: nothing may claim it clamped.
     app.key(KeyCode::Char('n'));
     app.run_to(0.85);
@@ -716,4 +718,71 @@ fn a_drift_within_the_deadzone_moves_nothing_on_its_axis() {
     assert!(v.rot < -0.9);
     let v = pads.shaped((0.12, 1.0));
     assert_eq!(v.rot, 0.0, "{v:?}");
+}
+
+fn screen(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    t.draw(|f| f.render_widget(&app.model, f.area())).unwrap();
+    let buf = t.backend().buffer();
+    (0..h)
+        .map(|y| (0..w).map(|x| buf[(x, y)].symbol()).collect::<String>())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+#[test]
+fn an_exchange_cannot_be_confirmed_while_the_stick_drives_or_under_a_stop() {
+    // The prompt is open, then the stick drives: the prompt goes.
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('x'));
+    assert!(app.model.pending.is_some());
+    app.pad_driving(0.3, 3.0);
+    app.run_to(1.0).key(KeyCode::Enter);
+    assert!(
+        app.model.exchange.is_none(),
+        "confirmed while the stick drove"
+    );
+    // The prompt is open, then an E-STOP: Enter confirms nothing.
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('x'));
+    app.model.pending = Some(roboevi::console::model::Pending::StartExchange);
+    app.input(Input::EStop).key(KeyCode::Enter);
+    assert!(app.model.exchange.is_none(), "confirmed under E-STOP");
+}
+
+#[test]
+fn a_stop_during_an_exchange_shows_and_says_the_way_on() {
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 4.0);
+    app.key(KeyCode::Char('h'));
+    assert_eq!(app.model.mode(), Mode::Hold);
+    let s = screen(&app, 160, 48);
+    assert!(
+        s.contains("HOLD: h resumes; Enter or n clamp after that"),
+        "{s}"
+    );
+    assert!(!s.contains("clamps it (ready)"), "{s}");
+}
+
+#[test]
+fn no_gripper_holding_is_shown_without_telemetry_and_on_a_small_screen() {
+    let config = Config::default();
+    let link = Box::new(Dropout {
+        sim: SimLink::new(&config),
+        off: vec![(4.0, 10.0)],
+    });
+    let mut app = App::with_link(config, link);
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 3.5);
+    app.run_to(4.5);
+    assert!(app.model.report.as_ref().unwrap().telemetry.is_none());
+    let s = screen(&app, 160, 48);
+    assert!(
+        s.contains("NO GRIPPER HOLDS THE INSTRUMENT (last telemetry)"),
+        "{s}"
+    );
+    let s = screen(&app, 60, 10);
+    assert!(s.contains("NO GRIPPER HOLDS THE INSTRUMENT"), "{s}");
+    assert!(s.contains("terminal too small"), "{s}");
 }

@@ -461,9 +461,12 @@ impl Model {
     pub fn mode(&self) -> Mode {
         if self.estop {
             Mode::EStop
+        } else if self.hold {
+            // HOLD shows through an exchange too: nothing moves until resumed.
+            Mode::Hold
         } else if self.exchange.is_some() {
             Mode::Exchange
-        } else if self.hold || self.quitting.is_some() {
+        } else if self.quitting.is_some() {
             Mode::Hold
         } else if self.moving() {
             Mode::Run
@@ -688,6 +691,14 @@ impl Model {
             );
             return;
         }
+        if pad_cmd && self.pending == Some(Pending::StartExchange) {
+            self.pending = None;
+            self.log(
+                now_s,
+                Severity::Info,
+                "prompt cancelled: the gamepad commands motion".into(),
+            );
+        }
         if pad_cmd && !self.pad_moving {
             self.pad_since_s = now_s;
             self.stopped = false;
@@ -826,6 +837,19 @@ impl Model {
                 format!("exchange: the grippers clamp {when}"),
             ),
             None => self.stopped = false,
+        }
+    }
+
+    /// No gripper holds the instrument: Some(false) as the telemetry says
+    /// now, Some(true) as the last telemetry said (none at the moment).
+    pub fn unheld(&self) -> Option<bool> {
+        let none_clamped =
+            |g: PerCart<GripState>| CartId::ALL.iter().all(|&c| g[c] != GripState::Clamped);
+        match self.report.as_ref().and_then(|r| r.telemetry.as_ref()) {
+            Some(tel) => {
+                none_clamped(PerCart(CartId::ALL.map(|c| tel.carts[c].grip))).then_some(false)
+            }
+            None => self.last_grips.filter(|&g| none_clamped(g)).map(|_| true),
         }
     }
 
@@ -1348,6 +1372,20 @@ impl Model {
     fn confirm(&mut self, p: Pending, now_s: f64) {
         match p {
             Pending::StartExchange => {
+                // Checked again: the prompt may have waited while something
+                // started or stopped.
+                if let Some(why) = self.motion_refusal() {
+                    self.refuse(why, now_s);
+                    return;
+                }
+                if self.pad_moving || self.mode() != Mode::Ready {
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "exchange refused: only from rest".into(),
+                    );
+                    return;
+                }
                 self.jog.stop_all(now_s);
                 self.cancel_assist(now_s, "exchange");
                 self.cancel_modifiers(now_s, "exchange");

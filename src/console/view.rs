@@ -20,6 +20,15 @@ impl Widget for &Model {
     fn render(self, area: Rect, buf: &mut Buffer) {
         if area.width < MIN_WIDTH || area.height < MIN_HEIGHT {
             too_small(area, buf);
+            // The one thing that must be seen whatever the size.
+            if self.unheld().is_some() && area.height > 0 {
+                Paragraph::new(Span::styled(
+                    "NO GRIPPER HOLDS THE INSTRUMENT",
+                    self.theme.alarm(),
+                ))
+                .alignment(Alignment::Center)
+                .render(Rect { height: 1, ..area }, buf);
+            }
             return;
         }
         let mid_h = ((area.height - 9) / 3).max(8);
@@ -380,16 +389,13 @@ fn instrument_panel(m: &Model, area: Rect, buf: &mut Buffer) {
             v.trans, v.rot
         )));
     }
-    let no_grip = r.telemetry.is_some_and(|tel| {
-        CartId::ALL
-            .iter()
-            .all(|&c| tel.carts[c].grip != GripState::Clamped)
-    });
-    if no_grip {
-        lines.insert(
-            0,
-            Line::from(Span::styled(" NO GRIPPER HOLDS THE INSTRUMENT ", t.alarm())),
-        );
+    if let Some(last_known) = m.unheld() {
+        let text = if last_known {
+            " NO GRIPPER HOLDS THE INSTRUMENT (last telemetry) "
+        } else {
+            " NO GRIPPER HOLDS THE INSTRUMENT "
+        };
+        lines.insert(0, Line::from(Span::styled(text, t.alarm())));
     }
     Paragraph::new(lines).render(inner, buf);
 }
@@ -565,7 +571,34 @@ fn exchange_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
             style,
         )));
     }
-    lines.push(Line::from(if e.request == ExchangeRequest::Close {
+    // A stop in force says so, and what Enter and n do meanwhile.
+    let stopped = if m.estop {
+        Some(format!(
+            "E-STOP: {} resets; {} or {} clamp after that",
+            k.label(Action::Reset),
+            k.label(Action::Confirm),
+            k.label(Action::Cancel)
+        ))
+    } else if m.hold {
+        Some(format!(
+            "HOLD{}: {} resumes; {} or {} clamp after that",
+            if m.link_fault { " (link fault)" } else { "" },
+            k.label(Action::Hold),
+            k.label(Action::Confirm),
+            k.label(Action::Cancel)
+        ))
+    } else if m.stopped {
+        Some(format!(
+            "stopped: {} or {} goes on (clamps)",
+            k.label(Action::Confirm),
+            k.label(Action::Cancel)
+        ))
+    } else {
+        None
+    };
+    lines.push(Line::from(if let Some(s) = stopped {
+        s
+    } else if e.request == ExchangeRequest::Close {
         "clamping ...".to_string()
     } else {
         format!(
