@@ -1135,7 +1135,8 @@ impl Model {
             Input::Signal(sig) => self.signal(sig, now_s),
             Input::Focus(focused) => {
                 self.focused = focused;
-                if !focused && (self.jog.active(now_s) || self.assist.is_some()) {
+                if !focused && (self.jog.active(now_s) || self.assist.is_some() || self.pad_moving)
+                {
                     self.stop_motion(now_s, "focus lost");
                     self.log(
                         now_s,

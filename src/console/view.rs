@@ -3,7 +3,7 @@
 use super::keys::Action;
 use super::model::{CHART_WINDOW_S, Model};
 use crate::drive::{self, ExchangeRequest};
-use crate::robot::{Axis, AxisCommand, CartId, GripState, PerAxis};
+use crate::robot::{Axis, AxisCommand, CartId, PerAxis};
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Alignment, Constraint, Layout, Rect};
 use ratatui::style::Style;
