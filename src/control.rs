@@ -70,6 +70,11 @@ pub struct OperatorCommand {
     /// A new value re-arms the robot (after a link fault, on the operator's
     /// action).
     pub arm_seq: u64,
+    /// (sequence, mm): a new sequence says the loaded instrument is inserted
+    /// this far past the grippers (stated at loading): its travel and depth
+    /// start there.
+    #[serde(default)]
+    pub inserted: (u64, f64),
 }
 
 impl OperatorCommand {
@@ -83,6 +88,7 @@ impl OperatorCommand {
             zero_seq: 0,
             wiggle: None,
             arm_seq: 0,
+            inserted: (0, 0.0),
         }
     }
 
@@ -195,6 +201,7 @@ pub struct ControlLoop {
     active: usize,
     zero_seq: u64,
     arm_seq: u64,
+    inserted_seq: u64,
     profiles: Vec<InstrumentProfile>,
     ideal: PerAxis<f64>,
     /// Per axis, the jog seen last (its `since_s`), how much later than its
@@ -225,6 +232,7 @@ impl ControlLoop {
             active: 0,
             zero_seq: 0,
             arm_seq: 0,
+            inserted_seq: 0,
             profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
             jog_start: PerAxis::new((f64::NAN, 0.0, 0.0), (f64::NAN, 0.0, 0.0)),
@@ -275,6 +283,7 @@ impl ControlLoop {
             active: self.active,
             zero_seq: self.zero_seq,
             arm_seq: self.arm_seq,
+            inserted_seq: self.inserted_seq,
             profiles: self.profiles.clone(),
             ideal: self.ideal,
             jog_start: self.jog_start,
@@ -364,6 +373,13 @@ impl ControlLoop {
             self.active = command.instrument;
             let (t, z) = self.instruments[self.active];
             self.ideal = t.zip(z).map(|_, (t, z)| t - z);
+        }
+        if command.inserted.0 != self.inserted_seq {
+            self.inserted_seq = command.inserted.0;
+            let entry = &mut self.instruments[self.active];
+            entry.0.trans = command.inserted.1;
+            entry.1.trans = 0.0;
+            self.ideal.trans = command.inserted.1;
         }
         if command.zero_seq != self.zero_seq {
             self.zero_seq = command.zero_seq;

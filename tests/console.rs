@@ -789,6 +789,8 @@ mod exchange_and_assists {
         // The catheter has its own depth; the guidewire keeps its own.
         assert_eq!(app.depth(), 0.0);
         snapshot_both(&mut app, "exchange_done");
+        // Enter alone: the catheter's tip is at the grippers.
+        app.key(KeyCode::Enter);
         app.hold_key(KeyCode::Up, 0.4);
         assert!(app.depth() > 1.0);
         app.run_to(app.now + 0.5)
@@ -800,9 +802,17 @@ mod exchange_and_assists {
         app.key(KeyCode::Char('1')).key(KeyCode::Enter);
         app.run_until(1.0, |m| m.exchange.is_none());
         assert_eq!(app.model.profile().name, "Guidewire 0.035 in stiff");
+        // Loaded again, it does not get its old travel back by itself: the
+        // operator says where it is (here: still where it was, to 0.1 mm).
+        let said = format!("{:.1}", guidewire_depth);
+        for c in said.chars() {
+            app.key(KeyCode::Char(c));
+        }
+        app.key(KeyCode::Enter);
+        app.run_to(app.now + 0.05);
         assert!(
-            (app.depth() - guidewire_depth).abs() < 1e-9,
-            "{} vs {guidewire_depth}",
+            (app.depth() - said.parse::<f64>().unwrap()).abs() < 1e-9,
+            "{} vs {said}",
             app.depth()
         );
         assert_eq!(app.model.fault_count, 0);
@@ -1092,6 +1102,14 @@ fn the_readme_walkthrough() {
     });
     app.key(KeyCode::Char('2')).key(KeyCode::Enter);
     app.run_until(1.0, |m| m.exchange.is_none());
+    // The console asks where the catheter is; Enter alone: its tip at the
+    // grippers.
+    assert_eq!(
+        app.model.pending,
+        Some(roboevi::console::model::Pending::InsertedLength)
+    );
+    app.key(KeyCode::Enter);
+    app.run_to(app.now + 0.05);
     // The catheter starts where it was loaded, its tip at the grippers: it
     // cannot retract from there. Insert it a little, then mark.
     assert_eq!(app.depth(), 0.0);

@@ -74,10 +74,11 @@ impl App {
 
     fn hold_key(&mut self, code: KeyCode, duration_s: f64) -> &mut Self {
         let end = self.now + duration_s;
-        let mut t = self.now;
-        while t < end {
-            t += 1.0 / 30.0;
+        let mut t = self.now + 1.0 / 30.0;
+        // Every repeat inside the hold: none is left to be taken in later.
+        while t <= end {
             self.harness.input(t, Input::press(code));
+            t += 1.0 / 30.0;
         }
         self.run_to(end)
     }
@@ -785,4 +786,50 @@ fn no_gripper_holding_is_shown_without_telemetry_and_on_a_small_screen() {
     let s = screen(&app, 60, 10);
     assert!(s.contains("NO GRIPPER HOLDS THE INSTRUMENT"), "{s}");
     assert!(s.contains("terminal too small"), "{s}");
+}
+
+#[test]
+fn loading_asks_where_the_instrument_is_and_its_length_stops_count_from_there() {
+    use roboevi::console::model::Pending;
+    let mut app = App::new();
+    // Travel with the guidewire first, so that an old travel could linger.
+    app.hold_key(KeyCode::Up, 1.0);
+    app.wait(0.5).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 4.0);
+    app.key(KeyCode::Char('2')).key(KeyCode::Enter);
+    let end = app.now + 3.0;
+    while app.model.exchange.is_some() {
+        assert!(app.now < end);
+        app.wait(0.01);
+    }
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    // Motion waits for the answer.
+    app.hold_key(KeyCode::Up, 0.5);
+    assert_eq!(app.depth(), 0.0);
+    assert!(app.logged("state how far the instrument is inserted first"));
+    // More than the catheter can be inserted (1000 - 50 mm): refused.
+    for c in "960".chars() {
+        app.key(KeyCode::Char(c));
+    }
+    app.key(KeyCode::Enter);
+    assert!(app.logged("must be a number of mm from 0 to 950"));
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    // A stop stops and keeps the question.
+    app.key(KeyCode::Char(' '));
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    for c in "948.5".chars() {
+        app.key(KeyCode::Char(c));
+    }
+    app.key(KeyCode::Enter).wait(0.05);
+    assert_eq!(app.model.pending, None);
+    assert!((app.depth() - 948.5).abs() < 1e-9, "{}", app.depth());
+    // The length stop is 1.5 mm ahead.
+    app.key(KeyCode::Tab).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 1.5).wait(0.5);
+    assert!(
+        app.depth() <= 950.0 + 1e-6,
+        "past the stop: {}",
+        app.depth()
+    );
+    assert!(app.depth() > 949.0, "{}", app.depth());
 }

@@ -50,6 +50,10 @@ pub enum Pending {
     GoTo,
     /// A digit names the target of a navigation trial to start.
     TrialTarget,
+    /// After loading an instrument with a length: how far it is already
+    /// inserted past the grippers, typed in mm (Enter alone: 0, the tip at
+    /// the grippers). Its length stops count from there.
+    InsertedLength,
 }
 
 impl Pending {
@@ -64,6 +68,7 @@ impl Pending {
             Pending::Mark => "Mark this position as 1, 2, 3 or 4?",
             Pending::GoTo => "Go to stored position 1, 2, 3 or 4?",
             Pending::TrialTarget => "Start a trial: which target?",
+            Pending::InsertedLength => "How far is the instrument inserted (mm)?",
         }
     }
 }
@@ -312,6 +317,11 @@ pub struct Model {
     reenter: bool,
     /// The terminal's size, once known.
     pub screen_size: Option<(u16, u16)>,
+    /// What the operator has typed of the inserted length.
+    pub length_typed: String,
+    /// (sequence, mm): the latest inserted length stated, for the control
+    /// loop (a new sequence sets the loaded instrument's travel).
+    inserted: (u64, f64),
     /// When the operator last re-armed after a link fault.
     rearmed_s: f64,
     /// Motion input older than this when taken in is dropped (s).
@@ -401,6 +411,8 @@ impl Model {
             screen_size: None,
             stale_input_s: config.console.repeat_timeout_ms / 1000.0,
             rearmed_s: f64::NEG_INFINITY,
+            length_typed: String::new(),
+            inserted: (0, 0.0),
             dropped_inputs: 0,
             last_drop_log_s: f64::NEG_INFINITY,
             quitting: None,
@@ -664,6 +676,7 @@ impl Model {
             zero_seq: self.zero_seq,
             wiggle,
             arm_seq: self.arm_seq,
+            inserted: self.inserted,
         }
     }
 
@@ -787,7 +800,12 @@ impl Model {
     }
 
     fn motion_refusal(&self) -> Option<String> {
-        if self.exchange.is_some() {
+        if self.pending == Some(Pending::InsertedLength) {
+            Some(format!(
+                "state how far the instrument is inserted first (type mm, {})",
+                self.keymap.label(Action::Confirm)
+            ))
+        } else if self.exchange.is_some() {
             Some("instrument exchange in progress".to_string())
         } else if self.estop {
             Some(format!(
@@ -1046,8 +1064,68 @@ impl Model {
                     self.keymap.label(Action::Trial)
                 )
             }
+            Pending::InsertedLength => format!(
+                "{}: inserted {}_ mm past the grippers? {} confirms (alone: 0)",
+                self.profile().name,
+                self.length_typed,
+                self.keymap.label(Action::Confirm)
+            ),
             other => other.prompt().to_string(),
         })
+    }
+
+    /// A key while the inserted length is asked for: digits and a point
+    /// build it, Backspace takes one back, Enter confirms; nothing else
+    /// drops the question (stops still stop).
+    fn length_key(&mut self, code: KeyCode, action: Option<Action>, now_s: f64) {
+        match code {
+            KeyCode::Char(c @ ('0'..='9' | '.')) if self.length_typed.len() < 8 => {
+                self.length_typed.push(c);
+                self.dirty = true;
+            }
+            KeyCode::Backspace => {
+                self.length_typed.pop();
+                self.dirty = true;
+            }
+            _ if action == Some(Action::Confirm) => {
+                let typed = self.length_typed.trim();
+                let value = if typed.is_empty() {
+                    Some(0.0)
+                } else {
+                    typed.parse::<f64>().ok().filter(|v| v.is_finite())
+                };
+                let max = self.profile().max_travel_mm().unwrap_or(f64::INFINITY);
+                match value {
+                    Some(v) if (0.0..=max).contains(&v) => {
+                        self.pending = None;
+                        self.inserted = (self.inserted.0 + 1, v);
+                        let name = self.profile().name.clone();
+                        self.log(
+                            now_s,
+                            Severity::Info,
+                            format!(
+                                "{name}: inserted {v:.1} mm past the grippers; its length stops count from there"
+                            ),
+                        );
+                    }
+                    _ => {
+                        self.log(
+                            now_s,
+                            Severity::Warning,
+                            format!(
+                                "inserted length {typed:?}: must be a number of mm from 0 to {max:.0}"
+                            ),
+                        );
+                        self.length_typed.clear();
+                    }
+                }
+            }
+            _ => {
+                if let Some(why) = self.motion_refusal() {
+                    self.refuse(why, now_s);
+                }
+            }
+        }
     }
 
     fn log(&mut self, time_s: f64, severity: Severity, text: String) {
@@ -1156,11 +1234,20 @@ impl Model {
                 // A stop is a stop whatever a prompt waits for.
                 let stop = matches!(action, Some(Action::EStop | Action::Stop | Action::Hold));
                 if stop && kind == KeyKind::Press {
-                    if self.pending.take().is_some() {
+                    // The inserted length stays asked for: it must be known.
+                    if self.pending != Some(Pending::InsertedLength)
+                        && self.pending.take().is_some()
+                    {
                         self.log(now_s, Severity::Info, "prompt cancelled".into());
                     }
                     if let Some(action) = action {
                         self.key(action, kind, now_s);
+                    }
+                    return;
+                }
+                if self.pending == Some(Pending::InsertedLength) {
+                    if kind == KeyKind::Press {
+                        self.length_key(code, action, now_s);
                     }
                     return;
                 }
@@ -1418,7 +1505,7 @@ impl Model {
                     format!("{}: depth and angle zeroed here", self.profile().name),
                 );
             }
-            Pending::Mark | Pending::GoTo | Pending::TrialTarget => {}
+            Pending::Mark | Pending::GoTo | Pending::TrialTarget | Pending::InsertedLength => {}
         }
     }
 
@@ -1886,6 +1973,11 @@ impl Model {
                 self.exchange = None;
                 self.stopped = true;
                 self.log(t, Severity::Info, text);
+                // Its length stops need to know where its tip is.
+                if !e.cancelled && self.profile().max_travel_mm().is_some() {
+                    self.length_typed.clear();
+                    self.pending = Some(Pending::InsertedLength);
+                }
             }
         }
         // At rest, or nothing more to stop: the link is gone (the
