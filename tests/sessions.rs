@@ -17,39 +17,11 @@ use roboevi::console::pad::{PadButton, PadEvent, PadStick};
 use roboevi::console::theme::Theme;
 use roboevi::console::{Harness, Input, Model, run};
 use roboevi::control::ControlLoop;
-use roboevi::link::{Link, LinkError, SimLink};
-use roboevi::robot::{CartId, GripState, Setpoint, Telemetry};
+mod common;
 
-/// The simulator behind a link that delivers no telemetry in given windows.
-struct Dropout {
-    sim: SimLink,
-    off: Vec<(f64, f64)>,
-}
-
-impl Link for Dropout {
-    fn name(&self) -> String {
-        "DROPOUT".into()
-    }
-    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
-        let t = self.sim.read(now_s);
-        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
-            Some(&(a, _)) => Err(LinkError::Stale { age_s: now_s - a }),
-            None => t,
-        }
-    }
-    fn write(&mut self, sp: &Setpoint, now_s: f64) -> Result<(), LinkError> {
-        self.sim.write(sp, now_s)
-    }
-    fn set_exchange(&mut self, free: bool) {
-        self.sim.set_exchange(free)
-    }
-    fn arm(&mut self) {
-        self.sim.arm()
-    }
-    fn take_faults(&mut self) -> Vec<String> {
-        self.sim.take_faults()
-    }
-}
+use common::Dropout;
+use roboevi::link::SimLink;
+use roboevi::robot::{CartId, GripState};
 
 #[derive(Clone, Debug)]
 enum Step {

@@ -14,6 +14,9 @@ use roboevi::console::theme::Theme;
 use roboevi::console::{Harness, Input, KeyKind, Mode, Model, run};
 use roboevi::control::ControlLoop;
 use roboevi::drive::ExchangePhase;
+mod common;
+
+use common::Dropout;
 use roboevi::link::SimLink;
 
 struct App {
@@ -329,42 +332,6 @@ fn a_job_control_stop_holds_suspends_at_rest_and_continue_stays_held() {
     assert_eq!(app.depth(), depth, "moved in HOLD after continuing");
     app.key(KeyCode::Char('h')).hold_key(KeyCode::Up, 0.5);
     assert!(app.depth() > depth + 0.5);
-}
-
-/// The simulator behind a link that delivers no telemetry in given windows
-/// of console time (a USB hiccup, a firmware restart).
-struct Dropout {
-    sim: SimLink,
-    off: Vec<(f64, f64)>,
-}
-
-impl roboevi::link::Link for Dropout {
-    fn name(&self) -> String {
-        "DROPOUT".into()
-    }
-    fn read(&mut self, now_s: f64) -> Result<roboevi::robot::Telemetry, roboevi::link::LinkError> {
-        let t = self.sim.read(now_s);
-        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
-            Some(&(a, _)) => Err(roboevi::link::LinkError::Stale { age_s: now_s - a }),
-            None => t,
-        }
-    }
-    fn write(
-        &mut self,
-        sp: &roboevi::robot::Setpoint,
-        now_s: f64,
-    ) -> Result<(), roboevi::link::LinkError> {
-        self.sim.write(sp, now_s)
-    }
-    fn set_exchange(&mut self, free: bool) {
-        self.sim.set_exchange(free)
-    }
-    fn arm(&mut self) {
-        self.sim.arm()
-    }
-    fn take_faults(&mut self) -> Vec<String> {
-        self.sim.take_faults()
-    }
 }
 
 fn grips(app: &App) -> Option<(roboevi::robot::GripState, roboevi::robot::GripState)> {

@@ -229,13 +229,7 @@ impl FirmwareSim {
 
     /// Fault events of its simulated robot since the last call, as text.
     pub fn take_faults(&mut self) -> Vec<String> {
-        let faults = self.sim.faults();
-        let new = faults[self.faults_seen.min(faults.len())..]
-            .iter()
-            .map(|f| f.to_string())
-            .collect();
-        self.faults_seen = faults.len();
-        new
+        self.sim.faults_since(&mut self.faults_seen)
     }
 
     /// Advances the robot to `now_s`, runs the watchdog and returns the

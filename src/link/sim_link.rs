@@ -161,13 +161,7 @@ impl Link for SimLink {
     }
 
     fn take_faults(&mut self) -> Vec<String> {
-        let faults = self.sim.faults();
-        let new = faults[self.faults_seen.min(faults.len())..]
-            .iter()
-            .map(|f| f.to_string())
-            .collect();
-        self.faults_seen = faults.len();
-        new
+        self.sim.faults_since(&mut self.faults_seen)
     }
 }
 

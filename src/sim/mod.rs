@@ -282,6 +282,17 @@ impl SimRobot {
         self.instrument
     }
 
+    /// The fault events after the first `seen`, as text; `seen` moves on.
+    pub fn faults_since(&self, seen: &mut usize) -> Vec<String> {
+        let faults = self.faults();
+        let new = faults[(*seen).min(faults.len())..]
+            .iter()
+            .map(|f| f.to_string())
+            .collect();
+        *seen = faults.len();
+        new
+    }
+
     pub fn faults(&self) -> &[FaultEvent] {
         &self.faults
     }
