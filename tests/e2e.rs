@@ -260,7 +260,7 @@ fn jog_hand_over_quit_and_the_terminal_is_restored() {
     // telemetry deadline on a small machine.
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let mut c = Console::start("--key-release repeat");
-    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for_mode("READY", Duration::from_secs(20));
     assert!(c.screen().contains("keys: repeat 120 ms"));
     assert_eq!(c.number_after("depth"), 0.0);
 
@@ -282,7 +282,7 @@ fn jog_hand_over_quit_and_the_terminal_is_restored() {
 
     // E-STOP blocks motion until reset.
     c.send(b"\x1b");
-    c.wait_for("E-STOP", Duration::from_secs(5));
+    c.wait_for_mode("E-STOP", Duration::from_secs(5));
     for _ in 0..10 {
         c.send(b"w");
         c.pump(Duration::from_millis(30));
@@ -399,7 +399,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let mut fw = FirmwareSim::start(&[]);
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
-    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for_mode("READY", Duration::from_secs(20));
     assert!(c.screen().contains(&fw.path));
     c.send(b"\t\t");
     c.wait_for("P3 100%", Duration::from_secs(5));
@@ -421,7 +421,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
         "{:?}",
         t0.elapsed()
     );
-    assert!(screen.contains("HOLD"), "{screen}");
+    assert_eq!(c.mode(), "HOLD", "{screen}");
     c.send(b"q");
     let after = c.wait_for("roboevi exited", Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");
@@ -471,19 +471,20 @@ fn a_stalled_firmware_trips_its_watchdog_and_the_console_holds_with_grips_kept()
     let fw = FirmwareSim::start(&["--stall-after-s", "8"]);
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
 
-    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for_mode("READY", Duration::from_secs(20));
     c.wait_for("RELEASED", Duration::from_secs(5));
     let before: Vec<String> = grips(&c.screen()).iter().map(|s| s.to_string()).collect();
     assert_eq!(before, ["CLAMPED", "RELEASED"], "{}", c.screen());
-    let screen = c.wait_for("watchdog", Duration::from_secs(10));
-    assert!(screen.contains("HOLD"), "{screen}");
+    c.wait_for("watchdog", Duration::from_secs(10));
+    // The status bar's mode, not text that is always somewhere on screen.
+    assert_eq!(c.mode(), "HOLD", "{}", c.screen());
     c.pump(Duration::from_millis(300));
     assert_eq!(grips(&c.screen()), before, "{}", c.screen());
     // Re-arming a firmware that still does not listen holds again.
     c.send(b"h");
     c.wait_for("re-armed", Duration::from_secs(2));
     c.pump(Duration::from_millis(500));
-    assert!(c.screen().contains("HOLD"), "{}", c.screen());
+    assert_eq!(c.mode(), "HOLD", "{}", c.screen());
     c.send(b"q");
     c.wait_for("roboevi exited", Duration::from_secs(10));
 }
@@ -493,16 +494,16 @@ fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--reboot-after-s", "8"]);
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
-    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for_mode("READY", Duration::from_secs(20));
     let screen = c.wait_for("boot id", Duration::from_secs(10));
     assert!(screen.contains("firmware restarted"), "{screen}");
-    assert!(screen.contains("HOLD"), "{screen}");
+    assert_eq!(c.mode(), "HOLD", "{screen}");
     // It stays on HOLD by itself...
     c.pump(Duration::from_millis(500));
-    assert!(c.screen().contains("HOLD"), "{}", c.screen());
+    assert_eq!(c.mode(), "HOLD", "{}", c.screen());
     // ...and the operator's re-arm accepts the new boot.
     c.send(b"h");
-    c.wait_for("READY", Duration::from_secs(3));
+    c.wait_for_mode("READY", Duration::from_secs(3));
     c.send(b"q");
     c.wait_for("roboevi exited", Duration::from_secs(10));
 }
@@ -512,10 +513,11 @@ fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--corrupt-every", "25", "--delay-ms", "15"]);
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
-    c.wait_for("READY", Duration::from_secs(20));
+    c.wait_for_mode("READY", Duration::from_secs(20));
     c.hold_key(b"w", Duration::from_millis(1500));
     c.pump(Duration::from_millis(400));
     let screen = c.screen();
+    assert_eq!(c.mode(), "READY", "{screen}");
     assert!(!screen.contains("HOLD"), "{screen}");
     assert!(c.number_after("depth") > 5.0, "{screen}");
     // 200 frames a second, one in 25 corrupted: several caught by the CRC.
@@ -547,7 +549,7 @@ fn a_killed_console_leaves_a_recording_readable_to_its_last_second() {
         let dir = scratch(&format!("kill{k}"));
         let dir_s = dir.to_string_lossy().into_owned();
         let mut c = Console::start_direct(&["--key-release", "repeat", "--record-dir", &dir_s]);
-        c.wait_for("READY", Duration::from_secs(20));
+        c.wait_for_mode("READY", Duration::from_secs(20));
         let shown = Instant::now();
         c.hold_key(b"w", Duration::from_millis(kill_after_ms));
         let before_kill = shown.elapsed().as_secs_f64();
