@@ -185,6 +185,20 @@ pub struct ControlReport {
     pub link_health: Option<LinkHealth>,
 }
 
+impl ControlReport {
+    /// This report stands for an older one that nobody will see (the
+    /// console fell behind): what that one said and must not be lost, its
+    /// faults and a handover, is carried on.
+    pub fn absorb(&mut self, older: ControlReport) {
+        let mut faults = older.faults;
+        faults.append(&mut self.faults);
+        self.faults = faults;
+        if let (Some(d), Some(o)) = (&mut self.drive, &older.drive) {
+            d.handover |= o.handover;
+        }
+    }
+}
+
 pub struct ControlLoop {
     drive: Drive,
     link: Box<dyn Link>,
@@ -538,6 +552,9 @@ pub struct StopLatch {
     estops_read: std::sync::atomic::AtomicU64,
     estops_seen: std::sync::atomic::AtomicU64,
     halt: AtomicBool,
+    /// Input from the terminal had to be dropped (the console was far
+    /// behind): a release may be among it.
+    input_lost: AtomicBool,
     /// Every axis was at rest on the last control step.
     at_rest: AtomicBool,
 }
@@ -571,6 +588,16 @@ impl StopLatch {
     pub fn halting(&self) -> bool {
         self.halt.load(Ordering::SeqCst)
             || self.estops_read.load(Ordering::SeqCst) > self.estops_seen.load(Ordering::SeqCst)
+    }
+
+    /// Input was dropped before the console could take it in.
+    pub fn input_lost(&self) {
+        self.input_lost.store(true, Ordering::SeqCst);
+    }
+
+    /// Whether input was dropped since the last call.
+    pub fn take_input_lost(&self) -> bool {
+        self.input_lost.swap(false, Ordering::SeqCst)
     }
 
     pub fn at_rest(&self) -> bool {

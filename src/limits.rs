@@ -169,7 +169,7 @@ pub fn axis_bounds(p: &AxisParams, control_period_s: f64) -> AxisBounds {
 /// period: a setpoint's lifetime plus a serial link's delay (the longest of
 /// the links).
 pub fn stall_horizon_s(control_period_s: f64) -> f64 {
-    crate::link::setpoint_ttl_s(control_period_s) + 0.010
+    crate::link::setpoint_ttl_s(control_period_s) + crate::link::serial::LATENCY_S
 }
 
 #[cfg(test)]

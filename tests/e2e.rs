@@ -778,6 +778,12 @@ fn a_terminal_that_stops_reading_gets_no_replayed_motion_and_memory_stays_bounde
         })
         .collect();
     assert!(!told.is_empty(), "the dropped keys were not told");
+    // More keys came than the queue holds: the loss itself is a stop.
+    assert!(
+        rec.entries.iter().any(|s| matches!(&s.entry,
+            roboevi::record::Entry::Log(l) if l.text.starts_with("terminal input lost"))),
+        "the lost input was not told"
+    );
     let resumed = &controls[i + 1..];
     let depth0 = resumed[0].instrument.trans;
     for r in resumed {

@@ -53,6 +53,20 @@ impl App {
         App::with(Config::default())
     }
 
+    /// Key releases from the terminal (kitty protocol).
+    fn native() -> App {
+        let mut app = App::new();
+        let config = Config::default();
+        app.model = Model::new(
+            &config,
+            config.keymap().unwrap(),
+            ReleaseMode::Native,
+            Theme::COLOR,
+            "SIM".into(),
+        );
+        app
+    }
+
     fn run_to(&mut self, t: f64) -> &mut Self {
         self.harness.until(t);
         run(&mut self.terminal, &mut self.model, &mut self.harness).unwrap();
@@ -799,4 +813,53 @@ fn loading_asks_where_the_instrument_is_and_its_length_stops_count_from_there() 
         app.depth()
     );
     assert!(app.depth() > 949.0, "{}", app.depth());
+}
+
+#[test]
+fn lost_terminal_input_stops_a_key_held_down() {
+    // Native releases: Up pressed and held, its repeats arriving; then the
+    // console learns input was dropped (its release may be among it).
+    let mut app = App::native();
+    app.run_to(0.2);
+    let mut t = 0.2;
+    app.harness.input(t, Input::press(KeyCode::Up));
+    // The last repeat before the loss; none after (the key was released,
+    // and the release is what was lost).
+    while t + 0.03 < 1.0 {
+        t += 0.03;
+        app.harness.input(
+            t,
+            Input::Key {
+                code: KeyCode::Up,
+                modifiers: KeyModifiers::NONE,
+                kind: KeyKind::Repeat,
+            },
+        );
+    }
+    app.run_to(1.0);
+    assert!(app.depth() > 2.0);
+    app.input(Input::Lost).wait(0.3);
+    let depth = app.depth();
+    app.wait(1.0);
+    assert_eq!(app.depth(), depth, "the held key went on after lost input");
+    assert!(app.logged("terminal input lost while the console was behind"));
+}
+
+#[test]
+fn the_inserted_length_prompt_lets_the_operator_quit_and_read_the_keys() {
+    use roboevi::console::model::Pending;
+    let mut app = App::new();
+    app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
+    until_phase(&mut app, ExchangePhase::Free, 4.0);
+    app.key(KeyCode::Char('2')).key(KeyCode::Enter);
+    let end = app.now + 3.0;
+    while app.model.exchange.is_some() {
+        assert!(app.now < end);
+        app.wait(0.01);
+    }
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    app.key(KeyCode::Char('?'));
+    assert!(app.model.help);
+    app.key(KeyCode::Char('q')).wait(2.5);
+    assert!(app.model.quit_done, "could not quit while asked the length");
 }

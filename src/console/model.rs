@@ -140,6 +140,9 @@ pub enum Input {
     EStop,
     /// A signal from outside (session manager, shell, `kill`).
     Signal(Signal),
+    /// Terminal input was dropped while the console was far behind (a key's
+    /// release may have been among it).
+    Lost,
 }
 
 /// The signals the console handles.
@@ -1120,6 +1123,12 @@ impl Model {
                     }
                 }
             }
+            // Leaving, or reading the keys, needs no answer first.
+            _ if matches!(action, Some(Action::Quit | Action::Help)) => {
+                if let Some(action) = action {
+                    self.key(action, KeyKind::Press, now_s);
+                }
+            }
             _ => {
                 if let Some(why) = self.motion_refusal() {
                     self.refuse(why, now_s);
@@ -1210,6 +1219,17 @@ impl Model {
                 }
             }
             Input::EStop => self.key(Action::EStop, KeyKind::Press, now_s),
+            Input::Lost => {
+                // A key held down could have lost its release: nothing that
+                // input started goes on.
+                self.stop_motion(now_s, "input lost");
+                self.stopped = true;
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "terminal input lost while the console was behind: motion stopped".into(),
+                );
+            }
             Input::Signal(sig) => self.signal(sig, now_s),
             Input::Focus(focused) => {
                 self.focused = focused;

@@ -281,7 +281,11 @@ impl Runtime for Harness {
             // Only the control loop runs; input and ticks wait.
             if self.next_control_s <= t {
                 self.next_control_s += self.control.period_s();
-                self.held_report = Some(self.control.tick(t, &self.command));
+                let mut report = self.control.tick(t, &self.command);
+                if let Some(older) = self.held_report.take() {
+                    report.absorb(older);
+                }
+                self.held_report = Some(report);
             } else {
                 self.next_tick_s = self.next_tick_s.max(until);
                 if next_input <= t {

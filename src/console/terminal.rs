@@ -175,9 +175,11 @@ fn spawn_input_thread(
                     msg: Msg::Input(input),
                 };
                 match tx.try_send(ev) {
-                    // Full: the console is far behind; this input would be
-                    // stale when taken in (an E-STOP is on the latch).
-                    Ok(()) | Err(TrySendError::Full(_)) => {}
+                    Ok(()) => {}
+                    // Full: the console is far behind. This input would be
+                    // stale when taken in (an E-STOP is on the latch), but it
+                    // may be a key's release: the console is told, and stops.
+                    Err(TrySendError::Full(_)) => latch.input_lost(),
                     Err(TrySendError::Disconnected(_)) => return,
                 }
             }
@@ -205,12 +207,7 @@ impl Mailbox {
                 true
             }
             Some(old) => {
-                let mut faults = old.faults;
-                faults.append(&mut r.faults);
-                r.faults = faults;
-                if let (Some(d), Some(o)) = (&mut r.drive, &old.drive) {
-                    d.handover |= o.handover;
-                }
+                r.absorb(old);
                 *slot = Some(r);
                 false
             }
@@ -324,6 +321,10 @@ impl TerminalRuntime {
                 Ok(UiEvent::Wake) => continue,
                 Err(_) => break,
             }
+        }
+        // After what was queued before the loss: the loss came after it.
+        if self.latch.take_input_lost() {
+            return Some(AppEvent::Msg(Msg::Input(Input::Lost)));
         }
         self.mailbox
             .take()

@@ -19,6 +19,10 @@ use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// Delay from a setpoint sent to it acting on the robot: telemetry is up to
+/// one firmware cycle old and a setpoint waits up to one cycle to be
+/// applied.
+pub const LATENCY_S: f64 = 0.010;
 /// No valid telemetry for this long is a lost link.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
 /// The firmware sends telemetry every cycle (PROTOCOL.md).
@@ -568,9 +572,7 @@ impl Link for SerialLink {
     }
 
     fn latency_s(&self) -> f64 {
-        // Telemetry is up to one firmware cycle old and a setpoint waits up
-        // to one cycle to be applied.
-        0.010
+        LATENCY_S
     }
 
     fn set_exchange(&mut self, instrument_free: bool) {

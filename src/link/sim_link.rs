@@ -180,19 +180,24 @@ mod tests {
         sp
     }
 
-    #[test]
-    fn a_stale_setpoint_runs_out_after_the_watchdog_and_the_robot_brakes_and_latches() {
-        let c = Config::default();
-        let mut l = SimLink::new(&c);
+    /// A link driven at 10 mm/s every 5 ms for half a second; the time of
+    /// its last read and write, and what that read said.
+    fn jogging() -> (SimLink, f64, crate::robot::AxisTelemetry) {
+        let mut l = SimLink::new(&Config::default());
         let mut t = 0.0;
-        // At 10 mm/s for a while, every 5 ms.
         while t < 0.5 {
             l.read(t).unwrap();
             l.write(&jog(10.0), t).unwrap();
             t += 0.005;
         }
-        let before = l.read(t).unwrap().carts[CartId::A].axes.trans;
+        let at = l.read(t).unwrap().carts[CartId::A].axes.trans;
         l.write(&jog(10.0), t).unwrap();
+        (l, t, at)
+    }
+
+    #[test]
+    fn a_stale_setpoint_runs_out_after_the_watchdog_and_the_robot_brakes_and_latches() {
+        let (mut l, t, before) = jogging();
         // The console stalls for a second.
         let after = match l.read(t + 1.0) {
             Err(LinkError::Halted {
@@ -219,16 +224,7 @@ mod tests {
 
     #[test]
     fn a_late_setpoint_brakes_the_robot_without_latching() {
-        let c = Config::default();
-        let mut l = SimLink::new(&c);
-        let mut t = 0.0;
-        while t < 0.5 {
-            l.read(t).unwrap();
-            l.write(&jog(10.0), t).unwrap();
-            t += 0.005;
-        }
-        l.read(t).unwrap();
-        l.write(&jog(10.0), t).unwrap();
+        let (mut l, t, _) = jogging();
         // 15 ms late: past the setpoint's 10 ms, inside the 50 ms watchdog:
         // 5 ms of braking at 1000 mm/s^2.
         let tel = l.read(t + 0.015).expect("no latch within the watchdog");
