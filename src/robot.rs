@@ -238,3 +238,48 @@ impl Telemetry {
             .count()
     }
 }
+
+/// Advances one axis by `h` towards `target` velocity at acceleration `a`,
+/// exactly (constant acceleration, then constant velocity).
+pub fn integrate(s: &mut AxisTelemetry, target: f64, a: f64, h: f64) {
+    let dv = target - s.velocity;
+    let t_acc = dv.abs() / a;
+    if t_acc >= h {
+        let v1 = s.velocity + dv.signum() * a * h;
+        s.position += 0.5 * (s.velocity + v1) * h;
+        s.velocity = v1;
+    } else {
+        s.position += 0.5 * (s.velocity + target) * t_acc + target * (h - t_acc);
+        s.velocity = target;
+    }
+}
+
+/// How an axis follows its command over a short step `h` (a fraction of a
+/// millisecond): a velocity within the return speed, reached at the
+/// acceleration limit; or a position, approached at up to the return speed
+/// and braked onto at the acceleration limit (the stepper drivers' own
+/// motion control). The simulated robot moves its axes with this, and the
+/// drive predicts them with it across the link's delay.
+pub fn follow(s: &mut AxisTelemetry, command: AxisCommand, return_speed: f64, a: f64, h: f64) {
+    let target = match command {
+        AxisCommand::Velocity(v) => v.clamp(-return_speed, return_speed),
+        AxisCommand::Position(x) => {
+            let e = x - s.position;
+            // Within a micrometre (a fraction of a microstep) and slow
+            // enough to stop in two steps: arrived.
+            if e.abs() < 1e-3 && s.velocity.abs() <= 2.0 * a * h {
+                s.position = x;
+                s.velocity = 0.0;
+                0.0
+            } else {
+                // Fastest speed from which braking in steps of h still stops
+                // at the target.
+                let brake = a * (-0.5 * h + (0.25 * h * h + 2.0 * e.abs() / a).sqrt());
+                e.signum() * return_speed.min(brake)
+            }
+        }
+    };
+    if s.velocity != 0.0 || target != 0.0 {
+        integrate(s, target, a, h);
+    }
+}

@@ -9,6 +9,7 @@ mod adaptive;
 pub mod exchange;
 pub mod guard;
 mod paper;
+mod predict;
 
 pub use exchange::{ExchangePhase, ExchangeRequest};
 pub use guard::GuardReport;
@@ -235,6 +236,9 @@ pub struct Drive {
     exchange: Option<exchange::Exchange>,
     /// Translation (mm) and rotation (deg) of the loading pose.
     loading_pose: PerAxis<f64>,
+    /// The setpoints on their way to the robot, to decide on the state in
+    /// which the next one acts.
+    predictor: predict::Predictor,
 }
 
 impl Drive {
@@ -252,6 +256,7 @@ impl Drive {
             handovers: 0,
             exchange: None,
             loading_pose: PerAxis::new(0.0, config.rotation.loading_angle_deg),
+            predictor: predict::Predictor::default(),
         }
     }
 
@@ -260,8 +265,11 @@ impl Drive {
     }
 
     /// What to tell the robot when there is no telemetry to decide on:
-    /// every axis to rest, every gripper as last commanded.
-    pub fn hold_setpoint(&self) -> Setpoint {
+    /// every axis to rest, every gripper as last commanded. What was on
+    /// its way is no longer known to have arrived, so the next prediction
+    /// starts afresh from the measurement.
+    pub fn hold_setpoint(&mut self) -> Setpoint {
+        self.predictor.clear();
         let mut sp = self.last;
         for c in CartId::ALL {
             sp.carts[c].axes = PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0));
@@ -297,7 +305,11 @@ impl Drive {
     }
 
     /// One control step at robot time `now_s` (the time of `telemetry`).
-    pub fn step(&mut self, intent: &Intent, telemetry: &Telemetry) -> DriveOutput {
+    pub fn step(&mut self, intent: &Intent, measured: &Telemetry) -> DriveOutput {
+        // Every decision below is taken on the robot as it will be when
+        // this setpoint acts (the measurement itself without a link delay).
+        let predicted = self.predictor.predict(measured, &self.params);
+        let telemetry = &predicted;
         if intent.exchange == ExchangeRequest::Open && self.exchange.is_none() && !intent.halt {
             self.exchange = Some(exchange::Exchange::new(
                 self.strategy.leader(),
@@ -343,6 +355,7 @@ impl Drive {
             self.strategy = strategy(self.strategy.name());
         }
         self.last = setpoint;
+        self.predictor.record(measured.time_s, setpoint);
         DriveOutput {
             setpoint,
             leader: step.leader,

@@ -9,8 +9,8 @@
 
 use crate::config::{AxisParams, Config};
 use crate::robot::{
-    Axis, AxisCommand, AxisTelemetry, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState,
-    PerAxis, PerCart, Setpoint, Telemetry,
+    Axis, AxisTelemetry, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState, PerAxis,
+    PerCart, Setpoint, Telemetry,
 };
 use serde::Serialize;
 use std::fmt;
@@ -196,20 +196,7 @@ struct SimCart {
     command: CartSetpoint,
 }
 
-/// Advances one axis by `h` towards `target` velocity at acceleration `a`,
-/// exactly (constant acceleration, then constant velocity).
-pub fn integrate(s: &mut AxisTelemetry, target: f64, a: f64, h: f64) {
-    let dv = target - s.velocity;
-    let t_acc = dv.abs() / a;
-    if t_acc >= h {
-        let v1 = s.velocity + dv.signum() * a * h;
-        s.position += 0.5 * (s.velocity + v1) * h;
-        s.velocity = v1;
-    } else {
-        s.position += 0.5 * (s.velocity + target) * t_acc + target * (h - t_acc);
-        s.velocity = target;
-    }
-}
+pub use crate::robot::integrate;
 
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Holders {
@@ -371,28 +358,13 @@ impl SimRobot {
                 let ap = &p.axes[axis];
                 let s = &mut cart.axes[axis];
                 let before = s.position;
-                let target = match cart.command.axes[axis] {
-                    AxisCommand::Velocity(v) => v.clamp(-ap.return_speed, ap.return_speed),
-                    AxisCommand::Position(x) => {
-                        let e = x - s.position;
-                        let a = ap.acceleration;
-                        // Within a micrometre (a fraction of a microstep) and
-                        // slow enough to stop in two substeps: arrived.
-                        if e.abs() < 1e-3 && s.velocity.abs() <= 2.0 * a * h {
-                            s.position = x;
-                            s.velocity = 0.0;
-                            0.0
-                        } else {
-                            // Fastest speed from which braking in steps of h
-                            // still stops at the target.
-                            let brake = a * (-0.5 * h + (0.25 * h * h + 2.0 * e.abs() / a).sqrt());
-                            e.signum() * ap.return_speed.min(brake)
-                        }
-                    }
-                };
-                if s.velocity != 0.0 || target != 0.0 {
-                    integrate(s, target, ap.acceleration, h);
-                }
+                crate::robot::follow(
+                    s,
+                    cart.command.axes[axis],
+                    ap.return_speed,
+                    ap.acceleration,
+                    h,
+                );
                 let half = ap.half_stroke();
                 if s.position.abs() >= half - 1e-9 {
                     let speed = s.velocity.abs();
@@ -521,6 +493,7 @@ impl SimRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::AxisCommand;
 
     fn sim() -> SimRobot {
         SimRobot::from_config(&Config::default())
