@@ -91,9 +91,14 @@ impl Predictor {
         // The command acting from t0 on: the latest arrived, or (before the
         // first) every axis keeping its velocity.
         let mut acting: Option<Setpoint> = None;
+        // The robot brakes by itself once a setpoint's lifetime runs out
+        // without a newer one (a stalled console).
+        let ttl = d.setpoint_ttl_s;
+        let mut expires = f64::INFINITY;
         let mut next = 0;
         if let Some(&(at, sp)) = self.sent.front() {
             if arrives(at) <= t0 + 1e-12 {
+                expires = arrives(at) + ttl;
                 // Its grip command may not show in the telemetry yet (one
                 // that arrived with it); given again it changes nothing.
                 for c in CartId::ALL {
@@ -113,10 +118,22 @@ impl Predictor {
                     grips[c].command(sp.carts[c].grip, t);
                 }
                 acting = Some(sp);
+                expires = arrival + ttl;
                 next += 1;
                 continue;
             }
-            let piece_end = arrival.min(end);
+            if expires <= t + 1e-12 {
+                if let Some(sp) = acting.as_mut() {
+                    for c in CartId::ALL {
+                        sp.carts[c].axes = crate::robot::PerAxis::new(
+                            AxisCommand::Velocity(0.0),
+                            AxisCommand::Velocity(0.0),
+                        );
+                    }
+                }
+                expires = f64::INFINITY;
+            }
+            let piece_end = arrival.min(end).min(expires);
             let n = ((piece_end - t) / STEP_S).ceil().max(1.0);
             let h = (piece_end - t) / n;
             for c in CartId::ALL {
@@ -214,8 +231,10 @@ impl Grip {
     /// The state at `t`, as the robot will report it, and since when.
     fn at(&self, t: f64) -> (GripState, f64) {
         // The same slack as the robot's own clock (a 50 ms clamp reads as
-        // done at a tick 50 ms on).
-        const SLACK: f64 = 1e-6;
+        // done at a tick 50 ms on), and no more: a gripper called clamped a
+        // moment before it is would let the other one open while neither
+        // holds.
+        const SLACK: f64 = 0.0;
         let (least, most) = self.engagement(t + 1e-9);
         match self.command {
             GripCommand::Clamp if least >= 1.0 - SLACK => {
