@@ -14,8 +14,8 @@ use roboevi::console::theme::Theme;
 use roboevi::console::{Harness, Input, KeyKind, Mode, Model, run};
 use roboevi::control::ControlLoop;
 use roboevi::drive::Phase;
-use roboevi::link::SimLink;
-use roboevi::robot::{CartId, GripState, PerAxis};
+use roboevi::link::{Link, LinkError, LinkHealth, SimLink};
+use roboevi::robot::{CartId, GripState, PerAxis, Setpoint, Telemetry};
 
 struct App {
     model: Model,
@@ -24,10 +24,82 @@ struct App {
     now: f64,
 }
 
+/// The simulator behind a wire as a serial port shows it: a port name,
+/// link health, a window without telemetry, and faults reported at given
+/// console times.
+struct Wire {
+    sim: SimLink,
+    health: bool,
+    off: Option<(f64, f64)>,
+    faults: Vec<(f64, String)>,
+}
+
+impl Link for Wire {
+    fn name(&self) -> String {
+        "/dev/ttyACM0".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
+        let t = self.sim.read(now_s);
+        match self.off {
+            Some((a, b)) if now_s >= a && now_s < b => Err(LinkError::Stale { age_s: now_s - a }),
+            _ => t,
+        }
+    }
+    fn write(&mut self, sp: &Setpoint, now_s: f64) -> Result<(), LinkError> {
+        self.sim.write(sp, now_s)
+    }
+    fn arm(&mut self) {
+        self.sim.arm()
+    }
+    fn take_faults(&mut self) -> Vec<String> {
+        let now = self.sim.sim().time_s();
+        let (due, later): (Vec<_>, Vec<_>) = self.faults.drain(..).partition(|(t, _)| *t <= now);
+        self.faults = later;
+        due.into_iter().map(|(_, f)| f).collect()
+    }
+    fn health(&self, now_s: f64) -> Option<LinkHealth> {
+        let lost_since = self
+            .off
+            .filter(|&(a, b)| now_s >= a && now_s < b)
+            .map(|(a, _)| a);
+        self.health.then_some(LinkHealth {
+            rtt_ms: Some(3.1),
+            rtt_max_ms: Some(6.4),
+            telemetry_hz: if lost_since.is_some() { 0.0 } else { 200.0 },
+            lost_frames: 0,
+            bad_frames_in: 0,
+            bad_frames_out: 0,
+            out_of_order: 0,
+            age_ms: lost_since.map_or(2.0, |a| (now_s - a) * 1e3),
+        })
+    }
+}
+
 impl App {
     fn new(width: u16, height: u16, mode: ReleaseMode, theme: Theme) -> App {
         let config = Config::default();
-        let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+        App::with_link(width, height, mode, theme, Box::new(SimLink::new(&config)))
+    }
+
+    fn on_wire(wire: Wire) -> App {
+        App::with_link(
+            80,
+            24,
+            ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+            Theme::COLOR,
+            Box::new(wire),
+        )
+    }
+
+    fn with_link(
+        width: u16,
+        height: u16,
+        mode: ReleaseMode,
+        theme: Theme,
+        link: Box<dyn Link>,
+    ) -> App {
+        let config = Config::default();
+        let control = ControlLoop::new(&config, link);
         let model = Model::new(
             &config,
             config.keymap().unwrap(),
@@ -130,6 +202,25 @@ fn find(buf: &Buffer, needle: &str) -> Option<(u16, u16)> {
     None
 }
 
+/// The screen with its styles (colour carries meaning: alarms, modes),
+/// as ratatui writes a buffer out: its text, then each change of style.
+fn snapshot_styled(app: &mut App, name: &str) {
+    let t = app.render(80, 24);
+    insta::assert_snapshot!(
+        format!("{name}_styled"),
+        format!("{:?}", t.backend().buffer())
+    );
+}
+
+fn wire(config: &Config) -> Wire {
+    Wire {
+        sim: SimLink::new(config),
+        health: true,
+        off: None,
+        faults: Vec::new(),
+    }
+}
+
 fn snapshot_both(app: &mut App, name: &str) {
     for (w, h) in [(80, 24), (160, 48)] {
         let t = app.render(w, h);
@@ -224,6 +315,7 @@ fn estop_stops_keeps_grips_and_needs_a_reset() {
     }
     app.run_to(app.now + 0.25);
     snapshot_both(&mut app, "estop");
+    snapshot_styled(&mut app, "estop");
     let depth = app.depth();
     app.hold_key(KeyCode::Up, 0.5);
     assert_eq!(app.depth(), depth, "motion refused while E-STOP is latched");
@@ -1256,4 +1348,121 @@ fn trial_prompt_and_running_trial() {
     let a = app.model.trials.active.as_ref().expect("a trial runs");
     assert_eq!((a.number, a.branch_insertions), (1, 1));
     snapshot_both(&mut app, "trial_running");
+}
+
+/// A link that stops delivering telemetry while jogging: HOLD, the reason on
+/// screen, every axis braked; then the wire's health line.
+#[test]
+fn hold_after_link_loss_on_a_serial_screen() {
+    let config = Config::default();
+    let mut app = App::on_wire(Wire {
+        off: Some((0.8, 60.0)),
+        ..wire(&config)
+    });
+    app.run_to(0.2);
+    app.hold_key(KeyCode::Up, 0.55);
+    app.run_until(1.0, |m| m.mode() == Mode::Hold);
+    app.run_to(app.now + 0.3);
+    assert_eq!(app.model.mode(), Mode::Hold);
+    let screen = text(app.render(80, 24).backend().buffer());
+    assert!(screen.contains("/dev/ttyACM0"), "{screen}");
+    assert!(screen.contains("HOLD"), "{screen}");
+    snapshot_styled(&mut app, "hold_link_lost");
+}
+
+/// A fault the robot reports (here the firmware's own detector): counted,
+/// logged as a fault, and the robot held.
+#[test]
+fn a_reported_fault_is_on_screen() {
+    let config = Config::default();
+    let mut app = App::on_wire(Wire {
+        faults: vec![(
+            0.6,
+            "0.600 s: clamp at a velocity mismatch, cart B, translation (1.200 mm/s)".into(),
+        )],
+        ..wire(&config)
+    });
+    app.run_to(0.2);
+    app.hold_key(KeyCode::Up, 0.6);
+    app.run_to(app.now + 0.3);
+    assert_eq!(app.model.mode(), Mode::Hold);
+    let screen = text(app.render(80, 24).backend().buffer());
+    assert!(screen.contains("faults 1"), "{screen}");
+    assert!(screen.contains("fault: 0.600 s"), "{screen}");
+    snapshot_both(&mut app, "fault");
+    snapshot_styled(&mut app, "fault");
+}
+
+/// A stop in the middle of a handover: every axis to rest, both grippers as
+/// they were (the follower's clamp finishes), the screen says STOPPED.
+#[test]
+fn a_stop_mid_handover() {
+    let mut app = App::repeat_mode();
+    app.run_to(0.2).key(KeyCode::Tab);
+    // Held (auto-repeat) until the follower begins to clamp, then Space.
+    let clamping = |m: &Model| {
+        let r = m.report.as_ref().unwrap();
+        r.drive.is_some_and(|d| d.phase == Phase::Handover)
+            && r.telemetry.unwrap().carts[CartId::B].grip == GripState::Clamping
+    };
+    let end = app.now + 3.0;
+    while !clamping(&app.model) {
+        assert!(app.now < end, "no handover within 3 s");
+        // A press now, none queued for later: the stop below is the last
+        // word.
+        app.key(KeyCode::Up);
+        let t = app.now + 1.0 / 30.0;
+        app.run_until(0.04, |m| {
+            clamping(m) || m.report.as_ref().unwrap().time_s >= t
+        });
+    }
+    app.key(KeyCode::Char(' '));
+    app.run_to(app.now + 0.3);
+    let r = app.model.report.as_ref().unwrap();
+    assert!(
+        r.at_rest,
+        "{:?} {:?}",
+        app.model.mode(),
+        r.drive.map(|d| d.phase)
+    );
+    let grips = r.telemetry.unwrap().carts.0.map(|c| c.grip);
+    assert_eq!(grips, [GripState::Clamped, GripState::Clamped]);
+    snapshot_both(&mut app, "halt_mid_handover");
+}
+
+/// Without colour (NO_COLOR) the same fault and HOLD stand out by reverse
+/// video and bold alone.
+#[test]
+fn a_reported_fault_without_colour() {
+    let config = Config::default();
+    let mut app = App::with_link(
+        80,
+        24,
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::MONO,
+        Box::new(Wire {
+            faults: vec![(
+                0.6,
+                "0.600 s: cart at a hard stroke end, cart A, translation (3.000 mm/s at impact)"
+                    .into(),
+            )],
+            ..wire(&config)
+        }),
+    );
+    app.run_to(0.2);
+    app.hold_key(KeyCode::Up, 0.6);
+    app.run_to(app.now + 0.3);
+    assert_eq!(app.model.mode(), Mode::Hold);
+    let buf = app.render(80, 24);
+    let buf = buf.backend().buffer();
+    for y in 0..buf.area.height {
+        for x in 0..buf.area.width {
+            let c = &buf[(x, y)];
+            assert!(
+                matches!(c.fg, Color::Reset) && matches!(c.bg, Color::Reset),
+                "a colour at {x},{y} without colour: {c:?}"
+            );
+        }
+    }
+    snapshot_styled(&mut app, "fault_no_colour");
 }

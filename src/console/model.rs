@@ -1879,7 +1879,20 @@ impl Model {
         }
         for f in &r.faults {
             self.fault_count += 1;
-            self.log(t, Severity::Fault, format!("fault: {f}"));
+            // A fault is a stop like any other: the robot is held (grips
+            // kept) until the operator has looked and resumes.
+            if self.hold {
+                self.log(t, Severity::Fault, format!("fault: {f}"));
+            } else {
+                self.hold = true;
+                self.stop_motion(now_s, "fault");
+                let key = self.keymap.label(Action::Hold);
+                self.log(
+                    t,
+                    Severity::Fault,
+                    format!("fault: {f}: HOLD; {key} resumes"),
+                );
+            }
         }
         if r.stale_command && !self.last_stale {
             // A stop like any other: nothing that generates motion (an assist,
@@ -1993,6 +2006,12 @@ impl Model {
                 self.exchange = None;
                 self.stopped = true;
                 self.log(t, Severity::Info, text);
+                if !e.cancelled {
+                    // The chart is the loaded instrument's: the next one's
+                    // depth and angle count afresh, not as a drop.
+                    self.history.clear();
+                    self.handover_marks.clear();
+                }
                 // Its length stops need to know where its tip is.
                 if !e.cancelled && self.profile().max_travel_mm().is_some() {
                     self.length_typed.clear();

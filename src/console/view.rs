@@ -62,10 +62,11 @@ impl Widget for &Model {
             Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(chart);
         chart_panel(self, Axis::Translation, depth, buf);
         chart_panel(self, Axis::Rotation, angle, buf);
-        footer_bar(self, footer, buf);
         if self.exchange.is_some() {
             exchange_overlay(self, mid.union(chart), buf);
         }
+        // After the overlay: a long prompt rises over the screen above it.
+        footer_bar(self, footer, buf);
         if self.help {
             help_overlay(self, area, buf);
         }
@@ -454,8 +455,8 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
     });
     let (lo, hi) = (lo - pad, hi + pad);
     let (title, unit) = match axis {
-        Axis::Translation => (" Depth: ideal . actual | handover # ", "mm"),
-        Axis::Rotation => (" Angle: ideal . actual | handover # ", "deg"),
+        Axis::Translation => (" Depth: ideal . actual | handover \u{2588} ", "mm"),
+        Axis::Rotation => (" Angle: ideal . actual | handover \u{2588} ", "deg"),
     };
     let datasets = vec![
         Dataset::default()
@@ -491,19 +492,28 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
         .render(area, buf);
 }
 
-/// The main keys, most important first; as many as fit. A pending prompt
-/// takes the footer's place.
+/// The main keys, most important first; as many as fit. Under an E-STOP
+/// the key that resets it comes first, under HOLD the one that resumes. A
+/// pending prompt takes the footer's place; one longer than the footer is
+/// wide rises above it, wrapped, so no part of the question is cut.
 fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     if let Some(p) = m.prompt_text() {
-        Paragraph::new(Line::from(Span::styled(format!(" {p} "), m.theme.alarm())))
-            .render(area, buf);
+        let text = format!(" {p} ");
+        if text.chars().count() <= area.width as usize {
+            Paragraph::new(Line::from(Span::styled(text, m.theme.alarm()))).render(area, buf);
+        } else {
+            prompt_popup(m, &p, area, buf);
+        }
         return;
     }
     let k = &m.keymap;
-    let items = [
+    let mut items = vec![
         (k.label(Action::EStop), "E-STOP"),
         (k.label(Action::Stop), "stop"),
-        (k.label(Action::Hold), "hold"),
+        (
+            k.label(Action::Hold),
+            if m.hold { "resume" } else { "hold" },
+        ),
         (k.label(Action::Help), "help"),
         (k.label(Action::Quit), "quit"),
         (
@@ -521,6 +531,13 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         (k.label(Action::SpeedPreset), "speed"),
         (k.label(Action::Reset), "reset"),
     ];
+    if m.estop {
+        let reset = items.pop().map(|(key, _)| (key, "reset E-STOP"));
+        items.insert(0, reset.unwrap_or_default());
+    } else if m.hold {
+        let hold = items.remove(2);
+        items.insert(0, hold);
+    }
     let mut spans = Vec::new();
     let mut used = 0usize;
     for (keys, name) in items {
@@ -533,6 +550,36 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         spans.push(Span::raw(format!(" {name} ")));
     }
     Paragraph::new(Line::from(spans)).render(area, buf);
+}
+
+/// A prompt too long for the footer: a box over the bottom of the screen,
+/// its lower edge on the footer line.
+fn prompt_popup(m: &Model, text: &str, footer: Rect, buf: &mut Buffer) {
+    let inner_w = footer.width.saturating_sub(4).max(1) as usize;
+    // Word-wrapped as the paragraph will wrap it, to size the box.
+    let mut lines = 1usize;
+    let mut col = 0usize;
+    for word in text.split_whitespace() {
+        let w = word.chars().count();
+        if col > 0 && col + 1 + w > inner_w {
+            lines += 1;
+            col = w;
+        } else {
+            col += w + usize::from(col > 0);
+        }
+    }
+    let height = (lines as u16 + 2).min(footer.y + 1);
+    let area = Rect {
+        x: footer.x,
+        y: footer.y + 1 - height,
+        width: footer.width,
+        height,
+    };
+    Clear.render(area, buf);
+    Paragraph::new(Span::styled(text.to_string(), m.theme.alarm()))
+        .wrap(Wrap { trim: true })
+        .block(Block::bordered().border_style(m.theme.alarm()))
+        .render(area, buf);
 }
 
 /// The exchange: where it is, the warning while no gripper holds, the

@@ -453,8 +453,79 @@ pub(crate) fn commanded_velocity(c: AxisCommand) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::AxisTelemetry;
+    use crate::robot::{AxisTelemetry, GripState};
     use crate::sim::integrate;
+
+    /// A strategy that breaks every rule the guard enforces: it releases
+    /// the gripper of whichever cart is clamped, clamps a released one at
+    /// once, and drives the two carts apart, toward their hard ends.
+    #[derive(Clone)]
+    struct Reckless {
+        step: u64,
+    }
+
+    impl Strategy for Reckless {
+        fn name(&self) -> StrategyName {
+            StrategyName::Adaptive
+        }
+        fn step(&mut self, v: PerAxis<f64>, tel: &Telemetry, _d: &DriveParams) -> StrategyStep {
+            self.step += 1;
+            let grip = |c: CartId| match tel.carts[c].grip {
+                GripState::Clamped | GripState::Clamping => GripCommand::Release,
+                _ => GripCommand::Clamp,
+            };
+            let speed = |c: CartId| {
+                if c == CartId::A {
+                    3.0 * v.trans
+                } else {
+                    -v.trans
+                }
+            };
+            let cart = |c: CartId| velocities(PerAxis::new(speed(c), v.rot), grip(c));
+            StrategyStep {
+                setpoint: Setpoint {
+                    carts: PerCart([cart(CartId::A), cart(CartId::B)]),
+                },
+                leader: CartId::A,
+                phase: Phase::Normal,
+                swapped: false,
+                usable_end: PerAxis::new(None, None),
+            }
+        }
+        fn leader(&self) -> CartId {
+            CartId::A
+        }
+        fn box_clone(&self) -> Box<dyn Strategy> {
+            Box::new(self.clone())
+        }
+    }
+
+    /// The guard alone keeps a strategy that breaks every rule safe, on the
+    /// simulated robot, step after step: no fault, a gripper always
+    /// clamped, and it says what it corrected.
+    #[test]
+    fn the_guard_keeps_a_reckless_strategy_safe() {
+        let config = Config::default();
+        let mut drive = Drive::new(&config);
+        drive.strategy = Box::new(Reckless { step: 0 });
+        let mut robot = crate::sim::SimRobot::from_config(&config);
+        let period = config.control_period_s();
+        let (mut vetoed, mut unified, mut enveloped) = (0, 0, 0);
+        for k in 0..2000 {
+            let v = if (k / 300) % 2 == 0 { 19.0 } else { -19.0 };
+            let o = drive.step(&Intent::velocity(v, 30.0), &robot.telemetry());
+            vetoed += usize::from(o.guard.grip_vetoed.0.iter().any(|&x| x));
+            unified += usize::from(o.guard.unified);
+            enveloped += usize::from(o.guard.envelope.0.iter().any(|&x| x));
+            robot.step(&o.setpoint, period);
+            assert!(robot.faults().is_empty(), "step {k}: {}", robot.faults()[0]);
+            assert!(robot.min_clamped() >= 1, "step {k}");
+        }
+        assert!(
+            vetoed > 1000 && unified > 1000 && enveloped > 0,
+            "{vetoed} {unified} {enveloped}"
+        );
+    }
 
     /// An axis at V, commanded `last_period_velocity` for one period and then
     /// 0, ends exactly f V T beyond where it would have ended stopping now.

@@ -591,6 +591,34 @@ mod tests {
         );
     }
 
+    /// A released gripper that clamps while its cart moves at another
+    /// speed than the instrument; and the same clamp at matched speed, which
+    /// is none.
+    #[test]
+    fn clamping_onto_an_instrument_at_another_speed_is_a_fault() {
+        for (b_speed, fault) in [(-5.0, true), (5.0, false)] {
+            let mut s = sim();
+            let lead = vel(5.0, 0.0, GripCommand::Clamp);
+            s.step(&setpoint(lead, vel(5.0, 0.0, GripCommand::Release)), 0.1);
+            assert!(s.faults().is_empty(), "{:?}", s.faults());
+            s.step(
+                &setpoint(lead, vel(b_speed, 0.0, GripCommand::Release)),
+                0.1,
+            );
+            s.step(&setpoint(lead, vel(b_speed, 0.0, GripCommand::Clamp)), 0.02);
+            let kinds: Vec<_> = s.faults().iter().map(|f| (f.kind, f.cart)).collect();
+            assert_eq!(
+                kinds.contains(&(FaultKind::ClampMismatch, Some(CartId::B))),
+                fault,
+                "cart B at {b_speed} mm/s: {kinds:?}"
+            );
+            if fault {
+                let f = s.faults()[0];
+                assert!((f.magnitude - 10.0).abs() < 1e-6, "{f:?}");
+            }
+        }
+    }
+
     #[test]
     fn an_unheld_instrument_is_a_fault_except_in_an_exchange() {
         let mut s = sim();
