@@ -1181,13 +1181,43 @@ fn an_instruments_length_stops_insertion_and_retraction_before_its_ends() {
 #[test]
 fn the_readme_walkthrough() {
     let mut app = App::repeat_mode();
-    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Char('g'));
-    app.hold_key(KeyCode::Up, 3.0);
-    app.run_to(app.now + 0.3)
-        .key(KeyCode::Char('g'))
-        .key(KeyCode::Char('o'));
+    // 1. The guidewire at start-up.
+    app.run_to(0.2);
+    assert!(
+        app.model.profile().name.contains("uidewire"),
+        "{}",
+        app.model.profile().name
+    );
+    // 2. 50 %, wiggle, hold Up: it advances while turning both ways.
+    app.key(KeyCode::Tab).key(KeyCode::Char('g'));
+    assert!(
+        text(app.render(80, 24).backend().buffer()).contains("50%"),
+        "P2 50 % after one Tab"
+    );
+    let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+    let end = app.now + 3.0;
+    while app.now < end {
+        app.hold_key(KeyCode::Up, 0.1);
+        lo = lo.min(app.angle());
+        hi = hi.max(app.angle());
+    }
+    let advanced = app.depth();
+    assert!(advanced > 20.0, "advanced {advanced} mm");
+    assert!(lo < -5.0 && hi > 5.0, "turned {lo} .. {hi} deg");
+    app.run_to(app.now + 0.3).key(KeyCode::Char('g'));
+    // 3. Rotate on retract: holding Down retracts and turns at 20 deg/s.
+    app.key(KeyCode::Char('o'));
+    let angle = app.angle();
     app.hold_key(KeyCode::Down, 1.3);
+    let retracted = advanced - app.depth();
+    let turned = (app.angle() - angle).abs();
+    assert!(retracted > 5.0, "retracted {retracted} mm");
+    assert!(
+        (20.0..=28.0).contains(&turned),
+        "turned {turned} deg in 1.3 s"
+    );
     app.run_to(app.now + 0.3).key(KeyCode::Char('o'));
+    // 4. The exchange.
     app.key(KeyCode::Char('x')).key(KeyCode::Enter);
     app.run_until(4.0, |m| {
         m.report.as_ref().unwrap().exchange == Some(roboevi::drive::ExchangePhase::Free)

@@ -508,6 +508,40 @@ fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
     c.wait_for("roboevi exited", Duration::from_secs(10));
 }
 
+/// The README's figure: telemetry more than 100 ms old holds the robot.
+/// Frames held back 60 ms (round trip about 65 ms) leave the console
+/// READY and jogging; held back 150 ms, it holds and says why.
+#[test]
+fn telemetry_older_than_100_ms_holds_and_younger_does_not() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    for (delay_ms, holds) in [("60", false), ("150", true)] {
+        let fw = FirmwareSim::start(&["--delay-ms", delay_ms]);
+        let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+        if holds {
+            c.wait_for_mode("HOLD", Duration::from_secs(20));
+            let screen = c.screen();
+            assert!(
+                screen.contains("telemetry") || screen.contains("round trip"),
+                "{screen}"
+            );
+        } else {
+            c.wait_for_mode("READY", Duration::from_secs(20));
+            c.hold_key(b"w", Duration::from_millis(1500));
+            c.pump(Duration::from_millis(300));
+            let screen = c.screen();
+            assert_eq!(c.mode(), "READY", "{delay_ms} ms:\n{screen}");
+            assert!(c.number_after("depth") > 1.0, "{screen}");
+            let rtt = c.number_after("round trip");
+            assert!(
+                (60.0..100.0).contains(&rtt),
+                "round trip {rtt} ms:\n{screen}"
+            );
+        }
+        c.send(b"q");
+        c.wait_for("roboevi exited", Duration::from_secs(10));
+    }
+}
+
 #[test]
 fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());

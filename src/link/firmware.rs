@@ -292,6 +292,10 @@ mod tests {
     use crate::link::protocol::WireAxis;
 
     fn setpoint(seq: u32, v_mm_s: f32) -> Vec<u8> {
+        setpoint_grips(seq, v_mm_s, [true, true])
+    }
+
+    fn setpoint_grips(seq: u32, v_mm_s: f32, clamp: [bool; 2]) -> Vec<u8> {
         let cart = |clamp| WireCart {
             trans: WireAxis {
                 position_mode: false,
@@ -307,7 +311,7 @@ mod tests {
             seq,
             ttl_ms: 50,
             enable: true,
-            carts: [cart(true), cart(true)],
+            carts: [cart(clamp[0]), cart(clamp[1])],
         }
         .frame()
     }
@@ -330,6 +334,9 @@ mod tests {
         assert_eq!(fw.state(), state::DISARMED);
     }
 
+    /// The watchdog at its figure: armed 49 ms after the last setpoint,
+    /// tripped at 51 ms; the axes stopped and each gripper as it was (cart A
+    /// clamped, cart B released), latched until an arm.
     #[test]
     fn without_setpoints_its_watchdog_stops_the_axes_keeps_the_grips_and_latches() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
@@ -337,24 +344,32 @@ mod tests {
         let mut t = 0.0;
         let mut seq = 1;
         while t < 0.3 {
-            fw.receive(&setpoint(seq, 10.0), t);
+            fw.receive(&setpoint_grips(seq, 10.0, [true, false]), t);
             fw.tick(t);
             seq += 1;
             t += 0.005;
         }
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 9.0);
-        // The host falls silent.
-        let silent_from = t;
-        while t < silent_from + 0.2 {
+        // The host falls silent after its last setpoint.
+        let last = t - 0.005;
+        fw.tick(last + WATCHDOG_S - 0.001);
+        assert_eq!(fw.state(), state::ARMED, "tripped before {WATCHDOG_S} s");
+        fw.tick(last + WATCHDOG_S + 0.001);
+        assert_eq!(
+            fw.state(),
+            state::WATCHDOG,
+            "not tripped after {WATCHDOG_S} s"
+        );
+        t = last + WATCHDOG_S + 0.001;
+        while t < last + 0.3 {
             fw.tick(t);
             t += 0.005;
         }
-        assert_eq!(fw.state(), state::WATCHDOG);
         assert_eq!(fw.watchdog_trips(), 1);
         let tel = fw.sim().telemetry();
         assert_eq!(tel.carts[CartId::A].axes.trans.velocity, 0.0);
         assert_eq!(tel.carts[CartId::A].grip, GripState::Clamped);
-        assert_eq!(tel.carts[CartId::B].grip, GripState::Clamped);
+        assert_eq!(tel.carts[CartId::B].grip, GripState::Released);
         // Latched: new setpoints are ignored until an arm.
         let p = tel.carts[CartId::A].axes.trans.position;
         fw.receive(&setpoint(seq, 10.0), t);

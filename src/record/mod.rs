@@ -863,6 +863,43 @@ mod tests {
         let _ = std::fs::remove_file(&path);
     }
 
+    /// What a kill leaves: the file as it is on disk while the recorder
+    /// still runs (never closed). Written to for 1.5 s in real time, then
+    /// read at once: everything up to a quarter second before the last
+    /// message is there (plus 60 ms for the writer thread to be scheduled
+    /// on a loaded machine).
+    #[test]
+    fn a_kill_loses_at_most_the_last_quarter_second() {
+        use crate::control::ControlLoop;
+        let path =
+            std::env::temp_dir().join(format!("roboevi-unit-kill-{}.mcap", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let config = Config::default();
+        let info = SessionInfo::new("console", &config, "SIM");
+        let mut r = Recorder::create(&path, &info).unwrap().lossless();
+        let mut c = ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        let halt = crate::control::OperatorCommand::halt(0.0);
+        let start = std::time::Instant::now();
+        let mut last_s = 0.0;
+        while start.elapsed().as_secs_f64() < 1.5 {
+            last_s = start.elapsed().as_secs_f64();
+            r.write_report(&c.tick(last_s, &halt));
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let copy = path.with_extension("killed.mcap");
+        std::fs::copy(&path, &copy).unwrap();
+        let rec = Recording::read(&copy).expect("a cut recording reads");
+        assert!(rec.damage.is_some(), "never closed, so cut");
+        let lost = last_s - rec.end_s();
+        assert!(
+            lost <= FLUSH_EVERY.as_secs_f64() + 0.06,
+            "{lost:.3} s lost (last message at {last_s:.3} s)"
+        );
+        drop(r);
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&copy);
+    }
+
     /// A value that is not a number is written as null and cannot be read
     /// back as one; it costs that message, never the rest of the session.
     #[test]
