@@ -1496,3 +1496,34 @@ fn a_reported_fault_without_colour() {
     }
     snapshot_styled(&mut app, "fault_no_colour");
 }
+
+/// A robot whose motors brake at a twentieth of what the configuration
+/// says: no drive keeps its carts off their ends. The simulated robot
+/// records each hard end; the console counts it, logs it and holds.
+#[test]
+fn a_robot_that_cannot_brake_as_configured_faults_and_the_console_holds() {
+    let config = Config::default();
+    let mut weak = config.clone();
+    weak.translation.acceleration_mm_s2 /= 20.0;
+    let mut app = App::with_link(
+        80,
+        24,
+        ReleaseMode::RepeatTimeout { timeout_s: 0.12 },
+        Theme::COLOR,
+        Box::new(SimLink::new(&weak)),
+    );
+    app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 3.0);
+    app.run_to(app.now + 0.3);
+    let screen = text(app.render(80, 24).backend().buffer());
+    assert_eq!(app.model.mode(), Mode::Hold, "{screen}");
+    assert!(app.model.fault_count > 0, "{screen}");
+    assert!(
+        app.model
+            .log
+            .iter()
+            .any(|l| l.text.starts_with("fault: ") && l.text.contains("hard stroke end")),
+        "{:#?}",
+        app.model.log
+    );
+}
