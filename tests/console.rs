@@ -30,7 +30,8 @@ struct App {
 struct Wire {
     sim: SimLink,
     health: bool,
-    off: Option<(f64, f64)>,
+    /// Windows of console time without telemetry.
+    off: Vec<(f64, f64)>,
     faults: Vec<(f64, String)>,
 }
 
@@ -40,9 +41,9 @@ impl Link for Wire {
     }
     fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
         let t = self.sim.read(now_s);
-        match self.off {
-            Some((a, b)) if now_s >= a && now_s < b => Err(LinkError::Stale { age_s: now_s - a }),
-            _ => t,
+        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
+            Some(&(a, _)) => Err(LinkError::Stale { age_s: now_s - a }),
+            None => t,
         }
     }
     fn write(&mut self, sp: &Setpoint, now_s: f64) -> Result<(), LinkError> {
@@ -60,8 +61,9 @@ impl Link for Wire {
     fn health(&self, now_s: f64) -> Option<LinkHealth> {
         let lost_since = self
             .off
-            .filter(|&(a, b)| now_s >= a && now_s < b)
-            .map(|(a, _)| a);
+            .iter()
+            .find(|&&(a, b)| now_s >= a && now_s < b)
+            .map(|&(a, _)| a);
         self.health.then_some(LinkHealth {
             rtt_ms: Some(3.1),
             rtt_max_ms: Some(6.4),
@@ -216,7 +218,7 @@ fn wire(config: &Config) -> Wire {
     Wire {
         sim: SimLink::new(config),
         health: true,
-        off: None,
+        off: Vec::new(),
         faults: Vec::new(),
     }
 }
@@ -1386,7 +1388,7 @@ fn trial_prompt_and_running_trial() {
 fn hold_after_link_loss_on_a_serial_screen() {
     let config = Config::default();
     let mut app = App::on_wire(Wire {
-        off: Some((0.8, 60.0)),
+        off: vec![(0.8, 60.0)],
         ..wire(&config)
     });
     app.run_to(0.2);
@@ -1526,4 +1528,39 @@ fn a_robot_that_cannot_brake_as_configured_faults_and_the_console_holds() {
         "{:#?}",
         app.model.log
     );
+}
+
+/// Every link fault holds, the second as the first: after a re-arm, a new
+/// drop-out holds again and motion stops until the next re-arm.
+#[test]
+fn a_second_link_fault_after_a_re_arm_holds_again() {
+    let config = Config::default();
+    let mut app = App::on_wire(Wire {
+        off: vec![(0.5, 0.7), (1.6, 1.8)],
+        ..wire(&config)
+    });
+    app.run_to(0.2);
+    app.hold_key(KeyCode::Up, 0.2);
+    app.run_until(0.5, |m| m.mode() == Mode::Hold);
+    app.run_to(0.9).key(KeyCode::Char('h'));
+    app.run_to(1.0);
+    assert_eq!(
+        app.model.mode(),
+        Mode::Ready,
+        "re-armed once the link is back"
+    );
+    app.hold_key(KeyCode::Up, 0.5);
+    let depth = app.depth();
+    assert!(depth > 0.5, "moving again after the re-arm: {depth}");
+    app.hold_key(KeyCode::Up, 0.4);
+    assert_eq!(
+        app.model.mode(),
+        Mode::Hold,
+        "the second drop-out holds too"
+    );
+    app.run_to(1.9);
+    let held = app.depth();
+    app.hold_key(KeyCode::Up, 0.5);
+    assert_eq!(app.model.mode(), Mode::Hold);
+    assert!((app.depth() - held).abs() < 1e-9, "no motion while held");
 }

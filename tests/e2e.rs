@@ -412,6 +412,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
         "moved {depth} mm over serial:\n{}",
         c.screen()
     );
+    assert_eq!(c.number_after("faults"), 0.0, "{}", c.screen());
     // The robot goes away: HOLD with the reason, fast.
     let _ = fw.child.kill();
     let t0 = Instant::now();
@@ -531,6 +532,7 @@ fn telemetry_older_than_100_ms_holds_and_younger_does_not() {
             let screen = c.screen();
             assert_eq!(c.mode(), "READY", "{delay_ms} ms:\n{screen}");
             assert!(c.number_after("depth") > 1.0, "{screen}");
+            assert_eq!(c.number_after("faults"), 0.0, "{screen}");
             let rtt = c.number_after("round trip");
             assert!(
                 (60.0..100.0).contains(&rtt),
@@ -554,6 +556,7 @@ fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     assert_eq!(c.mode(), "READY", "{screen}");
     assert!(!screen.contains("HOLD"), "{screen}");
     assert!(c.number_after("depth") > 5.0, "{screen}");
+    assert_eq!(c.number_after("faults"), 0.0, "{screen}");
     // 200 frames a second, one in 25 corrupted: several caught by the CRC.
     assert!(c.number_after("bad in") >= 5.0, "{screen}");
     // The delay shows in the round trip.
