@@ -41,9 +41,6 @@ use crate::robot::{
 /// Below this an axis is not commanded to move (axis units per second).
 const MOVING: f64 = 1e-9;
 
-/// Control steps a follower launches ahead of the last moment.
-const SLACK_STEPS: f64 = 2.0;
-
 /// A follower within this of its target (axis units), at rest, has arrived.
 const SETTLED: f64 = 0.01;
 
@@ -59,9 +56,6 @@ pub struct Adaptive {
     /// The axis has been commanded at all (the first direction is no
     /// reversal of the assumed one).
     commanded: PerAxis<bool>,
-    /// Per axis, the present follower's return began towards the centre
-    /// (the axis was oscillating): it ends there.
-    centre_return: PerAxis<bool>,
 }
 
 /// An axis whose command changed direction this recently counts as
@@ -77,7 +71,6 @@ impl Adaptive {
             last_dir: PerAxis::new(1.0, 1.0),
             reversed_at: PerAxis::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
             commanded: PerAxis::new(false, false),
-            centre_return: PerAxis::new(false, false),
         }
     }
 }
@@ -195,13 +188,9 @@ impl Strategy for Adaptive {
                 self.commanded[a] = true;
             }
         }
-        let oscillating_now = self
+        let oscillating = self
             .reversed_at
             .map(|_, t| telemetry.time_s - t < OSCILLATING_S);
-        // A return that began towards the centre ends there: switching its
-        // home to the rear on the way, when the time runs out, would make
-        // the follower late for the leader it must relieve.
-        let oscillating = oscillating_now.map(|a, now| now || self.centre_return[a]);
         let lead_v = instrument_velocity(v, tel, self.leader, d);
 
         let f = self.leader.other();
@@ -226,7 +215,6 @@ impl Strategy for Adaptive {
             self.leader = f;
             self.launched = None;
             swapped = true;
-            self.centre_return = oscillating_now;
         }
         let (l, f) = (self.leader, self.leader.other());
         let lead_v = instrument_velocity(v, tel, l, d);
@@ -238,11 +226,6 @@ impl Strategy for Adaptive {
         // missing. An axis that is not commanded while another moves stays
         // too; at rest, each waits at the rear of its last direction.
         let any_moving = Axis::ALL.iter().any(|&a| v[a].abs() > MOVING);
-        if !any_moving {
-            // At rest the follower waits at the rear; a new start is homed
-            // afresh.
-            self.centre_return = PerAxis::new(false, false);
-        }
         let span = |a: Axis, speed: f64| {
             let p = &d.axes[a];
             release_point(p, d, speed) + p.half_stroke() - p.end_margin
@@ -252,8 +235,6 @@ impl Strategy for Adaptive {
             .filter(|&&a| v[a].abs() > MOVING && !oscillating[a])
             .map(|&a| span(a, v[a].abs()) / v[a].abs())
             .fold(f64::INFINITY, f64::min);
-        // The time the leader has before it must begin to release.
-        let lead_left_s = steps_left(&tel[l], lead_v, d).map(|n| n * d.control_period_s);
         let home = v.map(|a, va| {
             let p = &d.axes[a];
             let s = tel[f].axes[a];
@@ -265,44 +246,8 @@ impl Strategy for Adaptive {
                 let (dir, speed) = (va.signum(), va.abs());
                 let back = speed * cycle_s * 1.1;
                 if back >= span(a, speed) {
-                    // The axis that runs out first: the whole stroke, or as
-                    // far towards the rear as the follower can go and still
-                    // relieve the leader in time (the leader started its
-                    // stroke short of the rear, after a reversal or a start
-                    // from the centre); the cycles lengthen from there.
-                    let want = rear(p, dir);
-                    match lead_left_s {
-                        Some(left) => {
-                            let avail = left
-                                - s.velocity.abs() / p.acceleration
-                                - speed / p.acceleration
-                                - d.clamp_time_s
-                                - SLACK_STEPS * d.control_period_s;
-                            let time = |dist: f64| {
-                                crate::limits::rest_to_rest_time_s(
-                                    dist,
-                                    p.acceleration,
-                                    p.return_speed,
-                                )
-                            };
-                            let full = (want - stop).abs();
-                            if time(full) <= avail {
-                                want
-                            } else {
-                                let (mut lo, mut hi) = (0.0, full);
-                                for _ in 0..40 {
-                                    let mid = 0.5 * (lo + hi);
-                                    if time(mid) <= avail {
-                                        lo = mid;
-                                    } else {
-                                        hi = mid;
-                                    }
-                                }
-                                stop + (want - stop).signum() * lo
-                            }
-                        }
-                        None => want,
-                    }
+                    // The axis that runs out first: the whole stroke.
+                    rear(p, dir)
                 } else {
                     // Enough room ahead for a cycle's travel: stay, or move
                     // back only as far as that needs.
@@ -355,20 +300,15 @@ impl Strategy for Adaptive {
             });
             // Counted on the command: a leader already slowed at its end has
             // no time left at all.
-            // Two steps of slack: one for rounding, one for a control
-            // period that comes late (the console's run up to about 1.5x
-            // the nominal one now and then).
             let left = steps_left(&tel[l], v, d);
-            let due_from_rest = left
-                .is_some_and(|left| left <= steps_needed(&at_rest(&tel[f]), v, d) + SLACK_STEPS);
-            let due_from_here =
-                left.is_some_and(|left| left <= steps_needed(&tel[f], v, d) + SLACK_STEPS);
+            let due_from_rest =
+                left.is_some_and(|left| left <= steps_needed(&at_rest(&tel[f]), v, d) + 1.0);
+            let due_from_here = left.is_some_and(|left| left <= steps_needed(&tel[f], v, d) + 1.0);
             // Settled at home, or (after a new command moved home further
             // away) still on the way but with room enough from where it will
             // clamp: then its ramp from where it is counts.
             if (settled && due_from_rest) || (due_from_here && roomy(&at_clamp)) {
                 self.launched = Some(signs(v));
-                self.centre_return = PerAxis::new(false, false);
             }
         }
 
