@@ -321,7 +321,7 @@ pub fn tracking(
         eprintln!("roboevi: warning: {dropped} messages could not be recorded");
     }
     let source = match truth {
-        Truth::Simulator => "simulator (the simulated instrument's true position)".to_string(),
+        Truth::Simulator => "simulator: the simulated instrument's true position".to_string(),
         Truth::Estimate => "the console's estimate from the clamped carts; for the truth, measure externally and run `roboevi experiment analyze`".to_string(),
     };
     let written = report::write(&dir, &run.results, &source).map_err(CliError::Runtime)?;
