@@ -177,6 +177,24 @@ mod tests {
         super::apply(sp, t, d, false)
     }
 
+    /// A velocity or a position that is not a number (or not finite)
+    /// stops the axis; each on its own is enough.
+    #[test]
+    fn an_envelope_of_anything_not_a_number_is_rest() {
+        let p = Config::default().axes().trans;
+        for (v, x) in [
+            (f64::NAN, 0.0),
+            (5.0, f64::NAN),
+            (f64::INFINITY, 0.0),
+            (5.0, f64::NEG_INFINITY),
+            (f64::NAN, f64::NAN),
+        ] {
+            assert_eq!(envelope(v, x, &p, 0.01), 0.0, "v {v}, position {x}");
+        }
+        assert_eq!(envelope(5.0, 0.0, &p, 0.01), 5.0);
+        assert!(envelope(5.0, p.half_stroke() - p.end_margin, &p, 0.01) == 0.0);
+    }
+
     #[test]
     fn only_an_exchange_may_release_the_last_clamped_gripper() {
         let t = tel(

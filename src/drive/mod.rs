@@ -514,9 +514,14 @@ mod tests {
         for k in 0..2000 {
             let v = if (k / 300) % 2 == 0 { 19.0 } else { -19.0 };
             let o = drive.step(&Intent::velocity(v, 30.0), &robot.telemetry());
-            vetoed += usize::from(o.guard.grip_vetoed.0.iter().any(|&x| x));
+            let v_now = o.guard.grip_vetoed.0.iter().any(|&x| x);
+            let e_now = o.guard.envelope.0.iter().any(|&x| x);
+            // What the guard did is what it reports (the property tests
+            // rely on `any` to see a correction).
+            assert_eq!(o.guard.any(), v_now || o.guard.unified || e_now, "step {k}");
+            vetoed += usize::from(v_now);
             unified += usize::from(o.guard.unified);
-            enveloped += usize::from(o.guard.envelope.0.iter().any(|&x| x));
+            enveloped += usize::from(e_now);
             robot.step(&o.setpoint, period);
             assert!(robot.faults().is_empty(), "step {k}: {}", robot.faults()[0]);
             assert!(robot.min_clamped() >= 1, "step {k}");
