@@ -346,6 +346,40 @@ mod tests {
         assert!(!r.any());
     }
 
+    /// A position target inside the stroke stays, one beyond it is cut to
+    /// the stroke's usable end, and one that is not a number, or for an
+    /// axis whose position is not known, becomes rest.
+    #[test]
+    fn position_targets_stay_inside_the_stroke_and_unknowns_are_rest() {
+        let d = params();
+        let limit = d.axes.trans.half_stroke() - d.axes.trans.end_margin;
+        let goto = |x: f64| CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Position(x), AxisCommand::Velocity(0.0)),
+            grip: GripCommand::Release,
+        };
+        let known = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Released),
+        );
+        for (x, want, flagged) in [
+            (3.0, AxisCommand::Position(3.0), false),
+            (20.0, AxisCommand::Position(limit), false),
+            (f64::NAN, AxisCommand::Velocity(0.0), true),
+            (f64::INFINITY, AxisCommand::Velocity(0.0), true),
+        ] {
+            let (out, r) = apply(sp(vel(0.0, GripCommand::Clamp), goto(x)), &known, &d);
+            assert_eq!(out.carts[CartId::B].axes.trans, want, "target {x}");
+            assert_eq!(r.envelope[CartId::B], flagged, "target {x}");
+        }
+        let unknown = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(f64::NAN, 0.0, GripState::Released),
+        );
+        let (out, r) = apply(sp(vel(0.0, GripCommand::Clamp), goto(3.0)), &unknown, &d);
+        assert_eq!(out.carts[CartId::B].axes.trans, AxisCommand::Velocity(0.0));
+        assert!(r.envelope[CartId::B]);
+    }
+
     #[test]
     fn telemetry_that_is_not_a_number_stops_the_axis_and_vetoes_the_clamp() {
         let d = params();
