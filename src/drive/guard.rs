@@ -346,6 +346,31 @@ mod tests {
         assert!(!r.any());
     }
 
+    /// The clamp veto is for a released gripper about to close onto a
+    /// moving instrument, and only then: a gripper already clamped or
+    /// closing keeps its clamp whatever the velocities say (the carts are
+    /// unified instead), and one whose partner does not hold is not judged
+    /// against it.
+    #[test]
+    fn only_a_released_gripper_closing_next_to_a_clamped_one_is_vetoed() {
+        let d = params();
+        for (a, b, vetoed_b) in [
+            (GripState::Clamped, GripState::Released, true),
+            (GripState::Clamped, GripState::Clamped, false),
+            (GripState::Clamped, GripState::Clamping, false),
+            (GripState::Releasing, GripState::Released, false),
+        ] {
+            let t = tel(cart(0.0, 10.0, a), cart(0.0, 8.0, b));
+            let (_, r) = apply(
+                sp(vel(10.0, GripCommand::Clamp), vel(10.0, GripCommand::Clamp)),
+                &t,
+                &d,
+            );
+            assert_eq!(r.grip_vetoed[CartId::B], vetoed_b, "A {a:?}, B {b:?}");
+            assert!(!r.grip_vetoed[CartId::A], "A {a:?}, B {b:?}");
+        }
+    }
+
     /// A position target inside the stroke stays, one beyond it is cut to
     /// the stroke's usable end, and one that is not a number, or for an
     /// axis whose position is not known, becomes rest.
