@@ -369,6 +369,21 @@ mod tests {
             assert_eq!(r.grip_vetoed[CartId::B], vetoed_b, "A {a:?}, B {b:?}");
             assert!(!r.grip_vetoed[CartId::A], "A {a:?}, B {b:?}");
         }
+        // Matched means within the tolerance, its edge included.
+        let mut d = params();
+        d.axes.trans.match_tolerance = 0.125;
+        for (vb, vetoed) in [(9.875, false), (9.874, true)] {
+            let t = tel(
+                cart(0.0, 10.0, GripState::Clamped),
+                cart(0.0, vb, GripState::Released),
+            );
+            let (_, r) = apply(
+                sp(vel(10.0, GripCommand::Clamp), vel(10.0, GripCommand::Clamp)),
+                &t,
+                &d,
+            );
+            assert_eq!(r.grip_vetoed[CartId::B], vetoed, "B at {vb}");
+        }
     }
 
     /// A position target inside the stroke stays, one beyond it is cut to
