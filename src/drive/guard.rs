@@ -346,6 +346,51 @@ mod tests {
         assert!(!r.any());
     }
 
+    /// Two carts touching the instrument get one velocity: the slower of
+    /// two in the same direction, rest for two that disagree in direction,
+    /// and a cart told to go to a position moves as the other instead.
+    #[test]
+    fn carts_that_touch_the_instrument_are_unified() {
+        let d = params();
+        let both = tel(
+            cart(0.0, 0.0, GripState::Clamped),
+            cart(0.0, 0.0, GripState::Clamped),
+        );
+        let goto = CartSetpoint {
+            axes: PerAxis::new(AxisCommand::Position(3.0), AxisCommand::Velocity(0.0)),
+            grip: GripCommand::Clamp,
+        };
+        for (a, b, common) in [
+            (
+                vel(10.0, GripCommand::Clamp),
+                vel(6.0, GripCommand::Clamp),
+                6.0,
+            ),
+            (
+                vel(-4.0, GripCommand::Clamp),
+                vel(-9.0, GripCommand::Clamp),
+                -4.0,
+            ),
+            (
+                vel(10.0, GripCommand::Clamp),
+                vel(-5.0, GripCommand::Clamp),
+                0.0,
+            ),
+            (vel(7.0, GripCommand::Clamp), goto, 7.0),
+            (goto, vel(-2.0, GripCommand::Clamp), -2.0),
+        ] {
+            let (out, r) = apply(sp(a, b), &both, &d);
+            assert!(r.unified);
+            for c in CartId::ALL {
+                assert_eq!(
+                    out.carts[c].axes.trans,
+                    AxisCommand::Velocity(common),
+                    "{a:?} {b:?}"
+                );
+            }
+        }
+    }
+
     /// The clamp veto is for a released gripper about to close onto a
     /// moving instrument, and only then: a gripper already clamped or
     /// closing keeps its clamp whatever the velocities say (the carts are
