@@ -3,6 +3,9 @@
 //! clock: snapshots of each screen, the styles that carry safety meaning,
 //! and behaviour through key presses.
 
+mod common;
+
+use common::Wire;
 use crossterm::event::KeyCode;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
@@ -14,67 +17,14 @@ use roboevi::console::theme::Theme;
 use roboevi::console::{Harness, Input, KeyKind, Mode, Model, run};
 use roboevi::control::ControlLoop;
 use roboevi::drive::Phase;
-use roboevi::link::{Link, LinkError, LinkHealth, SimLink};
-use roboevi::robot::{CartId, GripState, PerAxis, Setpoint, Telemetry};
+use roboevi::link::{Link, SimLink};
+use roboevi::robot::{CartId, GripState, PerAxis};
 
 struct App {
     model: Model,
     harness: Harness,
     terminal: Terminal<TestBackend>,
     now: f64,
-}
-
-/// The simulator behind a wire as a serial port shows it: a port name,
-/// link health, a window without telemetry, and faults reported at given
-/// console times.
-struct Wire {
-    sim: SimLink,
-    health: bool,
-    /// Windows of console time without telemetry.
-    off: Vec<(f64, f64)>,
-    faults: Vec<(f64, String)>,
-}
-
-impl Link for Wire {
-    fn name(&self) -> String {
-        "/dev/ttyACM0".into()
-    }
-    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
-        let t = self.sim.read(now_s);
-        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
-            Some(&(a, _)) => Err(LinkError::Stale { age_s: now_s - a }),
-            None => t,
-        }
-    }
-    fn write(&mut self, sp: &Setpoint, now_s: f64) -> Result<(), LinkError> {
-        self.sim.write(sp, now_s)
-    }
-    fn arm(&mut self) {
-        self.sim.arm()
-    }
-    fn take_faults(&mut self) -> Vec<String> {
-        let now = self.sim.sim().time_s();
-        let (due, later): (Vec<_>, Vec<_>) = self.faults.drain(..).partition(|(t, _)| *t <= now);
-        self.faults = later;
-        due.into_iter().map(|(_, f)| f).collect()
-    }
-    fn health(&self, now_s: f64) -> Option<LinkHealth> {
-        let lost_since = self
-            .off
-            .iter()
-            .find(|&&(a, b)| now_s >= a && now_s < b)
-            .map(|&(a, _)| a);
-        self.health.then_some(LinkHealth {
-            rtt_ms: Some(3.1),
-            rtt_max_ms: Some(6.4),
-            telemetry_hz: if lost_since.is_some() { 0.0 } else { 200.0 },
-            lost_frames: 0,
-            bad_frames_in: 0,
-            bad_frames_out: 0,
-            out_of_order: 0,
-            age_ms: lost_since.map_or(2.0, |a| (now_s - a) * 1e3),
-        })
-    }
 }
 
 impl App {
@@ -212,15 +162,6 @@ fn snapshot_styled(app: &mut App, name: &str) {
         format!("{name}_styled"),
         format!("{:?}", t.backend().buffer())
     );
-}
-
-fn wire(config: &Config) -> Wire {
-    Wire {
-        sim: SimLink::new(config),
-        health: true,
-        off: Vec::new(),
-        faults: Vec::new(),
-    }
 }
 
 fn snapshot_both(app: &mut App, name: &str) {
@@ -1389,7 +1330,7 @@ fn hold_after_link_loss_on_a_serial_screen() {
     let config = Config::default();
     let mut app = App::on_wire(Wire {
         off: vec![(0.8, 60.0)],
-        ..wire(&config)
+        ..Wire::serial(SimLink::new(&config))
     });
     app.run_to(0.2);
     app.hold_key(KeyCode::Up, 0.55);
@@ -1412,7 +1353,7 @@ fn a_reported_fault_is_on_screen() {
             0.6,
             "0.600 s: clamp at a velocity mismatch, cart B, translation (1.200 mm/s)".into(),
         )],
-        ..wire(&config)
+        ..Wire::serial(SimLink::new(&config))
     });
     app.run_to(0.2);
     app.hold_key(KeyCode::Up, 0.6);
@@ -1478,7 +1419,7 @@ fn a_reported_fault_without_colour() {
                 "0.600 s: cart at a hard stroke end, cart A, translation (3.000 mm/s at impact)"
                     .into(),
             )],
-            ..wire(&config)
+            ..Wire::serial(SimLink::new(&config))
         }),
     );
     app.run_to(0.2);
@@ -1537,7 +1478,7 @@ fn a_second_link_fault_after_a_re_arm_holds_again() {
     let config = Config::default();
     let mut app = App::on_wire(Wire {
         off: vec![(0.5, 0.7), (1.6, 1.8)],
-        ..wire(&config)
+        ..Wire::serial(SimLink::new(&config))
     });
     app.run_to(0.2);
     app.hold_key(KeyCode::Up, 0.2);

@@ -19,7 +19,7 @@ use roboevi::console::{Harness, Input, Model, run};
 use roboevi::control::ControlLoop;
 mod common;
 
-use common::Dropout;
+use common::Wire;
 use roboevi::link::SimLink;
 use roboevi::robot::{CartId, GripState};
 
@@ -115,10 +115,7 @@ struct Session {
 impl Session {
     fn new(off: Vec<(f64, f64)>) -> Session {
         let config = Config::default();
-        let link = Box::new(Dropout {
-            sim: SimLink::new(&config),
-            off,
-        });
+        let link = Box::new(Wire::dropout(SimLink::new(&config), off));
         let control = ControlLoop::new(&config, link);
         let model = Model::new(
             &config,

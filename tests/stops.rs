@@ -16,7 +16,7 @@ use roboevi::control::ControlLoop;
 use roboevi::drive::ExchangePhase;
 mod common;
 
-use common::Dropout;
+use common::Wire;
 use roboevi::link::SimLink;
 
 struct App {
@@ -372,10 +372,7 @@ fn until_phase(app: &mut App, phase: ExchangePhase, max_s: f64) {
 fn a_cancelled_exchange_never_completes_later() {
     // The telemetry drops out while the follower goes to the loading pose.
     let config = Config::default();
-    let link = Box::new(Dropout {
-        sim: SimLink::new(&config),
-        off: vec![(0.4, 0.9)],
-    });
+    let link = Box::new(Wire::dropout(SimLink::new(&config), vec![(0.4, 0.9)]));
     let mut app = App::with_link(config, link);
     app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
     app.run_to(0.5);
@@ -409,10 +406,7 @@ fn a_cancelled_exchange_never_completes_later() {
 #[test]
 fn enter_during_a_drop_out_does_not_claim_the_instrument_loaded() {
     let config = Config::default();
-    let link = Box::new(Dropout {
-        sim: SimLink::new(&config),
-        off: vec![(4.0, 4.5)],
-    });
+    let link = Box::new(Wire::dropout(SimLink::new(&config), vec![(4.0, 4.5)]));
     let mut app = App::with_link(config, link);
     app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
     until_phase(&mut app, ExchangePhase::Free, 3.5);
@@ -750,10 +744,7 @@ fn a_stop_during_an_exchange_shows_and_says_the_way_on() {
 #[test]
 fn no_gripper_holding_is_shown_without_telemetry_and_on_a_small_screen() {
     let config = Config::default();
-    let link = Box::new(Dropout {
-        sim: SimLink::new(&config),
-        off: vec![(4.0, 10.0)],
-    });
+    let link = Box::new(Wire::dropout(SimLink::new(&config), vec![(4.0, 10.0)]));
     let mut app = App::with_link(config, link);
     app.run_to(0.2).key(KeyCode::Char('x')).key(KeyCode::Enter);
     until_phase(&mut app, ExchangePhase::Free, 3.5);

@@ -863,6 +863,20 @@ mod tests {
         let _ = std::fs::remove_file(&path);
     }
 
+    /// A fresh lossless recorder in the temporary directory, and the
+    /// control loop on the simulator whose reports it is to write.
+    fn recording_a_simulator(tag: &str) -> (PathBuf, Recorder, crate::control::ControlLoop) {
+        let path =
+            std::env::temp_dir().join(format!("roboevi-unit-{tag}-{}.mcap", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let config = Config::default();
+        let info = SessionInfo::new("console", &config, "SIM");
+        let r = Recorder::create(&path, &info).unwrap().lossless();
+        let c =
+            crate::control::ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        (path, r, c)
+    }
+
     /// What a kill leaves: the file as it is on disk while the recorder
     /// still runs (never closed). Written to for 1.5 s in real time, then
     /// read at once: everything up to a quarter second before the last
@@ -870,14 +884,7 @@ mod tests {
     /// on a loaded machine).
     #[test]
     fn a_kill_loses_at_most_the_last_quarter_second() {
-        use crate::control::ControlLoop;
-        let path =
-            std::env::temp_dir().join(format!("roboevi-unit-kill-{}.mcap", std::process::id()));
-        let _ = std::fs::remove_file(&path);
-        let config = Config::default();
-        let info = SessionInfo::new("console", &config, "SIM");
-        let mut r = Recorder::create(&path, &info).unwrap().lossless();
-        let mut c = ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        let (path, mut r, mut c) = recording_a_simulator("kill");
         let halt = crate::control::OperatorCommand::halt(0.0);
         let start = std::time::Instant::now();
         let mut last_s = 0.0;
@@ -904,14 +911,7 @@ mod tests {
     /// back as one; it costs that message, never the rest of the session.
     #[test]
     fn one_bad_value_costs_one_message_not_the_rest() {
-        use crate::control::ControlLoop;
-        let path =
-            std::env::temp_dir().join(format!("roboevi-unit-nan-{}.mcap", std::process::id()));
-        let _ = std::fs::remove_file(&path);
-        let config = Config::default();
-        let info = SessionInfo::new("console", &config, "SIM");
-        let mut r = Recorder::create(&path, &info).unwrap().lossless();
-        let mut c = ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        let (path, mut r, mut c) = recording_a_simulator("nan");
         let halt = crate::control::OperatorCommand::halt(0.0);
         for i in 0..30 {
             let t = i as f64 * 0.005;

@@ -1,23 +1,62 @@
-//! Helpers shared by the tests that drive the whole console.
+//! Helpers shared by the tests that drive the whole console. Each test
+//! binary uses its own part of them.
+#![allow(dead_code)]
 
-use roboevi::link::{Link, LinkError, SimLink};
+use roboevi::link::{Link, LinkError, LinkHealth, SimLink};
 use roboevi::robot::{Setpoint, Telemetry};
 
-/// The simulator behind a link that delivers no telemetry in given windows.
-pub struct Dropout {
+/// The simulator behind a scripted wire: a port name, windows of console
+/// time without telemetry, faults reported at given robot times, and (as a
+/// serial port shows it) link health.
+pub struct Wire {
     pub sim: SimLink,
+    pub name: String,
+    pub health: bool,
     /// Windows of console time without telemetry.
     pub off: Vec<(f64, f64)>,
+    /// Faults to report, each once its robot time has come.
+    pub faults: Vec<(f64, String)>,
 }
 
-impl Link for Dropout {
+impl Wire {
+    /// The simulator with drop-outs only.
+    pub fn dropout(sim: SimLink, off: Vec<(f64, f64)>) -> Wire {
+        Wire {
+            sim,
+            name: "DROPOUT".into(),
+            health: false,
+            off,
+            faults: Vec::new(),
+        }
+    }
+
+    /// The simulator as a serial port would show it.
+    pub fn serial(sim: SimLink) -> Wire {
+        Wire {
+            sim,
+            name: "/dev/ttyACM0".into(),
+            health: true,
+            off: Vec::new(),
+            faults: Vec::new(),
+        }
+    }
+
+    fn lost_since(&self, now_s: f64) -> Option<f64> {
+        self.off
+            .iter()
+            .find(|&&(a, b)| now_s >= a && now_s < b)
+            .map(|&(a, _)| a)
+    }
+}
+
+impl Link for Wire {
     fn name(&self) -> String {
-        "DROPOUT".into()
+        self.name.clone()
     }
     fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
         let t = self.sim.read(now_s);
-        match self.off.iter().find(|&&(a, b)| now_s >= a && now_s < b) {
-            Some(&(a, _)) => Err(LinkError::Stale { age_s: now_s - a }),
+        match self.lost_since(now_s) {
+            Some(a) => Err(LinkError::Stale { age_s: now_s - a }),
             None => t,
         }
     }
@@ -31,6 +70,24 @@ impl Link for Dropout {
         self.sim.arm()
     }
     fn take_faults(&mut self) -> Vec<String> {
-        self.sim.take_faults()
+        let now = self.sim.sim().time_s();
+        let (due, later): (Vec<_>, Vec<_>) = self.faults.drain(..).partition(|(t, _)| *t <= now);
+        self.faults = later;
+        let mut out: Vec<String> = due.into_iter().map(|(_, f)| f).collect();
+        out.extend(self.sim.take_faults());
+        out
+    }
+    fn health(&self, now_s: f64) -> Option<LinkHealth> {
+        let lost_since = self.lost_since(now_s);
+        self.health.then_some(LinkHealth {
+            rtt_ms: Some(3.1),
+            rtt_max_ms: Some(6.4),
+            telemetry_hz: if lost_since.is_some() { 0.0 } else { 200.0 },
+            lost_frames: 0,
+            bad_frames_in: 0,
+            bad_frames_out: 0,
+            out_of_order: 0,
+            age_ms: lost_since.map_or(2.0, |a| (now_s - a) * 1e3),
+        })
     }
 }
