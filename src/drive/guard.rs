@@ -346,6 +346,26 @@ mod tests {
         assert!(!r.any());
     }
 
+    /// The report says the guard acted when any one thing was corrected,
+    /// and only then.
+    #[test]
+    fn any_correction_at_all_is_reported() {
+        assert!(!GuardReport::default().any());
+        for c in CartId::ALL {
+            let mut r = GuardReport::default();
+            r.envelope[c] = true;
+            assert!(r.any(), "envelope {c}");
+            let mut r = GuardReport::default();
+            r.grip_vetoed[c] = true;
+            assert!(r.any(), "grip {c}");
+        }
+        let r = GuardReport {
+            unified: true,
+            ..GuardReport::default()
+        };
+        assert!(r.any());
+    }
+
     /// Two carts touching the instrument get one velocity: the slower of
     /// two in the same direction, rest for two that disagree in direction,
     /// and a cart told to go to a position moves as the other instead.
