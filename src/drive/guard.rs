@@ -142,13 +142,8 @@ pub fn apply(
             let b = commanded_velocity(sp.carts[CartId::B].axes[axis]);
             let common = match (a, b) {
                 (Some(a), Some(b)) if a == b => continue,
-                (Some(a), Some(b)) if a.signum() == b.signum() => {
-                    if a.abs() < b.abs() {
-                        a
-                    } else {
-                        b
-                    }
-                }
+                // The same direction: the slower of the two.
+                (Some(a), Some(b)) if a.signum() == b.signum() => a.signum() * a.abs().min(b.abs()),
                 (Some(v), None) | (None, Some(v)) => v,
                 _ => 0.0,
             };
