@@ -171,9 +171,14 @@ fn any_timing() -> impl Strategy<Value = Timing> {
 /// The console's own timing: the control thread sleeps to absolute
 /// deadlines, so its periods average the nominal one; each wake-up up to a
 /// tenth of a period late (half a millisecond, several times what an idle
-/// machine shows), late periods, link delays and stalls as above.
+/// machine shows), late periods and stalls as above. No link delay: behind
+/// one the drive waits for the robot's own word that a gripper holds or is
+/// free, which costs handover time (safe, checked by the safety property).
 fn console_timing() -> impl Strategy<Value = Timing> {
-    timing(0.1, true)
+    timing(0.1, true).prop_map(|mut t| {
+        t.latency_s = 0.0;
+        t
+    })
 }
 
 /// The robot behind a link: setpoints act after the link's delay and for

@@ -157,10 +157,27 @@ impl Predictor {
             }
             t = piece_end;
         }
+        // The real delay may be shorter than the one told (a firmware that
+        // applies a setpoint at its next cycle): a command on its way may
+        // act at once or only at the end. So a gripper counts as clamped
+        // (it holds) or released (its cart is free) only when it is so both
+        // now and when this setpoint acts; otherwise it is in transition,
+        // towards where the prediction says it goes.
         for c in CartId::ALL {
-            let (state, since_s) = grips[c].at(end);
+            let (predicted, since_s) = grips[c].at(end);
+            let measured = tel.carts[c].grip;
+            let state = match (predicted, measured) {
+                (GripState::Clamped, GripState::Clamped) => GripState::Clamped,
+                (GripState::Released, GripState::Released) => GripState::Released,
+                (GripState::Clamped | GripState::Clamping, _) => GripState::Clamping,
+                _ => GripState::Releasing,
+            };
             out.carts[c].grip = state;
-            out.carts[c].grip_since_s = since_s;
+            out.carts[c].grip_since_s = if state == predicted {
+                since_s
+            } else {
+                tel.carts[c].grip_since_s
+            };
         }
         out
     }
