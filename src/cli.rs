@@ -178,6 +178,10 @@ pub struct AnalyzeArgs {
     /// empty
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Analyse the steps the measurement covers and list the others, instead
+    /// of refusing a measurement that misses part of a step
+    #[arg(long)]
+    pub partial: bool,
 }
 
 #[derive(Args, Debug)]

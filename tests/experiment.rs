@@ -1,29 +1,14 @@
-//! Recordings, the tracking experiment, the analysis of external
-//! measurements and the navigation trials, through the library and the
-//! binary.
+//! Recordings, the tracking experiment and the navigation trials, through
+//! the library and the binary (external measurements: `analyze.rs`).
 
 use roboevi::config::Config;
-use roboevi::control::ControlLoop;
-use roboevi::experiment::analyze::{self, Measurement};
-use roboevi::experiment::{self, Pace, Protocol, StepEvent, Truth, report};
-use roboevi::link::SimLink;
-use roboevi::record::{Entry, Recorder, Recording, SessionInfo};
+use roboevi::experiment::{Protocol, StepEvent, report};
+use roboevi::record::{Entry, Recording};
 use roboevi::robot::Axis;
-use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::atomic::AtomicBool;
 
-fn scratch(what: &str) -> PathBuf {
-    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let d = std::env::temp_dir().join(format!(
-        "roboevi-experiment-{}-{what}-{n}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+mod common;
+use common::{run_recorded, scratch};
 
 /// A short protocol: one instrument, +-10 mm/s over 20 mm, +30 deg/s over
 /// 45 deg.
@@ -48,29 +33,6 @@ impl Checked for Protocol {
         self.check(config).unwrap();
         self
     }
-}
-
-/// Runs the protocol on the simulator, recording into `dir`.
-fn run_recorded(dir: &Path, p: &Protocol) -> (experiment::Run, Recording) {
-    let config = Config::default();
-    let path = dir.join("recording.mcap");
-    let info = SessionInfo::new("experiment tracking", &config, "simulator");
-    let mut recorder = Recorder::create(&path, &info).unwrap().lossless();
-    let mut make = |_: usize| Ok(ControlLoop::new(&config, Box::new(SimLink::new(&config))));
-    let mut progress = |_: &experiment::Step, _: usize, _: f64, _: f64| {};
-    let run = experiment::run(
-        &mut make,
-        &p.steps(&config),
-        Truth::Simulator,
-        Pace::Virtual,
-        Some(&mut recorder),
-        &AtomicBool::new(false),
-        &mut progress,
-    );
-    recorder.close().unwrap();
-    let rec = Recording::read(&path).unwrap();
-    assert_eq!(rec.damage, None, "a closed recording reads whole");
-    (run, rec)
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -214,7 +176,7 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
 
     // The folder: table, samples, and a figure per axis as SVG and PNG with
     // a circle per handover.
-    let written = report::write(&dir, &run.results, "simulator").unwrap();
+    let written = report::write(&dir, &run.results, "simulator", &[]).unwrap();
     for f in ["table.md", "table.csv", "samples.csv"] {
         assert!(written.iter().any(|w| w == f), "{written:?}");
     }
@@ -336,164 +298,6 @@ fn damaged_and_foreign_files_are_named_and_read_up_to_the_damage() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("is not a recording"));
     let e = Recording::read(&dir.join("missing.mcap")).unwrap_err();
     assert!(e.contains("cannot read the recording"), "{e}");
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-/// A camera's view of the run: its own clock (offset), its own zero, 240
-/// frames a second, from the simulator's truth.
-fn camera_csv(rec: &Recording, axis: Axis, offset_s: f64, zero: f64) -> String {
-    let column = if axis == Axis::Translation {
-        "depth_mm"
-    } else {
-        "angle_deg"
-    };
-    let truth: Vec<(f64, f64)> = rec
-        .controls()
-        .map(|r| (r.time_s, r.truth.unwrap()[axis]))
-        .collect();
-    let mut s = format!("time_s,{column}\n");
-    let (t0, t1) = (truth[0].0, truth.last().unwrap().0);
-    let mut t = t0;
-    let mut i = 0;
-    while t < t1 {
-        while truth[i + 1].0 < t {
-            i += 1;
-        }
-        let (ta, va) = truth[i];
-        let (tb, vb) = truth[i + 1];
-        let v = va + (vb - va) * (t - ta) / (tb - ta);
-        s.push_str(&format!("{:.5},{:.4}\n", t - offset_s, v + zero));
-        t += 1.0 / 240.0;
-    }
-    s
-}
-
-#[test]
-fn an_external_measurement_aligns_and_gives_the_same_table() {
-    let dir = scratch("analyze");
-    let config = Config::default();
-    let (run, rec) = run_recorded(&dir, &short_protocol(&config));
-    let csv = camera_csv(&rec, Axis::Translation, -12.345, 100.0);
-    let m = Measurement::parse("camera.csv", &csv).unwrap();
-    assert_eq!(m.axis, Axis::Translation);
-    let (a, results) = analyze::align(&m, &rec).unwrap();
-    assert!((a.offset_s - -12.345).abs() < 0.01, "offset {}", a.offset_s);
-    assert_eq!(a.steps, 2);
-    let direct = report::table(&run.results);
-    let measured = report::table(&results);
-    for c in measured.cells.iter() {
-        let d = direct
-            .cells
-            .iter()
-            .find(|d| d.velocity == c.velocity && d.axis == c.axis)
-            .unwrap();
-        assert!(
-            (c.mae - d.mae).abs() < 0.01,
-            "{} mm/s: measured {} direct {}",
-            c.velocity,
-            c.mae,
-            d.mae
-        );
-    }
-    // The binary writes the same report.
-    let file = dir.join("camera.csv");
-    std::fs::write(&file, &csv).unwrap();
-    let out = dir.join("analysis");
-    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args([
-            "experiment",
-            "analyze",
-            rec.path.to_str().unwrap(),
-            "--measured",
-        ])
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(
-        stdout.contains("2 translation steps, time offset -12.3"),
-        "{stdout}"
-    );
-    assert!(out.join("table.md").exists() && out.join("table.csv").exists());
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn bad_measurement_files_get_errors_that_name_the_problem() {
-    let dir = scratch("badmeasure");
-    let config = Config::default();
-    let (_, rec) = run_recorded(&dir, &short_protocol(&config));
-    let good = camera_csv(&rec, Axis::Translation, 3.0, 0.0);
-    let lines: Vec<&str> = good.lines().collect();
-    let parse = |text: &str| Measurement::parse("m.csv", text);
-    let align = |text: &str| analyze::align(&parse(text)?, &rec).map(|_| ());
-
-    // Unsorted: file lines 501 and 502 swapped; 502 is the first out of order.
-    let mut swapped = lines.clone();
-    swapped.swap(500, 501);
-    let e = parse(&swapped.join("\n")).unwrap_err();
-    assert!(
-        e.contains("line 502") && e.contains("sorted by time"),
-        "{e}"
-    );
-    // Repeated time.
-    let mut repeated = lines.clone();
-    repeated[600] = repeated[599];
-    let e = parse(&repeated.join("\n")).unwrap_err();
-    assert!(e.contains("line 601") && e.contains("not after"), "{e}");
-    // Partial: the second half only.
-    let mut partial = vec![lines[0]];
-    partial.extend(&lines[lines.len() / 2..]);
-    let e = align(&partial.join("\n")).unwrap_err();
-    assert!(e.contains("partial"), "{e}");
-    // Misaligned: the motion reversed (wrong sign or another run).
-    let reversed: String = std::iter::once(lines[0].to_string())
-        .chain(lines[1..].iter().map(|l| {
-            let (t, v) = l.split_once(',').unwrap();
-            format!("{t},{}", -v.parse::<f64>().unwrap())
-        }))
-        .collect::<Vec<_>>()
-        .join("\n");
-    let e = align(&reversed).unwrap_err();
-    assert!(e.contains("does not match the recording"), "{e}");
-    // A header without units, a cell that is not a number, a cut line.
-    let e = parse("t,pos\n0,1\n").unwrap_err();
-    assert!(e.contains("no time column"), "{e}");
-    let e = parse("time_s,pos\n0,1\n").unwrap_err();
-    assert!(e.contains("depth_mm"), "{e}");
-    let mut nan = lines.clone();
-    nan[10] = "0.5,abc";
-    let e = parse(&nan.join("\n")).unwrap_err();
-    assert!(
-        e.contains("line 11") && e.contains("\"abc\" is not a number"),
-        "{e}"
-    );
-    let mut short = lines[..40].to_vec();
-    short.push("9999");
-    let e = parse(&short.join("\n")).unwrap_err();
-    assert!(e.contains("line 41 has 1 fields"), "{e}");
-    // A rotation measurement goes with the rotation step.
-    let rot = camera_csv(&rec, Axis::Rotation, 0.0, 0.0);
-    assert!(align(&rot).is_ok(), "the rotation step aligns");
-    // Through the binary: exit 2 and the message.
-    let file = dir.join("unsorted.csv");
-    std::fs::write(&file, swapped.join("\n")).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .args([
-            "experiment",
-            "analyze",
-            rec.path.to_str().unwrap(),
-            "--measured",
-        ])
-        .arg(&file)
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("unsorted.csv: line 502"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -1,9 +1,14 @@
 //! An external measurement (camera tracking, as in the paper) aligned to an
 //! experiment's recording: the recording gives each step's times and ideal
 //! profile, the measurement the instrument's true displacement. The camera's
-//! clock and zero are its own: the time offset is found by matching the
-//! measured displacement of every step to the console's own estimate, and
-//! each step's displacement counts from its start.
+//! clock and zero are its own. The time offset is the one at which the
+//! measured displacement best matches the console's own estimate over the
+//! steps' motion, searched over every offset at which the camera spans at
+//! least half of it, so a camera that misses part of a step still aligns;
+//! such a step is then left out by name, never fitted. Each step counts
+//! from the mean of the camera's frames at rest before it, and its errors
+//! are taken at the camera's own frames (the ideal interpolated to them).
+//! The spread of those rest frames is the camera's noise.
 
 use super::{Step, StepEvent, StepResult, StepSample};
 use crate::record::{Entry, Recording};
@@ -94,9 +99,10 @@ impl Measurement {
             values.push(v);
         }
         if times_s.len() < 10 {
+            let n = times_s.len();
             return Err(format!(
-                "{name}: {} measurements; at least 10 are needed",
-                times_s.len()
+                "{name}: {n} measurement{}; at least 10 are needed",
+                if n == 1 { "" } else { "s" }
             ));
         }
         Ok(Measurement {
@@ -126,43 +132,82 @@ impl Measurement {
     }
 }
 
+/// The camera's frames from this long before a step's start until
+/// `REST_UNTIL_S` before it show the instrument at rest (the run rests
+/// `2 * REST_S` before each step, the last step's settling included): they
+/// give the step's zero and the camera's noise.
+const REST_FROM_S: f64 = 2.0 * super::REST_S - 0.1;
+/// Keeps the rest clear of the motion's start even when the offset is a few
+/// milliseconds off.
+const REST_UNTIL_S: f64 = 0.02;
+/// At least this many rest frames make a step's zero.
+const MIN_REST_FRAMES: usize = 3;
+
 /// A step of the recording: its times and, per control tick, the ideal and
 /// the console's estimate of the displacement.
 #[derive(Clone, Debug)]
 struct RecordedStep {
     step: Step,
     start_s: f64,
-    /// The last tick before the step: (console time, ideal, estimate), from
-    /// which its displacements count, as in the run itself.
-    base: (f64, f64, f64),
-    /// (console time, ideal, estimate), absolute.
-    ticks: Vec<(f64, f64, f64)>,
-    handovers: Vec<bool>,
+    /// (console time, ideal, estimate, handover), absolute; the first is
+    /// the last tick before the step, at rest, from which its displacements
+    /// count, as in the run itself.
+    ticks: Vec<(f64, f64, f64, bool)>,
     handover_total: u64,
+}
+
+impl RecordedStep {
+    fn base(&self) -> (f64, f64, f64, bool) {
+        self.ticks[0]
+    }
+
+    fn end_s(&self) -> f64 {
+        self.ticks.last().map_or(self.start_s, |t| t.0)
+    }
+
+    fn rest_s(&self) -> (f64, f64) {
+        (self.start_s - REST_FROM_S, self.start_s - REST_UNTIL_S)
+    }
+
+    /// Ideal and estimate at console time `t`, linearly between ticks (held
+    /// before the first and after the last), and whether the tick at or
+    /// before `t` was in a handover.
+    fn at(&self, t: f64) -> (f64, f64, bool) {
+        let ts = &self.ticks;
+        let i = ts.partition_point(|x| x.0 <= t);
+        if i == 0 {
+            return (ts[0].1, ts[0].2, ts[0].3);
+        }
+        if i == ts.len() {
+            let l = ts[i - 1];
+            return (l.1, l.2, l.3);
+        }
+        let (a, b) = (ts[i - 1], ts[i]);
+        let f = (t - a.0) / (b.0 - a.0);
+        (a.1 + (b.1 - a.1) * f, a.2 + (b.2 - a.2) * f, a.3)
+    }
 }
 
 fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
     let mut out: Vec<RecordedStep> = Vec::new();
     let mut current: Option<RecordedStep> = None;
     let mut last_handovers = 0;
-    let mut base = None;
-    let mut last_tick = None;
+    let mut base_handovers = 0;
+    let mut last_tick: Option<&crate::control::ControlReport> = None;
     for e in &rec.entries {
         match &e.entry {
             Entry::Experiment(StepEvent::Start { step }) => {
                 let a = step.axis;
+                let base = last_tick.map_or((e.time_s, 0.0, 0.0, false), |r| {
+                    (r.time_s, r.ideal[a], r.instrument[a], false)
+                });
                 current = Some(RecordedStep {
                     step: step.clone(),
                     start_s: e.time_s,
-                    base: last_tick
-                        .map_or((e.time_s, 0.0, 0.0), |r: &crate::control::ControlReport| {
-                            (r.time_s, r.ideal[a], r.instrument[a])
-                        }),
-                    ticks: Vec::new(),
-                    handovers: Vec::new(),
+                    ticks: vec![base],
                     handover_total: 0,
                 });
-                base = Some(last_handovers);
+                base_handovers = last_handovers;
             }
             Entry::Experiment(StepEvent::End { .. }) => {
                 if let Some(s) = current.take() {
@@ -175,9 +220,13 @@ fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
                 last_tick = Some(r.as_ref());
                 if let Some(s) = &mut current {
                     let a = s.step.axis;
-                    s.ticks.push((r.time_s, r.ideal[a], r.instrument[a]));
-                    s.handovers.push(r.drive.is_some_and(|d| d.handover));
-                    s.handover_total = r.handovers - base.unwrap_or(r.handovers);
+                    s.ticks.push((
+                        r.time_s,
+                        r.ideal[a],
+                        r.instrument[a],
+                        r.drive.is_some_and(|d| d.handover),
+                    ));
+                    s.handover_total = r.handovers - base_handovers;
                 }
             }
             _ => {}
@@ -186,129 +235,355 @@ fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
     out
 }
 
+impl Measurement {
+    /// The frames from `from` to `to` (its own clock), both included.
+    fn frames(&self, from: f64, to: f64) -> std::ops::Range<usize> {
+        let lo = self.times_s.partition_point(|&t| t < from);
+        let hi = self.times_s.partition_point(|&t| t <= to);
+        lo..hi.max(lo)
+    }
+
+    fn first_s(&self) -> f64 {
+        self.times_s[0]
+    }
+
+    fn last_s(&self) -> f64 {
+        self.times_s[self.times_s.len() - 1]
+    }
+
+    /// The camera's frames at rest before a step, at `offset_s`: their mean,
+    /// count and sum of squared deviations.
+    fn rest(&self, s: &RecordedStep, offset_s: f64) -> (f64, usize, f64) {
+        let (a, b) = s.rest_s();
+        let v = &self.values[self.frames(a - offset_s, b - offset_s)];
+        let n = v.len();
+        let mean = v.iter().sum::<f64>() / n.max(1) as f64;
+        (mean, n, v.iter().map(|x| (x - mean).powi(2)).sum())
+    }
+
+    fn negated(&self) -> Measurement {
+        Measurement {
+            values: self.values.iter().map(|v| -v).collect(),
+            ..self.clone()
+        }
+    }
+
+    /// The typical interval between frames.
+    fn median_interval_s(&self) -> f64 {
+        let mut d: Vec<f64> = self.times_s.windows(2).map(|w| w[1] - w[0]).collect();
+        let mid = d.len() / 2;
+        *d.select_nth_unstable_by(mid, f64::total_cmp).1
+    }
+}
+
+/// How well the measurement matches the console's estimate at one offset:
+/// over the motion of every step it reaches (from its start to its last
+/// tick), each step zeroed on its rest frames (or, without them, on the
+/// mean difference, so that a camera that starts late still aligns).
+#[derive(Clone, Copy, Debug, Default)]
+struct Fit {
+    sum_sq: f64,
+    frames: usize,
+    /// Seconds of the steps' motion the measurement spans.
+    covered_s: f64,
+}
+
+impl Fit {
+    fn rms(&self) -> f64 {
+        (self.sum_sq / self.frames.max(1) as f64).sqrt()
+    }
+}
+
+fn fit(m: &Measurement, steps: &[&RecordedStep], offset_s: f64, stride: usize) -> Fit {
+    let mut f = Fit::default();
+    let (first, last) = (m.first_s() + offset_s, m.last_s() + offset_s);
+    for s in steps {
+        let (start, end) = (s.start_s, s.end_s());
+        f.covered_s += (end.min(last) - start.max(first)).max(0.0);
+        let r = m.frames(start - offset_s, end - offset_s);
+        if r.is_empty() {
+            continue;
+        }
+        let estimate = |j: usize| s.at(m.times_s[j] + offset_s).1;
+        let (rest, n_rest, _) = m.rest(s, offset_s);
+        let zero = if n_rest >= MIN_REST_FRAMES {
+            rest - s.base().2
+        } else {
+            let n = r.clone().step_by(stride).count() as f64;
+            r.clone()
+                .step_by(stride)
+                .map(|j| m.values[j] - estimate(j))
+                .sum::<f64>()
+                / n
+        };
+        for j in r.step_by(stride) {
+            f.sum_sq += (m.values[j] - zero - estimate(j)).powi(2);
+            f.frames += 1;
+        }
+    }
+    f
+}
+
 /// The offset (console time = measurement time + offset) that best matches
-/// the measured displacement of every step to the estimate, and how well.
+/// the measurement to the console's estimate, over every offset at which it
+/// spans at least half of the steps' motion: a coarse scan over the whole
+/// range, then finer around the best. Where two minima fit about as well
+/// (repeated steps shifted by one), the one that explains more of the
+/// motion wins.
+fn search(m: &Measurement, steps: &[&RecordedStep]) -> Option<(f64, Fit)> {
+    let motion_s: f64 = steps.iter().map(|s| s.end_s() - s.start_s).sum();
+    let shortest = steps
+        .iter()
+        .map(|s| s.end_s() - s.start_s)
+        .fold(f64::INFINITY, f64::min);
+    let (lo, hi) = (
+        steps[0].start_s - REST_FROM_S - m.last_s(),
+        steps[steps.len() - 1].end_s() - m.first_s(),
+    );
+    let valid = |f: &Fit| f.covered_s >= 0.5 * motion_s - 1e-9 && f.frames >= 10;
+    let rate = m.times_s.len() as f64 / (m.last_s() - m.first_s()).max(1e-9);
+    let stride = ((rate * motion_s / 3000.0).ceil() as usize).max(1);
+    let h = (shortest / 20.0).clamp(0.005, 0.05);
+    let n = ((hi - lo) / h).ceil().max(0.0) as usize;
+    let grid: Vec<(f64, Fit)> = (0..=n)
+        .map(|k| {
+            let o = lo + k as f64 * h;
+            (o, fit(m, steps, o, stride))
+        })
+        .collect();
+    let ok = |k: usize| valid(&grid[k].1);
+    let minima: Vec<usize> = (0..grid.len())
+        .filter(|&k| ok(k))
+        .filter(|&k| {
+            let r = grid[k].1.rms();
+            (k == 0 || !ok(k - 1) || grid[k - 1].1.rms() >= r)
+                && (k + 1 == grid.len() || !ok(k + 1) || grid[k + 1].1.rms() > r)
+        })
+        .collect();
+    let best = minima
+        .iter()
+        .map(|&k| grid[k].1.rms())
+        .fold(f64::INFINITY, f64::min);
+    let &k = minima
+        .iter()
+        .filter(|&&k| grid[k].1.rms() <= 1.5 * best)
+        .max_by(|&&a, &&b| {
+            let (fa, fb) = (grid[a].1, grid[b].1);
+            if (fa.covered_s - fb.covered_s).abs() > 1e-6 {
+                fa.covered_s.total_cmp(&fb.covered_s)
+            } else {
+                fb.rms().total_cmp(&fa.rms())
+            }
+        })?;
+    let refine = |centre: f64, half: f64, step: f64| -> (f64, Fit) {
+        let n = (2.0 * half / step).round() as usize;
+        (0..=n)
+            .map(|i| centre - half + i as f64 * step)
+            .map(|o| (o, fit(m, steps, o, 1)))
+            .filter(|(_, f)| valid(f))
+            .min_by(|a, b| a.1.rms().total_cmp(&b.1.rms()))
+            .unwrap_or((centre, fit(m, steps, centre, 1)))
+    };
+    let (o, _) = refine(grid[k].0, 1.5 * h, 0.001);
+    Some(refine(o, 0.0015, 0.0001))
+}
+
+/// The measurement's noise, from its frames at rest before the steps.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Alignment {
-    pub offset_s: f64,
-    /// RMS difference between measured and estimated displacement.
-    pub rms: f64,
+pub struct Noise {
+    /// Standard deviation about each rest's mean (axis units).
+    pub sd: f64,
+    /// Rest frames it is estimated from.
+    pub frames: usize,
     pub steps: usize,
 }
 
-fn cost(m: &Measurement, steps: &[&RecordedStep], offset: f64, stride: usize) -> Option<f64> {
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    for s in steps {
-        let (t0, _, e0) = s.base;
-        let m0 = m.at(t0 - offset)?;
-        for &(t, _, e) in s.ticks.iter().step_by(stride) {
-            let v = m.at(t - offset)?;
-            sum += ((v - m0) - (e - e0)).powi(2);
-            n += 1;
-        }
+impl Noise {
+    /// The mean absolute error the noise alone gives a perfectly tracking
+    /// robot: a Gaussian's mean absolute value, sd * sqrt(2/pi), with the
+    /// zero's own uncertainty (the mean of a rest's frames) added.
+    pub fn implied_mae(&self) -> f64 {
+        let per_step = self.frames as f64 / self.steps.max(1) as f64;
+        self.sd * (2.0 / std::f64::consts::PI).sqrt() * (1.0 + 1.0 / per_step.max(1.0)).sqrt()
     }
-    (n > 0).then(|| (sum / n as f64).sqrt())
 }
 
-/// Finds the time offset; errors name what does not fit.
-pub fn align(m: &Measurement, rec: &Recording) -> Result<(Alignment, Vec<StepResult>), String> {
+/// A measurement aligned to a recording, and the steps' errors at its own
+/// frames.
+#[derive(Clone, Debug)]
+pub struct Analysis {
+    /// Console time minus measurement time, s.
+    pub offset_s: f64,
+    /// RMS difference between the measured displacement and the console's
+    /// estimate over the analysed steps' motion.
+    pub rms: f64,
+    /// Frames compared.
+    pub frames: usize,
+    pub noise: Noise,
+    /// The analysed steps.
+    pub results: Vec<StepResult>,
+    /// Steps the measurement does not fully cover, each with the reason.
+    pub left_out: Vec<String>,
+    /// Steps of this axis in the recording.
+    pub steps_recorded: usize,
+}
+
+/// Why the measurement does not cover a step (its rest before, its motion
+/// and its settling) at `offset_s`; times on both clocks. A camera samples:
+/// ends within one frame interval of the step's count as covering it.
+fn coverage_problem(
+    m: &Measurement,
+    s: &RecordedStep,
+    offset_s: f64,
+    frame_s: f64,
+) -> Option<String> {
+    let max_gap_s = (5.0 * frame_s).max(0.1);
+    let (from, to) = (s.rest_s().0, s.end_s());
+    let both = |t: f64| format!("{t:.2} s console time, {:.2} s camera time", t - offset_s);
+    let label = format!("step {} ({})", s.step.index + 1, s.step.label());
+    if m.first_s() + offset_s > from + frame_s {
+        return Some(format!(
+            "{label}: the measurement starts at {}, after the step's rest begins at {}",
+            both(m.first_s() + offset_s),
+            both(from)
+        ));
+    }
+    if m.last_s() + offset_s < to - frame_s {
+        return Some(format!(
+            "{label}: the measurement ends at {}, before the step ends at {}",
+            both(m.last_s() + offset_s),
+            both(to)
+        ));
+    }
+    let r = m.frames(from - offset_s, to - offset_s);
+    let (lo, hi) = (r.start.saturating_sub(1), (r.end + 1).min(m.times_s.len()));
+    if let Some(w) = m.times_s[lo..hi]
+        .windows(2)
+        .find(|w| w[1] - w[0] > max_gap_s)
+    {
+        return Some(format!(
+            "{label}: the measurement has no frame for {:.2} s from {}",
+            w[1] - w[0],
+            both(w[0] + offset_s)
+        ));
+    }
+    let (_, n, _) = m.rest(s, offset_s);
+    if n < MIN_REST_FRAMES {
+        return Some(format!(
+            "{label}: {n} frames at rest before it, at least {MIN_REST_FRAMES} are needed for its zero"
+        ));
+    }
+    None
+}
+
+/// Aligns the measurement to the recording and computes each step's error
+/// at the measurement's frames; errors name what does not fit.
+pub fn analyze(m: &Measurement, rec: &Recording) -> Result<Analysis, String> {
     let all = recorded_steps(rec);
     let steps: Vec<&RecordedStep> = all
         .iter()
-        .filter(|s| s.step.axis == m.axis && !s.ticks.is_empty())
+        .filter(|s| s.step.axis == m.axis && s.ticks.len() > 1)
         .collect();
     let axis_name = m.axis.name();
+    let unit = m.axis.unit();
     if steps.is_empty() {
         return Err(format!(
             "{}: the recording has no completed {axis_name} step to compare it with",
             m.name
         ));
     }
-    let first = steps[0].base.0;
-    let last = steps
-        .last()
-        .and_then(|s| s.ticks.last())
-        .map_or(first, |t| t.0);
-    let (m_first, m_last) = (m.times_s[0], *m.times_s.last().unwrap_or(&0.0));
-    let span_rec = last - first;
-    let span_m = m_last - m_first;
-    if span_m + 1e-6 < span_rec {
+    let motion_s: f64 = steps.iter().map(|s| s.end_s() - s.start_s).sum();
+    let span_m = m.last_s() - m.first_s();
+    if span_m < 0.5 * motion_s {
         return Err(format!(
-            "{}: the measurement covers {span_m:.1} s ({m_first:.2} to {m_last:.2} s) but the recording's {} {axis_name} steps span {span_rec:.1} s: the measurement is partial",
+            "{}: the measurement covers {span_m:.1} s (camera time {:.2} to {:.2} s), less than half of the {motion_s:.1} s the recording's {} {axis_name} step{} move and settle: the measurement is partial",
             m.name,
-            steps.len()
+            m.first_s(),
+            m.last_s(),
+            steps.len(),
+            if steps.len() == 1 { "" } else { "s" }
         ));
     }
-    // Every offset that puts all steps inside the measurement, coarse then
-    // fine.
-    let (lo, hi) = (first - m_first, last - m_last);
-    let (lo, hi) = (hi.min(lo), hi.max(lo));
-    let search = |from: f64, to: f64, step: f64, stride: usize| {
-        let mut best: Option<(f64, f64)> = None;
-        let mut o = from;
-        while o <= to + 1e-9 {
-            if let Some(c) = cost(m, &steps, o, stride) {
-                if best.is_none_or(|(_, b)| c < b) {
-                    best = Some((o, c));
-                }
-            }
-            o += step;
-        }
-        best
-    };
-    let coarse_step = 0.1;
-    let (o, _) = search(lo, hi, coarse_step, 20).ok_or_else(|| {
-        format!(
-            "{}: no time offset puts every {axis_name} step inside the measurement",
-            m.name
-        )
-    })?;
-    let (o, _) = search((o - 0.2).max(lo), (o + 0.2).min(hi), 0.002, 4).unwrap_or((o, 0.0));
-    let (offset_s, _) =
-        search((o - 0.004).max(lo), (o + 0.004).min(hi), 0.0002, 1).unwrap_or((o, 0.0));
-    let rms = cost(m, &steps, offset_s, 1).unwrap_or(f64::INFINITY);
     let distance = steps.iter().map(|s| s.step.distance).fold(0.0, f64::max);
     let limit = 0.1 * distance;
-    if rms.is_nan() || rms > limit {
+    let fits = |f: &Fit| f.rms() <= limit;
+    let Some((offset_s, best)) = search(m, &steps) else {
         return Err(format!(
-            "{}: the measurement does not match the recording: the best time offset ({offset_s:+.3} s) leaves an RMS difference of {rms:.2} {} from the console's estimate, above {limit:.1} {} (10 % of the step distance); is it the right file, axis and sign?",
-            m.name,
-            m.axis.unit(),
-            m.axis.unit()
+            "{}: no time offset lets the measurement span half of the {axis_name} steps' motion",
+            m.name
         ));
+    };
+    if !fits(&best) {
+        let flipped = search(&m.negated(), &steps).filter(|(_, f)| fits(f));
+        return Err(match flipped {
+            Some((o, f)) => format!(
+                "{}: the measurement matches the recording only with its sign reversed (time offset {o:+.3} s, RMS difference {:.3} {unit}): the camera counts the other way; negate its values so that they count as the console does (insertion positive for translation)",
+                m.name,
+                f.rms()
+            ),
+            None => format!(
+                "{}: the measurement does not match the recording: the best time offset ({offset_s:+.3} s) leaves an RMS difference of {:.2} {unit} from the console's estimate, above {limit:.1} {unit} (10 % of the step distance); is it the right file, axis and sign?",
+                m.name,
+                best.rms()
+            ),
+        });
     }
-    let results = steps
-        .iter()
-        .map(|s| {
-            let (t0, i0, _) = s.base;
-            let m0 = m.at(t0 - offset_s).unwrap_or(0.0);
-            let samples = s
-                .ticks
-                .iter()
-                .zip(&s.handovers)
-                .filter_map(|(&(t, i, _), &h)| {
-                    Some(StepSample {
-                        t_s: t - s.start_s,
-                        ideal: i - i0,
-                        measured: m.at(t - offset_s)? - m0,
-                        handover: h,
-                    })
-                })
-                .collect();
-            StepResult {
-                step: s.step.clone(),
-                samples,
-                handovers: s.handover_total,
-            }
-        })
-        .collect();
-    Ok((
-        Alignment {
-            offset_s,
-            rms,
-            steps: steps.len(),
+    let frame_s = m.median_interval_s();
+    let mut left_out = Vec::new();
+    let mut analysed = Vec::new();
+    for s in &steps {
+        match coverage_problem(m, s, offset_s, frame_s) {
+            Some(p) => left_out.push(p),
+            None => analysed.push(*s),
+        }
+    }
+    let (mut ss, mut dof, mut rest_frames) = (0.0, 0usize, 0usize);
+    let mut results = Vec::new();
+    for s in &analysed {
+        let (zero, n, dev) = m.rest(s, offset_s);
+        ss += dev;
+        dof += n - 1;
+        rest_frames += n;
+        let (_, i0, _, _) = s.base();
+        let samples = m
+            .frames(s.start_s - offset_s, s.end_s() - offset_s)
+            .map(|j| {
+                let t = m.times_s[j] + offset_s;
+                let (ideal, _, handover) = s.at(t);
+                StepSample {
+                    t_s: t - s.start_s,
+                    ideal: ideal - i0,
+                    measured: m.values[j] - zero,
+                    handover,
+                }
+            })
+            .collect();
+        results.push(StepResult {
+            step: s.step.clone(),
+            samples,
+            handovers: s.handover_total,
+        });
+    }
+    let analysed_fit = fit(m, &analysed, offset_s, 1);
+    Ok(Analysis {
+        offset_s,
+        rms: if analysed.is_empty() {
+            best.rms()
+        } else {
+            analysed_fit.rms()
+        },
+        frames: analysed_fit.frames,
+        noise: Noise {
+            sd: if dof > 0 {
+                (ss / dof as f64).sqrt()
+            } else {
+                f64::NAN
+            },
+            frames: rest_frames,
+            steps: analysed.len(),
         },
         results,
-    ))
+        left_out,
+        steps_recorded: steps.len(),
+    })
 }

@@ -324,7 +324,7 @@ pub fn tracking(
         Truth::Simulator => "simulator: the simulated instrument's true position".to_string(),
         Truth::Estimate => "the console's estimate from the clamped carts; for the truth, measure externally and run `roboevi experiment analyze`".to_string(),
     };
-    let written = report::write(&dir, &run.results, &source).map_err(CliError::Runtime)?;
+    let written = report::write(&dir, &run.results, &source, &[]).map_err(CliError::Runtime)?;
     let table = report::table(&run.results);
     writeln!(out, "{}", table.markdown(&source)).map_err(io)?;
     writeln!(
@@ -358,6 +358,7 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
     let rec = read_recording(&args.recording)?;
     let mut results = Vec::new();
     let mut notes = Vec::new();
+    let mut noise = Vec::new();
     let mut axes_seen = Vec::new();
     for path in &args.measured {
         let m = analyze::Measurement::read(path).map_err(CliError::Usage)?;
@@ -369,19 +370,69 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
             )));
         }
         axes_seen.push(m.axis);
-        let (a, r) = analyze::align(&m, &rec).map_err(CliError::Usage)?;
+        let a = analyze::analyze(&m, &rec).map_err(CliError::Usage)?;
+        let (axis, unit) = (m.axis.name(), m.axis.unit());
+        if !a.left_out.is_empty() && (!args.partial || a.results.is_empty()) {
+            return Err(CliError::Usage(format!(
+                "{}: time offset {:+.3} s (console time minus camera time), but {} of the recording's {} {axis} steps {} not fully covered by the measurement (each needs its {:.1} s rest before it, its motion and its settling): {}; {}",
+                path.display(),
+                a.offset_s,
+                a.left_out.len(),
+                a.steps_recorded,
+                if a.left_out.len() == 1 { "is" } else { "are" },
+                2.0 * super::REST_S - 0.1,
+                a.left_out.join("; "),
+                if a.results.is_empty() {
+                    "measure the whole run"
+                } else {
+                    "measure the whole run, or give --partial to analyse the other steps"
+                }
+            )));
+        }
         notes.push(format!(
-            "{}: {} {} steps, time offset {:+.3} s, RMS difference from the console's estimate {:.3} {}",
+            "{}: {} of {} {axis} steps, time offset {:+.3} s (console time minus camera time), RMS difference from the console's estimate {:.3} {unit} over {} frames",
             path.display(),
-            a.steps,
-            m.axis.name(),
+            a.results.len(),
+            a.steps_recorded,
             a.offset_s,
             a.rms,
-            m.axis.unit()
+            a.frames
         ));
-        results.extend(r);
+        for l in &a.left_out {
+            notes.push(format!("{}: left out (--partial): {l}", path.display()));
+        }
+        notes.push(format!(
+            "{}: camera noise at rest {:.3} {unit} SD ({} frames before {} steps): by itself it gives an MAE of about {:.3} {unit}",
+            path.display(),
+            a.noise.sd,
+            a.noise.frames,
+            a.noise.steps,
+            a.noise.implied_mae()
+        ));
+        noise.push((m.axis, path.display().to_string(), a.noise));
+        results.extend(a.results);
     }
     results.sort_by_key(|r| r.step.index);
+    let table = report::table(&results);
+    // The noise adds to every frame's error: where what it gives by itself
+    // is a third of the measured MAE or more, the MAE says more about the
+    // camera than the robot.
+    for c in &table.cells {
+        for (axis, name, n) in &noise {
+            if report::axis_key(*axis) == c.axis && n.implied_mae() * 3.0 >= c.mae {
+                notes.push(format!(
+                    "warning: {name}: at {:+} {}/s ({}) the measured MAE of {:.3} {} is less than 3 times what the camera's noise gives by itself ({:.3} {}): the tracking error there is not resolved by this measurement",
+                    c.velocity,
+                    c.unit,
+                    c.instrument,
+                    c.mae,
+                    c.unit,
+                    n.implied_mae(),
+                    c.unit
+                ));
+            }
+        }
+    }
     let dir = report_dir(&args.out, "analysis")?;
     let source = format!(
         "external measurement ({})",
@@ -391,11 +442,11 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let written = report::write(&dir, &results, &source).map_err(CliError::Runtime)?;
+    let written = report::write(&dir, &results, &source, &notes).map_err(CliError::Runtime)?;
     for n in notes {
         writeln!(out, "{n}").map_err(io)?;
     }
-    writeln!(out, "{}", report::table(&results).markdown(&source)).map_err(io)?;
+    writeln!(out, "{}", table.markdown(&source)).map_err(io)?;
     writeln!(out, "report in {}: {}", dir.display(), written.join(", ")).map_err(io)
 }
 

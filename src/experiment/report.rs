@@ -56,7 +56,7 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
-fn axis_key(a: Axis) -> &'static str {
+pub fn axis_key(a: Axis) -> &'static str {
     match a {
         Axis::Translation => "translation",
         Axis::Rotation => "rotation",
@@ -227,8 +227,14 @@ pub fn csv_field(s: &str) -> String {
 }
 
 /// Writes table.md, table.csv, the per-step samples and one figure per
-/// instrument and axis (SVG and PNG) into `dir`. Returns the files written.
-pub fn write(dir: &Path, results: &[StepResult], source: &str) -> Result<Vec<String>, String> {
+/// instrument and axis (SVG and PNG) into `dir`; `notes` follow the table
+/// in table.md. Returns the files written.
+pub fn write(
+    dir: &Path,
+    results: &[StepResult],
+    source: &str,
+    notes: &[String],
+) -> Result<Vec<String>, String> {
     std::fs::create_dir_all(dir)
         .map_err(|e| format!("cannot create the report folder {}: {e}", dir.display()))?;
     let t = table(results);
@@ -239,7 +245,14 @@ pub fn write(dir: &Path, results: &[StepResult], source: &str) -> Result<Vec<Str
         written.push(name.to_string());
         Ok(())
     };
-    put("table.md", t.markdown(source).as_bytes())?;
+    let mut md = t.markdown(source);
+    if !notes.is_empty() {
+        md.push_str("Notes:\n\n");
+        for n in notes {
+            let _ = writeln!(md, "- {n}");
+        }
+    }
+    put("table.md", md.as_bytes())?;
     put("table.csv", t.csv().as_bytes())?;
     let mut samples = String::from(
         "step,instrument,axis,velocity,repetition,t_s,ideal,measured,abs_error,handover\n",

@@ -2,8 +2,50 @@
 //! binary uses its own part of them.
 #![allow(dead_code)]
 
+use roboevi::config::Config;
+use roboevi::control::ControlLoop;
+use roboevi::experiment::{self, Pace, Protocol, Truth};
 use roboevi::link::{Link, LinkError, LinkHealth, SimLink};
+use roboevi::record::{Recorder, Recording, SessionInfo};
 use roboevi::robot::{Setpoint, Telemetry};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// A fresh scratch folder for one test.
+pub fn scratch(what: &str) -> PathBuf {
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let d = std::env::temp_dir().join(format!(
+        "roboevi-experiment-{}-{what}-{n}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs the protocol on the simulator, recording into `dir`.
+pub fn run_recorded(dir: &Path, p: &Protocol) -> (experiment::Run, Recording) {
+    let config = Config::default();
+    let path = dir.join("recording.mcap");
+    let info = SessionInfo::new("experiment tracking", &config, "simulator");
+    let mut recorder = Recorder::create(&path, &info).unwrap().lossless();
+    let mut make = |_: usize| Ok(ControlLoop::new(&config, Box::new(SimLink::new(&config))));
+    let mut progress = |_: &experiment::Step, _: usize, _: f64, _: f64| {};
+    let run = experiment::run(
+        &mut make,
+        &p.steps(&config),
+        Truth::Simulator,
+        Pace::Virtual,
+        Some(&mut recorder),
+        &AtomicBool::new(false),
+        &mut progress,
+    );
+    recorder.close().unwrap();
+    let rec = Recording::read(&path).unwrap();
+    assert_eq!(rec.damage, None, "a closed recording reads whole");
+    (run, rec)
+}
 
 /// The simulator behind a scripted wire: a port name, windows of console
 /// time without telemetry, faults reported at given robot times, and (as a
