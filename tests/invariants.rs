@@ -145,10 +145,9 @@ fn timing(max_spread: f64, on_schedule_only: bool) -> impl Strategy<Value = Timi
             prop_oneof![Just(0.0), 0.0..max_spread],
             any::<bool>(),
             prop_oneof![Just(0.0), Just(0.02)],
-            // No link delay yet: behind one the strategies still lean on
-            // the guard now and then (the drive counts a gripper settled
-            // only when measured and predicted agree); the README says so.
-            Just(0.0f64),
+            // Link delays: one control period, the serial link's assumed
+            // 10 ms, anything up to 12 ms.
+            prop_oneof![Just(0.0), Just(0.005), Just(0.01), 0.0..0.012f64],
             prop_oneof![Just(None), (100u64..2000, 0.005..0.045f64).prop_map(Some)],
             any::<u64>(),
         )

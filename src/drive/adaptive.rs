@@ -30,7 +30,8 @@
 //! releases while coasting with the instrument.
 
 use super::{
-    DriveParams, Phase, Strategy, StrategyStep, instrument_velocity, moves_with_leader, velocities,
+    DriveParams, Phase, Strategy, StrategyStep, follower_standing_down, instrument_velocity,
+    moves_with_leader, velocities,
 };
 use crate::config::{AxisParams, StrategyName};
 use crate::robot::{
@@ -338,8 +339,7 @@ impl Strategy for Adaptive {
                 grip: GripCommand::Release,
             }
         } else {
-            // Coast with the instrument while the gripper opens.
-            velocities(lead_v, GripCommand::Release)
+            follower_standing_down(tel, l, lead_v, d)
         };
 
         StrategyStep {

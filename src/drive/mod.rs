@@ -16,8 +16,8 @@ pub use guard::GuardReport;
 
 use crate::config::{AxisParams, Config, StrategyName};
 use crate::robot::{
-    Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, PerAxis, PerCart,
-    Setpoint, Telemetry,
+    Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState, PerAxis,
+    PerCart, Setpoint, Telemetry,
 };
 use serde::{Deserialize, Serialize};
 
@@ -431,15 +431,47 @@ pub(crate) fn moves_with_leader(
 ) -> bool {
     // Moving with the leader now, and able to reach the leader's next
     // command within the step as the leader does: both then move alike. (A
-    // command that changes every step, a wiggle, is followed this way.)
+    // command that changes every step, a wiggle, is followed this way.) A
+    // follower whose gripper is already closing gets the leader's command
+    // as the leader does, from the same velocity, so the two stay alike:
+    // it keeps closing while they match, and a late period that leaves the
+    // leader more than one period's change to make does not reopen it (a
+    // clamp command undone one step after it was given, which the guard
+    // then has to stop from releasing the other gripper).
     let f = leader.other();
+    let closing = tel[f].grip.is_engaged();
     Axis::ALL.iter().all(|&a| {
         let vf = tel[f].axes[a].velocity;
         let vl = tel[leader].axes[a].velocity;
         let p = &d.axes[a];
         (vf - vl).abs() <= p.match_tolerance
-            && (lead_v[a] - vl).abs() <= p.acceleration * d.control_period_s
+            && (closing || (lead_v[a] - vl).abs() <= p.acceleration * d.control_period_s)
     })
+}
+
+/// The follower's setpoint outside a handover while its gripper is not
+/// open: it coasts with the instrument and opens, except that a clamp under
+/// way (a handover called off by a new command) is finished while the carts
+/// move alike, and that it keeps holding while the leader does not hold
+/// (yet). So no grip command is undone a step after it was given, and the
+/// guard never has to keep the last holding gripper closed.
+pub(crate) fn follower_standing_down(
+    tel: &PerCart<CartTelemetry>,
+    leader: CartId,
+    lead_v: PerAxis<f64>,
+    d: &DriveParams,
+) -> CartSetpoint {
+    let f = leader.other();
+    let hold = (tel[f].grip == GripState::Clamping && moves_with_leader(tel, leader, lead_v, d))
+        || tel[leader].grip != GripState::Clamped;
+    velocities(
+        lead_v,
+        if hold {
+            GripCommand::Clamp
+        } else {
+            GripCommand::Release
+        },
+    )
 }
 
 /// Velocity part of an axis command, if it is one.

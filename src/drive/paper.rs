@@ -22,7 +22,8 @@
 //!   it releases and returns home instead of matching the velocity.
 
 use super::{
-    DriveParams, Phase, Strategy, StrategyStep, instrument_velocity, moves_with_leader, velocities,
+    DriveParams, Phase, Strategy, StrategyStep, follower_standing_down, instrument_velocity,
+    moves_with_leader, velocities,
 };
 use crate::config::{AxisParams, StrategyName};
 use crate::robot::{
@@ -157,8 +158,7 @@ impl Strategy for Paper {
                 grip: GripCommand::Release,
             }
         } else {
-            // Coast with the instrument while the gripper opens.
-            velocities(lead_v, GripCommand::Release)
+            follower_standing_down(tel, l, lead_v, d)
         };
 
         StrategyStep {

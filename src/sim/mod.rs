@@ -692,4 +692,93 @@ mod tests {
         let a = s.telemetry().carts[CartId::A].axes.trans.position;
         assert!((s.instrument().trans.position - 0.9 * a).abs() < 1e-9);
     }
+
+    /// Faults that overlap in time are separate episodes, one per kind,
+    /// cart and axis, each extended only by itself.
+    #[test]
+    fn overlapping_faults_are_separate_episodes() {
+        let mut s = sim();
+        let hold = vel(0.0, 0.0, GripCommand::Clamp);
+        // Both clamped, the carts apart on both axes at once.
+        s.step(
+            &setpoint(
+                vel(5.0, 20.0, GripCommand::Clamp),
+                vel(0.0, 0.0, GripCommand::Clamp),
+            ),
+            0.1,
+        );
+        s.step(&setpoint(hold, hold), 0.2);
+        // B released, then driven into both of its ends, one after the
+        // other; then both released (no exchange) and A into its end too.
+        s.step(&setpoint(hold, vel(0.0, 0.0, GripCommand::Release)), 0.1);
+        s.step(&setpoint(hold, vel(50.0, 0.0, GripCommand::Release)), 0.4);
+        s.step(
+            &setpoint(hold, vel(50.0, -100.0, GripCommand::Release)),
+            0.6,
+        );
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(
+            &setpoint(release, vel(50.0, -100.0, GripCommand::Release)),
+            0.3,
+        );
+        s.step(
+            &setpoint(
+                vel(50.0, 0.0, GripCommand::Release),
+                vel(50.0, -100.0, GripCommand::Release),
+            ),
+            0.6,
+        );
+        let got: Vec<_> = s
+            .faults()
+            .iter()
+            .map(|f| (f.kind, f.cart, f.axis))
+            .collect();
+        use Axis::{Rotation as R, Translation as T};
+        use FaultKind::*;
+        let want = [
+            (ClampedCartsDiffer, None, Some(T)),
+            (ClampedCartsDiffer, None, Some(R)),
+            (HardEnd, Some(CartId::B), Some(T)),
+            (HardEnd, Some(CartId::B), Some(R)),
+            (InstrumentUnheld, None, None),
+            (HardEnd, Some(CartId::A), Some(T)),
+        ];
+        assert_eq!(got.len(), want.len(), "{got:?}");
+        for w in want {
+            assert_eq!(
+                got.iter().filter(|g| **g == w).count(),
+                1,
+                "{w:?} in {got:?}"
+            );
+        }
+        // Each episode ends when its own condition does: B's ends last to
+        // the end, the clamped carts' difference with their deceleration
+        // after 0.1 s.
+        let f = s.faults();
+        assert!(f[0].end_s < 0.15 && f[1].end_s < 0.15, "{f:?}");
+        let b_trans = f
+            .iter()
+            .find(|e| e.kind == HardEnd && e.cart == Some(CartId::B) && e.axis == Some(T))
+            .unwrap();
+        let a_trans = f
+            .iter()
+            .find(|e| e.kind == HardEnd && e.cart == Some(CartId::A))
+            .unwrap();
+        assert!(b_trans.start_s < 0.7 && a_trans.start_s > 1.7, "{f:?}");
+        assert!((b_trans.end_s - s.telemetry().time_s).abs() < 1e-9, "{f:?}");
+    }
+
+    /// A step of no time (zero, negative, not a number) changes nothing.
+    #[test]
+    fn a_step_of_no_time_changes_nothing() {
+        let mut s = sim();
+        let go = vel(10.0, 10.0, GripCommand::Clamp);
+        s.step(&setpoint(go, go), 0.05);
+        let before = s.telemetry();
+        for d in [0.0, -0.01, f64::NAN, f64::INFINITY] {
+            s.step(&setpoint(go, vel(-10.0, 0.0, GripCommand::Release)), d);
+            assert_eq!(s.telemetry(), before, "a step of {d} s");
+        }
+        assert!(s.faults().is_empty(), "{:?}", s.faults());
+    }
 }
