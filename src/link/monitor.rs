@@ -176,4 +176,36 @@ mod tests {
         assert!(f.contains("clamp at a velocity mismatch, cart B"), "{f}");
         assert!(f.contains("cart at a hard stroke end, cart A"), "{f}");
     }
+
+    /// Clamped carts moving alike, or apart by no more than the tolerance
+    /// (its edge included), are no fault; beyond it they are, with the
+    /// difference as the magnitude.
+    #[test]
+    fn clamped_carts_differ_only_beyond_the_tolerance() {
+        let c = Config::default();
+        let tol = SimParams::from_config(&c).fault_tolerance.trans;
+        let mut m = TelemetryMonitor::new(&c);
+        for (va, vb) in [(5.0, 5.0), (-7.0, -7.0), (0.0, tol), (tol, 0.0)] {
+            m.check(&tel(
+                0.0,
+                cart(0.0, va, GripState::Clamped),
+                cart(0.0, vb, GripState::Clamped),
+            ));
+            assert!(m.take().is_empty(), "A at {va}, B at {vb}");
+        }
+        m.check(&tel(
+            0.1,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 5.0 - 3.0 * tol, GripState::Clamped),
+        ));
+        m.check(&tel(
+            0.2,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 5.0, GripState::Clamped),
+        ));
+        let f = m.new.clone();
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert_eq!(f[0].kind, FaultKind::ClampedCartsDiffer);
+        assert!((f[0].magnitude - 3.0 * tol).abs() < 1e-9, "{f:?}");
+    }
 }

@@ -781,4 +781,78 @@ mod tests {
         }
         assert!(s.faults().is_empty(), "{:?}", s.faults());
     }
+
+    /// Two clamped carts carry the instrument at their mean velocity less
+    /// their mean slip.
+    #[test]
+    fn two_clamped_carts_slip_by_their_mean() {
+        let mut c = Config::default();
+        c.sim.slip_fraction_a = 0.1;
+        c.sim.slip_fraction_b = 0.3;
+        let mut s = SimRobot::from_config(&c);
+        let go = vel(5.0, 20.0, GripCommand::Clamp);
+        s.step(&setpoint(go, go), 1.0);
+        let a = s.telemetry().carts[CartId::A].axes;
+        let inst = s.instrument();
+        assert!(
+            (inst.trans.position - 0.8 * a.trans.position).abs() < 1e-9,
+            "{inst:?} {a:?}"
+        );
+        assert!(
+            (inst.rot.position - 0.8 * a.rot.position).abs() < 1e-9,
+            "{inst:?} {a:?}"
+        );
+        assert!((inst.trans.velocity - 0.8 * 5.0).abs() < 1e-9, "{inst:?}");
+    }
+
+    /// At either hard end a cart stops there (its velocity 0 while it is
+    /// pushed on) and leaves it as soon as it is told to.
+    #[test]
+    fn a_cart_stops_at_either_end_and_leaves_it() {
+        for dir in [1.0, -1.0] {
+            let mut s = sim();
+            let hold = vel(0.0, 0.0, GripCommand::Clamp);
+            s.step(&setpoint(hold, vel(0.0, 0.0, GripCommand::Release)), 0.05);
+            s.step(
+                &setpoint(hold, vel(dir * 50.0, 0.0, GripCommand::Release)),
+                1.0,
+            );
+            let b = s.telemetry().carts[CartId::B].axes.trans;
+            assert_eq!(b.position, dir * 8.75, "pushed toward {dir}");
+            assert_eq!(b.velocity, 0.0, "pushed toward {dir}");
+            s.step(
+                &setpoint(hold, vel(-dir * 5.0, 0.0, GripCommand::Release)),
+                0.1,
+            );
+            let b = s.telemetry().carts[CartId::B].axes.trans;
+            assert!(dir * b.position < 8.75 - 0.1, "left the end {dir}: {b:?}");
+            assert!((b.velocity + dir * 5.0).abs() < 1e-9, "{b:?}");
+        }
+    }
+
+    /// A fault's magnitude is the velocity difference; its episode starts
+    /// at the start of the substep in which it was first seen.
+    #[test]
+    fn a_fault_is_timed_and_sized() {
+        let mut s = sim();
+        let sub = s.params.substep_s;
+        let apart = setpoint(
+            vel(5.0, 0.0, GripCommand::Clamp),
+            vel(2.0, 0.0, GripCommand::Clamp),
+        );
+        let mut before = s.telemetry().time_s;
+        while s.faults().is_empty() {
+            before = s.telemetry().time_s;
+            s.step(&apart, sub);
+        }
+        let f = s.faults()[0];
+        assert!(
+            (f.start_s - before).abs() < 1e-12,
+            "{f:?} first seen after {before} s"
+        );
+        s.step(&apart, 0.2);
+        let f = s.faults()[0];
+        assert!((f.magnitude - 3.0).abs() < 1e-6, "{f:?}");
+        assert!((f.end_s - s.telemetry().time_s).abs() < 1e-12, "{f:?}");
+    }
 }
