@@ -54,7 +54,9 @@ impl TelemetryMonitor {
                     if d > tol {
                         now.push(((FaultKind::ClampedCartsDiffer, None, Some(axis)), d));
                     }
-                    Some(0.5 * (v(CartId::A) + v(CartId::B)))
+                    // Both clamped: neither is in a transition to compare
+                    // with the instrument.
+                    None
                 }
                 (true, false) => Some(v(CartId::A)),
                 (false, true) => Some(v(CartId::B)),
@@ -207,5 +209,30 @@ mod tests {
         assert_eq!(f.len(), 1, "{f:?}");
         assert_eq!(f[0].kind, FaultKind::ClampedCartsDiffer);
         assert!((f[0].magnitude - 3.0 * tol).abs() < 1e-9, "{f:?}");
+    }
+
+    /// A gripper that opens while its cart moves otherwise than the
+    /// instrument held by the other is a release at a mismatch.
+    #[test]
+    fn a_release_at_a_mismatch_is_seen() {
+        let mut m = TelemetryMonitor::new(&Config::default());
+        m.check(&tel(
+            0.0,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, 5.0, GripState::Releasing),
+        ));
+        assert!(m.new.is_empty(), "{:?}", m.new);
+        m.check(&tel(
+            0.1,
+            cart(0.0, 5.0, GripState::Clamped),
+            cart(0.0, -5.0, GripState::Releasing),
+        ));
+        let f = m.new.clone();
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert_eq!(
+            (f[0].kind, f[0].cart),
+            (FaultKind::ReleaseMismatch, Some(CartId::B))
+        );
+        assert!((f[0].magnitude - 10.0).abs() < 1e-9, "{f:?}");
     }
 }
