@@ -260,7 +260,7 @@ fn damaged_and_foreign_files_are_named_and_read_up_to_the_damage() {
     let r = Recording::read(&cut).unwrap();
     let d = r.damage.clone().unwrap();
     assert!(
-        d.contains("truncated at byte") && d.contains("cut.mcap"),
+        d.contains("truncated inside the record at byte") && d.contains("cut.mcap"),
         "{d}"
     );
     let n = r.controls().count();

@@ -188,51 +188,59 @@ impl RecordedStep {
     }
 }
 
-fn recorded_steps(rec: &Recording) -> Vec<RecordedStep> {
-    let mut out: Vec<RecordedStep> = Vec::new();
-    let mut current: Option<RecordedStep> = None;
-    let mut last_handovers = 0;
-    let mut base_handovers = 0;
-    let mut last_tick: Option<&crate::control::ControlReport> = None;
-    for e in &rec.entries {
-        match &e.entry {
-            Entry::Experiment(StepEvent::Start { step }) => {
-                let a = step.axis;
-                let base = last_tick.map_or((e.time_s, 0.0, 0.0, false), |r| {
-                    (r.time_s, r.ideal[a], r.instrument[a], false)
-                });
-                current = Some(RecordedStep {
-                    step: step.clone(),
-                    start_s: e.time_s,
-                    ticks: vec![base],
-                    handover_total: 0,
-                });
-                base_handovers = last_handovers;
-            }
-            Entry::Experiment(StepEvent::End { .. }) => {
-                if let Some(s) = current.take() {
-                    out.push(s);
+/// The steps of a recording, read once (as a stream: a recording of any
+/// length holds only its steps' ticks, about 40 bytes each, 29 MB for an
+/// hour of steps at 200 Hz), for every measurement to be aligned to.
+pub struct Steps(Vec<RecordedStep>);
+
+impl Steps {
+    pub fn of(stamps: impl IntoIterator<Item = crate::record::Stamp>) -> Steps {
+        let mut out: Vec<RecordedStep> = Vec::new();
+        let mut current: Option<RecordedStep> = None;
+        let mut last_handovers = 0;
+        let mut base_handovers = 0;
+        let mut last_tick: Option<(f64, crate::robot::PerAxis<f64>, crate::robot::PerAxis<f64>)> =
+            None;
+        for e in stamps {
+            match e.entry {
+                Entry::Experiment(StepEvent::Start { step }) => {
+                    let a = step.axis;
+                    let base = last_tick.map_or((e.time_s, 0.0, 0.0, false), |(t, i, m)| {
+                        (t, i[a], m[a], false)
+                    });
+                    current = Some(RecordedStep {
+                        step,
+                        start_s: e.time_s,
+                        ticks: vec![base],
+                        handover_total: 0,
+                    });
+                    base_handovers = last_handovers;
                 }
-            }
-            Entry::Experiment(StepEvent::Interrupted { .. }) => current = None,
-            Entry::Control(r) => {
-                last_handovers = r.handovers;
-                last_tick = Some(r.as_ref());
-                if let Some(s) = &mut current {
-                    let a = s.step.axis;
-                    s.ticks.push((
-                        r.time_s,
-                        r.ideal[a],
-                        r.instrument[a],
-                        r.drive.is_some_and(|d| d.handover),
-                    ));
-                    s.handover_total = r.handovers - base_handovers;
+                Entry::Experiment(StepEvent::End { .. }) => {
+                    if let Some(s) = current.take() {
+                        out.push(s);
+                    }
                 }
+                Entry::Experiment(StepEvent::Interrupted { .. }) => current = None,
+                Entry::Control(r) => {
+                    last_handovers = r.handovers;
+                    last_tick = Some((r.time_s, r.ideal, r.instrument));
+                    if let Some(s) = &mut current {
+                        let a = s.step.axis;
+                        s.ticks.push((
+                            r.time_s,
+                            r.ideal[a],
+                            r.instrument[a],
+                            r.drive.is_some_and(|d| d.handover),
+                        ));
+                        s.handover_total = r.handovers - base_handovers;
+                    }
+                }
+                _ => {}
             }
-            _ => {}
         }
+        Steps(out)
     }
-    out
 }
 
 impl Measurement {
@@ -476,11 +484,16 @@ fn coverage_problem(
     None
 }
 
-/// Aligns the measurement to the recording and computes each step's error
-/// at the measurement's frames; errors name what does not fit.
+/// Aligns the measurement to a recording read whole.
 pub fn analyze(m: &Measurement, rec: &Recording) -> Result<Analysis, String> {
-    let all = recorded_steps(rec);
+    analyze_steps(m, &Steps::of(rec.entries.iter().cloned()))
+}
+
+/// Aligns the measurement to the recording's steps and computes each
+/// step's error at the measurement's frames; errors name what does not fit.
+pub fn analyze_steps(m: &Measurement, all: &Steps) -> Result<Analysis, String> {
     let steps: Vec<&RecordedStep> = all
+        .0
         .iter()
         .filter(|s| s.step.axis == m.axis && s.ticks.len() > 1)
         .collect();

@@ -24,26 +24,30 @@ pub fn read_recording(path: &Path) -> Result<Recording, CliError> {
 }
 
 pub fn export(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
-    let rec = read_recording(&args.file)?;
+    let mut stream = record::Stream::open(&args.file).map_err(CliError::Runtime)?;
     let rows = if args.csv.as_os_str() == "-" {
         let mut w = std::io::BufWriter::new(out);
-        record::export::csv(&rec, &mut w).map_err(io)?
+        record::export::csv(&mut stream, &mut w).map_err(io)?.0
     } else {
         let f = std::fs::File::create(&args.csv)
             .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", args.csv.display())))?;
         let mut w = std::io::BufWriter::new(f);
-        let n = record::export::csv(&rec, &mut w)
+        let (n, last_s) = record::export::csv(&mut stream, &mut w)
             .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", args.csv.display())))?;
         writeln!(
             out,
             "{} rows ({:.2} s) written to {}",
             n,
-            rec.end_s(),
+            last_s,
             args.csv.display()
         )
         .map_err(io)?;
         n
     };
+    // Known once the whole file is read.
+    if let Some(d) = stream.damage() {
+        eprintln!("roboevi: warning: {d}");
+    }
     if rows == 0 {
         eprintln!("roboevi: warning: the recording holds no control reports");
     }
@@ -355,7 +359,11 @@ pub fn tracking(
 }
 
 pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> {
-    let rec = read_recording(&args.recording)?;
+    let mut stream = record::Stream::open(&args.recording).map_err(CliError::Runtime)?;
+    let steps = analyze::Steps::of(stream.by_ref());
+    if let Some(d) = stream.damage() {
+        eprintln!("roboevi: warning: {d}");
+    }
     let mut results = Vec::new();
     let mut notes = Vec::new();
     let mut noise = Vec::new();
@@ -370,7 +378,7 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
             )));
         }
         axes_seen.push(m.axis);
-        let a = analyze::analyze(&m, &rec).map_err(CliError::Usage)?;
+        let a = analyze::analyze_steps(&m, &steps).map_err(CliError::Usage)?;
         let (axis, unit) = (m.axis.name(), m.axis.unit());
         if !a.left_out.is_empty() && (!args.partial || a.results.is_empty()) {
             return Err(CliError::Usage(format!(

@@ -2,7 +2,6 @@
 //! named with their units, for pandas (`pd.read_csv`) or MATLAB
 //! (`readtable`).
 
-use super::Recording;
 use crate::control::ControlReport;
 use crate::robot::{CartId, PerCart};
 use std::io::{self, Write};
@@ -72,14 +71,20 @@ pub fn write_row(w: &mut impl Write, r: &ControlReport) -> io::Result<()> {
     )
 }
 
-/// Writes every control report; returns the rows written.
-pub fn csv(rec: &Recording, w: &mut impl Write) -> io::Result<usize> {
+/// Writes every control report of a recording as it is read (one message
+/// in memory at a time); returns the rows written and the console time of
+/// the last message.
+pub fn csv(stream: &mut super::Stream, w: &mut impl Write) -> io::Result<(usize, f64)> {
     writeln!(w, "{HEADER}")?;
     let mut n = 0;
-    for r in rec.controls() {
-        write_row(w, r)?;
-        n += 1;
+    let mut last_s = 0.0;
+    for stamp in stream {
+        last_s = stamp.time_s;
+        if let super::Entry::Control(r) = &stamp.entry {
+            write_row(w, r)?;
+            n += 1;
+        }
     }
     w.flush()?;
-    Ok(n)
+    Ok((n, last_s))
 }

@@ -1,184 +1,142 @@
-//! The part of MCAP (https://mcap.dev/spec) a recording needs: Header,
-//! Metadata, Schema and Channel records, then Message records in LZ4
-//! compressed Chunks (one every quarter second, when the recorder flushes),
-//! closed by DataEnd, Footer and the magic. There is no index (no summary,
-//! no message indexes): Foxglove and the `mcap` tools read such files from
-//! the start, and a file cut anywhere is valid up to its last whole chunk,
-//! which is what a recorder that may be killed needs.
+//! Recordings as MCAP (https://mcap.dev/spec), written and read with
+//! Foxglove's `mcap` crate: messages in LZ4 chunks with CRCs, a chunk
+//! closed at least every quarter second (when the recorder flushes), and,
+//! when the recording is closed, the summary (schemas, channels, chunk
+//! indexes, statistics) that lets tools seek. A file cut anywhere, by a
+//! kill or a full disk, is valid up to its last whole chunk.
 //!
-//! The reader reads what it can and says where and why it stopped.
+//! Reading streams the file: one chunk at a time is held in memory, never
+//! the whole file. A reader says where and why a file stopped before its
+//! end.
 
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt;
+use std::io::{Read, Seek, Write};
 
-pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+use mcap::McapError;
+use mcap::records::{MessageHeader, Record};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-pub const OP_HEADER: u8 = 0x01;
-pub const OP_FOOTER: u8 = 0x02;
-pub const OP_SCHEMA: u8 = 0x03;
-pub const OP_CHANNEL: u8 = 0x04;
-pub const OP_MESSAGE: u8 = 0x05;
-pub const OP_CHUNK: u8 = 0x06;
-pub const OP_METADATA: u8 = 0x0C;
-pub const OP_DATA_END: u8 = 0x0F;
+/// A record (or a chunk's content) larger than this is taken for damage,
+/// not data: the recorder's chunks are about 1 MiB.
+const MAX_RECORD: usize = 64 << 20;
 
-/// A record larger than this is taken for damage, not data.
-const MAX_RECORD: u64 = 64 << 20;
+/// Uncompressed size at which the writer closes a chunk even before the
+/// next flush is due.
+const CHUNK_BYTES: u64 = 1 << 20;
 
-fn put_str(out: &mut Vec<u8>, s: &str) {
-    out.extend_from_slice(&(s.len() as u32).to_le_bytes());
-    out.extend_from_slice(s.as_bytes());
+/// One channel: its topic, and the JSON Schema of its messages.
+pub struct ChannelSpec<'a> {
+    pub topic: &'a str,
+    pub schema_name: &'a str,
+    pub schema: &'a [u8],
 }
 
-fn put_bytes(out: &mut Vec<u8>, b: &[u8]) {
-    out.extend_from_slice(&(b.len() as u32).to_le_bytes());
-    out.extend_from_slice(b);
+/// Writes a recording: JSON messages on JSON Schema channels.
+pub struct Writer<W: Write + Seek> {
+    inner: mcap::Writer<W>,
+    channels: HashMap<String, u16>,
 }
 
-fn put_map(out: &mut Vec<u8>, pairs: &[(String, String)]) {
-    let mut body = Vec::new();
-    for (k, v) in pairs {
-        put_str(&mut body, k);
-        put_str(&mut body, v);
+fn failed(e: McapError) -> String {
+    match e {
+        McapError::Io(e) => e.to_string(),
+        e => e.to_string(),
     }
-    put_bytes(out, &body);
 }
 
-fn record(op: u8, body: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(9 + body.len());
-    out.push(op);
-    out.extend_from_slice(&(body.len() as u64).to_le_bytes());
-    out.extend_from_slice(body);
-    out
-}
+impl<W: Write + Seek> Writer<W> {
+    /// Writes the header, the metadata record and every channel.
+    pub fn create(
+        out: W,
+        library: &str,
+        metadata: (&str, BTreeMap<String, String>),
+        channels: &[ChannelSpec],
+    ) -> Result<Self, String> {
+        let mut inner = mcap::WriteOptions::new()
+            .library(library)
+            .compression(Some(mcap::Compression::Lz4))
+            .chunk_size(Some(CHUNK_BYTES))
+            // Each chunk is built in memory and written whole: the file
+            // always ends at a record boundary once a flush is done.
+            .disable_seeking(true)
+            .create(out)
+            .map_err(failed)?;
+        inner
+            .write_metadata(&mcap::records::Metadata {
+                name: metadata.0.into(),
+                metadata: metadata.1,
+            })
+            .map_err(failed)?;
+        let mut ids = HashMap::new();
+        for c in channels {
+            let schema = inner
+                .add_schema(c.schema_name, "jsonschema", c.schema)
+                .map_err(failed)?;
+            let id = inner
+                .add_channel(schema, c.topic, "json", &BTreeMap::new())
+                .map_err(failed)?;
+            ids.insert(c.topic.to_string(), id);
+        }
+        Ok(Writer {
+            inner,
+            channels: ids,
+        })
+    }
 
-pub fn header(profile: &str, library: &str) -> Vec<u8> {
-    let mut b = Vec::new();
-    put_str(&mut b, profile);
-    put_str(&mut b, library);
-    record(OP_HEADER, &b)
-}
-
-pub fn metadata(name: &str, pairs: &[(String, String)]) -> Vec<u8> {
-    let mut b = Vec::new();
-    put_str(&mut b, name);
-    put_map(&mut b, pairs);
-    record(OP_METADATA, &b)
-}
-
-pub fn schema(id: u16, name: &str, encoding: &str, data: &[u8]) -> Vec<u8> {
-    let mut b = Vec::new();
-    b.extend_from_slice(&id.to_le_bytes());
-    put_str(&mut b, name);
-    put_str(&mut b, encoding);
-    put_bytes(&mut b, data);
-    record(OP_SCHEMA, &b)
-}
-
-pub fn channel(id: u16, schema_id: u16, topic: &str, encoding: &str) -> Vec<u8> {
-    let mut b = Vec::new();
-    b.extend_from_slice(&id.to_le_bytes());
-    b.extend_from_slice(&schema_id.to_le_bytes());
-    put_str(&mut b, topic);
-    put_str(&mut b, encoding);
-    put_map(&mut b, &[]);
-    record(OP_CHANNEL, &b)
-}
-
-pub fn message(channel: u16, sequence: u32, log_time_ns: u64, data: &[u8]) -> Vec<u8> {
-    let mut b = Vec::with_capacity(22 + data.len());
-    b.extend_from_slice(&channel.to_le_bytes());
-    b.extend_from_slice(&sequence.to_le_bytes());
-    b.extend_from_slice(&log_time_ns.to_le_bytes());
-    b.extend_from_slice(&log_time_ns.to_le_bytes());
-    b.extend_from_slice(data);
-    record(OP_MESSAGE, &b)
-}
-
-/// A Chunk of whole records (messages), LZ4-compressed, with the log time
-/// span of its messages.
-pub fn chunk(records: &[u8], start_ns: u64, end_ns: u64) -> Vec<u8> {
-    use std::io::Write;
-    // The frame's content checksum makes a damaged chunk fail to open,
-    // rather than open to wrong bytes.
-    let info = lz4_flex::frame::FrameInfo::new().content_checksum(true);
-    let mut enc = lz4_flex::frame::FrameEncoder::with_frame_info(info, Vec::new());
-    // Writing into a Vec cannot fail.
-    let compressed = enc
-        .write_all(records)
-        .map_err(lz4_flex::frame::Error::from)
-        .and_then(|_| enc.finish())
-        .unwrap_or_default();
-    let mut b = Vec::with_capacity(40 + compressed.len());
-    b.extend_from_slice(&start_ns.to_le_bytes());
-    b.extend_from_slice(&end_ns.to_le_bytes());
-    b.extend_from_slice(&(records.len() as u64).to_le_bytes());
-    b.extend_from_slice(&0u32.to_le_bytes());
-    put_str(&mut b, "lz4");
-    b.extend_from_slice(&(compressed.len() as u64).to_le_bytes());
-    b.extend_from_slice(&compressed);
-    record(OP_CHUNK, &b)
-}
-
-/// DataEnd, an empty summary's Footer and the closing magic. CRCs are 0:
-/// "not computed", which the format allows.
-pub fn trailer() -> Vec<u8> {
-    let mut out = record(OP_DATA_END, &0u32.to_le_bytes());
-    let mut f = Vec::new();
-    f.extend_from_slice(&0u64.to_le_bytes());
-    f.extend_from_slice(&0u64.to_le_bytes());
-    f.extend_from_slice(&0u32.to_le_bytes());
-    out.extend(record(OP_FOOTER, &f));
-    out.extend_from_slice(MAGIC);
-    out
-}
-
-/// One record as read back.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Record {
-    Header {
-        profile: String,
-    },
-    Metadata {
-        name: String,
-        pairs: Vec<(String, String)>,
-    },
-    Schema {
-        id: u16,
-        name: String,
-    },
-    Channel {
-        id: u16,
-        schema_id: u16,
-        topic: String,
-    },
-    Message {
-        channel: u16,
+    pub fn message(
+        &mut self,
+        topic: &str,
+        sequence: u32,
         log_time_ns: u64,
-        data: Vec<u8>,
-    },
-    /// The compressed records of a chunk, still to be opened.
-    Chunk {
-        compression: String,
-        uncompressed_size: u64,
-        records: Vec<u8>,
-    },
-    DataEnd,
-    Footer,
-    /// An opcode this reader does not use (the format allows them).
-    Other(u8),
+        data: &[u8],
+    ) -> Result<(), String> {
+        let channel_id = *self
+            .channels
+            .get(topic)
+            .ok_or_else(|| format!("no channel {topic}"))?;
+        self.inner
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time: log_time_ns,
+                    publish_time: log_time_ns,
+                },
+                data,
+            )
+            .map_err(failed)
+    }
+
+    /// Closes the current chunk and hands everything to the file: what is
+    /// written so far reads whole even if nothing more ever is.
+    pub fn flush(&mut self) -> Result<(), String> {
+        self.inner.flush().map_err(failed)
+    }
+
+    /// Writes the last chunk, the summary and the footer.
+    pub fn finish(&mut self) -> Result<(), String> {
+        self.inner.finish().map(|_| ()).map_err(failed)
+    }
 }
 
 /// Why reading stopped before the end of a whole file.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Damage {
     NotMcap,
-    /// The file ends inside a record: a recorder that was killed.
+    /// The file ends between two records, before its summary and footer:
+    /// a recorder that was killed (or whose disk filled) after a flush.
+    Unclosed {
+        at_byte: u64,
+    },
+    /// The file ends inside a record: a recorder stopped while writing.
     Truncated {
         at_byte: u64,
     },
-    /// A record does not make sense.
+    /// A record does not make sense (a bad CRC, a length beyond the file).
     Corrupt {
-        at_byte: u64,
+        at_byte: Option<u64>,
         why: String,
     },
 }
@@ -189,270 +147,297 @@ impl fmt::Display for Damage {
             Damage::NotMcap => {
                 f.write_str("not an MCAP file (its first 8 bytes are not the MCAP magic)")
             }
-            Damage::Truncated { at_byte } => {
-                write!(
-                    f,
-                    "truncated at byte {at_byte}, inside a record (the recorder was stopped while writing?)"
-                )
-            }
-            Damage::Corrupt { at_byte, why } => write!(f, "damaged at byte {at_byte}: {why}"),
+            Damage::Unclosed { at_byte } => write!(
+                f,
+                "not closed: it ends after byte {at_byte}, between two records, without its summary and footer (the recorder was killed?)"
+            ),
+            Damage::Truncated { at_byte } => write!(
+                f,
+                "truncated inside the record at byte {at_byte} (the recorder was stopped while writing?)"
+            ),
+            Damage::Corrupt {
+                at_byte: Some(at),
+                why,
+            } => write!(f, "damaged at byte {at}: {why}"),
+            Damage::Corrupt { at_byte: None, why } => write!(f, "damaged: {why}"),
         }
     }
 }
 
-/// Everything read, and the damage that stopped the reading, if any.
-#[derive(Debug)]
-pub struct Read {
-    pub records: Vec<Record>,
-    /// The closing Footer and magic were read.
+/// A message read back: its channel's topic, log time and JSON.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Message {
+    pub topic: String,
+    pub log_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// Reads messages from the start of a file, one chunk in memory at a time.
+pub struct Reader<R: Read + Seek> {
+    source: R,
+    linear: LinearReader,
+    topics: HashMap<u16, String>,
+    /// The messages of the chunk being read.
+    queue: std::collections::VecDeque<Message>,
+    /// The file was read to its closing footer and magic.
     pub closed: bool,
-    pub damage: Option<Damage>,
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    done: bool,
 }
 
-struct Cursor<'a> {
-    b: &'a [u8],
-    at: usize,
+/// Chunks come out whole and are opened here: the crate's own streaming
+/// decompression (0.24) spins forever on a corrupt LZ4 chunk, so a damaged
+/// file would hang whatever reads it.
+fn options() -> LinearReaderOptions {
+    LinearReaderOptions::default()
+        .with_emit_chunks(true)
+        .with_record_length_limit(MAX_RECORD)
 }
 
-impl<'a> Cursor<'a> {
-    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
-        let end = self.at.checked_add(n)?;
-        let s = self.b.get(self.at..end)?;
-        self.at = end;
-        Some(s)
-    }
-    fn u16(&mut self) -> Option<u16> {
-        Some(u16::from_le_bytes(self.take(2)?.try_into().ok()?))
-    }
-    fn u32(&mut self) -> Option<u32> {
-        Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
-    }
-    fn u64(&mut self) -> Option<u64> {
-        Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
-    }
-    fn string(&mut self) -> Option<String> {
-        let n = self.u32()? as usize;
-        String::from_utf8(self.take(n)?.to_vec()).ok()
-    }
-    fn map(&mut self) -> Option<Vec<(String, String)>> {
-        let n = self.u32()? as usize;
-        let mut inner = Cursor {
-            b: self.take(n)?,
-            at: 0,
-        };
-        let mut out = Vec::new();
-        while inner.at < inner.b.len() {
-            out.push((inner.string()?, inner.string()?));
-        }
-        Some(out)
-    }
-}
-
-fn parse_body(op: u8, body: &[u8]) -> Option<Record> {
-    let mut c = Cursor { b: body, at: 0 };
-    Some(match op {
-        OP_HEADER => Record::Header {
-            profile: c.string()?,
-        },
-        OP_METADATA => Record::Metadata {
-            name: c.string()?,
-            pairs: c.map()?,
-        },
-        OP_SCHEMA => Record::Schema {
-            id: c.u16()?,
-            name: c.string()?,
-        },
-        OP_CHANNEL => Record::Channel {
-            id: c.u16()?,
-            schema_id: c.u16()?,
-            topic: c.string()?,
-        },
-        OP_MESSAGE => {
-            let channel = c.u16()?;
-            let _sequence = c.u32()?;
-            let log_time_ns = c.u64()?;
-            let _publish = c.u64()?;
-            Record::Message {
-                channel,
-                log_time_ns,
-                data: body[c.at..].to_vec(),
-            }
-        }
-        OP_CHUNK => {
-            let _start = c.u64()?;
-            let _end = c.u64()?;
-            let uncompressed_size = c.u64()?;
-            let _crc = c.u32()?;
-            let compression = c.string()?;
-            let n = c.u64()? as usize;
-            Record::Chunk {
-                compression,
-                uncompressed_size,
-                records: c.take(n)?.to_vec(),
-            }
-        }
-        OP_DATA_END => Record::DataEnd,
-        OP_FOOTER => Record::Footer,
-        // Opcode 0 is reserved: a run of zero bytes is damage, not records.
-        0 => return None,
-        other => Record::Other(other),
-    })
-}
-
-fn open_chunk(compression: &str, size: u64, records: &[u8]) -> Result<Vec<u8>, String> {
-    use std::io::Read as _;
-    if size > MAX_RECORD {
-        return Err(format!("a chunk claims {size} bytes uncompressed"));
-    }
-    let inner = match compression {
-        "" => records.to_vec(),
+/// A chunk's records: decompressed within the size it declares, its CRC
+/// checked before any record is believed.
+fn open_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<u8>, String> {
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|&n| n <= MAX_RECORD)
+        .ok_or_else(|| format!("a chunk claims {} bytes", header.uncompressed_size))?;
+    let records = match header.compression.as_str() {
+        "" => data.to_vec(),
         "lz4" => {
-            let mut out = Vec::with_capacity(size as usize);
-            lz4_flex::frame::FrameDecoder::new(records)
-                .take(MAX_RECORD)
+            let mut out = Vec::with_capacity(size);
+            lz4_flex::frame::FrameDecoder::new(data)
+                .take(size as u64 + 1)
                 .read_to_end(&mut out)
-                .map_err(|e| format!("a chunk does not decompress: {e}"))?;
+                .map_err(|e| format!("its LZ4 chunk does not decompress: {e}"))?;
             out
         }
+        "zstd" => zstd::bulk::decompress(data, size)
+            .map_err(|e| format!("its zstd chunk does not decompress: {e}"))?,
         other => {
             return Err(format!(
-                "a chunk is compressed with {other:?}, which this reader does not read"
+                "a chunk is compressed with {other:?}, which is not read"
             ));
         }
     };
-    if inner.len() as u64 != size {
+    if records.len() != size {
         return Err(format!(
-            "a chunk holds {} bytes, its header says {size}",
-            inner.len()
+            "a chunk holds {} bytes where it claims {size}",
+            records.len()
         ));
     }
-    Ok(inner)
+    if header.uncompressed_crc != 0 && crc32fast::hash(&records) != header.uncompressed_crc {
+        return Err("a chunk's CRC does not match its content".into());
+    }
+    Ok(records)
 }
 
-/// Reads the records of a whole or cut file.
-pub fn read(bytes: &[u8]) -> Read {
-    let mut records = Vec::new();
-    let (closed, damage) = visit(bytes, &mut |r| {
-        records.push(r);
-        true
-    });
-    Read {
-        records,
-        closed,
-        damage,
-    }
-}
-
-/// Hands each record of a whole or cut file to `f`, chunks opened, in
-/// order, until `f` returns false or the file ends; returns whether the
-/// file was closed, and the damage that stopped the reading. Nothing is
-/// kept: a long recording reads in the memory of what `f` keeps.
-pub fn visit(bytes: &[u8], f: &mut dyn FnMut(Record) -> bool) -> (bool, Option<Damage>) {
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
-        let d = if bytes.is_empty() || MAGIC.starts_with(bytes) {
-            Damage::Truncated { at_byte: 0 }
-        } else {
-            Damage::NotMcap
-        };
-        return (false, Some(d));
-    }
-    let mut c = Cursor {
-        b: bytes,
-        at: MAGIC.len(),
+/// Reads what `linear` asks for from `source` (0 bytes tell it the end).
+fn feed<R: Read>(source: &mut R, linear: &mut LinearReader, need: usize) -> std::io::Result<()> {
+    let buf = linear.insert(need.min(1 << 20));
+    let n = loop {
+        match source.read(buf) {
+            Ok(n) => break n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                linear.notify_read(0);
+                return Err(e);
+            }
+        }
     };
-    let mut after_footer = false;
-    loop {
-        let start = c.at as u64;
-        if c.at == bytes.len() {
-            // A file cut exactly between records.
-            return (false, Some(Damage::Truncated { at_byte: start }));
+    linear.notify_read(n);
+    Ok(())
+}
+
+/// One turn of the reader, owned.
+enum Step {
+    Read(usize),
+    Message(Message),
+    Chunk(Result<Vec<u8>, String>),
+    Other,
+    End,
+    Fail(McapError),
+}
+
+impl<R: Read + Seek> Reader<R> {
+    pub fn new(source: R) -> Self {
+        Reader {
+            source,
+            linear: LinearReader::new_with_options(options()),
+            topics: HashMap::new(),
+            queue: std::collections::VecDeque::new(),
+            closed: false,
+            metadata: Vec::new(),
+            done: false,
         }
-        if after_footer {
-            if &bytes[c.at..] == MAGIC {
-                return (true, None);
+    }
+
+    /// The next message, or why the file ends here. None at the end of a
+    /// closed file.
+    pub fn next_message(&mut self) -> Option<Result<Message, Damage>> {
+        loop {
+            if let Some(m) = self.queue.pop_front() {
+                return Some(Ok(m));
             }
-            return (
-                false,
-                Some(Damage::Corrupt {
-                    at_byte: start,
-                    why: "bytes after the footer are not the closing magic".into(),
-                }),
-            );
-        }
-        let (Some(op), Some(len)) = (c.take(1).map(|b| b[0]), c.u64()) else {
-            return (false, Some(Damage::Truncated { at_byte: start }));
-        };
-        if len > MAX_RECORD {
-            return (
-                false,
-                Some(Damage::Corrupt {
-                    at_byte: start,
-                    why: format!("record 0x{op:02x} claims {len} bytes"),
-                }),
-            );
-        }
-        let Some(body) = c.take(len as usize) else {
-            return (false, Some(Damage::Truncated { at_byte: start }));
-        };
-        match parse_body(op, body) {
-            Some(Record::Chunk {
-                compression,
-                uncompressed_size,
-                records,
-            }) => {
-                let inner = match open_chunk(&compression, uncompressed_size, &records) {
-                    Ok(inner) => inner,
-                    Err(why) => {
-                        return (
-                            false,
-                            Some(Damage::Corrupt {
-                                at_byte: start,
-                                why,
-                            }),
-                        );
+            if self.done {
+                return None;
+            }
+            let step = match self.linear.next_event() {
+                None => Step::End,
+                Some(Err(e)) => Step::Fail(e),
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => Step::Read(need),
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    match mcap::parse_record(opcode, data) {
+                        Ok(Record::Chunk { header, data }) => {
+                            Step::Chunk(open_chunk(&header, &data))
+                        }
+                        Ok(Record::Channel(c)) => {
+                            self.topics.insert(c.id, c.topic.clone());
+                            Step::Other
+                        }
+                        // A channel this reader has not seen is not ours.
+                        Ok(Record::Message { header, data }) => {
+                            match self.topics.get(&header.channel_id) {
+                                Some(topic) => Step::Message(Message {
+                                    topic: topic.clone(),
+                                    log_time_ns: header.log_time,
+                                    data: match data {
+                                        Cow::Borrowed(b) => b.to_vec(),
+                                        Cow::Owned(v) => v,
+                                    },
+                                }),
+                                None => Step::Other,
+                            }
+                        }
+                        Ok(Record::Metadata(m)) => {
+                            self.metadata.push((m.name, m.metadata));
+                            Step::Other
+                        }
+                        Ok(_) => Step::Other,
+                        Err(e) => Step::Fail(e),
                     }
+                }
+            };
+            match step {
+                Step::Read(need) => {
+                    if let Err(e) = feed(&mut self.source, &mut self.linear, need) {
+                        self.done = true;
+                        return Some(Err(Damage::Corrupt {
+                            at_byte: None,
+                            why: format!("cannot read it: {e}"),
+                        }));
+                    }
+                }
+                Step::Message(m) => return Some(Ok(m)),
+                Step::Chunk(Ok(records)) => {
+                    if let Err(e) = self.read_chunk(&records) {
+                        self.done = true;
+                        return Some(Err(e));
+                    }
+                }
+                Step::Chunk(Err(why)) => {
+                    self.done = true;
+                    return Some(Err(Damage::Corrupt { at_byte: None, why }));
+                }
+                Step::Other => {}
+                // The reader ends without an error only after the footer
+                // and the closing magic.
+                Step::End => {
+                    self.done = true;
+                    self.closed = true;
+                }
+                Step::Fail(e) => {
+                    self.done = true;
+                    return Some(Err(self.damage(e)));
+                }
+            }
+        }
+    }
+
+    /// Queues the messages of a chunk (and learns its channels). Any
+    /// record that does not parse damages the chunk: none of its messages
+    /// is believed.
+    fn read_chunk(&mut self, records: &[u8]) -> Result<(), Damage> {
+        let mut messages = Vec::new();
+        for r in mcap::read::LinearReader::sans_magic(records) {
+            match r {
+                Ok(Record::Channel(c)) => {
+                    self.topics.insert(c.id, c.topic.to_string());
+                }
+                Ok(Record::Message { header, data }) => {
+                    if let Some(topic) = self.topics.get(&header.channel_id) {
+                        messages.push(Message {
+                            topic: topic.clone(),
+                            log_time_ns: header.log_time,
+                            data: data.into_owned(),
+                        });
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    return Err(Damage::Corrupt {
+                        at_byte: None,
+                        why: format!("a chunk's records do not parse: {e}"),
+                    });
+                }
+            }
+        }
+        self.queue.extend(messages);
+        Ok(())
+    }
+
+    /// What an error means, with a second look at the file's structure
+    /// (its top-level records, not opened) for where it ends.
+    fn damage(&mut self, e: McapError) -> Damage {
+        match e {
+            McapError::BadMagic => return Damage::NotMcap,
+            McapError::Io(e) => {
+                return Damage::Corrupt {
+                    at_byte: None,
+                    why: format!("cannot read it: {e}"),
                 };
-                // The chunk's records, read as a file's are.
-                let mut file = MAGIC.to_vec();
-                file.extend_from_slice(&inner);
-                drop(inner);
-                let mut stopped = false;
-                let (_, damage) = visit(&file, &mut |r| {
-                    let go_on = f(r);
-                    stopped |= !go_on;
-                    go_on
-                });
-                if stopped {
-                    return (false, None);
-                }
-                match damage {
-                    Some(Damage::Truncated { at_byte }) if at_byte as usize == file.len() => {}
-                    Some(d) => {
-                        return (
-                            false,
-                            Some(Damage::Corrupt {
-                                at_byte: start,
-                                why: format!("inside the chunk: {d}"),
-                            }),
-                        );
-                    }
-                    None => {}
-                }
             }
-            Some(r) => {
-                after_footer = r == Record::Footer;
-                if !f(r) {
-                    return (false, None);
+            _ => {}
+        }
+        let (at, clean) = self.structure();
+        match e {
+            McapError::UnexpectedEof if clean => Damage::Unclosed { at_byte: at },
+            McapError::UnexpectedEof => Damage::Truncated { at_byte: at },
+            e if clean => Damage::Corrupt {
+                at_byte: None,
+                why: e.to_string(),
+            },
+            e => Damage::Corrupt {
+                at_byte: Some(at),
+                why: e.to_string(),
+            },
+        }
+    }
+
+    /// The end of the last whole top-level record, and whether the file
+    /// ends there.
+    fn structure(&mut self) -> (u64, bool) {
+        if self.source.rewind().is_err() {
+            return (0, false);
+        }
+        let mut linear = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_emit_chunks(true)
+                .with_skip_end_magic(true)
+                .with_record_length_limit(MAX_RECORD),
+        );
+        let mut at = 8u64;
+        loop {
+            let need = match linear.next_event() {
+                None => return (at, true),
+                Some(Ok(LinearReadEvent::Record { data, .. })) => {
+                    at += 9 + data.len() as u64;
+                    continue;
                 }
-            }
-            None => {
-                return (
-                    false,
-                    Some(Damage::Corrupt {
-                        at_byte: start,
-                        why: format!("record 0x{op:02x} of {len} bytes does not parse"),
-                    }),
-                );
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => need,
+                Some(Err(_)) => return (at, false),
+            };
+            if feed(&mut self.source, &mut linear, need).is_err() {
+                return (at, false);
             }
         }
     }
@@ -461,109 +446,184 @@ pub fn visit(bytes: &[u8], f: &mut dyn FnMut(Record) -> bool) -> (bool, Option<D
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::Cursor;
 
-    fn file() -> Vec<u8> {
-        let mut f = MAGIC.to_vec();
-        f.extend(header("roboevi", "test"));
-        f.extend(schema(1, "s", "jsonschema", b"{}"));
-        f.extend(channel(1, 1, "/t", "json"));
-        f.extend(message(1, 0, 5, b"{\"a\":1}"));
-        f.extend(message(1, 1, 6, b"{\"a\":2}"));
-        f
+    fn file(messages: usize, flush_every: usize) -> Vec<u8> {
+        let mut out = Cursor::new(Vec::new());
+        let mut w = Writer::create(
+            &mut out,
+            "test",
+            ("meta", BTreeMap::from([("k".to_string(), "v".to_string())])),
+            &[ChannelSpec {
+                topic: "/a",
+                schema_name: "A",
+                schema: b"{}",
+            }],
+        )
+        .unwrap();
+        for i in 0..messages {
+            w.message(
+                "/a",
+                i as u32,
+                i as u64,
+                format!("{{\"i\":{i}}}").as_bytes(),
+            )
+            .unwrap();
+            if (i + 1) % flush_every == 0 {
+                w.flush().unwrap();
+            }
+        }
+        w.finish().unwrap();
+        drop(w);
+        out.into_inner()
+    }
+
+    fn read_all(bytes: &[u8]) -> (Vec<Message>, Option<Damage>, bool) {
+        let mut r = Reader::new(Cursor::new(bytes));
+        let mut out = Vec::new();
+        let mut damage = None;
+        while let Some(m) = r.next_message() {
+            match m {
+                Ok(m) => out.push(m),
+                Err(d) => damage = Some(d),
+            }
+        }
+        (out, damage, r.closed)
     }
 
     #[test]
-    fn a_closed_file_reads_whole() {
-        let mut f = file();
-        f.extend(trailer());
-        let r = read(&f);
-        assert!(r.closed, "{:?}", r.damage);
-        assert_eq!(r.damage, None);
-        let messages = r
-            .records
-            .iter()
-            .filter(|r| matches!(r, Record::Message { .. }))
-            .count();
-        assert_eq!(messages, 2);
-        assert_eq!(
-            r.records[3],
-            Record::Message {
-                channel: 1,
-                log_time_ns: 5,
-                data: b"{\"a\":1}".to_vec()
-            }
-        );
+    fn a_closed_file_reads_whole_with_its_summary() {
+        let b = file(50, 10);
+        let (m, damage, closed) = read_all(&b);
+        assert_eq!(damage, None);
+        assert!(closed);
+        assert_eq!(m.len(), 50);
+        assert_eq!(m[7].topic, "/a");
+        assert_eq!(m[7].data, b"{\"i\":7}");
+        let summary = mcap::Summary::read(&b).unwrap().expect("a summary");
+        assert_eq!(summary.stats.unwrap().message_count, 50);
+        assert_eq!(summary.chunk_indexes.len(), 5);
     }
 
+    /// Cut anywhere, a file reads every message of its whole chunks and
+    /// says where it ends; between two chunks it is "not closed".
     #[test]
-    fn every_cut_reads_the_whole_records_before_it() {
-        let f = file();
-        let whole: Vec<usize> = {
-            // Offsets at which each record ends.
-            let mut ends = vec![];
-            let mut at = 8;
-            while at < f.len() {
-                let len = u64::from_le_bytes(f[at + 1..at + 9].try_into().unwrap()) as usize;
-                at += 9 + len;
-                ends.push(at);
-            }
-            ends
-        };
-        for cut in 0..f.len() {
-            let r = read(&f[..cut]);
-            let expected = whole.iter().filter(|&&e| e <= cut).count();
-            assert_eq!(r.records.len(), expected, "cut at {cut}");
+    fn every_cut_reads_the_whole_chunks_before_it() {
+        let b = file(40, 10);
+        let whole = read_all(&b).0;
+        for cut in (8..b.len()).step_by(7) {
+            let (m, damage, closed) = read_all(&b[..cut]);
+            assert!(!closed, "cut at {cut}");
             assert!(
-                matches!(r.damage, Some(Damage::Truncated { .. })),
-                "cut at {cut}"
+                m.len() <= 40 && m.len() % 10 == 0,
+                "cut at {cut}: {}",
+                m.len()
             );
+            assert_eq!(m[..], whole[..m.len()], "cut at {cut}");
+            match damage {
+                Some(Damage::Unclosed { at_byte }) | Some(Damage::Truncated { at_byte }) => {
+                    assert!(at_byte <= cut as u64, "cut at {cut}: {at_byte}")
+                }
+                d => panic!("cut at {cut}: {d:?}"),
+            }
         }
     }
 
     #[test]
-    fn chunks_open_to_their_messages_and_a_bad_one_is_damage() {
-        let mut inner = Vec::new();
-        for i in 0..50u64 {
-            inner.extend(message(1, i as u32, i, format!("{{\"i\":{i}}}").as_bytes()));
-        }
-        let mut f = file();
-        f.extend(chunk(&inner, 0, 49));
-        f.extend(trailer());
-        let r = read(&f);
-        assert!(r.closed, "{:?}", r.damage);
-        let messages: Vec<_> = r
-            .records
-            .iter()
-            .filter_map(|r| match r {
-                Record::Message { log_time_ns, .. } => Some(*log_time_ns),
-                _ => None,
-            })
-            .collect();
-        assert_eq!(messages.len(), 52);
-        assert_eq!(messages[2..], (0..50).collect::<Vec<_>>()[..]);
-        // Flip a byte inside the compressed data.
-        let at = f.len() - trailer().len() - 20;
-        f[at] ^= 0x5a;
-        let r = read(&f);
+    fn a_cut_between_records_is_told_apart_from_one_inside() {
+        let b = file(20, 10);
+        // The end of the data: the second chunk's end, found by reading
+        // the structure of a copy with a byte more cut off each time.
+        let mut r = Reader::new(Cursor::new(&b[..]));
+        let (end_of_records, clean) = r.structure();
+        assert!(clean);
+        assert_eq!(end_of_records, b.len() as u64 - 8, "all but the end magic");
+        let (_, damage, _) = read_all(&b[..b.len() - 8]);
         assert!(
-            matches!(r.damage, Some(Damage::Corrupt { .. })),
-            "{:?}",
-            r.damage
+            matches!(damage, Some(Damage::Unclosed { .. })),
+            "{damage:?}"
         );
-        assert_eq!(r.records.len(), 5, "the records before the chunk");
+        let (_, damage, _) = read_all(&b[..b.len() - 9]);
+        assert!(
+            matches!(damage, Some(Damage::Truncated { .. })),
+            "{damage:?}"
+        );
     }
 
     #[test]
-    fn garbage_is_damage_with_its_offset() {
-        let mut f = file();
-        let at = f.len() as u64;
-        f.extend([0u8; 40]);
-        let r = read(&f);
-        assert_eq!(r.records.len(), 5);
-        match r.damage {
-            Some(Damage::Corrupt { at_byte, .. }) => assert_eq!(at_byte, at),
-            other => panic!("{other:?}"),
+    fn garbage_is_damage_and_a_foreign_file_is_not_mcap() {
+        let mut b = file(30, 10);
+        // A byte of the second chunk's compressed records: its CRC fails.
+        let at = b.len() / 2;
+        b[at] ^= 0xFF;
+        let (m, damage, _) = read_all(&b);
+        assert!(m.len() < 30, "{}", m.len());
+        assert!(matches!(damage, Some(Damage::Corrupt { .. })), "{damage:?}");
+        let (m, damage, _) = read_all(b"PK\x03\x04 not an mcap file");
+        assert!(m.is_empty());
+        assert_eq!(damage, Some(Damage::NotMcap));
+        let (_, damage, _) = read_all(&[0u8; 4096]);
+        assert_eq!(damage, Some(Damage::NotMcap));
+    }
+
+    /// Bytes flipped anywhere: every read ends (a corrupt chunk once made
+    /// the reader spin), with the messages before the damage.
+    #[test]
+    fn any_flipped_byte_ends_the_read() {
+        let b = file(30, 10);
+        let whole = read_all(&b).0;
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..3000 {
+            let mut c = b.clone();
+            for _ in 0..(1 + x % 3) {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let at = (x % c.len() as u64) as usize;
+                c[at] ^= (x >> 40) as u8 | 1;
+            }
+            let (m, damage, closed) = read_all(&c);
+            assert!(m.len() <= whole.len());
+            assert!(closed || damage.is_some());
         }
-        assert_eq!(read(b"PK\x03\x04 not mcap").damage, Some(Damage::NotMcap));
+    }
+
+    /// Files of other writers: zstd chunks (the official writers' default)
+    /// and uncompressed ones read as LZ4 ones do.
+    #[test]
+    fn zstd_and_uncompressed_chunks_read() {
+        for compression in [Some(mcap::Compression::Zstd), None] {
+            let mut out = Cursor::new(Vec::new());
+            let mut w = mcap::WriteOptions::new()
+                .compression(compression)
+                .chunk_size(Some(256))
+                .create(&mut out)
+                .unwrap();
+            let schema = w.add_schema("A", "jsonschema", b"{}").unwrap();
+            let ch = w
+                .add_channel(schema, "/a", "json", &BTreeMap::new())
+                .unwrap();
+            for i in 0..100u32 {
+                w.write_to_known_channel(
+                    &MessageHeader {
+                        channel_id: ch,
+                        sequence: i,
+                        log_time: u64::from(i),
+                        publish_time: u64::from(i),
+                    },
+                    format!("{{\"i\":{i}}}").as_bytes(),
+                )
+                .unwrap();
+            }
+            w.finish().unwrap();
+            drop(w);
+            let (m, damage, closed) = read_all(out.get_ref());
+            assert_eq!(
+                (m.len(), damage, closed),
+                (100, None, true),
+                "{compression:?}"
+            );
+            assert_eq!(m[99].data, b"{\"i\":99}");
+        }
     }
 }

@@ -66,14 +66,6 @@ impl Topic {
         }
     }
 
-    fn id(self) -> u16 {
-        Topic::ALL.iter().position(|&t| t == self).unwrap_or(0) as u16 + 1
-    }
-
-    fn from_id(id: u16) -> Option<Topic> {
-        Topic::ALL.get((id as usize).checked_sub(1)?).copied()
-    }
-
     /// The JSON Schema of its messages: the fields tools plot, with units.
     /// Nested objects are described by their fields' names in the README.
     pub fn schema(self) -> serde_json::Value {
@@ -197,35 +189,10 @@ struct Stamped<'a, T: Serialize> {
 }
 
 enum Job {
-    /// A message record and its log time.
-    Record(u64, Vec<u8>),
+    /// A message: topic, sequence, log time, JSON.
+    Record(Topic, u32, u64, Vec<u8>),
     Close,
 }
-
-/// Messages gathered for the next chunk.
-struct Pending {
-    records: Vec<u8>,
-    span: Option<(u64, u64)>,
-}
-
-impl Pending {
-    fn add(&mut self, log_time: u64, record: &[u8]) {
-        self.records.extend_from_slice(record);
-        let (a, b) = self.span.unwrap_or((log_time, log_time));
-        self.span = Some((a.min(log_time), b.max(log_time)));
-    }
-
-    /// The chunk to write, if any messages wait.
-    fn take(&mut self) -> Option<Vec<u8>> {
-        let (a, b) = self.span.take()?;
-        let c = mcap::chunk(&self.records, a, b);
-        self.records.clear();
-        Some(c)
-    }
-}
-
-/// A chunk is closed at this size even before the flush is due.
-const CHUNK_BYTES: usize = 1 << 20;
 
 /// Writes a recording on its own thread.
 pub struct Recorder {
@@ -245,6 +212,57 @@ pub struct Recorder {
     lossless: bool,
 }
 
+/// The header, the session's metadata and every channel, then the session
+/// itself, flushed: a recording killed at once still says what it is.
+fn start<W: Write + std::io::Seek>(
+    out: W,
+    session: &SessionInfo,
+    started_unix_ns: u64,
+) -> Result<mcap::Writer<W>, String> {
+    let schemas: Vec<(Topic, String, Vec<u8>)> = Topic::ALL
+        .iter()
+        .map(|&t| {
+            let schema = t.schema();
+            let title = schema["title"].as_str().unwrap_or("").to_string();
+            (
+                t,
+                title,
+                serde_json::to_vec(&schema).expect("a schema serialises"),
+            )
+        })
+        .collect();
+    let channels: Vec<mcap::ChannelSpec> = schemas
+        .iter()
+        .map(|(t, title, schema)| mcap::ChannelSpec {
+            topic: t.name(),
+            schema_name: title,
+            schema,
+        })
+        .collect();
+    let mut w = mcap::Writer::create(
+        out,
+        concat!("roboevi ", env!("CARGO_PKG_VERSION")),
+        (
+            "roboevi.session",
+            std::collections::BTreeMap::from([
+                ("kind".to_string(), session.kind.clone()),
+                ("version".to_string(), session.version.clone()),
+                ("link".to_string(), session.link.clone()),
+                ("config_toml".to_string(), session.config_toml.clone()),
+            ]),
+        ),
+        &channels,
+    )?;
+    let body = serde_json::to_vec(&Stamped {
+        time_s: 0.0,
+        body: session,
+    })
+    .map_err(|e| format!("cannot record the session: {e}"))?;
+    w.message(Topic::Session.name(), 0, started_unix_ns, &body)?;
+    w.flush()?;
+    Ok(w)
+}
+
 impl Recorder {
     /// Creates the file (and its folder) and writes the header, schemas,
     /// channels and the session.
@@ -255,44 +273,13 @@ impl Recorder {
         }
         let file = File::create_new(path)
             .map_err(|e| format!("cannot create the recording {}: {e}", path.display()))?;
-        let mut out = BufWriter::with_capacity(256 << 10, file);
-        let mut head = mcap::MAGIC.to_vec();
-        head.extend(mcap::header(
-            "",
-            concat!("roboevi ", env!("CARGO_PKG_VERSION")),
-        ));
-        head.extend(mcap::metadata(
-            "roboevi.session",
-            &[
-                ("kind".into(), session.kind.clone()),
-                ("version".into(), session.version.clone()),
-                ("link".into(), session.link.clone()),
-                ("config_toml".into(), session.config_toml.clone()),
-            ],
-        ));
-        for t in Topic::ALL {
-            let schema = serde_json::to_vec(&t.schema()).expect("a schema serialises");
-            let title = t.schema()["title"].as_str().unwrap_or("").to_string();
-            head.extend(mcap::schema(t.id(), &title, "jsonschema", &schema));
-            head.extend(mcap::channel(t.id(), t.id(), t.name(), "json"));
-        }
-        // The session goes out with the header, flushed: a recording killed
-        // at once still says what it is.
-        let body = serde_json::to_vec(&Stamped {
-            time_s: 0.0,
-            body: session,
-        })
-        .map_err(|e| format!("cannot record the session: {e}"))?;
         let started_unix_ns = (session.started_unix_s * 1e9) as u64;
-        head.extend(mcap::message(
-            Topic::Session.id(),
-            0,
+        let out = start(
+            BufWriter::with_capacity(256 << 10, file),
+            session,
             started_unix_ns,
-            &body,
-        ));
-        out.write_all(&head)
-            .and_then(|_| out.flush())
-            .map_err(|e| format!("cannot write the recording {}: {e}", path.display()))?;
+        )
+        .map_err(|e| format!("cannot write the recording {}: {e}", path.display()))?;
         // Bounded: a stuck disk drops records rather than memory growing.
         let (tx, rx) = mpsc::sync_channel::<Job>(16_384);
         let shown = path.display().to_string();
@@ -329,43 +316,34 @@ impl Recorder {
     }
 }
 
-/// The writer thread: gathers messages into chunks, writes one at least
-/// every `FLUSH_EVERY`, and the trailer at the end.
-fn write_loop<W: Write>(
+/// The writer thread: writes each message into the current chunk, closes
+/// and hands a chunk to the file at least every `FLUSH_EVERY`, and the
+/// summary at the end.
+fn write_loop<W: Write + std::io::Seek>(
     rx: mpsc::Receiver<Job>,
-    mut out: BufWriter<W>,
+    mut out: mcap::Writer<W>,
     shown: &str,
 ) -> Result<(), String> {
-    let fail = |e: std::io::Error| format!("cannot write the recording {shown}: {e}");
+    let fail = |e: String| format!("cannot write the recording {shown}: {e}");
     let mut last_flush = Instant::now();
-    let mut pending = Pending {
-        records: Vec::with_capacity(CHUNK_BYTES + 4096),
-        span: None,
-    };
+    let mut unflushed = false;
     loop {
         match rx.recv_timeout(FLUSH_EVERY) {
-            Ok(Job::Record(t, r)) => {
-                pending.add(t, &r);
-                if pending.records.len() >= CHUNK_BYTES {
-                    if let Some(c) = pending.take() {
-                        out.write_all(&c).map_err(fail)?;
-                    }
-                }
+            Ok(Job::Record(topic, sequence, t, data)) => {
+                out.message(topic.name(), sequence, t, &data)
+                    .map_err(fail)?;
+                unflushed = true;
             }
             Ok(Job::Close) | Err(RecvTimeoutError::Disconnected) => {
-                if let Some(c) = pending.take() {
-                    out.write_all(&c).map_err(fail)?;
-                }
-                out.write_all(&mcap::trailer()).map_err(fail)?;
-                return out.flush().map_err(fail);
+                return out.finish().map_err(fail);
             }
             Err(RecvTimeoutError::Timeout) => {}
         }
         if last_flush.elapsed() >= FLUSH_EVERY {
-            if let Some(c) = pending.take() {
-                out.write_all(&c).map_err(fail)?;
+            if unflushed {
+                out.flush().map_err(fail)?;
+                unflushed = false;
             }
-            out.flush().map_err(fail)?;
             last_flush = Instant::now();
         }
     }
@@ -426,12 +404,12 @@ impl Recorder {
 
     fn push(&mut self, topic: Topic, time_s: f64, data: &[u8]) {
         let log_time = self.started_unix_ns + (time_s.max(0.0) * 1e9) as u64;
-        let record = mcap::message(topic.id(), self.sequence, log_time, data);
+        let job = Job::Record(topic, self.sequence, log_time, data.to_vec());
         self.sequence = self.sequence.wrapping_add(1);
         let sent = if self.lossless {
-            self.tx.send(Job::Record(log_time, record)).is_ok()
+            self.tx.send(job).is_ok()
         } else {
-            self.tx.try_send(Job::Record(log_time, record)).is_ok()
+            self.tx.try_send(job).is_ok()
         };
         if !sent {
             self.dropped += 1;
@@ -662,93 +640,151 @@ struct LogIn {
     text: String,
 }
 
-impl Recording {
-    /// Reads a recording. A file that is not a recording, or has no session,
-    /// is an error; a damaged or cut one reads up to the damage, which
-    /// `damage` describes.
-    pub fn read(path: &Path) -> Result<Recording, String> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| format!("cannot read the recording {}: {e}", path.display()))?;
+/// A recording read as a stream, one message at a time: what export and
+/// the analyses use, so that a recording of any length reads in the memory
+/// of one chunk (about 1 MiB) and one message.
+pub struct Stream {
+    path: PathBuf,
+    pub session: SessionInfo,
+    reader: mcap::Reader<std::io::BufReader<File>>,
+    read: usize,
+    last_s: f64,
+    bad_messages: usize,
+    first_bad: Option<String>,
+    damage: Option<mcap::Damage>,
+}
+
+impl Stream {
+    /// Opens a recording and reads its session. A file that is not a
+    /// recording, or has no session, is an error.
+    pub fn open(path: &Path) -> Result<Stream, String> {
         let shown = path.display();
-        let mut session = None;
-        let mut entries = Vec::new();
-        let mut channels = std::collections::HashMap::new();
-        let mut bad_message = None;
-        let mut bad_messages = 0usize;
-        let (_, damage) = mcap::visit(&bytes, &mut |record| {
-            match record {
-                mcap::Record::Channel { id, topic, .. } => {
-                    channels.insert(id, topic);
-                }
-                mcap::Record::Message { channel, data, .. } => {
-                    let topic = channels
-                        .get(&channel)
-                        .and_then(|name| Topic::ALL.into_iter().find(|t| t.name() == name))
-                        .filter(|t| Topic::from_id(channel) == Some(*t));
-                    // A channel of another writer is not ours to read.
-                    let Some(topic) = topic else { return true };
-                    match decode(topic, &data) {
+        let file =
+            File::open(path).map_err(|e| format!("cannot read the recording {shown}: {e}"))?;
+        let mut reader = mcap::Reader::new(std::io::BufReader::with_capacity(1 << 16, file));
+        // The session is the first message, written with the header.
+        let session = loop {
+            match reader.next_message() {
+                Some(Ok(m)) if m.topic == Topic::Session.name() => {
+                    match decode(Topic::Session, &m.data) {
                         Ok(Stamp {
                             entry: Entry::Session(s),
                             ..
-                        }) => session = Some(*s),
-                        Ok(stamp) => entries.push(stamp),
-                        Err(e) => {
-                            // One message that does not parse (a value that
-                            // was not a number, written as null) costs only
-                            // itself: the rest is read.
-                            bad_messages += 1;
-                            if bad_message.is_none() {
-                                bad_message = Some(format!(
-                                    "message {} on {} does not parse ({e})",
-                                    entries.len() + 1,
-                                    topic.name()
-                                ));
-                            }
+                        }) => break *s,
+                        _ => {
+                            return Err(format!(
+                                "{shown} holds no session: its /session message does not parse"
+                            ));
                         }
                     }
                 }
-                _ => {}
-            }
-            true
-        });
-        drop(bytes);
-        if damage == Some(mcap::Damage::NotMcap) {
-            return Err(format!(
-                "{shown} is not a recording: {}",
-                mcap::Damage::NotMcap
-            ));
-        }
-        let skipped = bad_message.map(|m| {
-            format!(
-                "damaged: {bad_messages} message{} skipped, the first: {m}",
-                if bad_messages == 1 { "" } else { "s" }
-            )
-        });
-        let mut damage = match (skipped, damage) {
-            (Some(s), Some(d)) => Some(format!("{s}; and {d}")),
-            (s, d) => s.or(d.map(|d| d.to_string())),
-        };
-        let Some(session) = session else {
-            return Err(match damage {
-                Some(d) => format!("{shown} holds no session: {d}"),
-                None => {
-                    format!("{shown} is an MCAP file but not a roboevi recording (no /session)")
+                Some(Ok(_)) => {}
+                Some(Err(mcap::Damage::NotMcap)) => {
+                    return Err(format!(
+                        "{shown} is not a recording: {}",
+                        mcap::Damage::NotMcap
+                    ));
                 }
-            });
+                Some(Err(d)) => return Err(format!("{shown} holds no session: {d}")),
+                None => {
+                    return Err(format!(
+                        "{shown} is an MCAP file but not a roboevi recording (no /session)"
+                    ));
+                }
+            }
         };
-        if let Some(d) = &mut damage {
-            let last = entries.last().map_or(0.0, |e| e.time_s);
-            *d = format!(
-                "{shown} is {d}; read {} messages, up to {last:.2} s",
-                entries.len()
-            );
-        }
-        Ok(Recording {
+        Ok(Stream {
             path: path.to_path_buf(),
             session,
+            reader,
+            read: 0,
+            last_s: 0.0,
+            bad_messages: 0,
+            first_bad: None,
+            damage: None,
+        })
+    }
+
+    /// Why the reading stopped early, or skipped messages, once the stream
+    /// is read: to be told to the user.
+    pub fn damage(&self) -> Option<String> {
+        let skipped = self.first_bad.as_ref().map(|m| {
+            format!(
+                "damaged: {} message{} skipped, the first: {m}",
+                self.bad_messages,
+                if self.bad_messages == 1 { "" } else { "s" }
+            )
+        });
+        let d = match (skipped, &self.damage) {
+            (Some(s), Some(d)) => Some(format!("{s}; and {d}")),
+            (s, d) => s.or(d.as_ref().map(|d| d.to_string())),
+        }?;
+        Some(format!(
+            "{} is {d}; read {} messages, up to {:.2} s",
+            self.path.display(),
+            self.read,
+            self.last_s
+        ))
+    }
+}
+
+impl Iterator for Stream {
+    type Item = Stamp;
+
+    fn next(&mut self) -> Option<Stamp> {
+        loop {
+            let m = match self.reader.next_message()? {
+                Ok(m) => m,
+                Err(d) => {
+                    self.damage = Some(d);
+                    return None;
+                }
+            };
+            // A channel of another writer is not ours to read.
+            let Some(topic) = Topic::ALL.into_iter().find(|t| t.name() == m.topic) else {
+                continue;
+            };
+            match decode(topic, &m.data) {
+                // A second session (none is written) is not a message.
+                Ok(Stamp {
+                    entry: Entry::Session(_),
+                    ..
+                }) => {}
+                Ok(stamp) => {
+                    self.read += 1;
+                    self.last_s = stamp.time_s;
+                    return Some(stamp);
+                }
+                Err(e) => {
+                    // One message that does not parse (a value that was not
+                    // a number, written as null) costs only itself.
+                    self.bad_messages += 1;
+                    if self.first_bad.is_none() {
+                        self.first_bad = Some(format!(
+                            "message {} on {} does not parse ({e})",
+                            self.read + self.bad_messages,
+                            topic.name()
+                        ));
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Recording {
+    /// Reads a whole recording into memory (replay and the trials use it;
+    /// export and the analyses stream). A file that is not a recording, or
+    /// has no session, is an error; a damaged or cut one reads up to the
+    /// damage, which `damage` describes.
+    pub fn read(path: &Path) -> Result<Recording, String> {
+        let mut stream = Stream::open(path)?;
+        let entries: Vec<Stamp> = stream.by_ref().collect();
+        Ok(Recording {
+            path: path.to_path_buf(),
+            session: stream.session.clone(),
+            damage: stream.damage(),
             entries,
-            damage,
         })
     }
 
@@ -819,23 +855,62 @@ pub fn utc_stamp(unix_s: f64) -> String {
 mod tests {
     use super::*;
 
-    /// A writer whose disk is full.
-    struct Full;
+    /// A disk that takes `room` bytes, then is full.
+    struct Full {
+        room: usize,
+        at: u64,
+    }
     impl Write for Full {
-        fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
-            Err(std::io::Error::other("No space left on device"))
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            if self.room < b.len() {
+                return Err(std::io::Error::other("No space left on device"));
+            }
+            self.room -= b.len();
+            self.at += b.len() as u64;
+            Ok(b.len())
         }
         fn flush(&mut self) -> std::io::Result<()> {
             Ok(())
         }
     }
+    /// Appends only: where it is is all it can tell.
+    impl std::io::Seek for Full {
+        fn seek(&mut self, to: std::io::SeekFrom) -> std::io::Result<u64> {
+            match to {
+                std::io::SeekFrom::Current(0) | std::io::SeekFrom::End(0) => Ok(self.at),
+                _ => Err(std::io::Error::other("cannot seek")),
+            }
+        }
+    }
 
     #[test]
     fn a_failing_disk_is_an_error_naming_the_file_and_told_once() {
+        let info = SessionInfo::new("console", &Config::default(), "SIM");
+        let e = start(Full { room: 100, at: 0 }, &info, 0).err().unwrap();
+        assert_eq!(e, "No space left on device");
+        let out = start(
+            Full {
+                room: 20_000,
+                at: 0,
+            },
+            &info,
+            0,
+        )
+        .unwrap();
         let (tx, rx) = mpsc::sync_channel(4);
-        tx.send(Job::Record(0, vec![0; 10])).unwrap();
+        // Bytes that do not compress.
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let noise: Vec<u8> = (0..30_000)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 32) as u8
+            })
+            .collect();
+        tx.send(Job::Record(Topic::Log, 1, 0, noise)).unwrap();
         tx.send(Job::Close).unwrap();
-        let e = write_loop(rx, BufWriter::with_capacity(4, Full), "s.mcap").unwrap_err();
+        let e = write_loop(rx, out, "s.mcap").unwrap_err();
         assert_eq!(
             e,
             "cannot write the recording s.mcap: No space left on device"
