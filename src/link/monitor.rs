@@ -216,12 +216,18 @@ mod tests {
     #[test]
     fn a_release_at_a_mismatch_is_seen() {
         let mut m = TelemetryMonitor::new(&Config::default());
-        m.check(&tel(
-            0.0,
-            cart(0.0, 5.0, GripState::Clamped),
-            cart(0.0, 5.0, GripState::Releasing),
-        ));
-        assert!(m.new.is_empty(), "{:?}", m.new);
+        let tol = SimParams::from_config(&Config::default())
+            .fault_tolerance
+            .trans;
+        // Moving alike, or apart by the tolerance itself: no fault.
+        for (va, vb) in [(5.0, 5.0), (0.0, tol), (tol, 0.0)] {
+            m.check(&tel(
+                0.0,
+                cart(0.0, va, GripState::Clamped),
+                cart(0.0, vb, GripState::Releasing),
+            ));
+            assert!(m.new.is_empty(), "A at {va}, B at {vb}: {:?}", m.new);
+        }
         m.check(&tel(
             0.1,
             cart(0.0, 5.0, GripState::Clamped),
