@@ -348,21 +348,14 @@ fn printed_configuration_is_a_valid_configuration_file() {
     assert_eq!(stdout(&o), stdout(&again));
 }
 
-/// Recording options: contradictory flags, no data directory, a folder that
-/// cannot be made; each refused before anything moves, naming the problem.
+/// Recording options: contradictory flags, a file that is not there, a
+/// folder that cannot be made; each refused before anything moves, naming
+/// the problem. (Without HOME the data directory comes from the user
+/// database, as `directories` finds it.)
 #[test]
 fn a_console_that_cannot_record_where_asked_does_not_start() {
     let o = roboevi(&["--no-record", "--record-dir", "/tmp/x"]);
     assert_one_line_error(&o, "'--no-record' cannot be used with '--record-dir <DIR>'");
-    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .env("HOME", "")
-        .env("XDG_DATA_HOME", "")
-        .output()
-        .unwrap();
-    assert_one_line_error(
-        &o,
-        "no data directory: set XDG_DATA_HOME or HOME, or pass --record-dir",
-    );
     // Replay and export of a file that is not there.
     let o = roboevi(&["export", "/nonexistent/s.mcap", "--csv", "-"]);
     assert_eq!(o.status.code(), Some(1));

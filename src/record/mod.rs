@@ -801,27 +801,13 @@ impl Recording {
     }
 }
 
-/// Where recordings go unless told otherwise: the user's data directory.
+/// Where recordings go unless told otherwise: the user's data directory
+/// (`$XDG_DATA_HOME` or `~/.local/share` on Linux, `~/Library/Application
+/// Support` on macOS, the roaming AppData on Windows).
 pub fn default_dir() -> Result<PathBuf, String> {
-    let env = |k: &str| {
-        std::env::var_os(k)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    };
-    let base = if let Some(d) = env("XDG_DATA_HOME") {
-        d
-    } else if let Some(h) = env("HOME") {
-        if cfg!(target_os = "macos") {
-            h.join("Library/Application Support")
-        } else {
-            h.join(".local/share")
-        }
-    } else if let Some(a) = env("APPDATA") {
-        a
-    } else {
-        return Err("no data directory: set XDG_DATA_HOME or HOME, or pass --record-dir".into());
-    };
-    Ok(base.join("roboevi").join("recordings"))
+    let base = directories::BaseDirs::new()
+        .ok_or("no data directory (no home directory is known): set HOME, or pass --record-dir")?;
+    Ok(base.data_dir().join("roboevi").join("recordings"))
 }
 
 /// `session-2026-12-14T18-20-51Z.mcap`: sorts by start time.
@@ -831,24 +817,15 @@ pub fn file_name(prefix: &str, unix_s: f64) -> String {
 
 /// ISO 8601 UTC, to the second.
 pub fn utc_stamp(unix_s: f64) -> String {
-    let secs = unix_s.max(0.0) as i64;
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+    let secs = if unix_s.is_finite() {
+        unix_s.max(0.0) as i64
+    } else {
+        0
+    };
+    jiff::Timestamp::from_second(secs)
+        .unwrap_or(jiff::Timestamp::UNIX_EPOCH)
+        .strftime("%Y-%m-%dT%H:%M:%SZ")
+        .to_string()
 }
 
 #[cfg(test)]
