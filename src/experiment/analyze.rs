@@ -29,24 +29,30 @@ impl Measurement {
     /// position column whose name gives its unit: `..._mm` (translation) or
     /// `..._deg` (rotation).
     pub fn parse(name: &str, text: &str) -> Result<Measurement, String> {
-        let mut lines = text
-            .lines()
-            .enumerate()
-            .filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#'));
-        let Some((_, header)) = lines.next() else {
-            return Err(format!(
-                "{name}: empty file: expected a header such as \"time_s,depth_mm\""
-            ));
+        let mut rows = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .comment(Some(b'#'))
+            .trim(csv::Trim::All)
+            .flexible(true)
+            .from_reader(text.as_bytes());
+        let mut records = rows.records();
+        let line = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line());
+        let header = match records.next() {
+            Some(Ok(h)) => h,
+            Some(Err(e)) => return Err(format!("{name}: {e}")),
+            None => {
+                return Err(format!(
+                    "{name}: empty file: expected a header such as \"time_s,depth_mm\""
+                ));
+            }
         };
-        let cols: Vec<String> = header
-            .split(',')
-            .map(|c| c.trim().to_ascii_lowercase())
-            .collect();
+        let shown = header.iter().collect::<Vec<_>>().join(",");
+        let cols: Vec<String> = header.iter().map(|c| c.to_ascii_lowercase()).collect();
         let time_col = cols
             .iter()
             .position(|c| c == "time_s" || c == "t_s")
             .ok_or_else(|| {
-                format!("{name}: header \"{header}\" has no time column: name it time_s (seconds)")
+                format!("{name}: header \"{shown}\" has no time column: name it time_s (seconds)")
             })?;
         let (value_col, axis) = cols
             .iter()
@@ -61,29 +67,28 @@ impl Measurement {
                 }
             })
             .ok_or_else(|| {
-                format!("{name}: header \"{header}\" has no position column: name it with its unit, depth_mm (translation) or angle_deg (rotation)")
+                format!("{name}: header \"{shown}\" has no position column: name it with its unit, depth_mm (translation) or angle_deg (rotation)")
             })?;
         let mut times_s = Vec::new();
         let mut values = Vec::new();
-        for (i, line) in lines {
-            let n = i + 1;
-            let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-            if fields.len() != cols.len() {
+        for r in records {
+            let r = r.map_err(|e| format!("{name}: {e}"))?;
+            let n = line(&r);
+            if r.len() != cols.len() {
                 return Err(format!(
                     "{name}: line {n} has {} fields, the header {} (is the file cut off?)",
-                    fields.len(),
+                    r.len(),
                     cols.len()
                 ));
             }
             let num = |c: usize| -> Result<f64, String> {
-                fields[c]
-                    .parse::<f64>()
+                r[c].parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
                     .ok_or_else(|| {
                         format!(
                             "{name}: line {n}, column {}: \"{}\" is not a number",
-                            cols[c], fields[c]
+                            cols[c], &r[c]
                         )
                     })
             };

@@ -522,20 +522,28 @@ pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
         );
     }
     if let Some(path) = &args.csv {
-        let mut s =
-            String::from("session,number,target,method,outcome,duration_s,branch_insertions\n");
+        let mut w = report::csv_text();
+        let _ = w.write_record([
+            "session",
+            "number",
+            "target",
+            "method",
+            "outcome",
+            "duration_s",
+            "branch_insertions",
+        ]);
         for r in &results {
-            s.push_str(&format!(
-                "{},{},{},{},{:?},{:.2},{}\n",
-                report::csv_field(&r.session),
-                r.number,
-                report::csv_field(&r.target),
-                r.method.as_str(),
-                r.outcome,
-                r.duration_s,
-                r.branch_insertions
-            ));
+            let _ = w.write_record([
+                r.session.clone(),
+                r.number.to_string(),
+                r.target.clone(),
+                r.method.as_str().to_string(),
+                format!("{:?}", r.outcome),
+                format!("{:.2}", r.duration_s),
+                r.branch_insertions.to_string(),
+            ]);
         }
+        let s = report::csv_string(w);
         std::fs::write(path, s)
             .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", path.display())))?;
     }

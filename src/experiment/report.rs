@@ -186,27 +186,36 @@ impl Table {
     }
 
     pub fn csv(&self) -> String {
-        let mut s = String::from(
-            "axis,unit,velocity,instrument,runs,samples,mae,sd,max_error,relative_error_pct,handovers\n",
-        );
+        let mut w = csv_text();
+        let _ = w.write_record([
+            "axis",
+            "unit",
+            "velocity",
+            "instrument",
+            "runs",
+            "samples",
+            "mae",
+            "sd",
+            "max_error",
+            "relative_error_pct",
+            "handovers",
+        ]);
         for c in &self.cells {
-            let _ = writeln!(
-                s,
-                "{},{},{},{},{},{},{:.4},{:.4},{:.4},{:.4},{}",
-                c.axis,
-                c.unit,
-                c.velocity,
-                csv_field(&c.instrument),
-                c.runs,
-                c.samples,
-                c.mae,
-                c.sd,
-                c.max_error,
-                c.relative_error_pct,
-                c.handovers
-            );
+            let _ = w.write_record([
+                c.axis.to_string(),
+                c.unit.to_string(),
+                c.velocity.to_string(),
+                c.instrument.clone(),
+                c.runs.to_string(),
+                c.samples.to_string(),
+                format!("{:.4}", c.mae),
+                format!("{:.4}", c.sd),
+                format!("{:.4}", c.max_error),
+                format!("{:.4}", c.relative_error_pct),
+                c.handovers.to_string(),
+            ]);
         }
-        s
+        csv_string(w)
     }
 }
 
@@ -217,13 +226,16 @@ fn capitalised(s: &str) -> String {
         .unwrap_or_default()
 }
 
-/// A CSV field, quoted when it must be.
-pub fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
+/// A CSV writer into memory (the `csv` crate quotes what must be quoted).
+pub fn csv_text() -> csv::Writer<Vec<u8>> {
+    csv::Writer::from_writer(Vec::new())
+}
+
+/// What a `csv_text` writer wrote.
+pub fn csv_string(w: csv::Writer<Vec<u8>>) -> String {
+    w.into_inner()
+        .map(|b| String::from_utf8_lossy(&b).into_owned())
+        .unwrap_or_default()
 }
 
 /// Writes table.md, table.csv, the per-step samples and one figure per
@@ -254,27 +266,36 @@ pub fn write(
     }
     put("table.md", md.as_bytes())?;
     put("table.csv", t.csv().as_bytes())?;
-    let mut samples = String::from(
-        "step,instrument,axis,velocity,repetition,t_s,ideal,measured,abs_error,handover\n",
-    );
+    let mut samples = csv_text();
+    let _ = samples.write_record([
+        "step",
+        "instrument",
+        "axis",
+        "velocity",
+        "repetition",
+        "t_s",
+        "ideal",
+        "measured",
+        "abs_error",
+        "handover",
+    ]);
     for r in results {
         for s in &r.samples {
-            let _ = writeln!(
-                samples,
-                "{},{},{},{},{},{:.4},{:.5},{:.5},{:.5},{}",
-                r.step.index,
-                csv_field(&r.step.instrument),
-                axis_key(r.step.axis),
-                r.step.velocity,
-                r.step.repetition,
-                s.t_s,
-                s.ideal,
-                s.measured,
-                (s.measured - s.ideal).abs(),
-                u8::from(s.handover)
-            );
+            let _ = samples.write_record([
+                r.step.index.to_string(),
+                r.step.instrument.clone(),
+                axis_key(r.step.axis).to_string(),
+                r.step.velocity.to_string(),
+                r.step.repetition.to_string(),
+                format!("{:.4}", s.t_s),
+                format!("{:.5}", s.ideal),
+                format!("{:.5}", s.measured),
+                format!("{:.5}", (s.measured - s.ideal).abs()),
+                u8::from(s.handover).to_string(),
+            ]);
         }
     }
+    let samples = csv_string(samples);
     put("samples.csv", samples.as_bytes())?;
     for inst in &t.instruments {
         for axis in Axis::ALL {

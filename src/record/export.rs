@@ -3,7 +3,7 @@
 //! (`readtable`).
 
 use crate::control::ControlReport;
-use crate::robot::{CartId, PerCart};
+use crate::robot::CartId;
 use std::io::{self, Write};
 
 pub const HEADER: &str = "time_s,robot_time_s,\
@@ -17,74 +17,71 @@ fn opt(v: Option<f64>) -> String {
     v.map_or(String::new(), |v| format!("{v:.5}"))
 }
 
-fn quoted(s: &str) -> String {
-    crate::experiment::report::csv_field(s)
+fn num(v: f64) -> String {
+    format!("{v:.5}")
 }
 
-pub fn write_row(w: &mut impl Write, r: &ControlReport) -> io::Result<()> {
+/// One control report as a row, in the order of `HEADER`.
+pub fn row(r: &ControlReport) -> Vec<String> {
     let t = r.telemetry.as_ref();
-    let cart = |c: CartId| match t {
-        Some(t) => {
-            let ct = &t.carts[c];
-            format!(
-                "{:.5},{:.5},{:.5},{:.5},{}",
-                ct.axes.trans.position,
-                ct.axes.trans.velocity,
-                ct.axes.rot.position,
-                ct.axes.rot.velocity,
-                ct.grip.label()
-            )
+    let mut out = vec![num(r.time_s), opt(t.map(|t| t.time_s))];
+    for c in [CartId::A, CartId::B] {
+        match t {
+            Some(t) => {
+                let ct = &t.carts[c];
+                out.extend([
+                    num(ct.axes.trans.position),
+                    num(ct.axes.trans.velocity),
+                    num(ct.axes.rot.position),
+                    num(ct.axes.rot.velocity),
+                    ct.grip.label().to_string(),
+                ]);
+            }
+            None => out.extend(std::iter::repeat_n(String::new(), 5)),
         }
-        None => ",,,,".into(),
-    };
-    let carts = PerCart([cart(CartId::A), cart(CartId::B)]);
+    }
     let d = r.drive.as_ref();
-    writeln!(
-        w,
-        "{:.5},{},{},{},{},{},{},{},{:.5},{:.5},{:.5},{:.5},{},{},{:.5},{:.5},{},{},{},{},{},{}",
-        r.time_s,
-        opt(t.map(|t| t.time_s)),
-        carts[CartId::A],
-        carts[CartId::B],
-        d.map_or("", |d| if d.leader == CartId::A { "A" } else { "B" }),
+    out.extend([
+        d.map_or("", |d| if d.leader == CartId::A { "A" } else { "B" })
+            .to_string(),
         d.map_or(String::new(), |d| format!("{:?}", d.phase).to_lowercase()),
         opt(d.map(|d| d.commanded.trans)),
         opt(d.map(|d| d.commanded.rot)),
-        r.instrument.trans,
-        r.instrument.rot,
-        r.ideal.trans,
-        r.ideal.rot,
+        num(r.instrument.trans),
+        num(r.instrument.rot),
+        num(r.ideal.trans),
+        num(r.ideal.rot),
         opt(r.truth.map(|t| t.trans)),
         opt(r.truth.map(|t| t.rot)),
-        r.instrument_velocity.trans,
-        r.instrument_velocity.rot,
-        u8::from(d.is_some_and(|d| d.handover)),
-        r.handovers,
-        r.instrument_index,
-        u8::from(r.stale_command),
-        quoted(
-            &r.link_error
-                .as_ref()
-                .map_or(String::new(), |e| e.to_string())
-        ),
-        quoted(&r.faults.join("; ")),
-    )
+        num(r.instrument_velocity.trans),
+        num(r.instrument_velocity.rot),
+        u8::from(d.is_some_and(|d| d.handover)).to_string(),
+        r.handovers.to_string(),
+        r.instrument_index.to_string(),
+        u8::from(r.stale_command).to_string(),
+        r.link_error
+            .as_ref()
+            .map_or(String::new(), |e| e.to_string()),
+        r.faults.join("; "),
+    ]);
+    out
 }
 
 /// Writes every control report of a recording as it is read (one message
 /// in memory at a time); returns the rows written and the console time of
 /// the last message.
 pub fn csv(stream: &mut super::Stream, w: &mut impl Write) -> io::Result<(usize, f64)> {
-    writeln!(w, "{HEADER}")?;
+    let mut out = csv::Writer::from_writer(w);
+    out.write_record(HEADER.split(','))?;
     let mut n = 0;
     let mut last_s = 0.0;
     for stamp in stream {
         last_s = stamp.time_s;
         if let super::Entry::Control(r) = &stamp.entry {
-            write_row(w, r)?;
+            out.write_record(row(r))?;
             n += 1;
         }
     }
-    w.flush()?;
+    out.flush()?;
     Ok((n, last_s))
 }
