@@ -855,4 +855,35 @@ mod tests {
         assert!((f.magnitude - 3.0).abs() < 1e-6, "{f:?}");
         assert!((f.end_s - s.telemetry().time_s).abs() < 1e-12, "{f:?}");
     }
+
+    /// No gripper holding while one closes onto the instrument at another
+    /// speed: two faults at once, each its own episode.
+    #[test]
+    fn an_unheld_instrument_and_a_clamp_mismatch_at_once_are_two_episodes() {
+        let mut s = sim();
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        s.step(&setpoint(release, release), 0.06);
+        s.step(
+            &setpoint(vel(5.0, 0.0, GripCommand::Release), release),
+            0.05,
+        );
+        s.step(&setpoint(vel(5.0, 0.0, GripCommand::Clamp), release), 0.03);
+        let got: Vec<_> = s
+            .faults()
+            .iter()
+            .map(|f| (f.kind, f.cart, f.axis))
+            .collect();
+        assert!(
+            got.contains(&(FaultKind::InstrumentUnheld, None, None)),
+            "{got:?}"
+        );
+        assert!(
+            got.contains(&(
+                FaultKind::ClampMismatch,
+                Some(CartId::A),
+                Some(Axis::Translation)
+            )),
+            "{got:?}"
+        );
+    }
 }
