@@ -886,4 +886,28 @@ mod tests {
             "{got:?}"
         );
     }
+
+    /// Every fault key has its own episode slot, inside the table.
+    #[test]
+    fn every_fault_key_has_its_own_slot() {
+        let mut seen = std::collections::HashMap::new();
+        for kind in FaultKind::ALL {
+            for cart in [None, Some(CartId::A), Some(CartId::B)] {
+                for axis in [None, Some(Axis::Translation), Some(Axis::Rotation)] {
+                    // Keys without a cart or axis share the slot of cart A
+                    // or translation: no fault kind has both forms.
+                    let key = (
+                        kind,
+                        cart.unwrap_or(CartId::A),
+                        axis.unwrap_or(Axis::Translation),
+                    );
+                    let sl = slot(kind, cart, axis);
+                    assert!(sl < 20, "{key:?} -> {sl}");
+                    if let Some(other) = seen.insert(sl, key) {
+                        assert_eq!(other, key, "slot {sl}");
+                    }
+                }
+            }
+        }
+    }
 }
