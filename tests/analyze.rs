@@ -16,7 +16,7 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 mod common;
-use common::{run_recorded, scratch};
+use common::{run_recorded, scratch, translation_steps};
 
 /// Console time minus camera time of every camera below, unless changed.
 const OFFSET_S: f64 = -3.217;
@@ -200,16 +200,7 @@ fn repeated_steps_align_on_the_whole_run_not_one_step_over() {
     // Three identical steps: one step's duration off, two of the three
     // match as well as at the true offset; only the true one explains them
     // all.
-    let config = Config::default();
-    let p = Protocol {
-        trans_mm_s: vec![10.0],
-        distance_mm: 20.0,
-        rot_deg_s: vec![],
-        angle_deg: 1.0,
-        repetitions: 3,
-        instruments: vec![0],
-    };
-    p.check(&config).unwrap();
+    let p = translation_steps(10.0, 20.0, 3);
     let dir = scratch("repeated");
     let (_, rec) = run_recorded(&dir, &p);
     for seed in 0..5 {

@@ -8,7 +8,7 @@ use roboevi::robot::Axis;
 use std::process::Command;
 
 mod common;
-use common::{run_recorded, scratch};
+use common::{run_recorded, scratch, translation_steps};
 
 /// A short protocol: one instrument, +-10 mm/s over 20 mm, +30 deg/s over
 /// 45 deg.
@@ -382,14 +382,7 @@ mod damage {
         static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
         BYTES.get_or_init(|| {
             let dir = scratch("prop");
-            let p = Protocol {
-                trans_mm_s: vec![10.0],
-                distance_mm: 5.0,
-                rot_deg_s: vec![],
-                angle_deg: 10.0,
-                repetitions: 1,
-                instruments: vec![0],
-            };
+            let p = translation_steps(10.0, 5.0, 1);
             let (_, rec) = run_recorded(&dir, &p);
             let b = std::fs::read(&rec.path).unwrap();
             let _ = std::fs::remove_dir_all(&dir);

@@ -4,7 +4,6 @@
 
 use roboevi::config::Config;
 use roboevi::control::{ControlLoop, OperatorCommand};
-use roboevi::experiment::Protocol;
 use roboevi::link::SimLink;
 use roboevi::record::{Recorder, SessionInfo, Stream};
 use std::collections::BTreeMap;
@@ -12,7 +11,7 @@ use std::path::Path;
 use std::process::Command;
 
 mod common;
-use common::{run_recorded, scratch};
+use common::{run_recorded, scratch, translation_steps};
 
 const RECIPE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/read_recording.py");
 
@@ -52,14 +51,7 @@ fn theirs(path: &Path) -> Option<BTreeMap<String, u64>> {
 fn the_official_python_reader_reads_whole_and_cut_recordings() {
     let dir = scratch("python");
     let config = Config::default();
-    let p = Protocol {
-        trans_mm_s: vec![10.0],
-        distance_mm: 20.0,
-        rot_deg_s: vec![],
-        angle_deg: 1.0,
-        repetitions: 1,
-        instruments: vec![0],
-    };
+    let p = translation_steps(10.0, 20.0, 1);
     let (_, rec) = run_recorded(&dir, &p);
     let bytes = std::fs::read(&rec.path).unwrap();
     // Cut inside its last chunk, and inside its summary.

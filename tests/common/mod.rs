@@ -11,6 +11,20 @@ use roboevi::robot::{Setpoint, Telemetry};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
+/// Translation only, at one velocity, the first instrument; checked.
+pub fn translation_steps(mm_s: f64, distance_mm: f64, repetitions: u32) -> Protocol {
+    let p = Protocol {
+        trans_mm_s: vec![mm_s],
+        distance_mm,
+        rot_deg_s: vec![],
+        angle_deg: 1.0,
+        repetitions,
+        instruments: vec![0],
+    };
+    p.check(&Config::default()).unwrap();
+    p
+}
+
 /// A fresh scratch folder for one test.
 pub fn scratch(what: &str) -> PathBuf {
     static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
