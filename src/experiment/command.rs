@@ -149,52 +149,56 @@ fn clock_text(s: f64) -> String {
     }
 }
 
-/// Progress on stderr: one line rewritten on a terminal, one line per step
-/// otherwise. Written by a thread of its own: a terminal that stops taking
+/// Progress on stderr: an `indicatif` bar on a terminal, one line per step
+/// otherwise. Drawn by a thread of its own: a terminal that stops taking
 /// output (Ctrl-S, a stalled SSH link) never holds up the run's control
-/// steps; lines it cannot take are dropped, the newest kept.
+/// steps; updates it cannot take are dropped, the newest kept.
 struct StderrProgress {
     tty: bool,
     last_step: Option<u32>,
-    lines: Option<std::sync::mpsc::SyncSender<String>>,
+    updates: Option<std::sync::mpsc::SyncSender<(f64, String)>>,
     writer: Option<std::thread::JoinHandle<()>>,
 }
 
 impl StderrProgress {
     fn new() -> Self {
         let tty = std::io::stderr().is_terminal();
-        let (tx, rx) = std::sync::mpsc::sync_channel::<String>(64);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(f64, String)>(64);
         let writer = std::thread::Builder::new()
             .name("progress".into())
             .spawn(move || {
-                use std::io::Write;
-                for line in rx {
-                    let mut e = std::io::stderr().lock();
-                    let _ = if tty {
-                        write!(e, "\r\x1b[2K{line}")
-                    } else {
-                        writeln!(e, "{line}")
-                    };
-                    let _ = e.flush();
+                if !tty {
+                    for (_, line) in rx {
+                        eprintln!("{line}");
+                    }
+                    return;
                 }
+                let bar = indicatif::ProgressBar::new(1000).with_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{wide_msg} [{bar:30}] {percent:>3}% {elapsed_precise}",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+                for (fraction, line) in rx {
+                    bar.set_position((fraction.clamp(0.0, 1.0) * 1000.0) as u64);
+                    bar.set_message(line);
+                }
+                bar.finish();
             })
             .ok();
         StderrProgress {
             tty,
             last_step: None,
-            lines: Some(tx),
+            updates: Some(tx),
             writer,
         }
     }
 
-    /// Waits until every line taken has been written (the run is over).
+    /// Waits until every update taken has been drawn (the run is over).
     fn finish(&mut self) {
-        self.lines = None;
+        self.updates = None;
         if let Some(w) = self.writer.take() {
             let _ = w.join();
-        }
-        if self.tty {
-            eprintln!();
         }
     }
 }
@@ -210,9 +214,9 @@ impl Progress for StderrProgress {
             clock_text(left_s)
         );
         if self.tty || self.last_step != Some(step.index) {
-            if let Some(tx) = &self.lines {
+            if let Some(tx) = &self.updates {
                 // Never waits: a full queue means the terminal is not reading.
-                let _ = tx.try_send(line);
+                let _ = tx.try_send((fraction, line));
             }
         }
         self.last_step = Some(step.index);
