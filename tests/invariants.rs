@@ -108,6 +108,10 @@ struct Timing {
     /// Delay from a setpoint leaving the drive to it acting on the robot
     /// (the drive is told, as the control loop tells it the link's).
     latency_s: f64,
+    /// How much longer the delay the drive is told is than the real one
+    /// (a link states its worst case; the firmware simulator's real delay
+    /// is about a third of the serial link's stated 10 ms).
+    told_extra_s: f64,
     /// Every so many steps the control loop stalls this long (within the
     /// robot's 50 ms watchdog: beyond it the robot stops and waits for a
     /// re-arm, which `tests/stall.rs` and the e2e tests cover).
@@ -121,6 +125,7 @@ impl Timing {
         on_schedule: true,
         late: 0.0,
         latency_s: 0.0,
+        told_extra_s: 0.0,
         stall: None,
         seed: 1,
     };
@@ -148,17 +153,21 @@ fn timing(max_spread: f64, on_schedule_only: bool) -> impl Strategy<Value = Timi
             // Link delays: one control period, the serial link's assumed
             // 10 ms, anything up to 12 ms.
             prop_oneof![Just(0.0), Just(0.005), Just(0.01), 0.0..0.012f64],
+            prop_oneof![Just(0.0), Just(0.007), 0.0..0.008f64],
             prop_oneof![Just(None), (100u64..2000, 0.005..0.045f64).prop_map(Some)],
             any::<u64>(),
         )
-            .prop_map(move |(spread, on_schedule, late, latency_s, stall, seed)| Timing {
-                spread,
-                on_schedule: on_schedule || on_schedule_only,
-                late,
-                latency_s,
-                stall,
-                seed: seed | 1,
-            }),
+            .prop_map(
+                move |(spread, on_schedule, late, latency_s, told_extra_s, stall, seed)| Timing {
+                    spread,
+                    on_schedule: on_schedule || on_schedule_only,
+                    late,
+                    latency_s,
+                    told_extra_s,
+                    stall,
+                    seed: seed | 1,
+                },
+            ),
     ]
 }
 
@@ -179,6 +188,7 @@ fn any_timing() -> impl Strategy<Value = Timing> {
 fn console_timing() -> impl Strategy<Value = Timing> {
     timing(0.1, true).prop_map(|mut t| {
         t.latency_s = 0.0;
+        t.told_extra_s = 0.0;
         t
     })
 }
@@ -335,7 +345,7 @@ fn drive_plan(
 ) -> Result<Outcome, TestCaseError> {
     let mut link = Link::new(config, timing.latency_s);
     let mut drive = Drive::with_strategy(config, strategy);
-    drive.set_latency(timing.latency_s);
+    drive.set_latency(timing.latency_s + timing.told_extra_s);
     let axes = config.axes();
     let period = config.control_period_s();
     let settle = settle_s(config, timing);

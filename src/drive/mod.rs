@@ -333,6 +333,8 @@ impl Drive {
             let v = self.params.clamp_velocity(intent.velocity);
             (self.strategy.step(v, telemetry, &self.params), v)
         };
+        let mut step = step;
+        self.clamp_only_when_matched_as_measured(&mut step.setpoint, measured);
         let free = self.exchange.is_some_and(|e| e.phase.instrument_free());
         let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params, free);
         let shortfall = commanded.map(|axis, c| {
@@ -366,6 +368,32 @@ impl Drive {
             exchange: if exchanging { phase_now } else { None },
             shortfall,
             guard,
+        }
+    }
+
+    /// A clamp is first sent only once the follower moves with the holding
+    /// cart as measured, not only as predicted: the link's real delay may be
+    /// shorter than the one it states (the firmware simulator's is about a
+    /// third of the serial link's 10 ms), and a clamp that acted that much
+    /// sooner would close on a follower still ramping. Behind a delay this
+    /// costs a handover up to that delay; without one, measured is
+    /// predicted and nothing changes.
+    fn clamp_only_when_matched_as_measured(&self, setpoint: &mut Setpoint, measured: &Telemetry) {
+        for id in CartId::ALL {
+            let other = id.other();
+            let first_clamp = setpoint.carts[id].grip == GripCommand::Clamp
+                && self.last.carts[id].grip == GripCommand::Release
+                && measured.carts[id].grip == GripState::Released
+                && measured.carts[other].grip == GripState::Clamped;
+            let mismatch = Axis::ALL.iter().any(|&a| {
+                let d = (measured.carts[id].axes[a].velocity
+                    - measured.carts[other].axes[a].velocity)
+                    .abs();
+                d.is_nan() || d > self.params.axes[a].match_tolerance
+            });
+            if first_clamp && mismatch {
+                setpoint.carts[id].grip = GripCommand::Release;
+            }
         }
     }
 
