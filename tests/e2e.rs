@@ -601,12 +601,18 @@ fn a_killed_console_leaves_a_recording_readable_to_its_last_second() {
         assert_eq!(files.len(), 1, "one recording in {dir:?}");
         let rec = roboevi::record::Recording::read(&files[0].path())
             .unwrap_or_else(|e| panic!("killed after {kill_after_ms} ms: {e}"));
-        // Killed: no trailer, so the reader says where the file ends.
+        // Killed: no summary or footer, so the reader says where the file
+        // ends: after a whole chunk ("not closed"), or, killed while
+        // writing one, inside it.
         let damage = rec
             .damage
             .clone()
             .expect("a killed recording is incomplete");
-        assert!(damage.contains("truncated at byte"), "{damage}");
+        assert!(
+            damage.contains("is not closed: it ends after byte")
+                || damage.contains("truncated inside the record at byte"),
+            "{damage}"
+        );
         assert_eq!(rec.session.kind, "console");
         // The console's clock started before its screen showed; the recorder
         // flushes every quarter second, and at most the last second may be
