@@ -62,6 +62,21 @@ pub fn envelope(v: f64, position: f64, p: &AxisParams, horizon_s: f64) -> f64 {
     if v.abs() <= max { v } else { v.signum() * max }
 }
 
+/// Whether a clamp of `id` now would close a released gripper onto the
+/// instrument that the other, clamped, cart moves otherwise (beyond the
+/// match tolerance on any axis; a velocity that is not a number is a
+/// mismatch).
+pub(crate) fn clamp_at_a_mismatch(tel: &Telemetry, id: CartId, d: &DriveParams) -> bool {
+    let other = id.other();
+    tel.carts[id].grip == GripState::Released
+        && tel.carts[other].grip == GripState::Clamped
+        && Axis::ALL.iter().any(|&axis| {
+            let diff =
+                (tel.carts[id].axes[axis].velocity - tel.carts[other].axes[axis].velocity).abs();
+            diff.is_nan() || diff > d.axes[axis].match_tolerance
+        })
+}
+
 /// `instrument_free`: an operator-confirmed exchange has opened the
 /// grippers; the rule that one always holds is lifted, and only then.
 pub fn apply(
@@ -112,21 +127,9 @@ pub fn apply(
                 sp.carts[id].grip = GripCommand::Clamp;
                 report.grip_vetoed[id] = true;
             }
-            GripCommand::Clamp
-                if tel.carts[id].grip == GripState::Released
-                    && tel.carts[other].grip == GripState::Clamped =>
-            {
-                // A velocity that is not a number is a mismatch.
-                let mismatch = Axis::ALL.iter().any(|&axis| {
-                    let diff = (tel.carts[id].axes[axis].velocity
-                        - tel.carts[other].axes[axis].velocity)
-                        .abs();
-                    diff.is_nan() || diff > d.axes[axis].match_tolerance
-                });
-                if mismatch {
-                    sp.carts[id].grip = GripCommand::Release;
-                    report.grip_vetoed[id] = true;
-                }
+            GripCommand::Clamp if clamp_at_a_mismatch(tel, id, d) => {
+                sp.carts[id].grip = GripCommand::Release;
+                report.grip_vetoed[id] = true;
             }
             _ => {}
         }

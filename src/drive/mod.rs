@@ -317,7 +317,7 @@ impl Drive {
             ));
         }
         let exchanging = self.exchange.is_some();
-        let (step, commanded) = if intent.halt {
+        let (mut step, commanded) = if intent.halt {
             (self.halt_step(), PerAxis::new(0.0, 0.0))
         } else if let Some(ex) = &mut self.exchange {
             let setpoint = ex.step(intent.exchange, telemetry, &self.params);
@@ -333,7 +333,6 @@ impl Drive {
             let v = self.params.clamp_velocity(intent.velocity);
             (self.strategy.step(v, telemetry, &self.params), v)
         };
-        let mut step = step;
         self.clamp_only_when_matched_as_measured(&mut step.setpoint, measured);
         let free = self.exchange.is_some_and(|e| e.phase.instrument_free());
         let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params, free);
@@ -380,18 +379,9 @@ impl Drive {
     /// predicted and nothing changes.
     fn clamp_only_when_matched_as_measured(&self, setpoint: &mut Setpoint, measured: &Telemetry) {
         for id in CartId::ALL {
-            let other = id.other();
             let first_clamp = setpoint.carts[id].grip == GripCommand::Clamp
-                && self.last.carts[id].grip == GripCommand::Release
-                && measured.carts[id].grip == GripState::Released
-                && measured.carts[other].grip == GripState::Clamped;
-            let mismatch = Axis::ALL.iter().any(|&a| {
-                let d = (measured.carts[id].axes[a].velocity
-                    - measured.carts[other].axes[a].velocity)
-                    .abs();
-                d.is_nan() || d > self.params.axes[a].match_tolerance
-            });
-            if first_clamp && mismatch {
+                && self.last.carts[id].grip == GripCommand::Release;
+            if first_clamp && guard::clamp_at_a_mismatch(measured, id, &self.params) {
                 setpoint.carts[id].grip = GripCommand::Release;
             }
         }

@@ -123,25 +123,13 @@ impl Measurement {
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
         Measurement::parse(&path.display().to_string(), &text)
     }
-
-    /// Linear interpolation at `t` (its own clock); None outside the file.
-    pub fn at(&self, t: f64) -> Option<f64> {
-        let ts = &self.times_s;
-        if t < ts[0] || t > *ts.last()? {
-            return None;
-        }
-        let i = ts.partition_point(|&x| x <= t).min(ts.len() - 1).max(1);
-        let (t0, t1) = (ts[i - 1], ts[i]);
-        let (v0, v1) = (self.values[i - 1], self.values[i]);
-        Some(v0 + (v1 - v0) * ((t - t0) / (t1 - t0)).clamp(0.0, 1.0))
-    }
 }
 
 /// The camera's frames from this long before a step's start until
 /// `REST_UNTIL_S` before it show the instrument at rest (the run rests
 /// `2 * REST_S` before each step, the last step's settling included): they
 /// give the step's zero and the camera's noise.
-const REST_FROM_S: f64 = 2.0 * super::REST_S - 0.1;
+pub const REST_FROM_S: f64 = 2.0 * super::REST_S - 0.1;
 /// Keeps the rest clear of the motion's start even when the offset is a few
 /// milliseconds off.
 const REST_UNTIL_S: f64 = 0.02;
@@ -412,6 +400,13 @@ pub struct Noise {
 }
 
 impl Noise {
+    /// Whether the noise hides an MAE: what it gives by itself is a third
+    /// of it or more (it adds to every frame's error), so the MAE says more
+    /// about the camera than about the robot.
+    pub fn hides(&self, mae: f64) -> bool {
+        self.implied_mae() * 3.0 >= mae
+    }
+
     /// The mean absolute error the noise alone gives a perfectly tracking
     /// robot: a Gaussian's mean absolute value, sd * sqrt(2/pi), with the
     /// zero's own uncertainty (the mean of a rest's frames) added.

@@ -392,7 +392,7 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
                 a.left_out.len(),
                 a.steps_recorded,
                 if a.left_out.len() == 1 { "is" } else { "are" },
-                2.0 * super::REST_S - 0.1,
+                analyze::REST_FROM_S,
                 a.left_out.join("; "),
                 if a.results.is_empty() {
                     "measure the whole run"
@@ -426,12 +426,9 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
     }
     results.sort_by_key(|r| r.step.index);
     let table = report::table(&results);
-    // The noise adds to every frame's error: where what it gives by itself
-    // is a third of the measured MAE or more, the MAE says more about the
-    // camera than the robot.
     for c in &table.cells {
         for (axis, name, n) in &noise {
-            if report::axis_key(*axis) == c.axis && n.implied_mae() * 3.0 >= c.mae {
+            if report::axis_key(*axis) == c.axis && n.hides(c.mae) {
                 notes.push(format!(
                     "warning: {name}: at {:+} {}/s ({}) the measured MAE of {:.3} {} is less than 3 times what the camera's noise gives by itself ({:.3} {}): the tracking error there is not resolved by this measurement",
                     c.velocity,

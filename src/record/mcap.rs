@@ -9,7 +9,6 @@
 //! the whole file. A reader says where and why a file stopped before its
 //! end.
 
-use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;
 use std::io::{Read, Seek, Write};
@@ -39,6 +38,7 @@ pub struct Writer<W: Write + Seek> {
     channels: HashMap<String, u16>,
 }
 
+/// The I/O error's own words (a full disk says so), else the crate's.
 fn failed(e: McapError) -> String {
     match e {
         McapError::Io(e) => e.to_string(),
@@ -181,7 +181,6 @@ pub struct Reader<R: Read + Seek> {
     queue: std::collections::VecDeque<Message>,
     /// The file was read to its closing footer and magic.
     pub closed: bool,
-    pub metadata: Vec<(String, BTreeMap<String, String>)>,
     done: bool,
 }
 
@@ -248,6 +247,24 @@ fn feed<R: Read>(source: &mut R, linear: &mut LinearReader, need: usize) -> std:
     Ok(())
 }
 
+/// A record, at the top level or inside a chunk: a channel is learnt, a
+/// message on a known channel is returned; a channel this reader has not
+/// seen is not ours.
+fn learn(topics: &mut HashMap<u16, String>, record: Record) -> Option<Message> {
+    match record {
+        Record::Channel(c) => {
+            topics.insert(c.id, c.topic.clone());
+            None
+        }
+        Record::Message { header, data } => Some(Message {
+            topic: topics.get(&header.channel_id)?.clone(),
+            log_time_ns: header.log_time,
+            data: data.into_owned(),
+        }),
+        _ => None,
+    }
+}
+
 /// One turn of the reader, owned.
 enum Step {
     Read(usize),
@@ -266,7 +283,6 @@ impl<R: Read + Seek> Reader<R> {
             topics: HashMap::new(),
             queue: std::collections::VecDeque::new(),
             closed: false,
-            metadata: Vec::new(),
             done: false,
         }
     }
@@ -290,29 +306,7 @@ impl<R: Read + Seek> Reader<R> {
                         Ok(Record::Chunk { header, data }) => {
                             Step::Chunk(open_chunk(&header, &data))
                         }
-                        Ok(Record::Channel(c)) => {
-                            self.topics.insert(c.id, c.topic.clone());
-                            Step::Other
-                        }
-                        // A channel this reader has not seen is not ours.
-                        Ok(Record::Message { header, data }) => {
-                            match self.topics.get(&header.channel_id) {
-                                Some(topic) => Step::Message(Message {
-                                    topic: topic.clone(),
-                                    log_time_ns: header.log_time,
-                                    data: match data {
-                                        Cow::Borrowed(b) => b.to_vec(),
-                                        Cow::Owned(v) => v,
-                                    },
-                                }),
-                                None => Step::Other,
-                            }
-                        }
-                        Ok(Record::Metadata(m)) => {
-                            self.metadata.push((m.name, m.metadata));
-                            Step::Other
-                        }
-                        Ok(_) => Step::Other,
+                        Ok(r) => learn(&mut self.topics, r).map_or(Step::Other, Step::Message),
                         Err(e) => Step::Fail(e),
                     }
                 }
@@ -360,19 +354,7 @@ impl<R: Read + Seek> Reader<R> {
         let mut messages = Vec::new();
         for r in mcap::read::LinearReader::sans_magic(records) {
             match r {
-                Ok(Record::Channel(c)) => {
-                    self.topics.insert(c.id, c.topic.to_string());
-                }
-                Ok(Record::Message { header, data }) => {
-                    if let Some(topic) = self.topics.get(&header.channel_id) {
-                        messages.push(Message {
-                            topic: topic.clone(),
-                            log_time_ns: header.log_time,
-                            data: data.into_owned(),
-                        });
-                    }
-                }
-                Ok(_) => {}
+                Ok(r) => messages.extend(learn(&mut self.topics, r)),
                 Err(e) => {
                     return Err(Damage::Corrupt {
                         at_byte: None,

@@ -364,7 +364,7 @@ impl Recorder {
     /// Queues one message; never blocks.
     pub fn write<T: Serialize>(&mut self, topic: Topic, time_s: f64, body: &T) {
         match serde_json::to_vec(&Stamped { time_s, body }) {
-            Ok(data) => self.push(topic, time_s, &data),
+            Ok(data) => self.push(topic, time_s, data),
             Err(_) => self.dropped += 1,
         }
     }
@@ -397,14 +397,14 @@ impl Recorder {
     /// A control report: it carries its own time.
     pub fn write_report(&mut self, report: &ControlReport) {
         match serde_json::to_vec(report) {
-            Ok(data) => self.push(Topic::Control, report.time_s, &data),
+            Ok(data) => self.push(Topic::Control, report.time_s, data),
             Err(_) => self.dropped += 1,
         }
     }
 
-    fn push(&mut self, topic: Topic, time_s: f64, data: &[u8]) {
+    fn push(&mut self, topic: Topic, time_s: f64, data: Vec<u8>) {
         let log_time = self.started_unix_ns + (time_s.max(0.0) * 1e9) as u64;
-        let job = Job::Record(topic, self.sequence, log_time, data.to_vec());
+        let job = Job::Record(topic, self.sequence, log_time, data);
         self.sequence = self.sequence.wrapping_add(1);
         let sent = if self.lossless {
             self.tx.send(job).is_ok()
