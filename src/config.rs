@@ -42,7 +42,7 @@ pub struct TrialsConfig {
     pub method: crate::console::trial::Method,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum InstrumentKind {
     Guidewire,
@@ -50,7 +50,7 @@ pub enum InstrumentKind {
 }
 
 /// An instrument the robot can be loaded with.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct InstrumentProfile {
     pub name: String,
@@ -193,7 +193,9 @@ impl KeysConfig {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum, schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum StrategyName {
     /// The paper's Algorithm 1: follower homes to the centre.

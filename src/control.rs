@@ -26,7 +26,16 @@ pub const COMMAND_TTL_S: f64 = 0.25;
 /// key press); the control loop starts it at its first step after that and
 /// moves the deadline by the same delay, so that a step covers its whole
 /// distance. Extending a jog (auto-repeat) keeps its `since_s`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct AxisJog {
     pub velocity: f64,
     pub until_s: f64,
@@ -37,7 +46,9 @@ pub struct AxisJog {
 }
 
 /// A rotation oscillating as A sin(2 pi f (t - since)), added to the command.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub struct Wiggle {
     pub amplitude_deg: f64,
     pub frequency_hz: f64,
@@ -53,7 +64,9 @@ impl Wiggle {
 }
 
 /// What the operator asks of the control loop.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub struct OperatorCommand {
     pub jog: PerAxis<AxisJog>,
     /// Every axis to rest, every gripper as it is: stop, hold, E-STOP, quit.
@@ -149,7 +162,7 @@ impl Default for Clock {
 }
 
 /// What one control step did, for the console model.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct ControlReport {
     pub time_s: f64,
     pub telemetry: Option<Telemetry>,

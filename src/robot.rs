@@ -10,7 +10,7 @@ use std::fmt;
 use std::ops::{Index, IndexMut};
 
 /// One of the two carts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum CartId {
     A,
     B,
@@ -44,7 +44,7 @@ impl fmt::Display for CartId {
 }
 
 /// The two axes of a cart.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum Axis {
     Translation,
     Rotation,
@@ -70,7 +70,7 @@ impl Axis {
 }
 
 /// A value for each axis: `trans` in mm (or mm/s ...), `rot` in deg.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PerAxis<T> {
     pub trans: T,
     pub rot: T,
@@ -124,7 +124,9 @@ impl<T> IndexMut<Axis> for PerAxis<T> {
 }
 
 /// A value for each cart, indexed by `CartId`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 pub struct PerCart<T>(pub [T; 2]);
 
 impl<T> Index<CartId> for PerCart<T> {
@@ -141,7 +143,7 @@ impl<T> IndexMut<CartId> for PerCart<T> {
 }
 
 /// State of a membrane gripper, as the robot reports it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum GripState {
     Released,
     Clamping,
@@ -167,7 +169,7 @@ impl GripState {
 }
 
 /// What the host asks a gripper to do.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum GripCommand {
     Clamp,
     Release,
@@ -175,14 +177,14 @@ pub enum GripCommand {
 
 /// What the host asks an axis to do: hold a velocity (axis units per second)
 /// or go to a position (axis units) at the return speed.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum AxisCommand {
     Velocity(f64),
     Position(f64),
 }
 
 /// Desired state of one cart.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CartSetpoint {
     pub axes: PerAxis<AxisCommand>,
     pub grip: GripCommand,
@@ -199,13 +201,13 @@ impl CartSetpoint {
 }
 
 /// Desired state of the whole robot for one control period.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Setpoint {
     pub carts: PerCart<CartSetpoint>,
 }
 
 /// Measured state of one axis.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct AxisTelemetry {
     /// Axis units (mm or deg), 0 at home, the centre of the stroke.
     pub position: f64,
@@ -214,7 +216,7 @@ pub struct AxisTelemetry {
 }
 
 /// Measured state of one cart.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CartTelemetry {
     pub axes: PerAxis<AxisTelemetry>,
     pub grip: GripState,
@@ -223,7 +225,7 @@ pub struct CartTelemetry {
 }
 
 /// Measured state of the robot at one instant.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Telemetry {
     /// Robot time of the measurement.
     pub time_s: f64,

@@ -16,6 +16,8 @@ use roboevi::control::{ControlLoop, ControlReport};
 use roboevi::record::{Recorder, Recording, SessionInfo, SessionRecorder};
 use std::path::PathBuf;
 
+mod common;
+
 struct Session {
     model: Model,
     harness: Harness,
@@ -27,7 +29,12 @@ struct Session {
 impl Session {
     fn new(name: &str) -> Session {
         let config = Config::default();
-        let control = ControlLoop::new(&config, Box::new(roboevi::link::SimLink::new(&config)));
+        Session::on(name, Box::new(roboevi::link::SimLink::new(&config)))
+    }
+
+    fn on(name: &str, link: Box<dyn roboevi::link::Link>) -> Session {
+        let config = Config::default();
+        let control = ControlLoop::new(&config, link);
         let model = Model::new(
             &config,
             config.keymap().unwrap(),
@@ -323,4 +330,200 @@ fn a_damaged_recording_replays_up_to_the_damage_and_says_so() {
         "{}",
         cut.status()
     );
+}
+
+/// Validates every message of a recording, read by Foxglove's `mcap` crate,
+/// against the JSON Schema of its channel; returns messages per topic.
+fn validate_all(path: &std::path::Path) -> std::collections::BTreeMap<String, usize> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut validators = std::collections::HashMap::new();
+    let mut counts = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let topic = m.channel.topic.clone();
+        let v = validators.entry(topic.clone()).or_insert_with(|| {
+            let schema = m
+                .channel
+                .schema
+                .as_ref()
+                .expect("every channel has a schema");
+            assert_eq!(schema.encoding, "jsonschema");
+            let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            jsonschema::draft202012::new(&schema)
+                .unwrap_or_else(|e| panic!("{topic}: the schema is not valid: {e}"))
+        });
+        let message: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let errors: Vec<String> = v
+            .iter_errors(&message)
+            .map(|e| format!("{} at {}", e, e.instance_path()))
+            .collect();
+        assert!(errors.is_empty(), "{topic}: {errors:#?}\n{message}");
+        *counts.entry(topic).or_default() += 1;
+    }
+    counts
+}
+
+/// Every message of a console session on a serial-like link (keys, jog,
+/// gamepad, trials, a fault, a link loss and its HOLD, a re-arm) and of a
+/// tracking experiment validates against its channel's schema.
+#[test]
+fn every_recorded_message_validates_against_its_channel_schema() {
+    use roboevi::console::pad::{PadButton, PadEvent, PadStick};
+    let config = Config::default();
+    let wire = common::Wire {
+        sim: roboevi::link::SimLink::new(&config),
+        name: "/dev/ttyACM0".into(),
+        health: true,
+        off: vec![(3.0, 3.4)],
+        faults: vec![(1.5, "driver error on cart A translation".into())],
+    };
+    let mut s = Session::on("schemas", Box::new(wire));
+    s.run_to(0.3);
+    s.hold(KeyCode::Char('w'), 1.0);
+    s.hold(KeyCode::Char('d'), 0.5);
+    s.key(KeyCode::Char('t')).key(KeyCode::Char('1'));
+    s.key(KeyCode::Char('b')).key(KeyCode::Char('y'));
+    let t = s.now;
+    s.harness
+        .pad(
+            t + 0.01,
+            PadEvent::Connected {
+                id: 0,
+                name: "Xbox Wireless Controller".into(),
+            },
+        )
+        .pad(
+            t + 0.02,
+            PadEvent::Button {
+                id: 0,
+                button: PadButton::South,
+                pressed: true,
+            },
+        )
+        .pad(
+            t + 0.03,
+            PadEvent::Stick {
+                id: 0,
+                stick: PadStick::LeftY,
+                value: 0.6,
+            },
+        )
+        .pad(
+            t + 0.50,
+            PadEvent::Stick {
+                id: 0,
+                stick: PadStick::LeftY,
+                value: 0.0,
+            },
+        )
+        .pad(t + 0.60, PadEvent::Disconnected { id: 0 });
+    s.run_to(t + 0.7);
+    s.harness
+        .input(s.now + 0.01, Input::Focus(false))
+        .input(
+            s.now + 0.02,
+            Input::Size {
+                cols: 100,
+                rows: 30,
+            },
+        )
+        .input(
+            s.now + 0.03,
+            Input::Signal(roboevi::console::model::Signal::Cont),
+        )
+        .input(s.now + 0.04, Input::Lost);
+    s.run_to(4.0);
+    s.key(KeyCode::Char('h'));
+    s.hold(KeyCode::Char('s'), 0.5);
+    s.key(KeyCode::Esc);
+    s.run_to(5.0);
+    let rec = s.close();
+    let counts = validate_all(&s.path);
+    let _ = std::fs::remove_file(&s.path);
+    for topic in [
+        "/session", "/control", "/input", "/pad", "/command", "/log", "/mode", "/trial",
+    ] {
+        assert!(
+            counts.get(topic) > Some(&0),
+            "nothing on {topic}: {counts:?}"
+        );
+    }
+    // What the schemas must allow was written: a lost link, no truth, faults.
+    let reports: Vec<_> = rec.controls().collect();
+    assert!(
+        reports
+            .iter()
+            .any(|r| r.telemetry.is_none() && r.link_error.is_some())
+    );
+    assert!(reports.iter().any(|r| !r.faults.is_empty()));
+    assert!(reports.iter().any(|r| r.link_health.is_some()));
+
+    let dir = common::scratch("schemas");
+    let (_, rec) = common::run_recorded(&dir, &common::translation_steps(10.0, 2.0, 1));
+    let counts = validate_all(&rec.path);
+    assert!(counts.get("/experiment") > Some(&0), "{counts:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Keys of every kind crossterm has validate against the `/input` schema,
+/// and a wrong shape does not.
+#[test]
+fn the_input_schema_takes_every_key_and_refuses_other_shapes() {
+    use crossterm::event::{KeyModifiers, MediaKeyCode, ModifierKeyCode};
+    let schema = roboevi::record::Topic::Input.schema();
+    let v = jsonschema::draft202012::new(&schema).unwrap();
+    let codes = [
+        KeyCode::Backspace,
+        KeyCode::Enter,
+        KeyCode::Left,
+        KeyCode::Right,
+        KeyCode::Up,
+        KeyCode::Down,
+        KeyCode::Home,
+        KeyCode::End,
+        KeyCode::PageUp,
+        KeyCode::PageDown,
+        KeyCode::Tab,
+        KeyCode::BackTab,
+        KeyCode::Delete,
+        KeyCode::Insert,
+        KeyCode::F(12),
+        KeyCode::Char('w'),
+        KeyCode::Char('\u{e9}'),
+        KeyCode::Null,
+        KeyCode::Esc,
+        KeyCode::CapsLock,
+        KeyCode::ScrollLock,
+        KeyCode::NumLock,
+        KeyCode::PrintScreen,
+        KeyCode::Pause,
+        KeyCode::Menu,
+        KeyCode::KeypadBegin,
+        KeyCode::Media(MediaKeyCode::PlayPause),
+        KeyCode::Modifier(ModifierKeyCode::LeftShift),
+    ];
+    for code in codes {
+        for modifiers in [
+            KeyModifiers::NONE,
+            KeyModifiers::SHIFT,
+            KeyModifiers::CONTROL | KeyModifiers::ALT,
+        ] {
+            let input = Input::Key {
+                code,
+                modifiers,
+                kind: roboevi::console::KeyKind::Press,
+            };
+            let m = serde_json::json!({"time_s": 1.0, "input": input});
+            assert!(v.is_valid(&m), "{m}");
+        }
+    }
+    for wrong in [
+        serde_json::json!({"time_s": 1.0, "input": {"Key": {"code": {"Char": "ab"}, "modifiers": "", "kind": "Press"}}}),
+        serde_json::json!({"time_s": 1.0, "input": {"Key": {"code": "Enter", "modifiers": "shift", "kind": "Press"}}}),
+        serde_json::json!({"time_s": 1.0, "input": {"Key": {"code": "Enter", "modifiers": "", "kind": "Hold"}}}),
+        serde_json::json!({"time_s": "1", "input": "Resize"}),
+        serde_json::json!({"input": "Resize"}),
+    ] {
+        assert!(!v.is_valid(&wrong), "{wrong}");
+    }
 }

@@ -113,7 +113,9 @@ pub const LANDING: PerAxis<f64> = PerAxis::new(0.002, 0.01);
 /// Positions the operator can store and return to.
 pub const SLOTS: usize = 4;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub enum KeyKind {
     Press,
     Repeat,
@@ -121,10 +123,14 @@ pub enum KeyKind {
 }
 
 /// Input from the operator's terminal.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub enum Input {
     Key {
+        #[schemars(with = "key_schema::KeyCode")]
         code: KeyCode,
+        #[schemars(with = "key_schema::KeyModifiers")]
         modifiers: KeyModifiers,
         kind: KeyKind,
     },
@@ -145,8 +151,59 @@ pub enum Input {
     Lost,
 }
 
+/// The shapes crossterm's key types take in JSON (its `serde` feature),
+/// for the recordings' schemas.
+mod key_schema {
+    #[allow(dead_code)]
+    #[derive(schemars::JsonSchema)]
+    pub enum KeyCode {
+        Backspace,
+        Enter,
+        Left,
+        Right,
+        Up,
+        Down,
+        Home,
+        End,
+        PageUp,
+        PageDown,
+        Tab,
+        BackTab,
+        Delete,
+        Insert,
+        /// A function key by number.
+        F(u8),
+        Char(char),
+        Null,
+        Esc,
+        CapsLock,
+        ScrollLock,
+        NumLock,
+        PrintScreen,
+        Pause,
+        Menu,
+        KeypadBegin,
+        /// A media key by crossterm's name (`PlayPause`, `RaiseVolume`, ...).
+        Media(String),
+        /// A modifier key by crossterm's name (`LeftShift`, ...).
+        Modifier(String),
+    }
+
+    /// Modifier names (`SHIFT`, `CONTROL`, `ALT`, `SUPER`, `HYPER`, `META`)
+    /// joined by ` | `; empty for none.
+    #[derive(schemars::JsonSchema)]
+    #[schemars(transparent)]
+    pub struct KeyModifiers(
+        #[schemars(regex(pattern = r"^([A-Z]+( \| [A-Z]+)*)?$"))]
+        #[allow(dead_code)]
+        String,
+    );
+}
+
 /// The signals the console handles.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub enum Signal {
     Term,
     Hup,
@@ -222,7 +279,9 @@ pub enum Msg {
     Tick,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub enum Severity {
     Info,
     Warning,

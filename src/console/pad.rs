@@ -19,7 +19,17 @@ pub type PadId = usize;
 
 /// Buttons, named by position as gilrs names them (South is A on an Xbox
 /// pad, East B, North Y, West X; LeftTrigger is LB, LeftTrigger2 LT).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub enum PadButton {
     South,
     East,
@@ -123,14 +133,16 @@ impl fmt::Display for PadButton {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
 pub enum PadStick {
     LeftX,
     LeftY,
 }
 
 /// What the gamepad thread reports, gilrs-like.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub enum PadEvent {
     Connected {
         id: PadId,

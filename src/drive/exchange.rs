@@ -17,7 +17,7 @@ use crate::robot::{
 use serde::{Deserialize, Serialize};
 
 /// Where the exchange is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum ExchangePhase {
     /// The follower goes to the loading pose; the leader holds the
     /// instrument still.
@@ -62,7 +62,7 @@ impl ExchangePhase {
 }
 
 /// What the operator asks of an exchange.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum ExchangeRequest {
     /// No exchange.
     None,

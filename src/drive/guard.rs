@@ -20,7 +20,9 @@ use crate::robot::{
 use serde::{Deserialize, Serialize};
 
 /// Which rules the guard had to enforce on a step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 pub struct GuardReport {
     /// A velocity was cut to keep a cart clear of its hard end.
     pub envelope: PerCart<bool>,

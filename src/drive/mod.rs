@@ -22,7 +22,7 @@ use crate::robot::{
 use serde::{Deserialize, Serialize};
 
 /// What the operator wants the instrument to do.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Intent {
     /// Instrument velocity: mm/s insertion (+) or retraction (-), deg/s.
     pub velocity: PerAxis<f64>,
@@ -57,7 +57,7 @@ impl Intent {
 }
 
 /// What the drive is doing.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum Phase {
     /// The leader drives; the follower releases and returns home.
     Normal,
@@ -199,7 +199,7 @@ pub fn strategy(name: StrategyName) -> Box<dyn Strategy> {
 }
 
 /// The drive's output for one control period.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct DriveOutput {
     pub setpoint: Setpoint,
     pub leader: CartId,

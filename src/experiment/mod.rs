@@ -176,12 +176,13 @@ pub fn run_order(velocities: &[f64]) -> Vec<f64> {
 }
 
 /// One velocity held on one axis over a distance.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Step {
     pub index: u32,
     pub instrument: String,
     pub instrument_index: usize,
     #[serde(with = "axis_name")]
+    #[schemars(schema_with = "axis_name::schema")]
     pub axis: Axis,
     /// Axis units per second, signed.
     pub velocity: f64,
@@ -228,10 +229,14 @@ mod axis_name {
             other => Err(serde::de::Error::custom(format!("unknown axis {other:?}"))),
         }
     }
+
+    pub fn schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({"type": "string", "enum": ["translation", "rotation"]})
+    }
 }
 
 /// A step's start (its motion begins) and end (settled), on `/experiment`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum StepEvent {
     Start { step: Step },
@@ -342,7 +347,7 @@ impl Ticker<'_> {
     fn event(&mut self, event: &StepEvent) {
         let now = self.now;
         if let Some(r) = self.recorder.as_deref_mut() {
-            r.write(Topic::Experiment, now, &EventBody { event });
+            r.write(Topic::Experiment, now, &crate::record::EventBody { event });
         }
     }
 
@@ -489,9 +494,4 @@ pub fn run(
         t.halt(c, &mut command);
     }
     out
-}
-
-#[derive(Serialize)]
-struct EventBody<'a> {
-    event: &'a StepEvent,
 }

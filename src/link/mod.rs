@@ -25,7 +25,7 @@ pub fn setpoint_ttl_s(control_period_s: f64) -> f64 {
 }
 
 /// Why the link cannot deliver telemetry.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub enum LinkError {
     /// No valid telemetry for too long.
     Stale { age_s: f64 },
@@ -109,7 +109,16 @@ pub trait Link: Send {
 }
 
 /// The health of a serial link, for the screen.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 pub struct LinkHealth {
     /// From a setpoint written to the telemetry that reports it applied.
     pub rtt_ms: Option<f64>,

@@ -66,80 +66,61 @@ impl Topic {
         }
     }
 
-    /// The JSON Schema of its messages: the fields tools plot, with units.
-    /// Nested objects are described by their fields' names in the README.
+    /// The JSON Schema (draft 2020-12) of its messages, derived from the
+    /// very types written, nested types inlined (tools that plot fields read
+    /// them without resolving references), doc comments as descriptions.
     pub fn schema(self) -> serde_json::Value {
-        use serde_json::json;
-        let num = |d: &str| json!({"type": "number", "description": d});
-        let obj = |d: &str| json!({"type": "object", "description": d});
-        let time = num("console time, seconds since the session started");
-        let (title, props) = match self {
+        use crate::console::trial::TrialEvent;
+        use crate::experiment::StepEvent;
+        let settings = schemars::generate::SchemaSettings::draft2020_12().with(|s| {
+            s.inline_subschemas = true;
+        });
+        let g = settings.into_generator();
+        let (title, mut schema) = match self {
             Topic::Session => (
                 "roboevi.Session",
-                json!({
-                    "kind": {"type": "string", "description": "console or experiment"},
-                    "version": {"type": "string"},
-                    "protocol_version": {"type": "integer"},
-                    "fingerprint": {"type": "string"},
-                    "link": {"type": "string"},
-                    "started_unix_s": num("wall-clock start, seconds since 1970 (UTC)"),
-                    "config_toml": {"type": "string", "description": "the configuration in force"},
-                    "instrument": obj("the instrument profile loaded at the start"),
-                }),
+                g.into_root_schema_for::<Stamped<SessionInfo>>(),
             ),
             Topic::Control => (
                 "roboevi.ControlReport",
-                json!({
-                    "time_s": time,
-                    "telemetry": obj("measured state: time_s, carts[2].axes.{trans,rot}.{position,velocity} (mm, mm/s, deg, deg/s), carts[2].grip"),
-                    "drive": obj("setpoint sent, leader, phase, commanded velocity (mm/s, deg/s), handover"),
-                    "instrument": obj("instrument depth (mm) and angle (deg), from the clamped carts' motion"),
-                    "ideal": obj("integral of the commanded velocity: depth (mm), angle (deg)"),
-                    "truth": obj("the simulator's true instrument depth and angle (null on a real robot)"),
-                    "instrument_velocity": obj("mm/s, deg/s"),
-                    "handovers": {"type": "integer"},
-                    "link_error": obj("why the link could not deliver telemetry"),
-                    "faults": {"type": "array", "items": {"type": "string"}},
-                }),
+                g.into_root_schema_for::<ControlReport>(),
             ),
             Topic::Input => (
                 "roboevi.Input",
-                json!({"time_s": time, "input": obj("a key (code, modifiers, kind), a focus change or a resize")}),
+                g.into_root_schema_for::<Stamped<InputBody>>(),
             ),
             Topic::Pad => (
                 "roboevi.PadEvent",
-                json!({"time_s": time, "event": obj("a gamepad connect, disconnect, button, stick or heartbeat")}),
+                g.into_root_schema_for::<Stamped<PadBody>>(),
             ),
             Topic::Command => (
                 "roboevi.OperatorCommand",
-                json!({
-                    "time_s": time,
-                    "command": obj("jog per axis (velocity, until_s, since_s), halt, instrument, exchange request"),
-                }),
+                g.into_root_schema_for::<Stamped<CommandBody>>(),
             ),
             Topic::Log => (
                 "roboevi.LogEntry",
-                json!({"time_s": time, "severity": {"type": "string"}, "text": {"type": "string"}}),
+                g.into_root_schema_for::<Stamped<TextBody>>(),
             ),
             Topic::Mode => (
                 "roboevi.Mode",
-                json!({"time_s": time, "mode": {"type": "string", "description": "READY, RUN, HOLD, E-STOP, EXCHANGE"}}),
+                g.into_root_schema_for::<Stamped<ModeBody>>(),
             ),
             Topic::Trial => (
                 "roboevi.TrialEvent",
-                json!({"time_s": time, "event": obj("a navigation trial's start, branch insertion or end")}),
+                g.into_root_schema_for::<Stamped<EventBody<TrialEvent>>>(),
             ),
             Topic::Experiment => (
                 "roboevi.ExperimentStep",
-                json!({"time_s": time, "event": obj("a tracking experiment step's start or end: axis, velocity, distance, instrument")}),
+                g.into_root_schema_for::<Stamped<EventBody<StepEvent>>>(),
             ),
         };
-        json!({"title": title, "type": "object", "properties": props})
+        schema.insert("title".into(), title.into());
+        schema.to_value()
     }
 }
 
 /// What a recording says about itself, on `/session` and as MCAP metadata.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SessionInfo {
     pub kind: String,
     pub version: String,
@@ -181,8 +162,9 @@ impl SessionInfo {
 }
 
 /// A message with its console time.
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct Stamped<'a, T: Serialize> {
+    /// Console time, seconds since the session started.
     time_s: f64,
     #[serde(flatten)]
     body: &'a T,
@@ -447,23 +429,24 @@ pub struct SessionRecorder {
     trial_seen: usize,
 }
 
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct InputBody<'a> {
     input: &'a Input,
 }
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct PadBody<'a> {
     event: &'a PadEvent,
 }
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct CommandBody<'a> {
     command: &'a OperatorCommand,
 }
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct ModeBody {
+    /// READY, RUN, HOLD, E-STOP or EXCHANGE.
     mode: &'static str,
 }
-#[derive(Serialize)]
+#[derive(Serialize, schemars::JsonSchema)]
 struct TextBody<'a> {
     severity: &'a crate::console::model::Severity,
     text: &'a str,
@@ -523,15 +506,16 @@ impl SessionRecorder {
         }
         self.log_seen = model.log_total;
         for e in &model.trials.events[self.trial_seen..] {
-            r.write(Topic::Trial, e.time_s, &TrialBody { event: e });
+            r.write(Topic::Trial, e.time_s, &EventBody { event: e });
         }
         self.trial_seen = model.trials.events.len();
     }
 }
 
-#[derive(Serialize)]
-struct TrialBody<'a> {
-    event: &'a crate::console::trial::TrialEvent,
+/// A trial's or an experiment step's event.
+#[derive(Serialize, schemars::JsonSchema)]
+pub(crate) struct EventBody<'a, T> {
+    pub event: &'a T,
 }
 
 /// One message read back.
