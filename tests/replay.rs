@@ -13,7 +13,7 @@ use roboevi::console::theme::Theme;
 use roboevi::console::trial::{Method, Outcome};
 use roboevi::console::{Harness, Input, Model, run};
 use roboevi::control::{ControlLoop, ControlReport};
-use roboevi::record::{Recorder, Recording, SessionInfo, SessionRecorder};
+use roboevi::record::{Entry, Recorder, Recording, SessionInfo, SessionRecorder};
 use std::path::PathBuf;
 
 mod common;
@@ -157,14 +157,14 @@ fn trials_session() -> (Recording, Vec<(f64, ControlReport)>) {
         s.screen()
     );
     s.run_to(137.0);
-    let rec = s.close();
-    let _ = std::fs::remove_file(&s.path);
-    (rec, snapshots)
+    // The file stays for the caller (rec.path) to read and remove.
+    (s.close(), snapshots)
 }
 
 #[test]
 fn trials_are_recorded_and_summarised_per_target_and_method() {
     let (rec, _) = trials_session();
+    let _ = std::fs::remove_file(&rec.path);
     assert_eq!(rec.damage, None);
     let results = roboevi::experiment::command::trial_results(&rec);
     assert_eq!(results.len(), 3, "{results:?}");
@@ -263,6 +263,7 @@ fn trials_are_recorded_and_summarised_per_target_and_method() {
 #[test]
 fn the_replay_shows_what_the_live_console_showed_and_seeks_both_ways() {
     let (rec, snapshots) = trials_session();
+    let _ = std::fs::remove_file(&rec.path);
     let mut replay = Replay::new(&rec).unwrap();
     for &(t, ref live) in &snapshots {
         replay.seek(t);
@@ -315,6 +316,7 @@ fn the_replay_shows_what_the_live_console_showed_and_seeks_both_ways() {
 #[test]
 fn a_damaged_recording_replays_up_to_the_damage_and_says_so() {
     let (mut rec, _) = trials_session();
+    let _ = std::fs::remove_file(&rec.path);
     let whole = Replay::new(&rec).unwrap();
     assert!(!whole.status().contains("damaged"), "{}", whole.status());
     // As the reader leaves a cut file: the entries up to the cut, and why.
@@ -330,6 +332,95 @@ fn a_damaged_recording_replays_up_to_the_damage_and_says_so() {
         "{}",
         cut.status()
     );
+}
+
+/// The screen a replay shows.
+fn drawn(replay: &Replay) -> ratatui::buffer::Buffer {
+    let mut t = Terminal::new(TestBackend::new(160, 48)).unwrap();
+    t.draw(|f| f.render_widget(replay, f.area())).unwrap();
+    t.backend().buffer().clone()
+}
+
+/// Streamed from its file (bounded memory), a replay shows at every instant
+/// what one held in memory shows, seeking either way; a cut file plays to
+/// its last whole chunk and says so.
+#[test]
+fn a_replay_streamed_from_its_file_shows_what_one_in_memory_shows() {
+    let (rec, snapshots) = trials_session();
+    let mut memory = Replay::new(&rec).unwrap();
+    let mut file = Replay::open(&rec.path).unwrap();
+    assert_eq!(file.damage, None);
+    assert!(
+        (file.end_s - memory.end_s).abs() < 1e-6,
+        "{} {}",
+        file.end_s,
+        memory.end_s
+    );
+    for t in [
+        2.5, 136.0, 1.0, 60.0, 0.0, 137.5, 30.0, 125.9, 2.5, 3.0, 131.2,
+    ] {
+        memory.seek(t);
+        file.seek(t);
+        assert_eq!(file.time_s, memory.time_s);
+        // Every message up to the instant played, none twice.
+        let due = rec
+            .entries
+            .iter()
+            .filter(|e| {
+                e.time_s <= file.time_s
+                    && matches!(e.entry, Entry::Control(_) | Entry::Input(_) | Entry::Pad(_))
+            })
+            .count();
+        assert_eq!((file.played, memory.played), (due, due), "at {t} s");
+        assert_eq!(file.model.report, memory.model.report, "at {t} s");
+        assert_eq!(file.model.log, memory.model.log, "at {t} s");
+        assert_eq!(
+            file.model.trials.events, memory.model.trials.events,
+            "at {t} s"
+        );
+        assert_eq!(drawn(&file), drawn(&memory), "at {t} s");
+    }
+    file.seek(snapshots[1].0);
+    assert_eq!(file.model.report.as_ref(), Some(&snapshots[1].1));
+    // Played on in steps, as the terminal does.
+    memory.seek(100.0);
+    file.seek(100.0);
+    for _ in 0..50 {
+        memory.elapse(0.033);
+        file.elapse(0.033);
+    }
+    assert_eq!(drawn(&file), drawn(&memory));
+
+    // As a kill leaves it: the first half of the file.
+    let bytes = std::fs::read(&rec.path).unwrap();
+    let cut_path = rec.path.with_extension("cut.mcap");
+    std::fs::write(&cut_path, &bytes[..bytes.len() / 2]).unwrap();
+    let cut_rec = Recording::read(&cut_path).unwrap();
+    let mut cut = Replay::open(&cut_path).unwrap();
+    assert!(
+        cut.damage.as_deref().unwrap().contains("was not closed"),
+        "{:?}",
+        cut.damage
+    );
+    assert!(
+        (cut.end_s - cut_rec.end_s()).abs() < 1e-6,
+        "{} {}",
+        cut.end_s,
+        cut_rec.end_s()
+    );
+    assert!(cut.end_s < memory.end_s - 10.0);
+    cut.seek(f64::INFINITY);
+    assert_eq!(cut.time_s, cut.end_s);
+    let mut cut_memory = Replay::new(&cut_rec).unwrap();
+    cut_memory.seek(f64::INFINITY);
+    assert_eq!(drawn(&cut), drawn(&cut_memory));
+    assert!(
+        cut.status().contains("(damaged: read up to here)"),
+        "{}",
+        cut.status()
+    );
+    let _ = std::fs::remove_file(&cut_path);
+    let _ = std::fs::remove_file(&rec.path);
 }
 
 /// Validates every message of a recording, read by Foxglove's `mcap` crate,

@@ -3,11 +3,12 @@
 //! their recorded order and times, so the screen shows what the operator
 //! saw. No robot is driven: the commands the model produces go nowhere.
 //! Pause, speed and seek; seeking back restarts from the nearest checkpoint
-//! (a copy of the model taken every few seconds of playback).
+//! (a copy of the model taken every few seconds of playback, with the
+//! place in the file to read on from).
 
 use super::model::{Model, Msg};
 use super::theme::Theme;
-use crate::record::{Entry, Recording};
+use crate::record::{Entry, Recording, SessionInfo, Stamp, Stream, StreamPosition};
 use crossterm::event::KeyCode;
 use ratatui::buffer::Buffer;
 use ratatui::layout::Rect;
@@ -17,31 +18,172 @@ use ratatui::widgets::{Paragraph, Widget};
 use std::path::Path;
 
 const CHECKPOINT_EVERY_S: f64 = 5.0;
+/// Checkpoints kept at most: past this every other one goes and the
+/// spacing doubles, so a replay of any length holds at most this many
+/// copies of the model (and seeking back replays at most one spacing).
+const MAX_CHECKPOINTS: usize = 64;
 const UI_TICK_S: f64 = 0.02;
 pub const SPEEDS: [f64; 10] = [0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
 pub const SEEK_S: f64 = 5.0;
 
-pub struct Replay {
+/// A place in a source to play on from.
+#[derive(Clone, Copy, Debug)]
+pub enum Mark {
+    Index(usize),
+    Stream(StreamPosition),
+}
+
+/// Where a replay's messages come from: a recording read as a stream from
+/// its file, or one held in memory.
+pub trait Source {
+    /// The next message to play, with its console time.
+    fn next(&mut self) -> Option<(f64, Msg)>;
+    /// Where the source is now.
+    fn mark(&self) -> Mark;
+    /// Plays on from a mark this source gave.
+    fn rewind(&mut self, mark: Mark) -> Result<(), String>;
+    /// Why the messages ended early, once they did.
+    fn damage(&self) -> Option<String>;
+}
+
+/// The messages a replay plays (control reports, keys, gamepad events).
+fn playable(stamp: Stamp) -> Option<(f64, Msg)> {
+    let msg = match stamp.entry {
+        Entry::Control(r) => Msg::Control(r),
+        Entry::Input(i) => Msg::Input(i),
+        Entry::Pad(p) => Msg::Pad(p),
+        _ => return None,
+    };
+    Some((stamp.time_s, msg))
+}
+
+/// A recording held in memory.
+struct InMemory {
     messages: Vec<(f64, Msg)>,
+    at: usize,
+    damage: Option<String>,
+}
+
+impl Source for InMemory {
+    fn next(&mut self) -> Option<(f64, Msg)> {
+        let m = self.messages.get(self.at).cloned();
+        self.at += usize::from(m.is_some());
+        m
+    }
+    fn mark(&self) -> Mark {
+        Mark::Index(self.at)
+    }
+    fn rewind(&mut self, mark: Mark) -> Result<(), String> {
+        match mark {
+            Mark::Index(i) => {
+                self.at = i.min(self.messages.len());
+                Ok(())
+            }
+            Mark::Stream(_) => Err("not a mark of this recording".into()),
+        }
+    }
+    fn damage(&self) -> Option<String> {
+        self.damage.clone()
+    }
+}
+
+/// A recording read from its file as it plays: one chunk in memory.
+struct FromFile(Stream);
+
+impl Source for FromFile {
+    fn next(&mut self) -> Option<(f64, Msg)> {
+        self.0.by_ref().find_map(playable)
+    }
+    fn mark(&self) -> Mark {
+        Mark::Stream(self.0.position())
+    }
+    fn rewind(&mut self, mark: Mark) -> Result<(), String> {
+        match mark {
+            Mark::Stream(p) => self.0.seek(p),
+            Mark::Index(_) => Err("not a mark of this recording".into()),
+        }
+    }
+    fn damage(&self) -> Option<String> {
+        self.0.damage()
+    }
+}
+
+struct Checkpoint {
+    time_s: f64,
+    mark: Mark,
+    next_tick_s: f64,
+    played_s: f64,
+    played: usize,
+    model: Model,
+}
+
+pub struct Replay {
+    source: Box<dyn Source>,
+    /// The next message, read ahead, and the mark from before it.
+    ahead: Option<(Mark, Option<(f64, Msg)>)>,
+    start: Mark,
     fresh: Model,
     pub model: Model,
-    /// Next message to play.
-    cursor: usize,
     next_tick_s: f64,
+    /// Time of the last message played.
+    played_s: f64,
+    /// Messages played since the start of the recording.
+    pub played: usize,
     /// Playback position, console time of the recording.
     pub time_s: f64,
     pub end_s: f64,
     pub speed: f64,
     pub paused: bool,
-    checkpoints: Vec<(f64, usize, f64, Model)>,
+    checkpoints: Vec<Checkpoint>,
+    checkpoint_every_s: f64,
     pub damage: Option<String>,
     pub name: String,
 }
 
 impl Replay {
+    /// A recording held in memory.
     pub fn new(rec: &Recording) -> Result<Replay, String> {
-        let config = rec
-            .session
+        let messages: Vec<(f64, Msg)> = rec.entries.iter().cloned().filter_map(playable).collect();
+        let end_s = messages.last().map_or(0.0, |m| m.0);
+        let source = InMemory {
+            messages,
+            at: 0,
+            damage: rec.damage.clone(),
+        };
+        Replay::with(
+            &rec.session,
+            &rec.path,
+            Box::new(source),
+            end_s,
+            rec.damage.clone(),
+        )
+    }
+
+    /// A recording read from its file as it plays, in bounded memory: one
+    /// chunk of the file and at most `MAX_CHECKPOINTS` copies of the model.
+    /// The end is found first without reading the messages (from the
+    /// summary of a closed file, else its chunks' headers).
+    pub fn open(path: &Path) -> Result<Replay, String> {
+        let mut stream = Stream::open(path)?;
+        let session = stream.session.clone();
+        let (end_s, closed) = stream.extent();
+        let damage = (!closed).then(|| {
+            format!(
+                "{} was not closed (the console was killed, or the disk filled): it plays to its last whole chunk",
+                path.display()
+            )
+        });
+        Replay::with(&session, path, Box::new(FromFile(stream)), end_s, damage)
+    }
+
+    fn with(
+        session: &SessionInfo,
+        path: &Path,
+        source: Box<dyn Source>,
+        end_s: f64,
+        damage: Option<String>,
+    ) -> Result<Replay, String> {
+        let config = session
             .config()
             .map_err(|e| format!("the recording's configuration does not load: {e}"))?;
         let keymap = config.keymap().map_err(|p| p.join("; "))?;
@@ -53,63 +195,77 @@ impl Replay {
             keymap,
             mode,
             Theme::from_env(),
-            format!("REPLAY {}", rec.session.link),
+            format!("REPLAY {}", session.link),
         );
         fresh.dirty = true;
-        let messages: Vec<(f64, Msg)> = rec
-            .entries
-            .iter()
-            .filter_map(|e| {
-                let msg = match &e.entry {
-                    Entry::Control(r) => Msg::Control(r.clone()),
-                    Entry::Input(i) => Msg::Input(*i),
-                    Entry::Pad(p) => Msg::Pad(p.clone()),
-                    _ => return None,
-                };
-                Some((e.time_s, msg))
-            })
-            .collect();
-        let end_s = messages.last().map_or(0.0, |m| m.0);
-        let name = rec
-            .path
+        let name = path
             .file_name()
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
         Ok(Replay {
             model: fresh.clone(),
             fresh,
-            messages,
-            cursor: 0,
+            start: source.mark(),
+            source,
+            ahead: None,
             next_tick_s: 0.0,
+            played_s: 0.0,
+            played: 0,
             time_s: 0.0,
             end_s,
             speed: 1.0,
             paused: false,
             checkpoints: Vec::new(),
-            damage: rec.damage.clone(),
+            checkpoint_every_s: CHECKPOINT_EVERY_S,
+            damage,
             name,
         })
     }
 
-    pub fn load(path: &Path) -> Result<Replay, String> {
-        Replay::new(&Recording::read(path)?)
+    /// The time of the next message (read ahead).
+    fn next_message_s(&mut self) -> f64 {
+        if self.ahead.is_none() {
+            let mark = self.source.mark();
+            let next = self.source.next();
+            if next.is_none() {
+                // The messages end here (early if the file is damaged): the
+                // end is the last message played, as found.
+                if let Some(d) = self.source.damage() {
+                    self.damage = Some(d);
+                }
+                self.end_s = self.played_s;
+            }
+            self.ahead = Some((mark, next));
+        }
+        match &self.ahead {
+            Some((_, Some((t, _)))) => *t,
+            _ => f64::INFINITY,
+        }
+    }
+
+    /// Where the source stands as far as played: before the message read
+    /// ahead.
+    fn played_mark(&self) -> Mark {
+        match &self.ahead {
+            Some((mark, _)) => *mark,
+            None => self.source.mark(),
+        }
     }
 
     /// Plays every message up to `t`, with the UI ticks the console had.
     fn advance_to(&mut self, t: f64) {
         let t = t.min(self.end_s);
         loop {
-            let next_msg = self
-                .messages
-                .get(self.cursor)
-                .map_or(f64::INFINITY, |m| m.0);
+            let next_msg = self.next_message_s();
             let next = next_msg.min(self.next_tick_s);
-            if next > t {
+            if next > t.min(self.end_s) {
                 break;
             }
             if next_msg <= self.next_tick_s {
-                let msg = self.messages[self.cursor].1.clone();
-                self.cursor += 1;
-                self.model.update(msg, next_msg);
+                if let Some((_, Some((time_s, msg)))) = self.ahead.take() {
+                    self.model.update(msg, time_s);
+                    self.played_s = time_s;
+                    self.played += 1;
+                }
             } else {
                 self.model.update(Msg::Tick, self.next_tick_s);
                 self.next_tick_s += UI_TICK_S;
@@ -119,35 +275,58 @@ impl Replay {
             let due = self
                 .checkpoints
                 .last()
-                .map_or(CHECKPOINT_EVERY_S, |c| c.0 + CHECKPOINT_EVERY_S);
+                .map_or(self.checkpoint_every_s, |c| {
+                    c.time_s + self.checkpoint_every_s
+                });
             if next >= due {
-                self.checkpoints
-                    .push((next, self.cursor, self.next_tick_s, self.model.clone()));
+                self.checkpoint(next);
             }
         }
-        self.time_s = t;
+        self.time_s = t.min(self.end_s);
         self.model.dirty = true;
+    }
+
+    fn checkpoint(&mut self, time_s: f64) {
+        self.checkpoints.push(Checkpoint {
+            time_s,
+            mark: self.played_mark(),
+            next_tick_s: self.next_tick_s,
+            played_s: self.played_s,
+            played: self.played,
+            model: self.model.clone(),
+        });
+        if self.checkpoints.len() > MAX_CHECKPOINTS {
+            let mut i = 0;
+            self.checkpoints.retain(|_| {
+                i += 1;
+                i % 2 == 1
+            });
+            self.checkpoint_every_s *= 2.0;
+        }
     }
 
     /// Moves the playback to `t` (clamped to the recording).
     pub fn seek(&mut self, t: f64) {
         let t = t.clamp(0.0, self.end_s);
         if t < self.time_s {
-            match self.checkpoints.iter().rposition(|c| c.0 <= t) {
-                Some(i) => {
-                    let (_, cursor, tick, model) = self.checkpoints[i].clone();
-                    self.checkpoints.truncate(i + 1);
-                    self.cursor = cursor;
-                    self.next_tick_s = tick;
-                    self.model = model;
-                }
-                None => {
-                    self.checkpoints.clear();
-                    self.cursor = 0;
-                    self.next_tick_s = 0.0;
-                    self.model = self.fresh.clone();
-                }
+            let back = self.checkpoints.iter().rposition(|c| c.time_s <= t);
+            self.checkpoints.truncate(back.map_or(0, |i| i + 1));
+            let (mark, tick, played_s, played, model) = match back.map(|i| &self.checkpoints[i]) {
+                Some(c) => (c.mark, c.next_tick_s, c.played_s, c.played, c.model.clone()),
+                None => (self.start, 0.0, 0.0, 0, self.fresh.clone()),
+            };
+            if let Err(e) = self.source.rewind(mark) {
+                // The file changed or went away under the replay: it ends
+                // where it is, and says why.
+                self.damage = Some(e);
+                self.end_s = self.time_s;
+                return;
             }
+            self.ahead = None;
+            self.next_tick_s = tick;
+            self.played_s = played_s;
+            self.played = played;
+            self.model = model;
         }
         self.advance_to(t);
     }
@@ -237,11 +416,10 @@ pub fn run_terminal(path: &Path, speed: f64) -> Result<(), String> {
     use crossterm::event::{self, Event, KeyEventKind};
     use std::io::IsTerminal;
     use std::time::{Duration, Instant};
-    let rec = Recording::read(path)?;
-    if let Some(d) = &rec.damage {
+    let mut replay = Replay::open(path)?;
+    if let Some(d) = &replay.damage {
         eprintln!("roboevi: warning: {d}");
     }
-    let mut replay = Replay::new(&rec)?;
     replay.speed = speed.clamp(SPEEDS[0], SPEEDS[SPEEDS.len() - 1]);
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         return Err(

@@ -182,6 +182,59 @@ pub struct Reader<R: Read + Seek> {
     /// The file was read to its closing footer and magic.
     pub closed: bool,
     done: bool,
+    /// File offset of the next top-level record `linear` hands out.
+    next_at: u64,
+    /// Where the messages being handed out come from, and how many of
+    /// them were.
+    here: Position,
+    /// Damage found out of turn (by `survey`), told by the next read.
+    late: Option<Damage>,
+    /// The furthest record offset read: positions up to it can be sought.
+    furthest: u64,
+}
+
+/// A place in a file to read on from: a top-level record (a chunk or a
+/// message) and the messages of it already read.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Position {
+    pub record_at: u64,
+    pub skip: usize,
+}
+
+/// What a file holds, seen without reading its messages: from the summary
+/// of a closed file, else from the headers of its chunks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Survey {
+    /// Log time of the last message, ns (none: no message).
+    pub end_ns: Option<u64>,
+    /// Told by a summary (a closed file), not found by a scan.
+    pub from_summary: bool,
+}
+
+/// A file's summary, read through its footer (None: no summary, a file
+/// cut or never closed).
+fn summary<R: Read + Seek>(source: &mut R) -> Option<mcap::Summary> {
+    use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+    let size = source.seek(std::io::SeekFrom::End(0)).ok()?;
+    let mut r = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(MAX_RECORD),
+    );
+    while let Some(event) = r.next_event() {
+        match event.ok()? {
+            SummaryReadEvent::SeekRequest(to) => {
+                let at = source.seek(to).ok()?;
+                r.notify_seeked(at);
+            }
+            SummaryReadEvent::ReadRequest(need) => {
+                let buf = r.insert(need.min(1 << 20));
+                let n = source.read(buf).ok()?;
+                r.notify_read(n);
+            }
+        }
+    }
+    r.finish()
 }
 
 /// Chunks come out whole and are opened here: the crate's own streaming
@@ -284,6 +337,119 @@ impl<R: Read + Seek> Reader<R> {
             queue: std::collections::VecDeque::new(),
             closed: false,
             done: false,
+            next_at: 8,
+            here: Position {
+                record_at: 8,
+                skip: 0,
+            },
+            late: None,
+            furthest: 8,
+        }
+    }
+
+    /// Where reading would go on: `seek` there later reads the same
+    /// messages again.
+    pub fn position(&self) -> Position {
+        if self.queue.is_empty() {
+            Position {
+                record_at: self.next_at,
+                skip: 0,
+            }
+        } else {
+            self.here
+        }
+    }
+
+    /// Reads on from a position this reader gave (it knows the channels
+    /// declared before it). Damage after it is found again.
+    pub fn seek(&mut self, p: Position) -> Result<(), Damage> {
+        if p.record_at > self.furthest {
+            return Err(Damage::Corrupt {
+                at_byte: None,
+                why: format!("byte {} is not read yet", p.record_at),
+            });
+        }
+        self.source
+            .seek(std::io::SeekFrom::Start(p.record_at))
+            .map_err(|e| Damage::Corrupt {
+                at_byte: None,
+                why: format!("cannot read it: {e}"),
+            })?;
+        self.linear = LinearReader::new_with_options(options().with_skip_start_magic(true));
+        self.queue.clear();
+        self.closed = false;
+        self.done = false;
+        self.late = None;
+        self.next_at = p.record_at;
+        self.here = Position {
+            record_at: p.record_at,
+            skip: 0,
+        };
+        for _ in 0..p.skip {
+            match self.next_message() {
+                Some(Ok(_)) => {}
+                Some(Err(d)) => return Err(d),
+                None => break,
+            }
+        }
+        Ok(())
+    }
+
+    /// The end of the file's messages, without reading them: the summary's
+    /// statistics where the file has them, else the chunks' headers (each
+    /// chunk read from disk, none decompressed) up to the first damage.
+    /// Reading goes on where it was.
+    pub fn survey(&mut self) -> Survey {
+        let back = self.position();
+        let survey = match summary(&mut self.source).and_then(|s| s.stats) {
+            Some(stats) => Survey {
+                end_ns: (stats.message_count > 0).then_some(stats.message_end_time),
+                from_summary: true,
+            },
+            None => Survey {
+                end_ns: self.scan_end_ns(),
+                from_summary: false,
+            },
+        };
+        if let Err(d) = self.seek(back) {
+            // Read before without fault, so unlikely; told on the next read.
+            self.queue.clear();
+            self.done = true;
+            self.late = Some(d);
+        }
+        survey
+    }
+
+    /// The latest log time in the headers of the top-level records.
+    fn scan_end_ns(&mut self) -> Option<u64> {
+        self.source.rewind().ok()?;
+        let mut linear = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_emit_chunks(true)
+                .with_skip_end_magic(true)
+                .with_record_length_limit(MAX_RECORD),
+        );
+        let mut end: Option<u64> = None;
+        loop {
+            let need = match linear.next_event() {
+                None => return end,
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    let t = match mcap::parse_record(opcode, data) {
+                        Ok(Record::Chunk { header, .. }) if header.message_end_time > 0 => {
+                            Some(header.message_end_time)
+                        }
+                        Ok(Record::Message { header, .. }) => Some(header.log_time),
+                        _ => None,
+                    };
+                    end = end.max(t);
+                    continue;
+                }
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => need,
+                Some(Err(_)) => return end,
+            };
+            if feed(&mut self.source, &mut linear, need).is_err() {
+                return end;
+            }
         }
     }
 
@@ -292,16 +458,29 @@ impl<R: Read + Seek> Reader<R> {
     pub fn next_message(&mut self) -> Option<Result<Message, Damage>> {
         loop {
             if let Some(m) = self.queue.pop_front() {
+                self.here.skip += 1;
                 return Some(Ok(m));
             }
             if self.done {
-                return None;
+                return self.late.take().map(Err);
             }
             let step = match self.linear.next_event() {
                 None => Step::End,
                 Some(Err(e)) => Step::Fail(e),
                 Some(Ok(LinearReadEvent::ReadRequest(need))) => Step::Read(need),
                 Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    let at = self.next_at;
+                    // Reading on from the footer reads it and the closing
+                    // magic again; from past it, the magic would be taken
+                    // for a record.
+                    if opcode != mcap::records::op::FOOTER {
+                        self.next_at += 9 + data.len() as u64;
+                    }
+                    self.furthest = self.furthest.max(self.next_at);
+                    self.here = Position {
+                        record_at: at,
+                        skip: 0,
+                    };
                     match mcap::parse_record(opcode, data) {
                         Ok(Record::Chunk { header, data }) => {
                             Step::Chunk(open_chunk(&header, &data))
@@ -568,6 +747,101 @@ mod tests {
             assert!(m.len() <= whole.len());
             assert!(closed || damage.is_some());
         }
+    }
+
+    /// Every message read with the position before it; the end as read.
+    fn read_positions(bytes: &[u8]) -> (Vec<(Position, Message)>, Option<Damage>, bool) {
+        let mut r = Reader::new(Cursor::new(bytes));
+        let mut out = Vec::new();
+        loop {
+            let p = r.position();
+            match r.next_message() {
+                Some(Ok(m)) => out.push((p, m)),
+                Some(Err(d)) => return (out, Some(d), r.closed),
+                None => return (out, None, r.closed),
+            }
+        }
+    }
+
+    /// From any position a reader gave, seeking reads the same messages to
+    /// the same end (closed, or the same damage) as reading on did, in a
+    /// whole file, a cut one and one whose footer is the last record read.
+    #[test]
+    fn seeking_to_a_position_reads_on_as_before() {
+        let b = file(40, 10);
+        for bytes in [&b[..], &b[..b.len() * 3 / 4], &b[..b.len() - 8]] {
+            let (all, end, closed) = read_positions(bytes);
+            assert!(all.len() >= 20, "{}", all.len());
+            let mut r = Reader::new(Cursor::new(bytes));
+            while let Some(Ok(_)) = r.next_message() {}
+            let at_end = r.position();
+            // Backwards, so each seek goes against the reader's way.
+            for i in (0..=all.len()).rev() {
+                r.seek(all.get(i).map_or(at_end, |a| a.0)).unwrap();
+                let mut rest = Vec::new();
+                let mut d = None;
+                while let Some(m) = r.next_message() {
+                    match m {
+                        Ok(m) => rest.push(m),
+                        Err(e) => d = Some(e),
+                    }
+                }
+                let want: Vec<Message> = all[i..].iter().map(|(_, m)| m.clone()).collect();
+                assert_eq!(rest, want, "from message {i} of {}", bytes.len());
+                assert_eq!(
+                    (d.is_some(), r.closed),
+                    (end.is_some(), closed),
+                    "from message {i}"
+                );
+            }
+        }
+        // A place not read yet is refused, not guessed.
+        let mut r = Reader::new(Cursor::new(&b[..]));
+        assert!(
+            r.seek(Position {
+                record_at: 500,
+                skip: 0
+            })
+            .is_err()
+        );
+    }
+
+    /// The end of the messages: from the summary when the file is closed,
+    /// from the chunks' headers when it is cut, and reading goes on where
+    /// it was.
+    #[test]
+    fn a_survey_finds_the_end_and_leaves_the_reading_where_it_was() {
+        let b = file(40, 10);
+        let mut r = Reader::new(Cursor::new(&b[..]));
+        for _ in 0..15 {
+            r.next_message().unwrap().unwrap();
+        }
+        assert_eq!(
+            r.survey(),
+            Survey {
+                end_ns: Some(39),
+                from_summary: true
+            }
+        );
+        let m = r.next_message().unwrap().unwrap();
+        assert_eq!(m.data, b"{\"i\":15}");
+        // Cut inside its third chunk: two whole chunks, messages 0 to 19.
+        let (all, _, _) = read_positions(&b);
+        let third = all[21].0.record_at as usize;
+        let mut r = Reader::new(Cursor::new(&b[..third + 20]));
+        assert_eq!(
+            r.survey(),
+            Survey {
+                end_ns: Some(19),
+                from_summary: false
+            }
+        );
+        assert_eq!(r.next_message().unwrap().unwrap().data, b"{\"i\":0}");
+        assert_eq!(
+            Reader::new(Cursor::new(&b[..40])).survey().end_ns,
+            None,
+            "no message yet"
+        );
     }
 
     /// Files of other writers: zstd chunks (the official writers' default)

@@ -712,6 +712,51 @@ impl Stream {
     }
 }
 
+/// A place in a stream to come back to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StreamPosition {
+    at: mcap::Position,
+    read: usize,
+    last_s: f64,
+}
+
+impl Stream {
+    /// Where the stream is: `seek` there reads the same messages again.
+    pub fn position(&self) -> StreamPosition {
+        StreamPosition {
+            at: self.reader.position(),
+            read: self.read,
+            last_s: self.last_s,
+        }
+    }
+
+    /// Reads on from a position this stream gave (one chunk is read again
+    /// from the file, no more).
+    pub fn seek(&mut self, p: StreamPosition) -> Result<(), String> {
+        self.reader
+            .seek(p.at)
+            .map_err(|d| format!("{} cannot be read again: {d}", self.path.display()))?;
+        self.read = p.read;
+        self.last_s = p.last_s;
+        self.damage = None;
+        Ok(())
+    }
+
+    /// Console time of the last message, and whether the file was closed,
+    /// found without reading the messages (the summary of a closed file,
+    /// else its chunks' headers).
+    pub fn extent(&mut self) -> (f64, bool) {
+        let start = (self.session.started_unix_s * 1e9) as u64;
+        let survey = self.reader.survey();
+        // Log times are console times truncated to the nanosecond: the
+        // last message is no later than its nanosecond's end.
+        let end_s = survey
+            .end_ns
+            .map_or(0.0, |end| (end + 1).saturating_sub(start) as f64 / 1e9);
+        (end_s, survey.from_summary)
+    }
+}
+
 impl Iterator for Stream {
     type Item = Stamp;
 
