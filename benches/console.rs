@@ -5,7 +5,9 @@
 //! - CPU of the running console (release binary in a pseudo-terminal), idle
 //!   and while jogging, from /proc, on the simulator and on the serial link;
 //! - round trip over the serial link to `roboevi firmware-sim` at the control
-//!   rate: setpoint written to the telemetry reporting it applied.
+//!   rate: setpoint written to the telemetry reporting it applied;
+//! - replay of a long recording streamed from its file: play-through rate,
+//!   seeking back, memory against reading the recording whole.
 
 use crossterm::event::KeyCode;
 use portable_pty::{CommandBuilder, PtySize, native_pty_system};
@@ -326,6 +328,100 @@ fn bench_record(config: &Config) {
     );
 }
 
+/// This process's resident memory, bytes (Linux; 0 elsewhere).
+fn resident_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// A recording of `minutes` of jogging (both axes, reversing every 10 s)
+/// as the console writes it, with a key press every second.
+fn long_recording(config: &Config, minutes: f64) -> std::path::PathBuf {
+    use roboevi::control::{AxisJog, OperatorCommand};
+    use roboevi::record::{Recorder, SessionInfo, Topic};
+    let path =
+        std::env::temp_dir().join(format!("roboevi-bench-replay-{}.mcap", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let mut control = ControlLoop::new(config, Box::new(SimLink::new(config)));
+    let mut r = Recorder::create(&path, &SessionInfo::new("console", config, "SIM"))
+        .unwrap()
+        .lossless();
+    let steps = (minutes * 60.0 / control.period_s()) as usize;
+    let mut t = 0.0;
+    for i in 0..steps {
+        t += control.period_s();
+        let dir = if (i / 2000) % 2 == 0 { 1.0 } else { -1.0 };
+        let jog = |v: f64| AxisJog {
+            velocity: v * dir,
+            until_s: t + 1.0,
+            since_s: 0.0,
+            exact: false,
+        };
+        let mut c = OperatorCommand::halt(t);
+        c.halt = false;
+        c.jog.trans = jog(10.0);
+        c.jog.rot = jog(30.0);
+        r.write_report(&control.tick(t, &c));
+        if i % 200 == 0 {
+            #[derive(serde::Serialize)]
+            struct Body {
+                input: Input,
+            }
+            let input = Input::press(KeyCode::Char('w'));
+            r.write(Topic::Input, t, &Body { input });
+        }
+    }
+    r.close().unwrap();
+    path
+}
+
+fn bench_replay(config: &Config) {
+    use roboevi::console::replay::Replay;
+    let minutes = 30.0;
+    let path = long_recording(config, minutes);
+    let mb = std::fs::metadata(&path).map_or(0, |m| m.len()) as f64 / 1e6;
+    let before = resident_bytes();
+    let start = Instant::now();
+    let mut replay = Replay::open(&path).unwrap();
+    let open_ms = start.elapsed().as_secs_f64() * 1e3;
+    let start = Instant::now();
+    replay.seek(f64::INFINITY);
+    let play_s = start.elapsed().as_secs_f64();
+    let played = replay.played;
+    let streamed = resident_bytes().saturating_sub(before);
+    let mut back_ms: Vec<f64> = [0.9, 0.5, 0.1, 0.75]
+        .iter()
+        .map(|f| {
+            replay.seek(f64::INFINITY);
+            let start = Instant::now();
+            replay.seek(replay.end_s * f);
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    back_ms.sort_by(f64::total_cmp);
+    drop(replay);
+    let before = resident_bytes();
+    let rec = roboevi::record::Recording::read(&path).unwrap();
+    let whole = resident_bytes().saturating_sub(before);
+    drop(rec);
+    let _ = std::fs::remove_file(&path);
+    println!(
+        "replay of a {minutes:.0} min recording ({mb:.1} MB, {played} messages): opened in {open_ms:.1} ms; played through in {play_s:.2} s ({:.0} messages/s, {:.0}x real time); seeking back {:.0} to {:.0} ms; memory grew {:.1} MB streamed, against {:.1} MB to read it whole",
+        played as f64 / play_s,
+        minutes * 60.0 / play_s,
+        back_ms[0],
+        back_ms[back_ms.len() - 1],
+        streamed as f64 / 1e6,
+        whole as f64 / 1e6,
+    );
+}
+
 fn bench_cpu_with(extra: &[&str], label: &str) {
     let pty = native_pty_system()
         .openpty(PtySize {
@@ -391,5 +487,8 @@ fn main() {
     }
     if want("rtt") {
         bench_link_rtt(&config);
+    }
+    if want("replay") {
+        bench_replay(&config);
     }
 }

@@ -391,6 +391,29 @@ fn a_replay_streamed_from_its_file_shows_what_one_in_memory_shows() {
     }
     assert_eq!(drawn(&file), drawn(&memory));
 
+    // A long seek by key goes on frame by frame, and ends where a seek at
+    // once does.
+    file.seek(0.0);
+    assert!(!file.key(KeyCode::End));
+    assert_eq!(file.seeking, Some(file.end_s));
+    assert!(
+        file.status().contains("SEEKING to 137.0 s"),
+        "{}",
+        file.status()
+    );
+    let mut frames = 1;
+    while file.seeking.is_some() {
+        let before = file.time_s;
+        file.elapse(0.033);
+        assert!(file.time_s > before, "a frame moves it on");
+        frames += 1;
+        assert!(frames < 100);
+    }
+    assert!(frames > 2, "{frames} frames");
+    memory.seek(f64::INFINITY);
+    assert_eq!(file.time_s, memory.time_s);
+    assert_eq!(drawn(&file), drawn(&memory));
+
     // As a kill leaves it: the first half of the file.
     let bytes = std::fs::read(&rec.path).unwrap();
     let cut_path = rec.path.with_extension("cut.mcap");

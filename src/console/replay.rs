@@ -25,6 +25,9 @@ const MAX_CHECKPOINTS: usize = 64;
 const UI_TICK_S: f64 = 0.02;
 pub const SPEEDS: [f64; 10] = [0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0];
 pub const SEEK_S: f64 = 5.0;
+/// Messages and ticks played per screen frame while seeking (some tens of
+/// milliseconds in a release build).
+const STEP_BUDGET: usize = 10_000;
 
 /// A place in a source to play on from.
 #[derive(Clone, Copy, Debug)]
@@ -136,6 +139,8 @@ pub struct Replay {
     pub paused: bool,
     checkpoints: Vec<Checkpoint>,
     checkpoint_every_s: f64,
+    /// A seek under way, to this time.
+    pub seeking: Option<f64>,
     pub damage: Option<String>,
     pub name: String,
 }
@@ -216,6 +221,7 @@ impl Replay {
             paused: false,
             checkpoints: Vec::new(),
             checkpoint_every_s: CHECKPOINT_EVERY_S,
+            seeking: None,
             damage,
             name,
         })
@@ -251,10 +257,18 @@ impl Replay {
         }
     }
 
-    /// Plays every message up to `t`, with the UI ticks the console had.
-    fn advance_to(&mut self, t: f64) {
+    /// Plays every message up to `t`, with the UI ticks the console had,
+    /// but at most `budget` of them (messages and ticks); true once at `t`.
+    fn advance_to(&mut self, t: f64, budget: usize) -> bool {
         let t = t.min(self.end_s);
+        let mut steps = 0;
         loop {
+            if steps >= budget {
+                self.time_s = self.played_s.max(self.time_s);
+                self.model.dirty = true;
+                return false;
+            }
+            steps += 1;
             let next_msg = self.next_message_s();
             let next = next_msg.min(self.next_tick_s);
             if next > t.min(self.end_s) {
@@ -284,6 +298,7 @@ impl Replay {
         }
         self.time_s = t.min(self.end_s);
         self.model.dirty = true;
+        true
     }
 
     fn checkpoint(&mut self, time_s: f64) {
@@ -305,8 +320,16 @@ impl Replay {
         }
     }
 
-    /// Moves the playback to `t` (clamped to the recording).
+    /// Moves the playback to `t` (clamped to the recording) at once.
     pub fn seek(&mut self, t: f64) {
+        self.seek_toward(t, usize::MAX);
+    }
+
+    /// Moves the playback toward `t`, playing at most `budget` messages
+    /// and ticks; the rest of the way is played by `elapse`, so that a
+    /// long seek (an hour of recording takes seconds) never holds up the
+    /// screen or the keys.
+    fn seek_toward(&mut self, t: f64, budget: usize) {
         let t = t.clamp(0.0, self.end_s);
         if t < self.time_s {
             let back = self.checkpoints.iter().rposition(|c| c.time_s <= t);
@@ -328,18 +351,22 @@ impl Replay {
             self.played = played;
             self.model = model;
         }
-        self.advance_to(t);
+        self.seeking = (!self.advance_to(t, budget)).then_some(t);
     }
 
     /// Wall time passed: playback moves on at its speed unless paused.
     pub fn elapse(&mut self, wall_s: f64) {
-        if !self.paused && self.time_s < self.end_s {
-            self.advance_to(self.time_s + wall_s * self.speed);
+        if let Some(t) = self.seeking {
+            self.seek_toward(t, STEP_BUDGET);
+        } else if !self.paused && self.time_s < self.end_s {
+            self.advance_to(self.time_s + wall_s * self.speed, usize::MAX);
         }
     }
 
     /// A key; true to quit.
     pub fn key(&mut self, code: KeyCode) -> bool {
+        // Seeks add up while one is under way.
+        let at = self.seeking.unwrap_or(self.time_s);
         let i = SPEEDS
             .iter()
             .position(|&s| s >= self.speed - 1e-9)
@@ -358,12 +385,12 @@ impl Replay {
                 self.speed = SPEEDS[(i + 1).min(SPEEDS.len() - 1)]
             }
             KeyCode::Char('-') | KeyCode::Down => self.speed = SPEEDS[i.saturating_sub(1)],
-            KeyCode::Right => self.seek(self.time_s + SEEK_S),
-            KeyCode::Left => self.seek(self.time_s - SEEK_S),
-            KeyCode::PageDown => self.seek(self.time_s + 60.0),
-            KeyCode::PageUp => self.seek(self.time_s - 60.0),
-            KeyCode::Home => self.seek(0.0),
-            KeyCode::End => self.seek(self.end_s),
+            KeyCode::Right => self.seek_toward(at + SEEK_S, STEP_BUDGET),
+            KeyCode::Left => self.seek_toward(at - SEEK_S, STEP_BUDGET),
+            KeyCode::PageDown => self.seek_toward(at + 60.0, STEP_BUDGET),
+            KeyCode::PageUp => self.seek_toward(at - 60.0, STEP_BUDGET),
+            KeyCode::Home => self.seek_toward(0.0, STEP_BUDGET),
+            KeyCode::End => self.seek_toward(self.end_s, STEP_BUDGET),
             _ => {}
         }
         self.model.dirty = true;
@@ -371,7 +398,10 @@ impl Replay {
     }
 
     pub fn status(&self) -> String {
-        let state = if self.time_s >= self.end_s {
+        let seeking = self.seeking.map(|t| format!("SEEKING to {t:.1} s"));
+        let state = if let Some(s) = &seeking {
+            s.as_str()
+        } else if self.time_s >= self.end_s {
             "END (Space plays again)"
         } else if self.paused {
             "PAUSED"
@@ -443,7 +473,13 @@ pub fn run_terminal(path: &Path, speed: f64) -> Result<(), String> {
                     .map_err(|e| format!("terminal error: {e}"))?;
                 replay.model.dirty = false;
             }
-            if event::poll(frame).map_err(|e| format!("terminal error: {e}"))? {
+            // A seek under way goes on at once, a frame's work at a time.
+            let wait = if replay.seeking.is_some() {
+                Duration::ZERO
+            } else {
+                frame
+            };
+            if event::poll(wait).map_err(|e| format!("terminal error: {e}"))? {
                 if let Event::Key(k) = event::read().map_err(|e| format!("terminal error: {e}"))? {
                     let ctrl_c = k.code == KeyCode::Char('c')
                         && k.modifiers.contains(event::KeyModifiers::CONTROL);
@@ -461,4 +497,65 @@ pub fn run_terminal(path: &Path, speed: f64) -> Result<(), String> {
     })();
     super::terminal::restore_terminal();
     result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::control::{ControlLoop, OperatorCommand};
+    use crate::record::{Entry, SessionInfo, Stamp};
+
+    /// A recording of `seconds` with one control report a second.
+    fn sparse(seconds: usize) -> Recording {
+        let config = Config::default();
+        let mut c = ControlLoop::new(&config, Box::new(crate::link::SimLink::new(&config)));
+        let entries = (0..seconds)
+            .map(|i| {
+                let t = i as f64 + 0.5;
+                let mut r = c.tick(t, &OperatorCommand::halt(t));
+                r.handovers = i as u64;
+                Stamp {
+                    time_s: t,
+                    entry: Entry::Control(Box::new(r)),
+                }
+            })
+            .collect();
+        Recording {
+            path: "sparse.mcap".into(),
+            session: SessionInfo::new("console", &config, "SIM"),
+            entries,
+            damage: None,
+        }
+    }
+
+    /// However long the recording, at most `MAX_CHECKPOINTS` copies of the
+    /// model are kept, and seeking back through the thinned ones lands
+    /// where seeking straight there from the start does.
+    #[test]
+    fn checkpoints_stay_bounded_and_seeking_back_lands_alike() {
+        let rec = sparse(1500);
+        let mut replay = Replay::new(&rec).unwrap();
+        replay.seek(f64::INFINITY);
+        assert_eq!(replay.played, 1500);
+        assert!(
+            replay.checkpoints.len() <= MAX_CHECKPOINTS,
+            "{}",
+            replay.checkpoints.len()
+        );
+        // 1500 s at 5 s each would be 300: thinned twice at least.
+        assert!(
+            replay.checkpoint_every_s >= 20.0,
+            "{}",
+            replay.checkpoint_every_s
+        );
+        for t in [1400.2, 700.0, 3.0, 1499.9, 20.5, 999.0] {
+            replay.seek(t);
+            let mut straight = Replay::new(&rec).unwrap();
+            straight.seek(t);
+            assert_eq!(replay.played, straight.played, "at {t}");
+            assert_eq!(replay.played, (t + 0.5).floor() as usize, "at {t}");
+            assert_eq!(replay.model.report, straight.model.report, "at {t}");
+        }
+    }
 }

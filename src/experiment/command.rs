@@ -14,13 +14,25 @@ fn io(e: std::io::Error) -> CliError {
     CliError::Runtime(format!("cannot write the output: {e}"))
 }
 
-/// Reads a recording; damage is told on stderr and the rest is used.
-pub fn read_recording(path: &Path) -> Result<Recording, CliError> {
-    let rec = Recording::read(path).map_err(CliError::Runtime)?;
-    if let Some(d) = &rec.damage {
+/// The trial events of a recording, read as a stream (a session of any
+/// length in the memory of one chunk); damage is told on stderr and the
+/// rest is used.
+pub fn read_trials(path: &Path) -> Result<Recording, CliError> {
+    let mut stream = record::Stream::open(path).map_err(CliError::Runtime)?;
+    let entries = stream
+        .by_ref()
+        .filter(|s| matches!(s.entry, Entry::Trial(_)))
+        .collect();
+    let damage = stream.damage();
+    if let Some(d) = &damage {
         eprintln!("roboevi: warning: {d}");
     }
-    Ok(rec)
+    Ok(Recording {
+        path: path.to_path_buf(),
+        session: stream.session.clone(),
+        entries,
+        damage,
+    })
 }
 
 pub fn export(args: &ExportArgs, out: &mut dyn Write) -> Result<(), CliError> {
@@ -496,7 +508,7 @@ pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let mut results = Vec::new();
     let mut unfinished = 0;
     for path in &args.sessions {
-        let rec = read_recording(path)?;
+        let rec = read_trials(path)?;
         let started = rec
             .entries
             .iter()
