@@ -119,6 +119,8 @@ impl Frame {
 
 fn fmt_tick(v: f64, step: f64) -> String {
     let decimals = (-step.log10().floor()).max(0.0) as usize;
+    // A tick a rounding error below zero is zero, not "-0".
+    let v = if v.abs() < step * 1e-6 { 0.0 } else { v };
     format!("{v:.decimals$}")
 }
 
@@ -271,4 +273,17 @@ pub fn png(svg: &str) -> Result<Vec<u8>, String> {
         &mut pixmap.as_mut(),
     );
     pixmap.encode_png().map_err(|e| format!("figure: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_read_as_numbers_near_zero_too() {
+        assert_eq!(fmt_tick(-1e-17, 1.0), "0");
+        assert_eq!(fmt_tick(-0.0, 0.02), "0.00");
+        assert_eq!(fmt_tick(-0.04, 0.02), "-0.04");
+        assert_eq!(fmt_tick(2.5, 0.5), "2.5");
+    }
 }
