@@ -375,3 +375,180 @@ pub fn drive_text(b: &DriveBench) -> String {
     }
     s.trim_end().to_string()
 }
+
+/// The control loop's timing on this machine: the period error of the real
+/// control thread (on the simulator, jogging), with `load` busy processes
+/// loading the cores.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LoopBench {
+    pub seconds: f64,
+    pub load: u32,
+    pub periods: usize,
+    pub period_ms: f64,
+    /// Error of each period between two control steps against the nominal
+    /// one, absolute: median, 99th percentile, worst.
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    /// Periods more than 10 ms late (the firmware's setpoints live 10 ms).
+    pub late_over_10_ms: usize,
+    pub realtime: bool,
+    pub memory_locked: bool,
+}
+
+/// Busy processes: this program spinning (`bench spin`), one per `n`.
+struct Load(Vec<std::process::Child>);
+
+impl Load {
+    fn start(n: u32, seconds: f64) -> Result<Load, String> {
+        let exe = std::env::current_exe().map_err(|e| format!("cannot start the load: {e}"))?;
+        let mut children = Vec::new();
+        for _ in 0..n {
+            let child = std::process::Command::new(&exe)
+                .args(["bench", "spin", "--seconds", &format!("{}", seconds + 5.0)])
+                .stdin(std::process::Stdio::null())
+                .stdout(std::process::Stdio::null())
+                .spawn()
+                .map_err(|e| format!("cannot start the load: {e}"))?;
+            children.push(child);
+        }
+        Ok(Load(children))
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Spins for `seconds`: the load of `bench loop --load`.
+pub fn spin(seconds: f64) {
+    let end = std::time::Instant::now() + std::time::Duration::from_secs_f64(seconds);
+    let mut x = 0u64;
+    while std::time::Instant::now() < end {
+        for _ in 0..10_000 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+    }
+}
+
+pub fn control_loop(
+    config: &Config,
+    seconds: f64,
+    load: u32,
+    realtime: bool,
+) -> Result<LoopBench, String> {
+    use crate::control::{AxisJog, Clock, ControlLoop, ControlThread, OperatorCommand, StopLatch};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+    let _load = Load::start(load, seconds)?;
+    let control = ControlLoop::new(config, Box::new(crate::link::SimLink::new(config)));
+    let period_s = control.period_s();
+    let clock = Clock::start();
+    // Filled by the control thread; room for every step, so that the
+    // measurement allocates nothing while it runs.
+    let steps = Arc::new(Mutex::new(Vec::with_capacity(
+        (seconds / period_s) as usize + 1000,
+    )));
+    let timing = Arc::new(Mutex::new(None));
+    // Steps are counted over the window only, not the halt after it.
+    let measuring = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let (s, t, m) = (steps.clone(), timing.clone(), measuring.clone());
+    let thread = ControlThread::spawn_with(
+        control,
+        clock.clone(),
+        Arc::new(StopLatch::default()),
+        realtime,
+        move |report| {
+            if let Ok(mut s) = s.lock() {
+                if m.load(std::sync::atomic::Ordering::Relaxed) && s.len() < s.capacity() {
+                    s.push(Instant::now());
+                }
+            }
+            if let Ok(mut t) = t.lock() {
+                *t = report.timing;
+            }
+            true
+        },
+    );
+    // Jogging back and forth, as an operator does: handovers throughout.
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < seconds {
+        let now = clock.now_s();
+        let dir = if (now / 4.0) as u64 % 2 == 0 {
+            1.0
+        } else {
+            -1.0
+        };
+        let jog = |v: f64| AxisJog {
+            velocity: v * dir,
+            until_s: now + 0.2,
+            since_s: now,
+            exact: false,
+        };
+        let mut c = OperatorCommand::halt(now);
+        c.halt = false;
+        c.jog.trans = jog(10.0);
+        c.jog.rot = jog(30.0);
+        thread.send(c);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    measuring.store(false, std::sync::atomic::Ordering::Relaxed);
+    thread.shutdown();
+    let times = steps.lock().map(|s| s.clone()).unwrap_or_default();
+    let timing = timing.lock().ok().and_then(|t| *t).unwrap_or_default();
+    let mut errors: Vec<f64> = times
+        .windows(2)
+        .map(|w| ((w[1] - w[0]).as_secs_f64() - period_s).abs() * 1e3)
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let at = |p: f64| {
+        errors
+            .get(((errors.len() as f64 - 1.0) * p).round() as usize)
+            .copied()
+            .unwrap_or(0.0)
+    };
+    Ok(LoopBench {
+        seconds,
+        load,
+        periods: errors.len(),
+        period_ms: period_s * 1e3,
+        p50_ms: at(0.5),
+        p99_ms: at(0.99),
+        max_ms: errors.last().copied().unwrap_or(0.0),
+        late_over_10_ms: errors.iter().filter(|&&e| e > 10.0).count(),
+        realtime: timing.realtime,
+        memory_locked: timing.memory_locked,
+    })
+}
+
+pub fn loop_text(b: &LoopBench) -> String {
+    format!(
+        "control loop, {:.0} s at {:.1} ms with {} busy process{} on {} core{}: period error p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} periods over 10 ms late of {}; real-time scheduling {}, memory {}",
+        b.seconds,
+        b.period_ms,
+        b.load,
+        if b.load == 1 { "" } else { "es" },
+        std::thread::available_parallelism().map_or(1, |n| n.get()),
+        if std::thread::available_parallelism().map_or(1, |n| n.get()) == 1 {
+            ""
+        } else {
+            "s"
+        },
+        b.p50_ms,
+        b.p99_ms,
+        b.max_ms,
+        b.late_over_10_ms,
+        b.periods,
+        if b.realtime { "granted" } else { "not granted" },
+        if b.memory_locked {
+            "locked"
+        } else {
+            "not locked"
+        },
+    )
+}

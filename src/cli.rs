@@ -256,6 +256,28 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The control loop's period error on this machine (the real control
+    /// thread on the simulator, jogging), under a load if asked
+    Loop {
+        /// How long to measure
+        #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = positive)]
+        seconds: f64,
+        /// Busy processes to load the cores with meanwhile
+        #[arg(long, value_name = "N", default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=64))]
+        load: u32,
+        /// Without real-time scheduling or locked memory (to compare)
+        #[arg(long)]
+        normal_priority: bool,
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
+    },
+    /// A busy process (the load of `bench loop`)
+    #[command(hide = true)]
+    Spin {
+        #[arg(long, value_parser = positive)]
+        seconds: f64,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -403,6 +425,30 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 crate::bench::drive_text(&b)
             };
             writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Bench {
+            which:
+                BenchCommand::Loop {
+                    seconds,
+                    load,
+                    normal_priority,
+                    json,
+                },
+        }) => {
+            let b = crate::bench::control_loop(&config, *seconds, *load, !*normal_priority)
+                .map_err(CliError::Runtime)?;
+            let text = if *json {
+                serde_json::to_string(&b).unwrap_or_default()
+            } else {
+                crate::bench::loop_text(&b)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Bench {
+            which: BenchCommand::Spin { seconds },
+        }) => {
+            crate::bench::spin(*seconds);
+            Ok(())
         }
         Some(Command::Limits { json }) => {
             let text = if *json {

@@ -196,6 +196,73 @@ pub struct ControlReport {
     pub at_rest: bool,
     /// Round trip, rates and errors of a serial link.
     pub link_health: Option<LinkHealth>,
+    /// What the control thread was granted to keep time (none: the loop is
+    /// stepped by something else, a test or a replay).
+    #[serde(default)]
+    pub timing: Option<Timing>,
+}
+
+/// What the control thread was granted to keep its period on a loaded
+/// machine.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+pub struct Timing {
+    /// Real-time scheduling (SCHED_FIFO): the loop runs ahead of every
+    /// normal process.
+    pub realtime: bool,
+    /// The console's memory is locked in RAM: no page fault waits for the
+    /// disk.
+    pub memory_locked: bool,
+}
+
+/// The real-time priority asked for (SCHED_FIFO, 1 to 99): above the
+/// kernel's threaded interrupt handlers' default of 50 would starve them,
+/// so just below it.
+const REALTIME_PRIORITY: u8 = 40;
+
+/// Asks, for the calling thread, real-time scheduling, and for the process
+/// locked memory, each where the system grants it (root; or CAP_SYS_NICE,
+/// and an unlimited RLIMIT_MEMLOCK).
+pub fn keep_time() -> Timing {
+    #[cfg(target_os = "linux")]
+    {
+        use thread_priority::{
+            RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue,
+            ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
+        };
+        let realtime = ThreadPriorityValue::try_from(REALTIME_PRIORITY).is_ok_and(|p| {
+            set_thread_priority_and_policy(
+                thread_native_id(),
+                ThreadPriority::Crossplatform(p),
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .is_ok()
+        });
+        use nix::sys::mman::{MlockAllFlags, mlockall};
+        use nix::sys::resource::{RLIM_INFINITY, Resource, getrlimit};
+        // Future allocations are locked too only where no limit can make
+        // them fail: an unlimited RLIMIT_MEMLOCK, or root (which the limit
+        // does not bind).
+        let unbounded = nix::unistd::geteuid().is_root()
+            || getrlimit(Resource::RLIMIT_MEMLOCK).is_ok_and(|(soft, _)| soft == RLIM_INFINITY);
+        let memory_locked =
+            unbounded && mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).is_ok();
+        Timing {
+            realtime,
+            memory_locked,
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    Timing::default()
 }
 
 impl ControlReport {
@@ -536,6 +603,7 @@ impl ControlLoop {
             worst_period_s,
             at_rest,
             link_health: self.link.health(now_s),
+            timing: None,
         }
     }
 }
@@ -623,9 +691,21 @@ impl ControlThread {
     /// `deliver` (false: nobody listens any more). It ends when `stop` is set
     /// or nobody listens, halting the robot first.
     pub fn spawn(
+        control: ControlLoop,
+        clock: Clock,
+        latch: Arc<StopLatch>,
+        deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
+    ) -> Self {
+        Self::spawn_with(control, clock, latch, true, deliver)
+    }
+
+    /// As `spawn`; `realtime` asks for real-time scheduling and locked
+    /// memory first (`keep_time`).
+    pub fn spawn_with(
         mut control: ControlLoop,
         clock: Clock,
         latch: Arc<StopLatch>,
+        realtime: bool,
         mut deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
     ) -> Self {
         let command = Arc::new(Mutex::new(OperatorCommand::halt(clock.now_s())));
@@ -635,6 +715,11 @@ impl ControlThread {
         let handle = std::thread::Builder::new()
             .name("control".into())
             .spawn(move || {
+                let timing = if realtime {
+                    keep_time()
+                } else {
+                    Timing::default()
+                };
                 let mut next = Instant::now();
                 let mut halting_since: Option<f64> = None;
                 loop {
@@ -651,7 +736,8 @@ impl ControlThread {
                         command.halt = true;
                         command.issued_s = now;
                     }
-                    let report = control.tick(now, &command);
+                    let mut report = control.tick(now, &command);
+                    report.timing = Some(timing);
                     let at_rest = report.at_rest;
                     latch.at_rest.store(at_rest, Ordering::SeqCst);
                     if !deliver(report) && !stopping {

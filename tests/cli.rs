@@ -399,3 +399,40 @@ fn a_console_that_cannot_record_where_asked_does_not_start() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `bench loop` measures the real control thread, loaded if asked, and
+/// says whether it ran real-time; its busy processes end with it.
+#[test]
+fn bench_loop_reports_the_period_error_under_load() {
+    let o = roboevi(&["bench", "loop", "--seconds", "1", "--load", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = json(&o);
+    for key in ["p50_ms", "p99_ms", "max_ms"] {
+        let v = j[key].as_f64().unwrap_or(-1.0);
+        assert!((0.0..1000.0).contains(&v), "{key}: {j}");
+    }
+    assert!(j["p50_ms"].as_f64() <= j["p99_ms"].as_f64(), "{j}");
+    assert!(j["p99_ms"].as_f64() <= j["max_ms"].as_f64(), "{j}");
+    assert_eq!(j["load"], 1);
+    assert!(
+        j["realtime"].is_boolean() && j["memory_locked"].is_boolean(),
+        "{j}"
+    );
+    // About 200 periods in a second at 5 ms.
+    let n = j["periods"].as_u64().unwrap();
+    assert!((150..=210).contains(&n), "{n} periods");
+    let o = roboevi(&[
+        "bench",
+        "loop",
+        "--seconds",
+        "1",
+        "--normal-priority",
+        "--json",
+    ]);
+    assert_eq!(json(&o)["realtime"], false);
+    assert_one_line_error(
+        &roboevi(&["bench", "loop", "--load", "500"]),
+        "500 is not in 0..=64",
+    );
+    assert_one_line_error(&roboevi(&["bench", "loop", "--seconds=0"]), "--seconds");
+}

@@ -99,6 +99,14 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         .report
         .as_ref()
         .map_or((0.0, 0.0), |r| (r.rate_hz, r.worst_period_s * 1000.0));
+    // Whether the control thread was granted real-time scheduling (not
+    // said where nothing was asked: a replay, a test's scripted loop).
+    let timing = m.report.as_ref().and_then(|r| r.timing);
+    let (rt, rt_short) = match timing {
+        Some(t) if t.realtime => (" real-time", " RT"),
+        Some(_) => (" normal priority", ""),
+        None => ("", ""),
+    };
     // The input commanding motion now is emphasised. Short forms when the
     // terminal is narrow, so that every field stays visible.
     let wide = area.width >= 110;
@@ -129,9 +137,9 @@ fn status_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         ),
         pad_status(m, if wide { 24 } else { 10 }),
         Span::raw(if wide {
-            format!(" control loop {rate:.0} Hz, worst period {worst:.1} ms ")
+            format!(" control loop {rate:.0} Hz{rt}, worst period {worst:.1} ms ")
         } else {
-            format!(" {rate:.0} Hz, worst {worst:.1} ms ")
+            format!(" {rate:.0} Hz{rt_short}, worst {worst:.1} ms ")
         }),
     ];
 

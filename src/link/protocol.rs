@@ -31,16 +31,10 @@ pub const MAX_PAYLOAD: usize = 128;
 /// CRC-32/ISO-HDLC (the CRC of zlib and Ethernet): reflected polynomial
 /// 0xEDB88320, initial value and final XOR 0xFFFFFFFF. Check value of
 /// "123456789" is 0xCBF43926.
+const CRC_32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
 pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = 0xFFFF_FFFFu32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            let mask = (crc & 1).wrapping_neg();
-            crc = (crc >> 1) ^ (0xEDB8_8320 & mask);
-        }
-    }
-    !crc
+    CRC_32.checksum(bytes)
 }
 
 /// The fingerprint of this build's message layouts.
@@ -50,47 +44,24 @@ pub fn fingerprint() -> u32 {
 
 /// COBS: replaces every zero so that the only zero is the frame delimiter.
 pub fn cobs_encode(data: &[u8], out: &mut Vec<u8>) {
-    let mut code_at = out.len();
-    out.push(0);
-    let mut code = 1u8;
-    for &b in data {
-        if b == 0 {
-            out[code_at] = code;
-            code_at = out.len();
-            out.push(0);
-            code = 1;
-        } else {
-            out.push(b);
-            code += 1;
-            if code == 0xFF {
-                out[code_at] = code;
-                code_at = out.len();
-                out.push(0);
-                code = 1;
-            }
-        }
-    }
-    out[code_at] = code;
+    let at = out.len();
+    out.resize(at + cobs::max_encoding_length(data.len()), 0);
+    let n = cobs::encode(data, &mut out[at..]);
+    out.truncate(at + n);
 }
 
 /// Decodes one COBS block (without its delimiter); None if malformed.
 pub fn cobs_decode(data: &[u8]) -> Option<Vec<u8>> {
-    let mut out = Vec::with_capacity(data.len());
-    let mut i = 0;
-    while i < data.len() {
-        let code = data[i] as usize;
-        let end = i + code;
-        if code == 0 || end > data.len() || data[i + 1..end].contains(&0) {
-            return None;
-        }
-        out.extend_from_slice(&data[i + 1..end]);
-        i = end;
-        // A block shorter than the longest stands for the data up to a
-        // zero, except at the very end.
-        if code < 0xFF && i < data.len() {
-            out.push(0);
-        }
+    if data.contains(&0) {
+        return None;
     }
+    let mut out = vec![0; data.len()];
+    let report = cobs::decode(data, &mut out).ok()?;
+    // The whole block, not a frame that ends early within it.
+    if report.parsed_size() != data.len() {
+        return None;
+    }
+    out.truncate(report.frame_size());
     Some(out)
 }
 
@@ -552,5 +523,10 @@ mod tests {
         cobs_encode(&raw, &mut out);
         assert_eq!(out[0], 0xFF);
         assert_eq!(cobs_decode(&out).unwrap(), raw);
+        // Blocks that are not COBS: a code past the end, a zero inside,
+        // nothing at all.
+        for bad in [&[0x05, 0x11][..], &[0x02, 0x00], &[0x03, 0x11, 0x00], &[]] {
+            assert_eq!(cobs_decode(bad), None, "{bad:02x?}");
+        }
     }
 }
