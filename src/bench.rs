@@ -460,7 +460,7 @@ pub fn control_loop(
     let (s, t, m) = (steps.clone(), timing.clone(), measuring.clone());
     let thread = ControlThread::spawn_with(
         control,
-        clock.clone(),
+        clock,
         Arc::new(StopLatch::default()),
         realtime,
         move |report| {
@@ -479,7 +479,7 @@ pub fn control_loop(
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < seconds {
         let now = clock.now_s();
-        let dir = if (now / 4.0) as u64 % 2 == 0 {
+        let dir = if ((now / 4.0) as u64).is_multiple_of(2) {
             1.0
         } else {
             -1.0

@@ -412,7 +412,7 @@ fn drive_plan(
             };
             out.steps += 1;
             if let Some((every, stall_s)) = timing.stall {
-                if out.steps % every == 0 {
+                if out.steps.is_multiple_of(every) {
                     dt += stall_s;
                     window_end_s = window_end_s.max(now + dt + settle);
                 }

@@ -83,7 +83,7 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
                         if b == 0 {
                             frames_in = frames_in.wrapping_add(1);
                         }
-                        if frames_in % every != 0 {
+                        if !frames_in.is_multiple_of(every) {
                             kept.push(b);
                         }
                     }
@@ -109,14 +109,20 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
                 let _ = writeln!(io::stderr(), "firmware-sim: fault: {f}");
             }
             frames_out = frames_out.wrapping_add(1);
-            if args.corrupt_every.is_some_and(|e| frames_out % e == 0) {
+            if args
+                .corrupt_every
+                .is_some_and(|e| frames_out.is_multiple_of(e))
+            {
                 // One bit in the middle of the frame: the CRC must catch it.
                 let i = t.len() / 2;
                 // Never to zero, which would split the frame instead.
                 t[i] ^= if t[i] == 0x10 { 0x11 } else { 0x10 };
             }
             let due = Instant::now() + Duration::from_millis(args.delay_ms);
-            if args.reorder_every.is_some_and(|e| frames_out % e == 0) {
+            if args
+                .reorder_every
+                .is_some_and(|e| frames_out.is_multiple_of(e))
+            {
                 held_back = Some(t);
             } else {
                 delayed.push_back((due, t));
