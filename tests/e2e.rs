@@ -576,6 +576,30 @@ fn a_firmware_speaking_another_protocol_version_is_refused() {
     );
 }
 
+/// The firmware's cycle comes from its handshake: a 2 ms firmware's 500
+/// frames a second count no loss; one slower than the console's latency
+/// budget is refused, saying why.
+#[test]
+fn the_firmware_cycle_is_told_in_the_handshake_and_used() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--cycle-ms", "2"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.pump(Duration::from_millis(1500));
+    let screen = c.screen();
+    assert!(c.number_after("telemetry") > 400.0, "{screen}");
+    assert_eq!(c.number_after("lost"), 0.0, "{screen}");
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+    drop(fw);
+    let fw = FirmwareSim::start(&["--cycle-ms", "10"]);
+    let err = refusal(&fw);
+    assert!(
+        err.contains("refusing to arm: the firmware's cycle is 10 ms; roboevi needs 1 to 5 ms"),
+        "{err}"
+    );
+}
+
 /// The recorder survives a kill at any point: the console is killed (no
 /// chance to close the file) at several moments while jogging, and every
 /// file reads back up to at most a second before the kill.

@@ -63,18 +63,20 @@ fn message() -> impl Strategy<Value = Message> {
             host_nonce: n
         }),
         (
-            any::<u16>(),
-            any::<u32>(),
+            (any::<u16>(), any::<u32>(), any::<u32>()),
             any::<[u8; 4]>(),
             any::<u32>(),
+            any::<u16>(),
             parameters()
         )
-            .prop_map(|(v, f, fw, b, p)| {
+            .prop_map(|((v, f, n), fw, b, c, p)| {
                 Message::HelloReply {
                     protocol_version: v,
                     fingerprint: f,
+                    host_nonce: n,
                     firmware_version: fw,
                     boot_id: b,
+                    cycle_ms: c,
                     parameters: p,
                 }
             }),
@@ -224,8 +226,67 @@ fn the_specifications_worked_example_is_the_codes() {
         "PROTOCOL.md should show the fingerprint 0x{:08X}",
         fingerprint()
     );
+    for line in LAYOUTS.lines() {
+        assert!(
+            spec.contains(line),
+            "PROTOCOL.md should quote the layout {line}"
+        );
+    }
+}
+
+/// The specification's version, message sizes and table offsets are the
+/// code's: each "type 0xNN, body N bytes" heading has the length this code
+/// writes, and each table's rows follow one another without gaps.
+#[test]
+fn the_specifications_sizes_and_offsets_are_the_codes() {
+    let spec = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/PROTOCOL.md"))
+        .unwrap();
     assert!(
-        spec.contains(LAYOUTS.lines().next().unwrap()),
-        "PROTOCOL.md should quote the layouts"
+        spec.starts_with(&format!(
+            "# roboevi firmware protocol, version {PROTOCOL_VERSION}\n"
+        )),
+        "the title names another version"
     );
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let mut lengths = std::collections::BTreeMap::new();
+    for _ in 0..200 {
+        let m = proptest::strategy::ValueTree::current(&message().new_tree(&mut runner).unwrap());
+        lengths.insert(m.kind(), m.payload().len() - 1);
+    }
+    assert_eq!(lengths.len(), 5, "{lengths:?}");
+    let size = |t: &str| match t {
+        "u8" => 1,
+        "u16" => 2,
+        "u32" | "f32" => 4,
+        "4 x u8" => 4,
+        other => other
+            .trim_end_matches(" bytes")
+            .parse::<usize>()
+            .unwrap_or_else(|_| panic!("a field of type {other}")),
+    };
+    for section in spec.split("\n### ").skip(1) {
+        let heading = section.lines().next().unwrap();
+        let Some((_, rest)) = heading.split_once(", type 0x") else {
+            continue;
+        };
+        let kind = u8::from_str_radix(&rest[..2], 16).unwrap();
+        let body: usize = rest
+            .split(", body ")
+            .nth(1)
+            .and_then(|b| b.trim_end_matches(" bytes").parse().ok())
+            .unwrap_or_else(|| panic!("no body size in {heading}"));
+        assert_eq!(Some(&body), lengths.get(&kind), "{heading}");
+        // The table: | offset | field | type | meaning |, rows in order.
+        let mut at = 0;
+        for row in section
+            .lines()
+            .filter(|l| l.starts_with("| ") && !l.starts_with("| offset"))
+        {
+            let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+            let offset: usize = cells[1].parse().unwrap_or_else(|_| panic!("{row}"));
+            assert_eq!(offset, at, "{heading}: {row}");
+            at += size(cells[3]);
+        }
+        assert_eq!(at, body, "{heading}: the rows cover {at} of {body} bytes");
+    }
 }

@@ -25,6 +25,8 @@ pub struct FirmwareSim {
     /// What it reports in hello_reply (a test can make it differ).
     pub fingerprint: u32,
     pub protocol_version: u16,
+    /// Its cycle, ms: telemetry is sent once a cycle (told in hello_reply).
+    pub cycle_ms: u16,
     state: u8,
     setpoint: Setpoint,
     applied_seq: u32,
@@ -116,6 +118,7 @@ impl FirmwareSim {
             boot_id,
             fingerprint: fingerprint(),
             protocol_version: PROTOCOL_VERSION,
+            cycle_ms: 5,
             state: state::DISARMED,
             setpoint: Setpoint {
                 carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
@@ -169,12 +172,14 @@ impl FirmwareSim {
         let mut out = Vec::new();
         for m in messages {
             match m {
-                Message::Hello { .. } => out.extend(
+                Message::Hello { host_nonce, .. } => out.extend(
                     Message::HelloReply {
                         protocol_version: self.protocol_version,
                         fingerprint: self.fingerprint,
-                        firmware_version: [0, 1, 0, 0],
+                        host_nonce,
+                        firmware_version: [0, 2, 0, 0],
                         boot_id: self.boot_id,
+                        cycle_ms: self.cycle_ms,
                         parameters: match self.lie {
                             Some(Lie::Parameters) => RobotParameters {
                                 stroke_mm: f32::NAN,
@@ -203,10 +208,13 @@ impl FirmwareSim {
                     self.applied_seq = seq;
                     self.valid_until_s = now_s + WATCHDOG_S.min(ttl_ms as f64 / 1000.0);
                     self.watchdog_at_s = now_s + WATCHDOG_S;
-                    for c in CartId::ALL {
-                        self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
-                    }
-                    if !enable {
+                    if enable {
+                        for c in CartId::ALL {
+                            self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
+                        }
+                    } else {
+                        // To rest, grips as they were commanded: an
+                        // enable=0 setpoint's grip fields are ignored.
                         self.hold();
                     }
                 }
@@ -276,7 +284,7 @@ impl FirmwareSim {
         }
         Message::Telemetry {
             applied_seq: self.applied_seq,
-            firmware_time_ms: ((now_s - self.booted_at_s).max(0.0) * 1000.0) as u32,
+            firmware_time_ms: ((now_s - self.booted_at_s).max(0.0) * 1000.0).round() as u32,
             carts,
             state: fw_state,
             watchdog_trips: self.watchdog_trips,
@@ -316,6 +324,7 @@ mod tests {
         .frame()
     }
 
+    /// The message a frame holds.
     fn telemetry(frame: &[u8]) -> Message {
         let mut out = None;
         Decoder::new().feed(frame, |m| out = Some(m));
@@ -391,6 +400,38 @@ mod tests {
         fw.tick(t + 0.06);
         assert_eq!(fw.state(), state::ARMED);
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.position > p);
+    }
+
+    /// enable = 0: the axes brake to rest and the setpoint's grip fields
+    /// are ignored; the firmware stays armed and the next enabled setpoint
+    /// applies.
+    #[test]
+    fn a_disabled_setpoint_brakes_and_keeps_the_grips() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        let mut t = 0.0;
+        for seq in 1..=40 {
+            fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
+            fw.tick(t);
+            t += 0.005;
+        }
+        let moving = fw.sim().telemetry().carts[CartId::A].axes.trans.velocity;
+        assert!(moving > 4.0, "{moving}");
+        // Sent every period, as the host does, asking to open A and move.
+        for seq in 41..=80 {
+            let mut disabled = telemetry(&setpoint_grips(seq, 5.0, [false, true]));
+            if let Message::Setpoint { enable, .. } = &mut disabled {
+                *enable = false;
+            }
+            fw.receive(&disabled.frame(), t);
+            fw.tick(t);
+            t += 0.005;
+        }
+        let tel = fw.sim().telemetry();
+        assert_eq!(tel.carts[CartId::A].axes.trans.velocity, 0.0);
+        assert_eq!(tel.carts[CartId::A].grip, GripState::Clamped);
+        assert_eq!(tel.carts[CartId::B].grip, GripState::Released);
+        assert_eq!(fw.state(), state::ARMED);
     }
 
     #[test]

@@ -7,15 +7,15 @@
 use std::fmt;
 
 /// Version of the protocol; both ends must agree.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Every message's layout, in the order of its fields. The fingerprint is
 /// the CRC-32 of this text: a build whose layouts differ in any way has
 /// another fingerprint, and the handshake refuses it.
 pub const LAYOUTS: &str = "\
 hello 0x01: protocol_version u16, fingerprint u32, host_nonce u32
-hello_reply 0x81: protocol_version u16, fingerprint u32, firmware_version u8 u8 u8 u8, boot_id u32, \
-stroke_mm f32, stroke_deg f32, return_speed_mm_s f32, return_speed_deg_s f32, acceleration_mm_s2 f32, \
+hello_reply 0x81: protocol_version u16, fingerprint u32, host_nonce u32, firmware_version u8 u8 u8 u8, \
+boot_id u32, cycle_ms u16, stroke_mm f32, stroke_deg f32, return_speed_mm_s f32, return_speed_deg_s f32, acceleration_mm_s2 f32, \
 acceleration_deg_s2 f32, clamp_time_ms u16, release_time_ms u16, microsteps_per_mm f32, microsteps_per_deg f32
 setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
@@ -127,8 +127,12 @@ pub enum Message {
     HelloReply {
         protocol_version: u16,
         fingerprint: u32,
+        /// The nonce of the hello answered.
+        host_nonce: u32,
         firmware_version: [u8; 4],
         boot_id: u32,
+        /// The firmware's cycle: one telemetry frame every this many ms.
+        cycle_ms: u16,
         parameters: RobotParameters,
     },
     Setpoint {
@@ -218,7 +222,7 @@ impl Reader<'_> {
 fn body_len(kind: u8) -> Option<usize> {
     Some(match kind {
         0x01 => 10,
-        0x81 => 2 + 4 + 4 + 4 + 6 * 4 + 2 + 2 + 2 * 4,
+        0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 + 2 + 2 * 4,
         0x02 => 4 + 2 + 1 + 2 * 11,
         0x03 => 4,
         0x82 => 4 + 4 + 2 * 19 + 1 + 2 + 2,
@@ -254,16 +258,20 @@ impl Message {
             Message::HelloReply {
                 protocol_version,
                 fingerprint,
+                host_nonce,
                 firmware_version,
                 boot_id,
+                cycle_ms,
                 parameters: p,
             } => {
                 w.u16(*protocol_version);
                 w.u32(*fingerprint);
+                w.u32(*host_nonce);
                 for b in firmware_version {
                     w.u8(*b);
                 }
                 w.u32(*boot_id);
+                w.u16(*cycle_ms);
                 for v in [
                     p.stroke_mm,
                     p.stroke_deg,
@@ -367,8 +375,10 @@ impl Message {
             0x81 => {
                 let protocol_version = r.u16();
                 let fingerprint = r.u32();
+                let host_nonce = r.u32();
                 let firmware_version = [r.u8(), r.u8(), r.u8(), r.u8()];
                 let boot_id = r.u32();
+                let cycle_ms = r.u16();
                 let parameters = RobotParameters {
                     stroke_mm: r.f32(),
                     stroke_deg: r.f32(),
@@ -384,8 +394,10 @@ impl Message {
                 Message::HelloReply {
                     protocol_version,
                     fingerprint,
+                    host_nonce,
                     firmware_version,
                     boot_id,
+                    cycle_ms,
                     parameters,
                 }
             }

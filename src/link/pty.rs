@@ -8,9 +8,6 @@ use crate::control::Clock;
 use std::io::{self, Read, Write};
 use std::time::{Duration, Instant};
 
-/// Firmware cycle: telemetry every 5 ms.
-const CYCLE: Duration = Duration::from_millis(5);
-
 #[cfg(unix)]
 pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Result<(), CliError> {
     use serialport::SerialPort;
@@ -32,6 +29,8 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     if let Some(v) = args.protocol_version {
         fw.protocol_version = v;
     }
+    fw.cycle_ms = args.cycle_ms;
+    let cycle = Duration::from_millis(u64::from(args.cycle_ms));
     writeln!(out, "roboevi firmware simulator on {path}")
         .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))
         .and_then(|_| out.flush())
@@ -41,7 +40,8 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     let _slave = slave;
     let _ = master.set_timeout(Duration::from_millis(1));
     let clock = Clock::start();
-    let mut next = Instant::now();
+    let started = Instant::now();
+    let mut next = started;
     let mut buf = [0u8; 512];
     let mut frames_in = 0u32;
     let mut frames_out = 0u32;
@@ -102,8 +102,12 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
             _ => {}
         }
         if Instant::now() >= next {
-            next += CYCLE;
-            let mut t = fw.tick(clock.now_s());
+            // A cycle's time is its scheduled one, as a firmware's cycle
+            // timer gives it: the clock in telemetry steps by exactly one
+            // cycle, however late this process was woken.
+            let due = (next - started).as_secs_f64();
+            next += cycle;
+            let mut t = fw.tick(due);
             // What its robot suffers is said where its operator sees it.
             for f in fw.take_faults() {
                 let _ = writeln!(io::stderr(), "firmware-sim: fault: {f}");

@@ -25,8 +25,9 @@ use std::time::{Duration, Instant};
 pub const LATENCY_S: f64 = 0.010;
 /// No valid telemetry for this long is a lost link.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
-/// The firmware sends telemetry every cycle (PROTOCOL.md).
-const FIRMWARE_CYCLE_MS: f64 = 5.0;
+/// The longest firmware cycle (PROTOCOL.md): telemetry up to one cycle old
+/// and a setpoint waiting up to one cycle make two, within `LATENCY_S`.
+pub const MAX_FIRMWARE_CYCLE_MS: u16 = 5;
 /// A firmware clock this far behind the last telemetry means a restart, not
 /// a late frame.
 const RESTART_JUMP_MS: u32 = 500;
@@ -45,6 +46,8 @@ struct Shared {
     restarted: bool,
     /// Telemetry older than some already received, dropped.
     out_of_order: u64,
+    /// The firmware's cycle, from its hello_reply: one telemetry frame each.
+    cycle_ms: f64,
 }
 
 pub struct SerialLink {
@@ -57,6 +60,8 @@ pub struct SerialLink {
     /// Console time of the last arm: telemetry from before it may still be
     /// on its way.
     armed_at_s: f64,
+    /// This connection's handshake nonce.
+    nonce: u32,
     /// What the firmware said of itself.
     pub firmware: String,
     boot_id: u32,
@@ -186,7 +191,8 @@ fn io_thread(
                                 // One frame per firmware cycle: a longer
                                 // gap is frames lost on the way.
                                 let gap = firmware_time_ms - last;
-                                let cycles = (gap as f64 / FIRMWARE_CYCLE_MS).round() as u64;
+                                let cycle = if s.cycle_ms > 0.0 { s.cycle_ms } else { 1.0 };
+                                let cycles = (gap as f64 / cycle).round() as u64;
                                 s.lost_frames += cycles.saturating_sub(1);
                             }
                         }
@@ -197,7 +203,10 @@ fn io_thread(
                             s.arrivals.pop_front();
                         }
                     }
-                    Message::HelloReply { .. } => s.hello_reply = Some(m),
+                    Message::HelloReply { cycle_ms, .. } => {
+                        s.cycle_ms = f64::from(cycle_ms);
+                        s.hello_reply = Some(m);
+                    }
                     _ => {}
                 });
                 s.bad_frames += decoder.bad_frames - counted_bad;
@@ -246,16 +255,27 @@ impl SerialLink {
             .name("serial".into())
             .spawn(move || io_thread(port, rx, s, clock))
             .map_err(|e| format!("cannot start the serial thread: {e}"))?;
+        // A reply is to this connection's hello only if it echoes this.
+        let nonce =
+            getrandom::u32().map_err(|e| format!("no random number for the handshake: {e}"))?;
         let hello = Message::Hello {
             protocol_version: PROTOCOL_VERSION,
             fingerprint: fingerprint(),
-            host_nonce: 0,
+            host_nonce: nonce,
         };
         let start = Instant::now();
         let mut sent = Instant::now() - Duration::from_secs(1);
         let reply = loop {
-            if let Some(r) = lock(&shared).hello_reply.clone() {
-                break r;
+            {
+                let mut s = lock(&shared);
+                match &s.hello_reply {
+                    Some(Message::HelloReply { host_nonce, .. }) if *host_nonce == nonce => {
+                        break s.hello_reply.clone().unwrap_or_else(|| unreachable!());
+                    }
+                    // An answer to someone else's hello (an earlier session).
+                    Some(_) => s.hello_reply = None,
+                    None => {}
+                }
             }
             if let Some(e) = lock(&shared).lost.clone() {
                 return Err(format!("{path}: {e}"));
@@ -276,7 +296,9 @@ impl SerialLink {
             fingerprint: fp,
             firmware_version: v,
             boot_id,
+            cycle_ms,
             parameters: p,
+            ..
         } = reply
         else {
             unreachable!("only a hello reply is kept as one");
@@ -290,6 +312,12 @@ impl SerialLink {
             return Err(format!(
                 "refusing to arm: message definitions differ: firmware fingerprint 0x{fp:08X}, console 0x{:08X}",
                 fingerprint()
+            ));
+        }
+        if cycle_ms == 0 || cycle_ms > MAX_FIRMWARE_CYCLE_MS {
+            return Err(format!(
+                "refusing to arm: the firmware's cycle is {cycle_ms} ms; roboevi needs 1 to {MAX_FIRMWARE_CYCLE_MS} ms (telemetry every cycle, so that a setpoint acts within {:.0} ms of being sent)",
+                LATENCY_S * 1000.0
             ));
         }
         let mut differ = Vec::new();
@@ -349,7 +377,11 @@ impl SerialLink {
             seq: 0,
             armed_once: false,
             armed_at_s: 0.0,
-            firmware: format!("firmware {}.{}.{}, boot {boot_id:08x}", v[0], v[1], v[2]),
+            firmware: format!(
+                "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms",
+                v[0], v[1], v[2]
+            ),
+            nonce,
             boot_id,
             sent: VecDeque::new(),
             rtts: VecDeque::new(),
@@ -426,7 +458,7 @@ impl Link for SerialLink {
                 Message::Hello {
                     protocol_version: PROTOCOL_VERSION,
                     fingerprint: fingerprint(),
-                    host_nonce: 0,
+                    host_nonce: self.nonce,
                 }
                 .frame(),
             );
