@@ -88,11 +88,18 @@ pub struct OperatorCommand {
     /// start there.
     #[serde(default)]
     pub inserted: (u64, f64),
+    /// A stop that disarms the robot until the operator ends it (E-STOP,
+    /// HOLD, the console's end, a signal): setpoints go out with enable = 0, so that the
+    /// firmware itself brings every axis to rest and keeps the grippers as
+    /// they are; ending the stop arms it again.
+    #[serde(default)]
+    pub disable: bool,
 }
 
 impl OperatorCommand {
     pub fn halt(now_s: f64) -> Self {
         OperatorCommand {
+            disable: false,
             jog: PerAxis::default(),
             halt: true,
             issued_s: now_s,
@@ -486,6 +493,7 @@ impl ControlLoop {
             .exchange_phase()
             .is_some_and(|p| p.instrument_free());
         self.link.set_exchange(free);
+        self.link.set_enabled(!command.disable);
         if command.arm_seq != self.arm_seq {
             self.arm_seq = command.arm_seq;
             self.link.arm();
@@ -734,6 +742,7 @@ impl ControlThread {
                         // Halt, keeping what the command says of the loaded
                         // instrument and of an exchange.
                         command.halt = true;
+                        command.disable = true;
                         command.issued_s = now;
                     }
                     let mut report = control.tick(now, &command);
@@ -806,6 +815,80 @@ mod tests {
             issued_s: now_s,
             ..OperatorCommand::halt(now_s)
         }
+    }
+
+    /// A link that tells, per write, whether it went out enabled.
+    struct Told {
+        inner: SimLink,
+        enabled: bool,
+        writes: std::sync::Arc<Mutex<Vec<bool>>>,
+    }
+    impl Link for Told {
+        fn name(&self) -> String {
+            "TOLD".into()
+        }
+        fn read(&mut self, now_s: f64) -> Result<Telemetry, crate::link::LinkError> {
+            self.inner.read(now_s)
+        }
+        fn write(
+            &mut self,
+            sp: &crate::robot::Setpoint,
+            now_s: f64,
+        ) -> Result<(), crate::link::LinkError> {
+            self.writes.lock().unwrap().push(self.enabled);
+            self.inner.write(sp, now_s)
+        }
+        fn set_enabled(&mut self, enabled: bool) {
+            self.enabled = enabled;
+            self.inner.set_enabled(enabled);
+        }
+    }
+
+    /// A disabling stop goes out as enable = 0 on every setpoint while it
+    /// lasts, from the first; a plain halt (stale input, Space) does not.
+    #[test]
+    fn a_disabling_stop_sends_enable_0_throughout_and_a_halt_does_not() {
+        let config = Config::default();
+        let writes = std::sync::Arc::new(Mutex::new(Vec::new()));
+        let link = Told {
+            inner: SimLink::new(&config),
+            enabled: true,
+            writes: writes.clone(),
+        };
+        let mut c = ControlLoop::new(&config, Box::new(link));
+        let mut t = 0.0;
+        let mut run = |c: &mut ControlLoop, cmd: OperatorCommand, until: f64, t: &mut f64| {
+            while *t < until {
+                c.tick(
+                    *t,
+                    &OperatorCommand {
+                        issued_s: *t,
+                        ..cmd
+                    },
+                );
+                *t += 0.005;
+            }
+        };
+        run(&mut c, jog(10.0, 100.0, 0.0), 1.0, &mut t);
+        run(&mut c, OperatorCommand::halt(0.0), 1.5, &mut t);
+        let stop_at = writes.lock().unwrap().len();
+        let disabled = OperatorCommand {
+            disable: true,
+            ..OperatorCommand::halt(0.0)
+        };
+        run(&mut c, disabled, 2.0, &mut t);
+        let during = writes.lock().unwrap().len();
+        run(&mut c, jog(10.0, 100.0, 0.0), 2.5, &mut t);
+        let w = writes.lock().unwrap().clone();
+        assert!(
+            w[..stop_at].iter().all(|&e| e),
+            "a halt is no disabling stop"
+        );
+        assert!(
+            w[stop_at..during].iter().all(|&e| !e),
+            "every setpoint of the stop"
+        );
+        assert!(w[during..].iter().all(|&e| e), "enabled again after it");
     }
 
     #[test]

@@ -576,6 +576,45 @@ fn a_firmware_speaking_another_protocol_version_is_refused() {
     );
 }
 
+/// E-STOP and HOLD over serial disarm the firmware (enable = 0: it brings
+/// the axes to rest and keeps the grips by itself); ending them arms it
+/// again, and the instrument moves as before, with no fault.
+#[test]
+fn an_e_stop_over_serial_disarms_the_firmware_and_its_reset_arms_it() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&[]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.hold_key(b"w", Duration::from_millis(600));
+    c.pump(Duration::from_millis(300));
+    let before = c.number_after("depth");
+    assert!(before > 1.0, "{}", c.screen());
+    c.send(b"\x1b");
+    c.wait_for_mode("E-STOP", Duration::from_secs(5));
+    c.pump(Duration::from_millis(300));
+    c.send(b"r");
+    c.wait_for("E-STOP reset", Duration::from_secs(5));
+    c.hold_key(b"w", Duration::from_millis(600));
+    c.pump(Duration::from_millis(300));
+    let after = c.number_after("depth");
+    assert!(after > before + 1.0, "{before} then {after}:\n{}", c.screen());
+    // HOLD and its resume, the same way.
+    c.send(b"h");
+    c.wait_for_mode("HOLD", Duration::from_secs(5));
+    c.pump(Duration::from_millis(300));
+    c.send(b"h");
+    c.wait_for("resumed from HOLD", Duration::from_secs(5));
+    c.hold_key(b"w", Duration::from_millis(600));
+    c.pump(Duration::from_millis(300));
+    let last = c.number_after("depth");
+    assert!(last > after + 1.0, "{after} then {last}:\n{}", c.screen());
+    let screen = c.screen();
+    assert!(!screen.contains("disarmed itself"), "{screen}");
+    assert_eq!(c.number_after("faults"), 0.0, "{screen}");
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}
+
 /// The firmware's cycle comes from its handshake: a 2 ms firmware's 500
 /// frames a second count no loss; one slower than the console's latency
 /// budget is refused, saying why.

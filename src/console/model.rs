@@ -739,6 +739,10 @@ impl Model {
             wiggle,
             arm_seq: self.arm_seq,
             inserted: self.inserted,
+            // A quit prompt can lapse by itself, and only an operator's
+            // action may arm the robot again: the quit itself disables (the
+            // control thread's shutdown), the prompt does not.
+            disable: self.estop || self.hold,
         }
     }
 

@@ -213,9 +213,11 @@ impl FirmwareSim {
                             self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
                         }
                     } else {
-                        // To rest, grips as they were commanded: an
-                        // enable=0 setpoint's grip fields are ignored.
+                        // To rest, grips as they were commanded (an
+                        // enable=0 setpoint's grip fields are ignored), and
+                        // nothing more applies until an arm.
                         self.hold();
+                        self.state = state::DISARMED;
                     }
                 }
                 // A firmware ignores what only it sends.
@@ -402,9 +404,8 @@ mod tests {
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.position > p);
     }
 
-    /// enable = 0: the axes brake to rest and the setpoint's grip fields
-    /// are ignored; the firmware stays armed and the next enabled setpoint
-    /// applies.
+    /// enable = 0: the axes brake to rest, the setpoint's grip fields are
+    /// ignored and the firmware disarms: nothing applies until an arm.
     #[test]
     fn a_disabled_setpoint_brakes_and_keeps_the_grips() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
@@ -431,7 +432,24 @@ mod tests {
         assert_eq!(tel.carts[CartId::A].axes.trans.velocity, 0.0);
         assert_eq!(tel.carts[CartId::A].grip, GripState::Clamped);
         assert_eq!(tel.carts[CartId::B].grip, GripState::Released);
-        assert_eq!(fw.state(), state::ARMED);
+        assert_eq!(fw.state(), state::DISARMED);
+        // Enabled setpoints move nothing until an arm; after one they do.
+        for seq in 81..=100 {
+            fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
+            fw.tick(t);
+            t += 0.005;
+        }
+        assert_eq!(
+            fw.sim().telemetry().carts[CartId::A].axes.trans.velocity,
+            0.0
+        );
+        fw.receive(&Message::Arm { seq: 101 }.frame(), t);
+        for seq in 101..=140 {
+            fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
+            fw.tick(t);
+            t += 0.005;
+        }
+        assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 4.0);
     }
 
     #[test]

@@ -93,6 +93,11 @@ pub trait Link: Send {
     fn arm(&mut self) {}
     /// An exchange has opened both grippers on purpose (or closed them again).
     fn set_exchange(&mut self, _instrument_free: bool) {}
+    /// Setpoints from now on go out enabled or not (enable = 0: the robot
+    /// brings every axis to rest by itself, keeps the grippers as they are,
+    /// and applies nothing more until it is armed). Enabling again after a
+    /// disabled stretch arms it: only an operator action ends such a stop.
+    fn set_enabled(&mut self, _enabled: bool) {}
     /// Fault events the robot detected since the last call, as text.
     fn take_faults(&mut self) -> Vec<String> {
         Vec::new()

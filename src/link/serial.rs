@@ -62,6 +62,8 @@ pub struct SerialLink {
     armed_at_s: f64,
     /// This connection's handshake nonce.
     nonce: u32,
+    /// Setpoints go out enabled (false: a stop that disarmed the firmware).
+    enabled: bool,
     /// What the firmware said of itself.
     pub firmware: String,
     boot_id: u32,
@@ -382,6 +384,7 @@ impl SerialLink {
                 v[0], v[1], v[2]
             ),
             nonce,
+            enabled: true,
             boot_id,
             sent: VecDeque::new(),
             rtts: VecDeque::new(),
@@ -552,7 +555,8 @@ impl Link for SerialLink {
             .collect();
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
-            state::DISARMED if self.armed_once && !settling => {
+            // Disarmed by our own enable = 0 is no fault.
+            state::DISARMED if self.armed_once && self.enabled && !settling => {
                 halted("firmware disarmed itself (restarted?)")
             }
             _ if !errors.is_empty() => halted(&format!("driver error: {}", errors.join("; "))),
@@ -590,7 +594,7 @@ impl Link for SerialLink {
         let frame = Message::Setpoint {
             seq: self.seq,
             ttl_ms: self.ttl_ms,
-            enable: true,
+            enable: self.enabled,
             carts: [cart(CartId::A), cart(CartId::B)],
         }
         .frame();
@@ -605,6 +609,15 @@ impl Link for SerialLink {
 
     fn latency_s(&self) -> f64 {
         LATENCY_S
+    }
+
+    fn set_enabled(&mut self, enabled: bool) {
+        let resumed = enabled && !self.enabled;
+        self.enabled = enabled;
+        // The stop disarmed the firmware; the operator ended it.
+        if resumed && self.armed_once {
+            self.arm();
+        }
     }
 
     fn set_exchange(&mut self, instrument_free: bool) {

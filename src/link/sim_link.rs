@@ -35,6 +35,9 @@ pub struct SimLink {
     ttl_s: f64,
     /// The watchdog tripped: halted until re-armed.
     tripped: bool,
+    /// Setpoints come enabled (false: every axis to rest, grips as they
+    /// were commanded, whatever the setpoints say, as the firmware does).
+    enabled: bool,
 }
 
 impl SimLink {
@@ -49,6 +52,7 @@ impl SimLink {
             valid_until_s: None,
             ttl_s: super::setpoint_ttl_s(config.control_period_s()),
             tripped: false,
+            enabled: true,
         }
     }
 
@@ -127,7 +131,11 @@ impl Link for SimLink {
     fn write(&mut self, setpoint: &Setpoint, _now_s: f64) -> Result<(), LinkError> {
         // A tripped robot ignores setpoints until it is armed again.
         if !self.tripped {
-            self.setpoint = *setpoint;
+            self.setpoint = if self.enabled {
+                *setpoint
+            } else {
+                Self::halted(&self.setpoint)
+            };
             let now = self.sim.time_s();
             self.valid_until_s = Some((now + self.ttl_s, now + WATCHDOG_S));
         }
@@ -153,6 +161,10 @@ impl Link for SimLink {
 
     fn set_exchange(&mut self, instrument_free: bool) {
         self.sim.set_exchange(instrument_free);
+    }
+
+    fn set_enabled(&mut self, enabled: bool) {
+        self.enabled = enabled;
     }
 
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
