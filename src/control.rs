@@ -857,7 +857,7 @@ mod tests {
         };
         let mut c = ControlLoop::new(&config, Box::new(link));
         let mut t = 0.0;
-        let mut run = |c: &mut ControlLoop, cmd: OperatorCommand, until: f64, t: &mut f64| {
+        let run = |c: &mut ControlLoop, cmd: OperatorCommand, until: f64, t: &mut f64| {
             while *t < until {
                 c.tick(
                     *t,

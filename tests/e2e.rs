@@ -597,7 +597,11 @@ fn an_e_stop_over_serial_disarms_the_firmware_and_its_reset_arms_it() {
     c.hold_key(b"w", Duration::from_millis(600));
     c.pump(Duration::from_millis(300));
     let after = c.number_after("depth");
-    assert!(after > before + 1.0, "{before} then {after}:\n{}", c.screen());
+    assert!(
+        after > before + 1.0,
+        "{before} then {after}:\n{}",
+        c.screen()
+    );
     // HOLD and its resume, the same way.
     c.send(b"h");
     c.wait_for_mode("HOLD", Duration::from_secs(5));
