@@ -663,3 +663,68 @@ fn adaptive_waits_for_the_last_direction() {
     assert_eq!(short_in_fast_start(true), 0);
     assert!(short_in_fast_start(false) > 0);
 }
+
+/// A boot state: per cart its gripper's command and engagement, and its
+/// position within the stroke.
+fn boot_state() -> impl Strategy<Value = [(bool, f64, f64, f64); 2]> {
+    let cart = (
+        any::<bool>(),
+        prop_oneof![Just(0.0), Just(1.0), 0.0..1.0],
+        -0.45..0.45f64,
+        -0.45..0.45f64,
+    );
+    [cart.clone(), cart]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// From any boot state of the grippers (released, clamped, on their
+    /// way) and the carts, under any first command, a gripper's command
+    /// changes at most once per clamp or release time: a valve never
+    /// chatters, at boot or after.
+    #[test]
+    fn no_grip_command_ever_toggles(
+        boot in boot_state(),
+        strategy in prop_oneof![Just(StrategyName::Adaptive), Just(StrategyName::Paper)],
+        first in prop_oneof![
+            Just(Intent::HALT),
+            Just(Intent::velocity(0.0, 0.0)),
+            (-10.0..10.0f64, -30.0..30.0f64).prop_map(|(t, r)| Intent::velocity(t, r)),
+        ],
+    ) {
+        let config = config();
+        let period = config.control_period_s();
+        let mut robot = SimRobot::from_config(&config);
+        for (c, &(clamp, engaged, t, r)) in CartId::ALL.into_iter().zip(&boot) {
+            let cmd = if clamp { GripCommand::Clamp } else { GripCommand::Release };
+            robot.set_gripper(c, cmd, engaged);
+            robot.place_cart(c, t * config.translation.stroke_mm, r * config.rotation.stroke_deg);
+        }
+        let mut drive = Drive::with_strategy(&config, strategy);
+        let min_time_s = config.gripper_clamp_time_s().min(config.gripper_release_time_s());
+        // What each valve was told at boot, long ago.
+        let mut last = boot.map(|(clamp, ..)| {
+            (if clamp { GripCommand::Clamp } else { GripCommand::Release }, f64::NEG_INFINITY)
+        });
+        let mut t = 0.0;
+        for step in 0..400 {
+            let intent = if step < 200 { first } else { Intent::velocity(5.0, 0.0) };
+            let o = drive.step(&intent, &robot.telemetry());
+            for c in CartId::ALL {
+                let g = o.setpoint.carts[c].grip;
+                let (was, since) = last[c.index()];
+                if was != g {
+                    prop_assert!(
+                        t - since >= min_time_s - 1e-9,
+                        "cart {c} grip {was:?} -> {g:?} after {:.0} ms at step {step}",
+                        (t - since) * 1e3
+                    );
+                    last[c.index()] = (g, t);
+                }
+            }
+            robot.step(&o.setpoint, period);
+            t += period;
+        }
+    }
+}

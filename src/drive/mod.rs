@@ -239,6 +239,9 @@ pub struct Drive {
     /// The setpoints on their way to the robot, to decide on the state in
     /// which the next one acts.
     predictor: predict::Predictor,
+    /// Robot time of each gripper's last command change (none yet: the
+    /// first step takes the grippers' commands from the robot as it is).
+    grip_changed_s: Option<PerCart<f64>>,
 }
 
 impl Drive {
@@ -257,6 +260,7 @@ impl Drive {
             exchange: None,
             loading_pose: PerAxis::new(0.0, config.rotation.loading_angle_deg),
             predictor: predict::Predictor::default(),
+            grip_changed_s: None,
         }
     }
 
@@ -334,8 +338,16 @@ impl Drive {
             (self.strategy.step(v, telemetry, &self.params), v)
         };
         self.clamp_only_when_matched_as_measured(&mut step.setpoint, measured);
+        self.dwell(&mut step.setpoint, measured);
         let free = self.exchange.is_some_and(|e| e.phase.instrument_free());
         let (setpoint, guard) = guard::apply(step.setpoint, telemetry, &self.params, free);
+        if let Some(changed) = &mut self.grip_changed_s {
+            for c in CartId::ALL {
+                if setpoint.carts[c].grip != self.last.carts[c].grip {
+                    changed[c] = measured.time_s;
+                }
+            }
+        }
         let shortfall = commanded.map(|axis, c| {
             let told = commanded_velocity(setpoint.carts[step.leader].axes[axis]).unwrap_or(0.0);
             if c.signum() == told.signum() || told == 0.0 {
@@ -367,6 +379,45 @@ impl Drive {
             exchange: if exchanging { phase_now } else { None },
             shortfall,
             guard,
+        }
+    }
+
+    /// A gripper's command changes at most once per clamp or release time,
+    /// so that no valve chatters: a change the strategy wants sooner waits
+    /// where waiting is safe (the guard, after this, may still force one). At the
+    /// first step the commands start from the grippers as the robot reports
+    /// them (clamping or clamped: clamp), not from an assumption.
+    fn dwell(&mut self, setpoint: &mut Setpoint, measured: &Telemetry) {
+        let Some(changed) = self.grip_changed_s else {
+            for c in CartId::ALL {
+                self.last.carts[c].grip = match measured.carts[c].grip {
+                    GripState::Clamped | GripState::Clamping => GripCommand::Clamp,
+                    GripState::Released | GripState::Releasing => GripCommand::Release,
+                };
+            }
+            self.grip_changed_s = Some(PerCart([f64::NEG_INFINITY; 2]));
+            return;
+        };
+        let dwell_s = self.params.clamp_time_s.min(self.params.release_time_s);
+        for c in CartId::ALL {
+            let last = self.last.carts[c].grip;
+            let wanted = setpoint.carts[c].grip;
+            if wanted == last || measured.time_s - changed[c] >= dwell_s - 1e-9 {
+                continue;
+            }
+            // Only where waiting is safe: a clamp put off (the guard still
+            // forces one where a gripper must hold), or a release put off
+            // of a gripper fully clamped, which the guard keeps moving with
+            // the other. A clamp called off before it took hold never
+            // waits: closing on carts that no longer move alike would be a
+            // fault.
+            let safe = match wanted {
+                GripCommand::Clamp => true,
+                GripCommand::Release => measured.carts[c].grip == GripState::Clamped,
+            };
+            if safe {
+                setpoint.carts[c].grip = last;
+            }
         }
     }
 

@@ -294,6 +294,22 @@ impl SimRobot {
         self.exchange = exchange;
     }
 
+    /// Sets a cart's gripper, as a robot may boot with it, for tests: a
+    /// command (clamp or release) and how far engaged it is (0 released,
+    /// 1 clamped; in between it is on its way).
+    pub fn set_gripper(&mut self, cart: CartId, command: GripCommand, engagement: f64) {
+        let t = self.time_s;
+        let p = &self.params;
+        let g = &mut self.carts[cart].gripper;
+        g.command = command;
+        g.from = engagement.clamp(0.0, 1.0);
+        g.since_s = t;
+        g.state_since_s = t;
+        g.state = GripState::Clamping;
+        g.update_state(t, p);
+        g.state_since_s = t;
+    }
+
     /// Places a cart, for tests and snapshots. Its gripper keeps its state.
     pub fn place_cart(&mut self, cart: CartId, trans_mm: f64, rot_deg: f64) {
         let c = &mut self.carts[cart];
