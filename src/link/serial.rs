@@ -349,12 +349,13 @@ impl SerialLink {
                 r.acceleration_deg_s2,
             ),
             (
-                "clamp time ms",
+                // The grippers' time is the longer of the two axes' keys.
+                "clamp_time_ms (translation.clamp_time_ms, rotation.clamp_time_ms: the longer)",
                 p.clamp_time_ms as f64,
                 config.gripper_clamp_time_s() * 1000.0,
             ),
             (
-                "release time ms",
+                "release_time_ms (translation.release_time_ms, rotation.release_time_ms: the longer)",
                 p.release_time_ms as f64,
                 config.gripper_release_time_s() * 1000.0,
             ),
