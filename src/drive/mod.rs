@@ -601,9 +601,12 @@ mod tests {
         }
     }
 
-    /// The guard alone keeps a strategy that breaks every rule safe, on the
+    /// The guard keeps a strategy that breaks every rule safe, on the
     /// simulated robot, step after step: no fault, a gripper always
-    /// clamped, and it says what it corrected.
+    /// clamped, and it says what it corrected. (The grip dwell before it
+    /// keeps the strategy's grips from flipping every step, so both carts
+    /// touch the instrument at different commanded velocities, and get
+    /// unified, on about 150 of the 2000 steps rather than most.)
     #[test]
     fn the_guard_keeps_a_reckless_strategy_safe() {
         let config = Config::default();
@@ -628,7 +631,7 @@ mod tests {
             assert!(robot.min_clamped() >= 1, "step {k}");
         }
         assert!(
-            vetoed > 1000 && unified > 1000 && enveloped > 0,
+            vetoed > 1000 && unified > 100 && enveloped > 0,
             "{vetoed} {unified} {enveloped}"
         );
     }
