@@ -181,6 +181,11 @@ impl Console {
             );
             self.pump(Duration::from_millis(20));
         }
+        // The status bar is drawn first: the rest of the frame may still be
+        // on its way. Read on until the bottom line is there too.
+        while self.bottom_line().trim().is_empty() && Instant::now() < end {
+            self.pump(Duration::from_millis(20));
+        }
     }
 
     /// The recordings the console made.
@@ -207,6 +212,16 @@ impl Console {
 
     fn screen(&self) -> String {
         self.parser.screen().contents()
+    }
+
+    /// The terminal's last row, as drawn so far.
+    fn bottom_line(&self) -> String {
+        let screen = self.parser.screen();
+        let (rows, cols) = screen.size();
+        screen
+            .rows(0, cols.get())
+            .nth(usize::from(rows.get() - 1))
+            .unwrap_or_default()
     }
 
     fn wait_for(&mut self, what: &str, timeout: Duration) -> String {
