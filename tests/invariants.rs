@@ -728,3 +728,42 @@ proptest! {
         }
     }
 }
+
+/// A case found by the safety property (`adaptive`): the follower matched
+/// the clamped leader, as measured and as predicted, when its clamp was
+/// sent, but a setpoint still on its way (the real delay shorter than the
+/// one the drive is told) was ramping it towards the operator's velocity
+/// while the leader, at both its ends, was braking; the clamp acted on a
+/// follower moving 3.8 deg/s otherwise.
+#[test]
+fn adaptive_no_clamp_while_a_setpoint_in_flight_ramps_the_follower() {
+    let seg = |duration_s, trans, rot| Segment {
+        duration_s,
+        kind: Kind::Move,
+        trans,
+        rot,
+    };
+    let plan = [
+        seg(0.42560189288987976, 0.5616645435165132, 0.0),
+        seg(2.580087884960767, -1.1392587230889268, 0.0),
+        seg(1.0686548037189663, 0.0, 1.2897121749452995),
+        seg(1.1011453588435303, 0.0, -1.3),
+        seg(0.5721535844976338, -0.9091000748200759, 0.8461880877690459),
+        seg(2.3655986648751375, -1.3, 0.016427310017478748),
+        seg(1.6712203564465182, 0.0, -0.12354536274283538),
+        seg(2.4063559128956507, 1.2722629955430982, -0.982768374923626),
+        seg(1.1075900731486736, 0.0, 0.0),
+    ];
+    let timing = Timing {
+        spread: 0.0,
+        on_schedule: false,
+        late: 0.0,
+        latency_s: 0.003736067073212487,
+        told_extra_s: 0.007,
+        stall: None,
+        seed: 1,
+    };
+    if let Err(e) = drive_plan(&config(), StrategyName::Adaptive, &plan, &timing) {
+        panic!("{e}");
+    }
+}

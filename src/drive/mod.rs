@@ -421,18 +421,30 @@ impl Drive {
         }
     }
 
-    /// A clamp is first sent only once the follower moves with the holding
-    /// cart as measured, not only as predicted: the link's real delay may be
-    /// shorter than the one it states (the firmware simulator's is about a
-    /// third of the serial link's 10 ms), and a clamp that acted that much
-    /// sooner would close on a follower still ramping. Behind a delay this
+    /// A clamp onto an instrument the other cart holds is first sent only
+    /// once the follower moves with that cart as measured, not only as
+    /// predicted, and every setpoint that may still act before the clamp
+    /// told the two carts the same velocities. The link's real delay may
+    /// be anything up to the one it states (the firmware simulator's is
+    /// about a third of the serial link's 10 ms), so the clamp may act at
+    /// any instant of that delay, on whatever the setpoints on their way
+    /// have made of the follower by then (a follower still settling on its
+    /// home position moves back and forth at several deg/s). Two axes told
+    /// alike from velocities alike stay alike (each follows its command at
+    /// the same acceleration limit, which never widens a difference), and
+    /// from the clamp on the guard tells both the same. Behind a delay this
     /// costs a handover up to that delay; without one, measured is
-    /// predicted and nothing changes.
+    /// predicted, nothing is on its way, and nothing changes.
     fn clamp_only_when_matched_as_measured(&self, setpoint: &mut Setpoint, measured: &Telemetry) {
+        let tolerance = self.params.axes.map(|_, p| p.match_tolerance);
         for id in CartId::ALL {
             let first_clamp = setpoint.carts[id].grip == GripCommand::Clamp
                 && self.last.carts[id].grip == GripCommand::Release;
-            if first_clamp && guard::clamp_at_a_mismatch(measured, id, &self.params) {
+            let onto_held = measured.carts[id.other()].grip == GripState::Clamped;
+            if first_clamp
+                && (guard::clamp_at_a_mismatch(measured, id, &self.params)
+                    || (onto_held && !self.predictor.told_alike(id, tolerance)))
+            {
                 setpoint.carts[id].grip = GripCommand::Release;
             }
         }

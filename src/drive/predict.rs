@@ -45,6 +45,25 @@ impl Predictor {
         self.known = None;
     }
 
+    /// Whether every setpoint that may still act on the robot (the one
+    /// acting by the stated delay and those on their way; after the last
+    /// `predict`) told cart `id` the velocities it told the other cart, on
+    /// every axis within `tolerance`. A real delay shorter than the stated
+    /// one lets these act sooner than predicted, in any order of arrival
+    /// times, but never lets an older one act.
+    pub fn told_alike(&self, id: CartId, tolerance: crate::robot::PerAxis<f64>) -> bool {
+        self.sent.iter().all(|(_, sp)| {
+            Axis::ALL.iter().all(|&axis| {
+                match (sp.carts[id].axes[axis], sp.carts[id.other()].axes[axis]) {
+                    (AxisCommand::Velocity(a), AxisCommand::Velocity(b)) => {
+                        (a - b).abs() <= tolerance[axis]
+                    }
+                    _ => false,
+                }
+            })
+        })
+    }
+
     /// The robot `d.latency_s` after `tel`: the instant a setpoint decided
     /// on `tel` acts, just before it does.
     pub fn predict(&mut self, tel: &Telemetry, d: &DriveParams) -> Telemetry {
