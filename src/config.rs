@@ -24,6 +24,7 @@ pub struct Config {
     pub drive: DriveConfig,
     pub translation: TranslationConfig,
     pub rotation: RotationConfig,
+    pub gripper: GrippersConfig,
     pub sim: SimConfig,
     pub console: ConsoleConfig,
     pub keys: KeysConfig,
@@ -233,8 +234,7 @@ pub struct TranslationConfig {
     pub stroke_mm: f64,
     pub return_speed_mm_s: f64,
     pub acceleration_mm_s2: f64,
-    pub clamp_time_ms: f64,
-    pub release_time_ms: f64,
+    pub microsteps_per_mm: f64,
     pub velocity_limit_mm_s: f64,
     pub end_margin_mm: f64,
     pub velocity_match_tolerance_mm_s: f64,
@@ -246,12 +246,37 @@ pub struct RotationConfig {
     pub stroke_deg: f64,
     pub return_speed_deg_s: f64,
     pub acceleration_deg_s2: f64,
-    pub clamp_time_ms: f64,
-    pub release_time_ms: f64,
+    pub microsteps_per_deg: f64,
     pub velocity_limit_deg_s: f64,
     pub end_margin_deg: f64,
     pub velocity_match_tolerance_deg_s: f64,
     pub loading_angle_deg: f64,
+}
+
+/// One cart's membrane gripper: a valve that clamps both of the cart's
+/// axes onto the instrument at once.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GripperConfig {
+    pub clamp_time_ms: f64,
+    pub release_time_ms: f64,
+}
+
+/// The grippers of cart A and cart B (`[gripper.a]`, `[gripper.b]`).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GrippersConfig {
+    pub a: GripperConfig,
+    pub b: GripperConfig,
+}
+
+impl GrippersConfig {
+    pub fn cart(&self, id: crate::robot::CartId) -> &GripperConfig {
+        match id {
+            crate::robot::CartId::A => &self.a,
+            crate::robot::CartId::B => &self.b,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -376,6 +401,28 @@ impl Config {
             ))
         })?;
         let user: toml::Table = toml::from_str(text).map_err(|e| err(syntax_problem(text, &e)))?;
+        // Files written before the grippers had their own section: say where
+        // each time went rather than only that the key is unknown.
+        let moved: Vec<String> = ["translation", "rotation"]
+            .iter()
+            .flat_map(|axis| ["clamp_time_ms", "release_time_ms"].map(|key| (*axis, key)))
+            .filter(|(axis, key)| {
+                user.get(*axis)
+                    .and_then(|t| t.as_table())
+                    .is_some_and(|t| t.contains_key(*key))
+            })
+            .map(|(axis, key)| {
+                format!(
+                    "{axis}.{key}: a gripper belongs to a cart, not an axis: set {key} under [gripper.a] and [gripper.b] instead"
+                )
+            })
+            .collect();
+        if !moved.is_empty() {
+            return Err(ConfigError {
+                source: source.to_string(),
+                problems: moved,
+            });
+        }
         merge(&mut table, user);
         let config: Config =
             serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
@@ -422,18 +469,11 @@ impl Config {
             "mm/s^2",
         );
         c.range(
-            "translation.clamp_time_ms",
-            t.clamp_time_ms,
+            "translation.microsteps_per_mm",
+            t.microsteps_per_mm,
             1.0,
-            2000.0,
-            "ms",
-        );
-        c.range(
-            "translation.release_time_ms",
-            t.release_time_ms,
-            1.0,
-            2000.0,
-            "ms",
+            1_000_000.0,
+            "microsteps/mm",
         );
         // Above 0: a cart that stops exactly at its hard end has hit it.
         c.range(
@@ -466,14 +506,32 @@ impl Config {
             1_000_000.0,
             "deg/s^2",
         );
-        c.range("rotation.clamp_time_ms", r.clamp_time_ms, 1.0, 2000.0, "ms");
         c.range(
-            "rotation.release_time_ms",
-            r.release_time_ms,
-            1.0,
-            2000.0,
-            "ms",
+            "rotation.microsteps_per_deg",
+            r.microsteps_per_deg,
+            0.01,
+            100_000.0,
+            "microsteps/deg",
         );
+        for (key, g) in [
+            ("gripper.a", &self.gripper.a),
+            ("gripper.b", &self.gripper.b),
+        ] {
+            c.range(
+                &format!("{key}.clamp_time_ms"),
+                g.clamp_time_ms,
+                1.0,
+                2000.0,
+                "ms",
+            );
+            c.range(
+                &format!("{key}.release_time_ms"),
+                g.release_time_ms,
+                1.0,
+                2000.0,
+                "ms",
+            );
+        }
         c.range(
             "rotation.end_margin_deg",
             r.end_margin_deg,
@@ -863,8 +921,8 @@ impl Config {
                 stroke: t.stroke_mm,
                 return_speed: t.return_speed_mm_s,
                 acceleration: t.acceleration_mm_s2,
-                clamp_time_s: t.clamp_time_ms / 1000.0,
-                release_time_s: t.release_time_ms / 1000.0,
+                clamp_time_s: self.gripper_clamp_time_s(),
+                release_time_s: self.gripper_release_time_s(),
                 velocity_limit: t.velocity_limit_mm_s,
                 end_margin: t.end_margin_mm,
                 match_tolerance: t.velocity_match_tolerance_mm_s,
@@ -873,8 +931,8 @@ impl Config {
                 stroke: r.stroke_deg,
                 return_speed: r.return_speed_deg_s,
                 acceleration: r.acceleration_deg_s2,
-                clamp_time_s: r.clamp_time_ms / 1000.0,
-                release_time_s: r.release_time_ms / 1000.0,
+                clamp_time_s: self.gripper_clamp_time_s(),
+                release_time_s: self.gripper_release_time_s(),
                 velocity_limit: r.velocity_limit_deg_s,
                 end_margin: r.end_margin_deg,
                 match_tolerance: r.velocity_match_tolerance_deg_s,
@@ -882,19 +940,22 @@ impl Config {
         }
     }
 
-    /// One valve drives the gripper for both axes, so it clamps (releases)
-    /// in the longer of the two axes' clamp (release) times.
+    /// The drive plans every handover with the slower gripper: the longer
+    /// of the two carts' clamp times.
     pub fn gripper_clamp_time_s(&self) -> f64 {
-        self.translation
+        self.gripper
+            .a
             .clamp_time_ms
-            .max(self.rotation.clamp_time_ms)
+            .max(self.gripper.b.clamp_time_ms)
             / 1000.0
     }
 
+    /// The longer of the two carts' release times.
     pub fn gripper_release_time_s(&self) -> f64 {
-        self.translation
+        self.gripper
+            .a
             .release_time_ms
-            .max(self.rotation.release_time_ms)
+            .max(self.gripper.b.release_time_ms)
             / 1000.0
     }
 
@@ -944,12 +1005,47 @@ mod tests {
         assert_eq!(c.rotation.stroke_deg, 78.4);
         assert_eq!(c.translation.return_speed_mm_s, 100.0);
         assert_eq!(c.rotation.return_speed_deg_s, 180.0);
-        assert_eq!(c.translation.clamp_time_ms, 50.0);
+        for g in [c.gripper.a, c.gripper.b] {
+            assert_eq!((g.clamp_time_ms, g.release_time_ms), (50.0, 50.0));
+        }
         assert_eq!(c.translation.velocity_limit_mm_s, 19.0);
         assert_eq!(c.rotation.velocity_limit_deg_s, 52.0);
         assert_eq!(c.translation.acceleration_mm_s2, 1000.0);
         assert_eq!(c.rotation.acceleration_deg_s2, 1000.0);
         assert_eq!(c.drive.strategy, StrategyName::Adaptive);
+    }
+
+    /// A file from before the grippers had their own section is refused
+    /// with where each time now goes; the new keys take per-cart values,
+    /// and the drive plans with the slower gripper.
+    #[test]
+    fn gripper_times_belong_to_carts() {
+        let old = "[translation]\nclamp_time_ms = 60.0\n[rotation]\nrelease_time_ms = 40.0\n";
+        let e = Config::from_toml(old, "old.toml").unwrap_err();
+        assert_eq!(e.problems.len(), 2, "{e}");
+        assert!(
+            e.problems[0].starts_with("translation.clamp_time_ms: ")
+                && e.problems[0].contains("[gripper.a] and [gripper.b]"),
+            "{e}"
+        );
+        assert!(
+            e.problems[1].starts_with("rotation.release_time_ms: "),
+            "{e}"
+        );
+        let c = Config::from_toml(
+            "[gripper.a]\nclamp_time_ms = 70.0\n[gripper.b]\nrelease_time_ms = 65.0\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.gripper.a.clamp_time_ms, 70.0);
+        assert_eq!(c.gripper.b.clamp_time_ms, 50.0);
+        assert_eq!(c.gripper_clamp_time_s(), 0.070);
+        assert_eq!(c.gripper_release_time_s(), 0.065);
+        let e = Config::from_toml("[gripper.b]\nclamp_time_ms = 0.0\n", "t").unwrap_err();
+        assert!(
+            e.problems[0].starts_with("gripper.b.clamp_time_ms = 0"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1101,7 +1197,7 @@ mod tests {
     #[test]
     fn every_problem_is_reported_on_its_own_line() {
         let e = Config::from_toml(
-            "[translation]\nstroke_mm = 0.0\n[rotation]\nclamp_time_ms = 0.0\n",
+            "[translation]\nstroke_mm = 0.0\n[gripper.a]\nclamp_time_ms = 0.0\n",
             "f.toml",
         )
         .unwrap_err();

@@ -39,19 +39,25 @@ fn cart_telemetry() -> impl Strategy<Value = WireCartTelemetry> {
 }
 
 fn parameters() -> impl Strategy<Value = RobotParameters> {
-    (prop::array::uniform8(finite()), any::<u16>(), any::<u16>()).prop_map(|(f, c, r)| {
-        RobotParameters {
-            stroke_mm: f[0],
-            stroke_deg: f[1],
-            return_speed_mm_s: f[2],
-            return_speed_deg_s: f[3],
-            acceleration_mm_s2: f[4],
-            acceleration_deg_s2: f[5],
-            clamp_time_ms: c,
-            release_time_ms: r,
-            microsteps_per_mm: f[6],
-            microsteps_per_deg: f[7],
-        }
+    (prop::array::uniform8(finite()), any::<[u16; 4]>()).prop_map(|(f, t)| RobotParameters {
+        stroke_mm: f[0],
+        stroke_deg: f[1],
+        return_speed_mm_s: f[2],
+        return_speed_deg_s: f[3],
+        acceleration_mm_s2: f[4],
+        acceleration_deg_s2: f[5],
+        microsteps_per_mm: f[6],
+        microsteps_per_deg: f[7],
+        grippers: [
+            GripperTimes {
+                clamp_time_ms: t[0],
+                release_time_ms: t[1],
+            },
+            GripperTimes {
+                clamp_time_ms: t[2],
+                release_time_ms: t[3],
+            },
+        ],
     })
 }
 

@@ -5,8 +5,8 @@
 //! pseudo-terminal in real time, tests run it directly.
 
 use super::protocol::{
-    Decoder, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry, fingerprint,
-    state,
+    Decoder, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry,
+    fingerprint, state,
 };
 use crate::config::Config;
 use crate::robot::{
@@ -20,7 +20,7 @@ pub const WATCHDOG_S: f64 = 0.05;
 
 pub struct FirmwareSim {
     sim: SimRobot,
-    parameters: RobotParameters,
+    pub(crate) parameters: RobotParameters,
     pub boot_id: u32,
     /// What it reports in hello_reply (a test can make it differ).
     pub fingerprint: u32,
@@ -109,11 +109,15 @@ impl FirmwareSim {
                 return_speed_deg_s: r.return_speed_deg_s as f32,
                 acceleration_mm_s2: t.acceleration_mm_s2 as f32,
                 acceleration_deg_s2: r.acceleration_deg_s2 as f32,
-                clamp_time_ms: config.gripper_clamp_time_s().mul_add(1000.0, 0.5) as u16,
-                release_time_ms: config.gripper_release_time_s().mul_add(1000.0, 0.5) as u16,
-                // A Tic at 1/8 step on a 0.5 mm lead screw with 200 steps per turn.
-                microsteps_per_mm: 3200.0,
-                microsteps_per_deg: 1600.0 / 360.0 * 8.0,
+                microsteps_per_mm: t.microsteps_per_mm as f32,
+                microsteps_per_deg: r.microsteps_per_deg as f32,
+                grippers: CartId::ALL.map(|c| {
+                    let g = config.gripper.cart(c);
+                    GripperTimes {
+                        clamp_time_ms: g.clamp_time_ms.round() as u16,
+                        release_time_ms: g.release_time_ms.round() as u16,
+                    }
+                }),
             },
             boot_id,
             fingerprint: fingerprint(),

@@ -16,7 +16,8 @@ pub const LAYOUTS: &str = "\
 hello 0x01: protocol_version u16, fingerprint u32, host_nonce u32
 hello_reply 0x81: protocol_version u16, fingerprint u32, host_nonce u32, firmware_version u8 u8 u8 u8, \
 boot_id u32, cycle_ms u16, stroke_mm f32, stroke_deg f32, return_speed_mm_s f32, return_speed_deg_s f32, acceleration_mm_s2 f32, \
-acceleration_deg_s2 f32, clamp_time_ms u16, release_time_ms u16, microsteps_per_mm f32, microsteps_per_deg f32
+acceleration_deg_s2 f32, microsteps_per_mm f32, microsteps_per_deg f32, \
+cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same
 setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
 arm 0x03: seq u32
@@ -100,10 +101,17 @@ pub struct RobotParameters {
     pub return_speed_deg_s: f32,
     pub acceleration_mm_s2: f32,
     pub acceleration_deg_s2: f32,
-    pub clamp_time_ms: u16,
-    pub release_time_ms: u16,
     pub microsteps_per_mm: f32,
     pub microsteps_per_deg: f32,
+    /// Each cart's gripper, cart A first.
+    pub grippers: [GripperTimes; 2],
+}
+
+/// A cart's gripper as the firmware reports it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GripperTimes {
+    pub clamp_time_ms: u16,
+    pub release_time_ms: u16,
 }
 
 /// Firmware state in telemetry.
@@ -222,7 +230,7 @@ impl Reader<'_> {
 fn body_len(kind: u8) -> Option<usize> {
     Some(match kind {
         0x01 => 10,
-        0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 + 2 + 2 * 4,
+        0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 * 4 + 2 * (2 + 2),
         0x02 => 4 + 2 + 1 + 2 * 11,
         0x03 => 4,
         0x82 => 4 + 4 + 2 * 19 + 1 + 2 + 2,
@@ -282,10 +290,12 @@ impl Message {
                 ] {
                     w.f32(v);
                 }
-                w.u16(p.clamp_time_ms);
-                w.u16(p.release_time_ms);
                 w.f32(p.microsteps_per_mm);
                 w.f32(p.microsteps_per_deg);
+                for g in &p.grippers {
+                    w.u16(g.clamp_time_ms);
+                    w.u16(g.release_time_ms);
+                }
             }
             Message::Setpoint {
                 seq,
@@ -386,10 +396,12 @@ impl Message {
                     return_speed_deg_s: r.f32(),
                     acceleration_mm_s2: r.f32(),
                     acceleration_deg_s2: r.f32(),
-                    clamp_time_ms: r.u16(),
-                    release_time_ms: r.u16(),
                     microsteps_per_mm: r.f32(),
                     microsteps_per_deg: r.f32(),
+                    grippers: [(); 2].map(|()| GripperTimes {
+                        clamp_time_ms: r.u16(),
+                        release_time_ms: r.u16(),
+                    }),
                 };
                 Message::HelloReply {
                     protocol_version,

@@ -4,7 +4,8 @@
 //! setpoints.
 
 use super::protocol::{
-    Decoder, Message, PROTOCOL_VERSION, WireAxis, WireCart, WireCartTelemetry, fingerprint, state,
+    Decoder, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart, WireCartTelemetry,
+    fingerprint, state,
 };
 use super::{Link, LinkError, LinkHealth};
 use crate::config::Config;
@@ -322,50 +323,7 @@ impl SerialLink {
                 LATENCY_S * 1000.0
             ));
         }
-        let mut differ = Vec::new();
-        let t = &config.translation;
-        let r = &config.rotation;
-        for (name, firmware, ours) in [
-            ("translation.stroke_mm", p.stroke_mm as f64, t.stroke_mm),
-            ("rotation.stroke_deg", p.stroke_deg as f64, r.stroke_deg),
-            (
-                "translation.return_speed_mm_s",
-                p.return_speed_mm_s as f64,
-                t.return_speed_mm_s,
-            ),
-            (
-                "rotation.return_speed_deg_s",
-                p.return_speed_deg_s as f64,
-                r.return_speed_deg_s,
-            ),
-            (
-                "translation.acceleration_mm_s2",
-                p.acceleration_mm_s2 as f64,
-                t.acceleration_mm_s2,
-            ),
-            (
-                "rotation.acceleration_deg_s2",
-                p.acceleration_deg_s2 as f64,
-                r.acceleration_deg_s2,
-            ),
-            (
-                // The grippers' time is the longer of the two axes' keys.
-                "clamp_time_ms (translation.clamp_time_ms, rotation.clamp_time_ms: the longer)",
-                p.clamp_time_ms as f64,
-                config.gripper_clamp_time_s() * 1000.0,
-            ),
-            (
-                "release_time_ms (translation.release_time_ms, rotation.release_time_ms: the longer)",
-                p.release_time_ms as f64,
-                config.gripper_release_time_s() * 1000.0,
-            ),
-        ] {
-            // A value that is not a number never matches.
-            let diff = (firmware - ours).abs();
-            if diff.is_nan() || diff > 1e-3 * ours.abs().max(1.0) {
-                differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
-            }
-        }
+        let differ = parameters_differ(&p, config);
         if !differ.is_empty() {
             return Err(format!(
                 "refusing to arm: the robot differs from the configuration: {}",
@@ -664,5 +622,139 @@ impl Link for SerialLink {
             .frame(),
         );
         self.armed_at_s = self.clock.now_s();
+    }
+}
+
+/// Every robot parameter of a hello_reply that differs from the
+/// configuration, each as "key: firmware X, configuration Y" (PROTOCOL.md,
+/// hello_reply: "must match").
+pub(crate) fn parameters_differ(p: &RobotParameters, config: &Config) -> Vec<String> {
+    let mut differ = Vec::new();
+    let t = &config.translation;
+    let r = &config.rotation;
+    // f32 values agree to 0.1 % (the wire rounds them); times in whole
+    // milliseconds to the nearest millisecond.
+    enum Agree {
+        Relative,
+        WholeMs,
+    }
+    for (name, firmware, ours, kind) in [
+        (
+            "translation.stroke_mm",
+            p.stroke_mm as f64,
+            t.stroke_mm,
+            Agree::Relative,
+        ),
+        (
+            "rotation.stroke_deg",
+            p.stroke_deg as f64,
+            r.stroke_deg,
+            Agree::Relative,
+        ),
+        (
+            "translation.return_speed_mm_s",
+            p.return_speed_mm_s as f64,
+            t.return_speed_mm_s,
+            Agree::Relative,
+        ),
+        (
+            "rotation.return_speed_deg_s",
+            p.return_speed_deg_s as f64,
+            r.return_speed_deg_s,
+            Agree::Relative,
+        ),
+        (
+            "translation.acceleration_mm_s2",
+            p.acceleration_mm_s2 as f64,
+            t.acceleration_mm_s2,
+            Agree::Relative,
+        ),
+        (
+            "rotation.acceleration_deg_s2",
+            p.acceleration_deg_s2 as f64,
+            r.acceleration_deg_s2,
+            Agree::Relative,
+        ),
+        (
+            "translation.microsteps_per_mm",
+            p.microsteps_per_mm as f64,
+            t.microsteps_per_mm,
+            Agree::Relative,
+        ),
+        (
+            "rotation.microsteps_per_deg",
+            p.microsteps_per_deg as f64,
+            r.microsteps_per_deg,
+            Agree::Relative,
+        ),
+        (
+            "gripper.a.clamp_time_ms",
+            p.grippers[0].clamp_time_ms as f64,
+            config.gripper.a.clamp_time_ms,
+            Agree::WholeMs,
+        ),
+        (
+            "gripper.a.release_time_ms",
+            p.grippers[0].release_time_ms as f64,
+            config.gripper.a.release_time_ms,
+            Agree::WholeMs,
+        ),
+        (
+            "gripper.b.clamp_time_ms",
+            p.grippers[1].clamp_time_ms as f64,
+            config.gripper.b.clamp_time_ms,
+            Agree::WholeMs,
+        ),
+        (
+            "gripper.b.release_time_ms",
+            p.grippers[1].release_time_ms as f64,
+            config.gripper.b.release_time_ms,
+            Agree::WholeMs,
+        ),
+    ] {
+        // A value that is not a number never matches.
+        let diff = (firmware - ours).abs();
+        let tolerance = match kind {
+            Agree::Relative => 1e-3 * ours.abs().max(1.0),
+            Agree::WholeMs => 0.5,
+        };
+        if diff.is_nan() || diff > tolerance {
+            differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
+        }
+    }
+    differ
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The firmware simulator reports the configuration it was built from:
+    /// nothing differs. Each value that differs is named by its key, with
+    /// both values; whole milliseconds round, f32 values agree to 0.1 %.
+    #[test]
+    fn every_parameter_that_differs_is_named_by_its_key() {
+        let config = Config::default();
+        let reported = super::super::firmware::FirmwareSim::new(&config, 1).parameters;
+        assert_eq!(parameters_differ(&reported, &config), Vec::<String>::new());
+        let mut p = reported;
+        p.grippers[1].clamp_time_ms = 70;
+        p.microsteps_per_mm = 800.0;
+        p.stroke_deg = f32::NAN;
+        assert_eq!(
+            parameters_differ(&p, &config),
+            [
+                "rotation.stroke_deg: firmware NaN, configuration 78.4",
+                "translation.microsteps_per_mm: firmware 800, configuration 3200",
+                "gripper.b.clamp_time_ms: firmware 70, configuration 50",
+            ]
+        );
+        let mut near = config.clone();
+        near.gripper.a.release_time_ms = 50.4;
+        near.translation.stroke_mm = 17.5 * 1.0009;
+        assert!(parameters_differ(&reported, &near).is_empty());
+        near.gripper.a.release_time_ms = 50.6;
+        near.translation.stroke_mm = 17.5 * 1.0011;
+        assert_eq!(parameters_differ(&reported, &near).len(), 2);
     }
 }

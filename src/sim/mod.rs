@@ -19,8 +19,8 @@ use std::fmt;
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimParams {
     pub axes: PerAxis<AxisParams>,
-    pub clamp_time_s: f64,
-    pub release_time_s: f64,
+    /// Each cart's gripper.
+    pub grippers: PerCart<GripperTimes>,
     /// Fraction of a gripper's motion lost to slip, per cart.
     pub slip: PerCart<f64>,
     /// Velocity differences above these are faults (axis units per second).
@@ -32,8 +32,13 @@ impl SimParams {
     pub fn from_config(c: &Config) -> Self {
         SimParams {
             axes: c.axes(),
-            clamp_time_s: c.gripper_clamp_time_s(),
-            release_time_s: c.gripper_release_time_s(),
+            grippers: PerCart(CartId::ALL.map(|id| {
+                let g = c.gripper.cart(id);
+                GripperTimes {
+                    clamp_time_s: g.clamp_time_ms / 1000.0,
+                    release_time_s: g.release_time_ms / 1000.0,
+                }
+            })),
             slip: PerCart([c.sim.slip_fraction_a, c.sim.slip_fraction_b]),
             fault_tolerance: PerAxis::new(
                 c.sim.fault_velocity_tolerance_mm_s,
@@ -118,6 +123,13 @@ impl fmt::Display for FaultEvent {
     }
 }
 
+/// How long a cart's gripper takes to clamp fully and to release fully.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GripperTimes {
+    pub clamp_time_s: f64,
+    pub release_time_s: f64,
+}
+
 /// A membrane gripper. Its engagement runs from 0 (released) to 1 (clamped)
 /// over the clamp time, and back over the release time; a new command in
 /// mid-transition turns it around from where it is.
@@ -143,14 +155,14 @@ impl Gripper {
     }
 
     /// Time at which the current command completes.
-    fn completes_at_s(&self, p: &SimParams) -> f64 {
+    fn completes_at_s(&self, p: &GripperTimes) -> f64 {
         match self.command {
             GripCommand::Clamp => self.since_s + (1.0 - self.from) * p.clamp_time_s,
             GripCommand::Release => self.since_s + self.from * p.release_time_s,
         }
     }
 
-    fn engagement(&self, t: f64, p: &SimParams) -> f64 {
+    fn engagement(&self, t: f64, p: &GripperTimes) -> f64 {
         let dt = t - self.since_s;
         match self.command {
             GripCommand::Clamp => (self.from + dt / p.clamp_time_s).min(1.0),
@@ -158,7 +170,7 @@ impl Gripper {
         }
     }
 
-    fn command(&mut self, command: GripCommand, t: f64, p: &SimParams) {
+    fn command(&mut self, command: GripCommand, t: f64, p: &GripperTimes) {
         if command == self.command {
             return;
         }
@@ -170,7 +182,7 @@ impl Gripper {
 
     /// Brings `state` up to time `t`. A tiny slack absorbs rounding in the
     /// accumulated time, so a 50 ms clamp reads as done at a tick 50 ms on.
-    fn update_state(&mut self, t: f64, p: &SimParams) {
+    fn update_state(&mut self, t: f64, p: &GripperTimes) {
         let done = t + 1e-9 >= self.completes_at_s(p);
         let state = match (self.command, done) {
             (GripCommand::Clamp, true) => GripState::Clamped,
@@ -299,7 +311,7 @@ impl SimRobot {
     /// 1 clamped; in between it is on its way).
     pub fn set_gripper(&mut self, cart: CartId, command: GripCommand, engagement: f64) {
         let t = self.time_s;
-        let p = &self.params;
+        let p = &self.params.grippers[cart];
         let g = &mut self.carts[cart].gripper;
         g.command = command;
         g.from = engagement.clamp(0.0, 1.0);
@@ -341,7 +353,7 @@ impl SimRobot {
             return;
         }
         for id in CartId::ALL {
-            let (params, cart) = (&self.params, &mut self.carts[id]);
+            let (params, cart) = (&self.params.grippers[id], &mut self.carts[id]);
             cart.command = setpoint.carts[id];
             cart.gripper
                 .command(setpoint.carts[id].grip, self.time_s, params);
@@ -461,7 +473,7 @@ impl SimRobot {
         // Grippers advance to the end of the substep.
         self.time_s = t1;
         for id in CartId::ALL {
-            let params = &self.params;
+            let params = &self.params.grippers[id];
             self.carts[id].gripper.update_state(t1, params);
         }
         let clamped = CartId::ALL
@@ -545,6 +557,28 @@ mod tests {
         assert_eq!(s.telemetry().carts[CartId::B].grip, GripState::Clamped);
         assert!(s.faults().is_empty(), "{:?}", s.faults());
         assert_eq!(s.min_clamped(), 1);
+    }
+
+    /// Each cart's gripper keeps its own times.
+    #[test]
+    fn each_cart_has_its_own_gripper_times() {
+        let c = Config::from_toml(
+            "[gripper.a]\nrelease_time_ms = 80.0\n[gripper.b]\nrelease_time_ms = 30.0\n",
+            "t",
+        )
+        .unwrap();
+        let mut s = SimRobot::from_config(&c);
+        let release = vel(0.0, 0.0, GripCommand::Release);
+        // Both released: allowed here, no instrument is loaded for this.
+        s.set_exchange(true);
+        s.step(&setpoint(release, release), 0.030);
+        let t = s.telemetry();
+        assert_eq!(t.carts[CartId::A].grip, GripState::Releasing);
+        assert_eq!(t.carts[CartId::B].grip, GripState::Released);
+        s.step(&setpoint(release, release), 0.049);
+        assert_eq!(s.telemetry().carts[CartId::A].grip, GripState::Releasing);
+        s.step(&setpoint(release, release), 0.001);
+        assert_eq!(s.telemetry().carts[CartId::A].grip, GripState::Released);
     }
 
     #[test]
