@@ -296,3 +296,243 @@ fn the_specifications_sizes_and_offsets_are_the_codes() {
         assert_eq!(at, body, "{heading}: the rows cover {at} of {body} bytes");
     }
 }
+
+/// A frame as the specification shows it: hex bytes, 16 a line.
+fn hex_lines(frame: &[u8]) -> String {
+    frame
+        .chunks(16)
+        .map(|c| {
+            c.iter()
+                .map(|b| format!("{b:02x}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// The worked session of the specification, generated: the firmware
+/// simulator and the drive, exchanging the frames of the wire in lock
+/// step (one setpoint and one telemetry frame per 5 ms cycle, no delay),
+/// from the hello to the first handover. Returns (title, frame) in order.
+fn worked_session() -> Vec<(String, Vec<u8>)> {
+    use roboevi::config::{Config, StrategyName};
+    use roboevi::drive::{Drive, Intent};
+    use roboevi::link::firmware::FirmwareSim;
+    use roboevi::robot::{
+        AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis,
+        PerCart, Telemetry,
+    };
+    let config = Config::default();
+    let mut fw = FirmwareSim::new(&config, 0xB007_1D00);
+    let mut out = Vec::new();
+    let hello = Message::Hello {
+        protocol_version: PROTOCOL_VERSION,
+        fingerprint: fingerprint(),
+        host_nonce: 0x1234_ABCD,
+    }
+    .frame();
+    out.push((
+        "host: hello, host_nonce 0x1234abcd".to_string(),
+        hello.clone(),
+    ));
+    let reply = fw.receive(&hello, 0.0);
+    out.push((
+        "firmware: hello_reply, boot_id 0xb0071d00, cycle 5 ms, the roboEVI parameters".into(),
+        reply,
+    ));
+    let decode = |frame: &[u8]| {
+        let mut m = None;
+        Decoder::new().feed(frame, |x| m = Some(x));
+        m.expect("a frame of the firmware simulator decodes")
+    };
+    let boot = fw.tick(0.0);
+    out.push((
+        "firmware: telemetry at boot: disarmed, both grippers clamped, safe start (0x0080) on both carts".into(),
+        boot,
+    ));
+    let arm = Message::Arm { seq: 1 }.frame();
+    out.push(("host: arm, seq 1".into(), arm.clone()));
+    fw.receive(&arm, 0.001);
+    let mut drive = Drive::with_strategy(&config, StrategyName::Adaptive);
+    let intent = Intent::velocity(10.0, 0.0);
+    let grip = |code: u8| match code {
+        0 => GripState::Released,
+        1 => GripState::Clamping,
+        2 => GripState::Clamped,
+        _ => GripState::Releasing,
+    };
+    let mut since = [0.0f64; 2];
+    let mut last_grip = [2u8; 2];
+    let mut last_sent = [true; 2];
+    let mut seq = 0u32;
+    let mut firsts = 0;
+    let mut t = 0.005;
+    let mut released_once = false;
+    while t < 5.0 {
+        let frame = fw.tick(t);
+        let Message::Telemetry {
+            carts,
+            firmware_time_ms,
+            state,
+            applied_seq,
+            ..
+        } = decode(&frame)
+        else {
+            panic!("telemetry expected");
+        };
+        let now = firmware_time_ms as f64 / 1000.0;
+        for (i, c) in carts.iter().enumerate() {
+            if c.grip != last_grip[i] {
+                since[i] = now;
+                last_grip[i] = c.grip;
+            }
+        }
+        let cart = |i: usize| {
+            let c = &carts[i];
+            CartTelemetry {
+                axes: PerAxis::new(
+                    AxisTelemetry {
+                        position: c.trans_mm as f64,
+                        velocity: c.trans_mm_s as f64,
+                    },
+                    AxisTelemetry {
+                        position: c.rot_deg as f64,
+                        velocity: c.rot_deg_s as f64,
+                    },
+                ),
+                grip: grip(c.grip),
+                grip_since_s: since[i],
+            }
+        };
+        let measured = Telemetry {
+            time_s: now,
+            carts: PerCart([cart(0), cart(1)]),
+        };
+        let o = drive.step(&intent, &measured);
+        seq += 1;
+        let wire = |c: CartId| {
+            let s = o.setpoint.carts[c];
+            let axis = |a: AxisCommand| match a {
+                AxisCommand::Velocity(v) => WireAxis {
+                    position_mode: false,
+                    value: v as f32,
+                },
+                AxisCommand::Position(x) => WireAxis {
+                    position_mode: true,
+                    value: x as f32,
+                },
+            };
+            WireCart {
+                trans: axis(s.axes.trans),
+                rot: axis(s.axes.rot),
+                clamp: s.grip == GripCommand::Clamp,
+            }
+        };
+        let sp = Message::Setpoint {
+            seq,
+            ttl_ms: 10,
+            enable: true,
+            carts: [wire(CartId::A), wire(CartId::B)],
+        }
+        .frame();
+        let clamps = [
+            o.setpoint.carts[CartId::A].grip == GripCommand::Clamp,
+            o.setpoint.carts[CartId::B].grip == GripCommand::Clamp,
+        ];
+        let mut notes = Vec::new();
+        if seq == 1 {
+            notes.push("the first setpoint".to_string());
+        }
+        for i in 0..2 {
+            if clamps[i] != last_sent[i] {
+                notes.push(format!(
+                    "cart {}'s grip changes to {}",
+                    ["A", "B"][i],
+                    if clamps[i] { "clamp" } else { "release" }
+                ));
+                firsts += 1;
+                released_once |= !clamps[i];
+            }
+        }
+        if o.handover {
+            notes.push(format!("the roles swap: cart {} leads", o.leader));
+        }
+        if !notes.is_empty() {
+            let describe = |c: CartId| {
+                let s = o.setpoint.carts[c];
+                let axis = |a: AxisCommand, unit: &str| match a {
+                    AxisCommand::Velocity(v) => format!("velocity {v} {unit}/s"),
+                    AxisCommand::Position(x) => format!("position {x} {unit}"),
+                };
+                format!(
+                    "cart {c}: translation {}, rotation {}, {}",
+                    axis(s.axes.trans, "mm"),
+                    axis(s.axes.rot, "deg"),
+                    if s.grip == GripCommand::Clamp {
+                        "clamp"
+                    } else {
+                        "release"
+                    }
+                )
+            };
+            let m = |i: usize| {
+                let c = &carts[i];
+                format!(
+                    "cart {}: translation {} mm at {} mm/s, {:?}",
+                    ["A", "B"][i],
+                    c.trans_mm,
+                    c.trans_mm_s,
+                    grip(c.grip)
+                )
+            };
+            out.push((
+                format!(
+                    "firmware: telemetry at {firmware_time_ms} ms, state {state}, applied_seq {applied_seq}; {}; {}",
+                    m(0),
+                    m(1)
+                ),
+                frame.clone(),
+            ));
+            out.push((
+                format!(
+                    "host: setpoint seq {seq}, ttl 10 ms, enabled ({}); {}; {}",
+                    notes.join("; "),
+                    describe(CartId::A),
+                    describe(CartId::B)
+                ),
+                sp.clone(),
+            ));
+        }
+        last_sent = clamps;
+        fw.receive(&sp, t + 0.0001);
+        if o.handover {
+            break;
+        }
+        t += 0.005;
+    }
+    assert!(released_once && firsts >= 2, "no handover within 5 s");
+    out
+}
+
+/// The specification's worked session is the code's, frame by frame
+/// (`cargo test --test protocol -- --nocapture print_the_worked_session`
+/// prints it).
+#[test]
+fn the_specifications_worked_session_is_the_codes() {
+    let spec = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/PROTOCOL.md"))
+        .unwrap();
+    let session = worked_session();
+    if std::env::var_os("ROBOEVI_PRINT_SESSION").is_some() {
+        for (title, frame) in &session {
+            println!("{title}\n\n```text\n{}\n```\n", hex_lines(frame));
+        }
+    }
+    for (title, frame) in &session {
+        assert!(
+            spec.contains(&hex_lines(frame)),
+            "PROTOCOL.md should show this frame ({title}):\n{}",
+            hex_lines(frame)
+        );
+    }
+}

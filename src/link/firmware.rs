@@ -276,14 +276,20 @@ impl FirmwareSim {
                 rot_deg: s.axes.rot.position as f32,
                 rot_deg_s: s.axes.rot.velocity as f32,
                 grip: grip_code(s.grip),
-                driver_errors: 0,
+                // As a Tic does: safe start holds its motor until the
+                // "Exit safe start" an arm sends.
+                driver_errors: if self.state == state::ARMED {
+                    0
+                } else {
+                    super::serial::TIC_SAFE_START_VIOLATION
+                },
             }
         };
         let mut carts = [cart(CartId::A), cart(CartId::B)];
         let mut fw_state = self.state;
         match self.lie {
             Some(Lie::Nan) => carts[0].trans_mm = f32::NAN,
-            Some(Lie::DriverError) => carts[0].driver_errors = 1 << 2,
+            Some(Lie::DriverError) => carts[0].driver_errors |= 1 << 2,
             Some(Lie::State) => fw_state = 7,
             Some(Lie::Grip) => carts[1].grip = 9,
             Some(Lie::Parameters) | None => {}

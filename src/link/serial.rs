@@ -61,6 +61,10 @@ pub struct SerialLink {
     /// Console time of the last arm: telemetry from before it may still be
     /// on its way.
     armed_at_s: f64,
+    /// The seq the last arm named: a frame whose applied_seq has reached it
+    /// was sent after the firmware took the arm (the arm and the setpoints
+    /// travel in order on one line), so its state is the armed one.
+    arm_seq: u32,
     /// This connection's handshake nonce.
     nonce: u32,
     /// Setpoints go out enabled (false: a stop that disarmed the firmware).
@@ -95,6 +99,9 @@ pub const TIC_ERROR_BITS: [&str; 9] = [
     "safe start violation",
     "ERR line high",
 ];
+
+/// The "safe start violation" bit of the Tic's error status.
+pub const TIC_SAFE_START_VIOLATION: u16 = 1 << 7;
 
 /// The Tic error bits in `bits`, named.
 pub fn driver_errors(bits: u16) -> String {
@@ -338,6 +345,7 @@ impl SerialLink {
             seq: 0,
             armed_once: false,
             armed_at_s: 0.0,
+            arm_seq: 0,
             firmware: format!(
                 "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms",
                 v[0], v[1], v[2]
@@ -429,7 +437,13 @@ impl Link for SerialLink {
                 telemetry: None,
             });
         }
-        let settling = now_s - self.armed_at_s < 2.0 * TELEMETRY_TIMEOUT_S;
+        // Until a frame shows a setpoint sent after the arm applied, the
+        // state it reports may be from before the arm (frames on their way,
+        // the firmware's last cycle before it read the arm): a watchdog or
+        // disarmed state there is not believed, for at most the telemetry
+        // timeout. From the first frame that shows the arm taken, and after
+        // that deadline (an arm lost on the line), the state is believed.
+        let arm_taken = |applied: u32| applied >= self.arm_seq;
         let Some((
             Message::Telemetry {
                 carts,
@@ -506,11 +520,26 @@ impl Link for SerialLink {
                 telemetry: Some(Box::new(telemetry)),
             })
         };
+        // Before the first arm the state is a previous session's.
+        let settling = !self.armed_once
+            || (!arm_taken(*applied_seq) && now_s - self.armed_at_s < TELEMETRY_TIMEOUT_S);
+        // A Tic reports a safe-start violation until it is told to exit safe
+        // start, which the firmware does on arm: not an error while the
+        // firmware is not (yet) armed.
+        let believed_armed = *fw_state == state::ARMED && !settling;
         let errors: Vec<String> = CartId::ALL
             .iter()
             .zip(carts)
-            .filter(|(_, w)| w.driver_errors != 0)
-            .map(|(c, w)| format!("cart {c} {}", driver_errors(w.driver_errors)))
+            .map(|(c, w)| {
+                let bits = if believed_armed {
+                    w.driver_errors
+                } else {
+                    w.driver_errors & !TIC_SAFE_START_VIOLATION
+                };
+                (c, bits)
+            })
+            .filter(|&(_, bits)| bits != 0)
+            .map(|(c, bits)| format!("cart {c} {}", driver_errors(bits)))
             .collect();
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
@@ -615,12 +644,10 @@ impl Link for SerialLink {
                 self.boot_id = *boot_id;
             }
         }
-        let _ = self.to_port.send(
-            Message::Arm {
-                seq: self.seq.wrapping_add(1),
-            }
-            .frame(),
-        );
+        self.arm_seq = self.seq.wrapping_add(1);
+        let _ = self
+            .to_port
+            .send(Message::Arm { seq: self.arm_seq }.frame());
         self.armed_at_s = self.clock.now_s();
     }
 }
@@ -756,5 +783,105 @@ mod tests {
         near.gripper.a.release_time_ms = 50.6;
         near.translation.stroke_mm = 17.5 * 1.0011;
         assert_eq!(parameters_differ(&reported, &near).len(), 2);
+    }
+}
+
+#[cfg(all(test, unix))]
+mod after_an_arm {
+    use super::*;
+    use crate::link::firmware::FirmwareSim;
+    use crate::robot::{CartSetpoint, GripCommand};
+    use serialport::SerialPort;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    /// Marks the telemetry the fake firmware sends in its watchdog state.
+    const MARK_MM: f32 = 1.234;
+
+    /// A firmware that trips its watchdog as soon as it has applied the
+    /// first setpoint after an arm. Such a frame's state is from after the
+    /// arm (its applied_seq says so), so the host believes it at once: no
+    /// telemetry of that frame is ever taken as sound. (It once ignored
+    /// any fault state for 200 ms after an arm.)
+    #[test]
+    fn a_fault_state_after_the_arm_was_taken_is_believed_at_once() {
+        let (mut master, slave) = serialport::TTYPort::pair().unwrap();
+        let path = slave.name().unwrap();
+        let config = Config::default();
+        let done = Arc::new(AtomicBool::new(false));
+        let firmware = {
+            let (config, done) = (config.clone(), done.clone());
+            std::thread::spawn(move || {
+                let _slave = slave;
+                let _ = master.set_timeout(Duration::from_millis(1));
+                let mut fw = FirmwareSim::new(&config, 9);
+                let clock = Clock::start();
+                let mut next = 0.0;
+                let mut buf = [0u8; 512];
+                while !done.load(Ordering::Relaxed) {
+                    let now = clock.now_s();
+                    if let Ok(n) = master.read(&mut buf) {
+                        let reply = fw.receive(&buf[..n], now);
+                        let _ = master.write_all(&reply);
+                    }
+                    if now >= next {
+                        next += 0.005;
+                        let frame = fw.tick(now);
+                        let mut out = frame.clone();
+                        Decoder::new().feed(&frame, |m| {
+                            if let Message::Telemetry {
+                                applied_seq,
+                                firmware_time_ms,
+                                mut carts,
+                                watchdog_trips,
+                                bad_frames,
+                                ..
+                            } = m
+                                && applied_seq >= 1
+                            {
+                                carts[0].trans_mm = MARK_MM;
+                                out = Message::Telemetry {
+                                    applied_seq,
+                                    firmware_time_ms,
+                                    carts,
+                                    state: state::WATCHDOG,
+                                    watchdog_trips,
+                                    bad_frames,
+                                }
+                                .frame();
+                            }
+                        });
+                        let _ = master.write_all(&out);
+                    }
+                }
+            })
+        };
+        let clock = Clock::start();
+        let mut link = SerialLink::connect(&path, 115_200, &config, clock).unwrap();
+        let rest = Setpoint {
+            carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
+        };
+        let mut outcome = None;
+        while clock.now_s() < 2.0 && outcome.is_none() {
+            link.write(&rest, clock.now_s()).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+            match link.read(clock.now_s()) {
+                Ok(t) => assert_ne!(
+                    t.carts[CartId::A].axes.trans.position,
+                    MARK_MM as f64,
+                    "telemetry of a watchdog state taken as sound"
+                ),
+                Err(e) => outcome = Some(e),
+            }
+        }
+        done.store(true, Ordering::Relaxed);
+        firmware.join().unwrap();
+        match outcome {
+            Some(LinkError::Halted { why, telemetry }) => {
+                assert!(why.contains("watchdog"), "{why}");
+                let t = telemetry.unwrap();
+                assert_eq!(t.carts[CartId::A].axes.trans.position, MARK_MM as f64);
+            }
+            other => panic!("{other:?}"),
+        }
     }
 }
