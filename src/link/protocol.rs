@@ -53,17 +53,24 @@ pub fn cobs_encode(data: &[u8], out: &mut Vec<u8>) {
 
 /// Decodes one COBS block (without its delimiter); None if malformed.
 pub fn cobs_decode(data: &[u8]) -> Option<Vec<u8>> {
-    if data.contains(&0) {
+    let mut out = vec![0; data.len()];
+    let n = cobs_decode_into(data, &mut out)?;
+    out.truncate(n);
+    Some(out)
+}
+
+/// `cobs_decode` into `out` (at least as long as `data`): the decoded
+/// length, or None if the block is malformed.
+pub fn cobs_decode_into(data: &[u8], out: &mut [u8]) -> Option<usize> {
+    if data.contains(&0) || out.len() < data.len() {
         return None;
     }
-    let mut out = vec![0; data.len()];
-    let report = cobs::decode(data, &mut out).ok()?;
+    let report = cobs::decode(data, out).ok()?;
     // The whole block, not a frame that ends early within it.
     if report.parsed_size() != data.len() {
         return None;
     }
-    out.truncate(report.frame_size());
-    Some(out)
+    Some(report.frame_size())
 }
 
 /// One axis command on the wire: mode 0 velocity, 1 position.
@@ -186,20 +193,62 @@ impl fmt::Display for FrameError {
     }
 }
 
-struct Writer(Vec<u8>);
+/// A payload being written, on the stack (every payload fits
+/// `MAX_PAYLOAD`): encoding a message never touches the heap.
+struct Writer {
+    buf: [u8; MAX_PAYLOAD],
+    len: usize,
+}
 
 impl Writer {
+    fn new() -> Self {
+        Writer {
+            buf: [0; MAX_PAYLOAD],
+            len: 0,
+        }
+    }
+    fn bytes(&mut self, b: &[u8]) {
+        self.buf[self.len..self.len + b.len()].copy_from_slice(b);
+        self.len += b.len();
+    }
     fn u8(&mut self, v: u8) {
-        self.0.push(v);
+        self.bytes(&[v]);
     }
     fn u16(&mut self, v: u16) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.bytes(&v.to_le_bytes());
     }
     fn u32(&mut self, v: u32) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.bytes(&v.to_le_bytes());
     }
     fn f32(&mut self, v: f32) {
-        self.0.extend_from_slice(&v.to_le_bytes());
+        self.bytes(&v.to_le_bytes());
+    }
+    fn as_slice(&self) -> &[u8] {
+        &self.buf[..self.len]
+    }
+}
+
+/// Longest frame on the wire: the COBS encoding of the longest payload
+/// between two delimiters.
+pub const MAX_FRAME: usize = cobs::max_encoding_length(MAX_PAYLOAD) + 2;
+
+/// One encoded frame, delimiters included, held without the heap.
+#[derive(Clone, Copy)]
+pub struct Frame {
+    bytes: [u8; MAX_FRAME],
+    len: usize,
+}
+
+impl std::ops::Deref for Frame {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        &self.bytes[..self.len]
+    }
+}
+
+impl fmt::Debug for Frame {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "Frame({:02x?})", &**self)
     }
 }
 
@@ -251,7 +300,12 @@ impl Message {
 
     /// Type byte and body.
     pub fn payload(&self) -> Vec<u8> {
-        let mut w = Writer(Vec::with_capacity(64));
+        let mut w = Writer::new();
+        self.write_payload(&mut w);
+        w.as_slice().to_vec()
+    }
+
+    fn write_payload(&self, w: &mut Writer) {
         w.u8(self.kind());
         match self {
             Message::Hello {
@@ -337,21 +391,29 @@ impl Message {
                 w.u16(*bad_frames);
             }
         }
-        w.0
     }
 
     /// The whole frame: 0x00, COBS(payload, CRC-32 little-endian), 0x00.
     /// The leading zero ends any garbage before it, so the frame is read
     /// whatever came first.
     pub fn frame(&self) -> Vec<u8> {
-        let mut p = self.payload();
-        let crc = crc32(&p);
-        p.extend_from_slice(&crc.to_le_bytes());
-        let mut out = Vec::with_capacity(p.len() + 4);
-        out.push(0);
-        cobs_encode(&p, &mut out);
-        out.push(0);
-        out
+        self.encode().to_vec()
+    }
+
+    /// The frame, as `frame` gives it, without allocating.
+    pub fn encode(&self) -> Frame {
+        let mut w = Writer::new();
+        self.write_payload(&mut w);
+        let crc = crc32(w.as_slice());
+        w.u32(crc);
+        // Zeros around the encoding: the delimiters.
+        let mut f = Frame {
+            bytes: [0; MAX_FRAME],
+            len: 0,
+        };
+        let n = cobs::encode(w.as_slice(), &mut f.bytes[1..MAX_FRAME - 1]);
+        f.len = n + 2;
+        f
     }
 
     /// Parses a payload with its CRC (a decoded COBS block).
@@ -469,12 +531,29 @@ impl Message {
 /// Splits a byte stream into messages. Garbage, truncated and corrupted
 /// frames are counted and skipped; the next zero starts afresh, so the
 /// decoder resynchronises on the next frame without any other state.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Decoder {
-    buf: Vec<u8>,
+    /// The block being collected (bounded: a longer one is a bad frame),
+    /// and room to decode it into: decoding never touches the heap.
+    buf: [u8; MAX_PAYLOAD + 2],
+    len: usize,
+    decoded: [u8; MAX_PAYLOAD + 2],
     overflow: bool,
     pub bad_frames: u64,
     pub last_error: Option<FrameError>,
+}
+
+impl Default for Decoder {
+    fn default() -> Self {
+        Decoder {
+            buf: [0; MAX_PAYLOAD + 2],
+            len: 0,
+            decoded: [0; MAX_PAYLOAD + 2],
+            overflow: false,
+            bad_frames: 0,
+            last_error: None,
+        }
+    }
 }
 
 impl Decoder {
@@ -486,23 +565,24 @@ impl Decoder {
     pub fn feed(&mut self, bytes: &[u8], mut on_message: impl FnMut(Message)) {
         for &b in bytes {
             if b != 0 {
-                if self.buf.len() < MAX_PAYLOAD + 2 {
-                    self.buf.push(b);
+                if self.len < self.buf.len() {
+                    self.buf[self.len] = b;
+                    self.len += 1;
                 } else {
                     self.overflow = true;
                 }
                 continue;
             }
-            if self.buf.is_empty() && !self.overflow {
+            if self.len == 0 && !self.overflow {
                 // Back-to-back delimiters: nothing in between.
                 continue;
             }
             let result = if self.overflow {
                 Err(FrameError::TooLong)
             } else {
-                cobs_decode(&self.buf)
+                cobs_decode_into(&self.buf[..self.len], &mut self.decoded)
                     .ok_or(FrameError::Cobs)
-                    .and_then(|block| Message::parse(&block))
+                    .and_then(|n| Message::parse(&self.decoded[..n]))
             };
             match result {
                 Ok(m) => on_message(m),
@@ -511,7 +591,7 @@ impl Decoder {
                     self.last_error = Some(e);
                 }
             }
-            self.buf.clear();
+            self.len = 0;
             self.overflow = false;
         }
     }

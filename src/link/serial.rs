@@ -4,8 +4,8 @@
 //! setpoints.
 
 use super::protocol::{
-    Decoder, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart, WireCartTelemetry,
-    fingerprint, state,
+    Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
+    WireCartTelemetry, fingerprint, state,
 };
 use super::{Link, LinkError, LinkHealth};
 use crate::config::Config;
@@ -16,7 +16,7 @@ use crate::robot::{
 };
 use std::collections::VecDeque;
 use std::io::{Read, Write};
-use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -32,6 +32,14 @@ pub const MAX_FIRMWARE_CYCLE_MS: u16 = 5;
 /// A firmware clock this far behind the last telemetry means a restart, not
 /// a late frame.
 const RESTART_JUMP_MS: u32 = 500;
+
+/// Frames that may wait for the serial thread: 64 control periods. More
+/// means the port takes no bytes, and the link is lost.
+const OUTBOX: usize = 64;
+
+/// How long a read waits for bytes before it looks whether the link is
+/// still wanted.
+const READ_WAIT: Duration = Duration::from_millis(100);
 
 #[derive(Default)]
 struct Shared {
@@ -53,7 +61,9 @@ struct Shared {
 
 pub struct SerialLink {
     path: String,
-    to_port: Sender<Vec<u8>>,
+    /// Frames for the serial thread to write, bounded and on the stack:
+    /// a setpoint costs the control loop no allocation.
+    to_port: SyncSender<Frame>,
     shared: Arc<Mutex<Shared>>,
     clock: Clock,
     seq: u32,
@@ -151,9 +161,28 @@ fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
     }
 }
 
-fn io_thread(
+/// Writes the frames it is given, as they come: a setpoint leaves the
+/// moment the control loop hands it over.
+fn writer_thread(
     mut port: Box<dyn serialport::SerialPort>,
-    rx: Receiver<Vec<u8>>,
+    rx: Receiver<Frame>,
+    shared: Arc<Mutex<Shared>>,
+) {
+    // Ends when the link is dropped (the sender with it).
+    for frame in rx {
+        if let Err(e) = port.write_all(&frame) {
+            lock(&shared).lost = Some(format!("cannot write to the port: {e}"));
+            return;
+        }
+    }
+}
+
+/// Reads and decodes telemetry as it arrives. The read waits for bytes up
+/// to `READ_WAIT`; telemetry comes every firmware cycle, so in operation a
+/// read never times out (a time-out builds an error message, which would
+/// cost the link's thread an allocation every cycle).
+fn reader_thread(
+    mut port: Box<dyn serialport::SerialPort>,
     shared: Arc<Mutex<Shared>>,
     clock: Clock,
 ) {
@@ -161,17 +190,9 @@ fn io_thread(
     let mut counted_bad = 0;
     let mut buf = [0u8; 512];
     loop {
-        loop {
-            match rx.try_recv() {
-                Ok(frame) => {
-                    if let Err(e) = port.write_all(&frame) {
-                        lock(&shared).lost = Some(format!("cannot write to the port: {e}"));
-                        return;
-                    }
-                }
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => return,
-            }
+        // Nobody holds the link any more: done.
+        if Arc::strong_count(&shared) == 1 {
+            return;
         }
         match port.read(&mut buf) {
             Ok(0) => {
@@ -258,12 +279,21 @@ impl SerialLink {
             .map_err(|e| format!("cannot open {path}: {e}"))?;
         // Firmware may wait for DTR. A pseudo-terminal has no modem lines.
         let _ = port.write_data_terminal_ready(true);
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(OUTBOX);
         let shared = Arc::new(Mutex::new(Shared::default()));
+        let writer = port
+            .try_clone()
+            .map_err(|e| format!("cannot open {path} for writing: {e}"))?;
+        let _ = port.set_timeout(READ_WAIT);
         let s = shared.clone();
         std::thread::Builder::new()
-            .name("serial".into())
-            .spawn(move || io_thread(port, rx, s, clock))
+            .name("serial write".into())
+            .spawn(move || writer_thread(writer, rx, s))
+            .map_err(|e| format!("cannot start the serial thread: {e}"))?;
+        let s = shared.clone();
+        std::thread::Builder::new()
+            .name("serial read".into())
+            .spawn(move || reader_thread(port, s, clock))
             .map_err(|e| format!("cannot start the serial thread: {e}"))?;
         // A reply is to this connection's hello only if it echoes this.
         let nonce =
@@ -296,7 +326,7 @@ impl SerialLink {
                 ));
             }
             if sent.elapsed() >= Duration::from_millis(100) {
-                let _ = tx.send(hello.frame());
+                let _ = tx.try_send(hello.encode());
                 sent = Instant::now();
             }
             std::thread::sleep(Duration::from_millis(5));
@@ -424,13 +454,13 @@ impl Link for SerialLink {
         if s.restarted {
             // Ask who it is now; the reply names the new boot id.
             s.hello_reply = None;
-            let _ = self.to_port.send(
+            let _ = self.to_port.try_send(
                 Message::Hello {
                     protocol_version: PROTOCOL_VERSION,
                     fingerprint: fingerprint(),
                     host_nonce: self.nonce,
                 }
-                .frame(),
+                .encode(),
             );
             return Err(LinkError::Halted {
                 why: "firmware restarted (its clock went back)".into(),
@@ -585,10 +615,15 @@ impl Link for SerialLink {
             enable: self.enabled,
             carts: [cart(CartId::A), cart(CartId::B)],
         }
-        .frame();
-        self.to_port
-            .send(frame)
-            .map_err(|_| LinkError::Lost("the serial thread ended".into()))
+        .encode();
+        self.to_port.try_send(frame).map_err(|e| {
+            LinkError::Lost(match e {
+                TrySendError::Full(_) => {
+                    format!("the serial port took none of the last {OUTBOX} frames")
+                }
+                TrySendError::Disconnected(_) => "the serial thread ended".into(),
+            })
+        })
     }
 
     fn setpoint_ttl_s(&self) -> f64 {
@@ -647,7 +682,7 @@ impl Link for SerialLink {
         self.arm_seq = self.seq.wrapping_add(1);
         let _ = self
             .to_port
-            .send(Message::Arm { seq: self.arm_seq }.frame());
+            .try_send(Message::Arm { seq: self.arm_seq }.encode());
         self.armed_at_s = self.clock.now_s();
     }
 }
