@@ -394,6 +394,11 @@ pub struct LoopBench {
     pub late_over_10_ms: usize,
     pub realtime: bool,
     pub memory_locked: bool,
+    /// The serial port measured over, if not the built-in simulator.
+    pub port: Option<String>,
+    /// Each episode of a link error during the measurement (over serial: a
+    /// firmware watchdog trip, telemetry late or lost), by its message.
+    pub link_errors: Vec<String>,
 }
 
 /// Busy processes: this program spinning (`bench spin`), one per `n`.
@@ -441,14 +446,21 @@ pub fn control_loop(
     seconds: f64,
     load: u32,
     realtime: bool,
+    port: Option<&str>,
 ) -> Result<LoopBench, String> {
     use crate::control::{AxisJog, Clock, ControlLoop, ControlThread, OperatorCommand, StopLatch};
     use std::sync::{Arc, Mutex};
     use std::time::{Duration, Instant};
-    let _load = Load::start(load, seconds)?;
-    let control = ControlLoop::new(config, Box::new(crate::link::SimLink::new(config)));
-    let period_s = control.period_s();
     let clock = Clock::start();
+    let link: Box<dyn crate::link::Link> = match port {
+        None => Box::new(crate::link::SimLink::new(config)),
+        Some(path) => Box::new(crate::link::serial::SerialLink::connect(
+            path, 115_200, config, clock,
+        )?),
+    };
+    let _load = Load::start(load, seconds)?;
+    let control = ControlLoop::new(config, link);
+    let period_s = control.period_s();
     // Filled by the control thread; room for every step, so that the
     // measurement allocates nothing while it runs.
     let steps = Arc::new(Mutex::new(Vec::with_capacity(
@@ -457,7 +469,13 @@ pub fn control_loop(
     let timing = Arc::new(Mutex::new(None));
     // Steps are counted over the window only, not the halt after it.
     let measuring = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    // Each episode of a link error (a firmware watchdog trip, telemetry
+    // late), by its message; the run re-arms after each, as an operator
+    // would, so that it goes on measuring.
+    let episodes: Arc<Mutex<Vec<String>>> = Arc::new(Mutex::new(Vec::with_capacity(64)));
+    let in_error = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let (s, t, m) = (steps.clone(), timing.clone(), measuring.clone());
+    let (ep, err) = (episodes.clone(), in_error.clone());
     let thread = ControlThread::spawn_with(
         control,
         clock,
@@ -472,9 +490,22 @@ pub fn control_loop(
             if let Ok(mut t) = t.lock() {
                 *t = report.timing;
             }
+            let failing = report.link_error.is_some();
+            if failing
+                && !err.swap(true, std::sync::atomic::Ordering::Relaxed)
+                && m.load(std::sync::atomic::Ordering::Relaxed)
+            {
+                if let (Ok(mut e), Some(why)) = (ep.lock(), &report.link_error) {
+                    e.push(why.to_string());
+                }
+            }
+            if !failing {
+                err.store(false, std::sync::atomic::Ordering::Relaxed);
+            }
             true
         },
     );
+    let mut arm_seq = 0;
     // Jogging back and forth, as an operator does: handovers throughout.
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < seconds {
@@ -494,6 +525,10 @@ pub fn control_loop(
         c.halt = false;
         c.jog.trans = jog(10.0);
         c.jog.rot = jog(30.0);
+        if in_error.load(std::sync::atomic::Ordering::Relaxed) {
+            arm_seq += 1;
+        }
+        c.arm_seq = arm_seq;
         thread.send(c);
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -523,6 +558,8 @@ pub fn control_loop(
         late_over_10_ms: errors.iter().filter(|&&e| e > 10.0).count(),
         realtime: timing.realtime,
         memory_locked: timing.memory_locked,
+        port: port.map(str::to_string),
+        link_errors: episodes.lock().map(|e| e.clone()).unwrap_or_default(),
     })
 }
 
@@ -550,5 +587,17 @@ pub fn loop_text(b: &LoopBench) -> String {
         } else {
             "not locked"
         },
-    )
+    ) + &match &b.port {
+        None => String::new(),
+        Some(p) => format!(
+            "; over serial {p}: {} link error{}{}",
+            b.link_errors.len(),
+            if b.link_errors.len() == 1 { "" } else { "s" },
+            if b.link_errors.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", b.link_errors.join("; "))
+            }
+        ),
+    }
 }

@@ -271,6 +271,11 @@ pub enum BenchCommand {
         /// Without real-time scheduling or locked memory (to compare)
         #[arg(long)]
         normal_priority: bool,
+        /// Over the serial link to a firmware on PATH (`roboevi
+        /// firmware-sim` prints one), counting its watchdog trips, instead
+        /// of the built-in simulator
+        #[arg(long, value_name = "PATH")]
+        port: Option<String>,
         /// Print one JSON object
         #[arg(long)]
         json: bool,
@@ -435,11 +440,18 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                     seconds,
                     load,
                     normal_priority,
+                    port,
                     json,
                 },
         }) => {
-            let b = crate::bench::control_loop(&config, *seconds, *load, !*normal_priority)
-                .map_err(CliError::Runtime)?;
+            let b = crate::bench::control_loop(
+                &config,
+                *seconds,
+                *load,
+                !*normal_priority,
+                port.as_deref(),
+            )
+            .map_err(CliError::Runtime)?;
             let text = if *json {
                 serde_json::to_string(&b).unwrap_or_default()
             } else {
