@@ -180,7 +180,7 @@ impl FirmwareSim {
     fn start() -> FirmwareSim {
         use std::io::BufRead;
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
-            .arg("firmware-sim")
+            .args(["firmware-sim", "--referenced"])
             .stdout(std::process::Stdio::piped())
             .spawn()
             .expect("the firmware simulator starts");

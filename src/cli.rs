@@ -244,6 +244,10 @@ pub struct FirmwareSimArgs {
     /// Its cycle: telemetry every this many ms (the console takes 1 to 5)
     #[arg(long, value_name = "MS", default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..=100))]
     pub cycle_ms: u16,
+    /// Boot as if referenced, the carts at home (without it they boot
+    /// where they were left, not referenced, as a real robot does)
+    #[arg(long)]
+    pub referenced: bool,
 }
 
 fn hex_u32(s: &str) -> Result<u32, String> {

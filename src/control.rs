@@ -94,12 +94,17 @@ pub struct OperatorCommand {
     /// they are; ending the stop arms it again.
     #[serde(default)]
     pub disable: bool,
+    /// The operator confirmed referencing the carts (while they are not
+    /// referenced, nothing moves without it).
+    #[serde(default)]
+    pub reference: bool,
 }
 
 impl OperatorCommand {
     pub fn halt(now_s: f64) -> Self {
         OperatorCommand {
             disable: false,
+            reference: false,
             jog: PerAxis::default(),
             halt: true,
             issued_s: now_s,
@@ -529,9 +534,13 @@ impl ControlLoop {
                     velocity: self.instrument_limits(velocity),
                     halt: false,
                     exchange: command.exchange,
+                    reference: command.reference,
                 }
             };
             let out = self.drive.step(&intent, tel);
+            if let Some(c) = out.reference_request {
+                self.link.reference(c);
+            }
             // Time an exact jog lost to the drive slowing it: its deadline
             // moves by as much.
             for axis in Axis::ALL {

@@ -215,6 +215,22 @@ pub struct AxisTelemetry {
     pub velocity: f64,
 }
 
+/// Whether a cart's positions are known: a stepper driver counts from
+/// wherever it stood at power-up until the firmware has found the cart's
+/// limit switches (`assets/PROTOCOL.md`, "Referencing").
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
+pub enum Reference {
+    /// Positions are from home.
+    #[default]
+    Referenced,
+    /// The firmware is finding the limit switches.
+    Referencing,
+    /// Positions mean nothing yet; the cart may not move.
+    Unreferenced,
+}
+
 /// Measured state of one cart.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CartTelemetry {
@@ -222,6 +238,9 @@ pub struct CartTelemetry {
     pub grip: GripState,
     /// Robot time at which `grip` was entered.
     pub grip_since_s: f64,
+    /// Recordings from before referencing existed read as referenced.
+    #[serde(default)]
+    pub reference: Reference,
 }
 
 /// Measured state of the robot at one instant.

@@ -91,7 +91,7 @@ fn over_serial_to_the_firmware_simulator() {
     use roboevi::link::serial::SerialLink;
     use std::io::BufRead;
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
-        .arg("firmware-sim")
+        .args(["firmware-sim", "--referenced"])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()

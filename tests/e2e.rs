@@ -359,7 +359,16 @@ struct FirmwareSim {
 }
 
 impl FirmwareSim {
+    /// A firmware simulator whose carts boot referenced (at home), as
+    /// most tests want.
     fn start(args: &[&str]) -> FirmwareSim {
+        let mut all = vec!["--referenced"];
+        all.extend_from_slice(args);
+        FirmwareSim::start_as_booted(&all)
+    }
+
+    /// As a robot powers up: carts where they were left, not referenced.
+    fn start_as_booted(args: &[&str]) -> FirmwareSim {
         use std::io::BufRead;
         let stderr = scratch("fw").join("stderr");
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
@@ -438,6 +447,38 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
         t0.elapsed()
     );
     assert_eq!(c.mode(), "HOLD", "{screen}");
+    c.send(b"q");
+    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    assert!(after.contains("roboevi exited 0"), "{after}");
+}
+
+/// A robot that powers up as a real one does, its carts where they were
+/// left and not referenced: nothing moves, the console says how to go on;
+/// confirmed, the carts reference one at a time, then it drives.
+#[test]
+fn a_robot_that_boots_unreferenced_moves_only_after_the_operator_references_it() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start_as_booted(&[]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for("NOT REFERENCED", Duration::from_secs(20));
+    c.send(b"w");
+    c.wait_for(
+        "motion refused: the carts are not refer",
+        Duration::from_secs(5),
+    );
+    assert_eq!(c.number_after("depth"), 0.0, "{}", c.screen());
+    c.send(b"e");
+    c.wait_for("Reference the carts?", Duration::from_secs(5));
+    c.send(b"\r");
+    c.wait_for_mode("REFERENCING", Duration::from_secs(5));
+    c.wait_for("position unknown: referencing", Duration::from_secs(5));
+    c.wait_for_mode("READY", Duration::from_secs(40));
+    assert!(c.screen().contains("carts referenced"), "{}", c.screen());
+    c.hold_key(b"w", Duration::from_secs(2));
+    c.pump(Duration::from_millis(400));
+    let depth = c.number_after("depth");
+    assert!(depth > 5.0, "moved {depth} mm:\n{}", c.screen());
+    assert_eq!(c.number_after("faults"), 0.0, "{}", c.screen());
     c.send(b"q");
     let after = c.wait_for("roboevi exited", Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");

@@ -26,16 +26,26 @@ fn wire_cart() -> impl Strategy<Value = WireCart> {
 }
 
 fn cart_telemetry() -> impl Strategy<Value = WireCartTelemetry> {
-    (finite(), finite(), finite(), finite(), 0u8..4, any::<u16>()).prop_map(
-        |(a, b, c, d, grip, driver_errors)| WireCartTelemetry {
-            trans_mm: a,
-            trans_mm_s: b,
-            rot_deg: c,
-            rot_deg_s: d,
-            grip,
-            driver_errors,
-        },
+    (
+        finite(),
+        finite(),
+        finite(),
+        finite(),
+        0u8..4,
+        any::<u16>(),
+        0u8..3,
     )
+        .prop_map(
+            |(a, b, c, d, grip, driver_errors, reference)| WireCartTelemetry {
+                trans_mm: a,
+                trans_mm_s: b,
+                rot_deg: c,
+                rot_deg_s: d,
+                grip,
+                driver_errors,
+                reference,
+            },
+        )
 }
 
 fn parameters() -> impl Strategy<Value = RobotParameters> {
@@ -100,6 +110,7 @@ fn message() -> impl Strategy<Value = Message> {
                 carts: [a, b]
             }),
         any::<u32>().prop_map(|seq| Message::Arm { seq }),
+        any::<u8>().prop_map(|cart| Message::Reference { cart }),
         (
             any::<u32>(),
             any::<u32>(),
@@ -259,7 +270,7 @@ fn the_specifications_sizes_and_offsets_are_the_codes() {
         let m = proptest::strategy::ValueTree::current(&message().new_tree(&mut runner).unwrap());
         lengths.insert(m.kind(), m.payload().len() - 1);
     }
-    assert_eq!(lengths.len(), 5, "{lengths:?}");
+    assert_eq!(lengths.len(), 6, "{lengths:?}");
     let size = |t: &str| match t {
         "u8" => 1,
         "u16" => 2,
@@ -279,7 +290,12 @@ fn the_specifications_sizes_and_offsets_are_the_codes() {
         let body: usize = rest
             .split(", body ")
             .nth(1)
-            .and_then(|b| b.trim_end_matches(" bytes").parse().ok())
+            .and_then(|b| {
+                b.trim_end_matches(" bytes")
+                    .trim_end_matches(" byte")
+                    .parse()
+                    .ok()
+            })
             .unwrap_or_else(|| panic!("no body size in {heading}"));
         assert_eq!(Some(&body), lengths.get(&kind), "{heading}");
         // The table: | offset | field | type | meaning |, rows in order.
@@ -325,6 +341,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
     };
     let config = Config::default();
     let mut fw = FirmwareSim::new(&config, 0xB007_1D00);
+    fw.boot_unreferenced(&config, 0xB007_1D00);
     let mut out = Vec::new();
     let hello = Message::Hello {
         protocol_version: PROTOCOL_VERSION,
@@ -348,14 +365,19 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
     };
     let boot = fw.tick(0.0);
     out.push((
-        "firmware: telemetry at boot: disarmed, both grippers clamped, safe start (0x0080) on both carts".into(),
+        "firmware: telemetry at boot: disarmed, both grippers clamped, safe start (0x0080) on both carts, neither cart referenced, both counting from 0".into(),
         boot,
     ));
     let arm = Message::Arm { seq: 1 }.frame();
     out.push(("host: arm, seq 1".into(), arm.clone()));
     fw.receive(&arm, 0.001);
     let mut drive = Drive::with_strategy(&config, StrategyName::Adaptive);
-    let intent = Intent::velocity(10.0, 0.0);
+    // The operator confirms referencing at once, then inserts at 10 mm/s.
+    let mut intent = Intent {
+        reference: true,
+        ..Intent::velocity(0.0, 0.0)
+    };
+    let mut last_reference = [0u8; 2];
     let grip = |code: u8| match code {
         0 => GripState::Released,
         1 => GripState::Clamping,
@@ -369,7 +391,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
     let mut firsts = 0;
     let mut t = 0.005;
     let mut released_once = false;
-    while t < 5.0 {
+    while t < 30.0 {
         let frame = fw.tick(t);
         let Message::Telemetry {
             carts,
@@ -403,6 +425,11 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
                 ),
                 grip: grip(c.grip),
                 grip_since_s: since[i],
+                reference: match c.reference {
+                    reference::REFERENCED => roboevi::robot::Reference::Referenced,
+                    reference::REFERENCING => roboevi::robot::Reference::Referencing,
+                    _ => roboevi::robot::Reference::Unreferenced,
+                },
             }
         };
         let measured = Telemetry {
@@ -443,6 +470,21 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
         let mut notes = Vec::new();
         if seq == 1 {
             notes.push("the first setpoint".to_string());
+        }
+        for i in 0..2 {
+            if carts[i].reference != last_reference[i] {
+                notes.push(format!(
+                    "telemetry: cart {} now {}",
+                    ["A", "B"][i],
+                    ["not referenced", "referencing", "referenced"]
+                        [usize::from(carts[i].reference.min(2))]
+                ));
+                last_reference[i] = carts[i].reference;
+            }
+        }
+        if !o.unreferenced && intent.reference && o.reference.is_none() {
+            notes.push("both carts referenced: driving resumes, and the operator inserts at 10 mm/s from the next setpoint on".into());
+            intent = Intent::velocity(10.0, 0.0);
         }
         for i in 0..2 {
             if clamps[i] != last_sent[i] {
@@ -506,12 +548,20 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
         }
         last_sent = clamps;
         fw.receive(&sp, t + 0.0001);
+        if let Some(c) = o.reference_request {
+            let frame = Message::Reference {
+                cart: c.index() as u8,
+            }
+            .frame();
+            out.push((format!("host: reference, cart {c}"), frame.clone()));
+            fw.receive(&frame, t + 0.0002);
+        }
         if o.handover {
             break;
         }
         t += 0.005;
     }
-    assert!(released_once && firsts >= 2, "no handover within 5 s");
+    assert!(released_once && firsts >= 2, "no handover within 30 s");
     out
 }
 

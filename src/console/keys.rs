@@ -22,6 +22,7 @@ pub enum Action {
     Help,
     Quit,
     Exchange,
+    Reference,
     Confirm,
     Cancel,
     Zero,
@@ -42,7 +43,7 @@ pub enum Action {
 }
 
 impl Action {
-    pub const ALL: [Action; 31] = [
+    pub const ALL: [Action; 32] = [
         Action::Insert,
         Action::Retract,
         Action::RotatePositive,
@@ -57,6 +58,7 @@ impl Action {
         Action::Help,
         Action::Quit,
         Action::Exchange,
+        Action::Reference,
         Action::Confirm,
         Action::Cancel,
         Action::Zero,
@@ -93,6 +95,7 @@ impl Action {
             Action::Help => "help",
             Action::Quit => "quit",
             Action::Exchange => "exchange",
+            Action::Reference => "reference",
             Action::Confirm => "confirm",
             Action::Cancel => "cancel",
             Action::Zero => "zero",
@@ -129,6 +132,7 @@ impl Action {
             Action::Help => "this help",
             Action::Quit => "quit (stops motion first)",
             Action::Exchange => "instrument exchange",
+            Action::Reference => "reference the carts",
             Action::Confirm => "confirm",
             Action::Cancel => "cancel exchange (re-clamp)",
             Action::Zero => "zero depth and angle",

@@ -23,6 +23,9 @@ pub enum Mode {
     Hold,
     EStop,
     Exchange,
+    /// A cart's positions are not known yet: nothing moves.
+    Unreferenced,
+    Referencing,
 }
 
 impl Mode {
@@ -33,6 +36,8 @@ impl Mode {
             Mode::Hold => "HOLD",
             Mode::EStop => "E-STOP",
             Mode::Exchange => "EXCHANGE",
+            Mode::Unreferenced => "NOT REFERENCED",
+            Mode::Referencing => "REFERENCING",
         }
     }
 }
@@ -42,6 +47,8 @@ impl Mode {
 pub enum Pending {
     /// Confirm to start an instrument exchange.
     StartExchange,
+    /// Confirm to reference the carts.
+    Reference,
     /// Confirm to zero depth and angle.
     Zero,
     /// A digit 1-4 names the slot to mark.
@@ -61,6 +68,9 @@ impl Pending {
         match self {
             Pending::StartExchange => {
                 "Start an instrument exchange? Both grippers will open. Enter confirms, any other key cancels"
+            }
+            Pending::Reference => {
+                "Reference the carts? Each in turn opens its gripper, finds its limit switches and returns home while the other holds the instrument still (both grippers open: only with no instrument loaded). Enter confirms, any other key cancels"
             }
             Pending::Zero => {
                 "Zero the instrument's depth and angle here? Enter confirms, any other key cancels"
@@ -414,6 +424,9 @@ pub struct Model {
     pub link_fault: bool,
     pub pending: Option<Pending>,
     pub exchange: Option<ExchangeUi>,
+    /// The operator confirmed referencing; the phase the drive last
+    /// reported.
+    pub referencing: Option<Option<crate::drive::ReferencePhase>>,
     pub assist: Option<Assist>,
     pub rotate_on_retract: bool,
     /// Wiggle on: the start of its phase (reset whenever advancing starts,
@@ -499,6 +512,7 @@ impl Model {
             link_fault: false,
             pending: None,
             exchange: None,
+            referencing: None,
             assist: None,
             rotate_on_retract: false,
             wiggle: None,
@@ -540,6 +554,10 @@ impl Model {
             Mode::Hold
         } else if self.exchange.is_some() {
             Mode::Exchange
+        } else if self.referencing.is_some() {
+            Mode::Referencing
+        } else if self.unreferenced() {
+            Mode::Unreferenced
         } else if self.quitting.is_some() {
             Mode::Hold
         } else if self.moving() {
@@ -547,6 +565,14 @@ impl Model {
         } else {
             Mode::Ready
         }
+    }
+
+    /// The robot says a cart is not referenced (the drive holds it).
+    pub fn unreferenced(&self) -> bool {
+        self.report
+            .as_ref()
+            .and_then(|r| r.drive)
+            .is_some_and(|d| d.unreferenced)
     }
 
     fn moving(&self) -> bool {
@@ -743,6 +769,7 @@ impl Model {
             // action may arm the robot again: the quit itself disables (the
             // control thread's shutdown), the prompt does not.
             disable: self.estop || self.hold,
+            reference: self.referencing.is_some(),
         }
     }
 
@@ -873,6 +900,13 @@ impl Model {
             ))
         } else if self.exchange.is_some() {
             Some("instrument exchange in progress".to_string())
+        } else if self.referencing.is_some() {
+            Some("referencing the carts".to_string())
+        } else if self.unreferenced() && !self.estop && !self.hold {
+            Some(format!(
+                "the carts are not referenced: press {} to reference them",
+                self.keymap.label(Action::Reference)
+            ))
         } else if self.estop {
             Some(format!(
                 "E-STOP is latched: press {} to reset",
@@ -1010,6 +1044,9 @@ impl Model {
     /// Every motion to rest and the stick disarmed: the common part of all
     /// stops (keys, pad, signals, link faults, a screen too small).
     fn stop_motion(&mut self, now_s: f64, why: &str) {
+        // A stop ends a referencing (the drive ends it too); the operator
+        // starts it again.
+        self.referencing = None;
         self.cancel_assist(now_s, why);
         self.cancel_modifiers(now_s, why);
         self.jog.stop_all(now_s);
@@ -1542,6 +1579,18 @@ impl Model {
 
     fn confirm(&mut self, p: Pending, now_s: f64) {
         match p {
+            Pending::Reference => {
+                if self.estop || self.hold || self.exchange.is_some() || !self.unreferenced() {
+                    return;
+                }
+                self.stop_motion(now_s, "referencing");
+                self.referencing = Some(None);
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "REFERENCING: each cart in turn to its limit switches and home".into(),
+                );
+            }
             Pending::StartExchange => {
                 // Checked again: the prompt may have waited while something
                 // started or stopped.
@@ -1762,6 +1811,22 @@ impl Model {
                     self.pending = Some(Pending::StartExchange);
                 }
             }
+            Action::Reference => {
+                if self.referencing.is_some() {
+                    return;
+                }
+                if !self.unreferenced() {
+                    self.log(now_s, Severity::Info, "the carts are referenced".into());
+                } else if self.estop || self.hold || self.exchange.is_some() {
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "referencing refused: end the stop first".into(),
+                    );
+                } else {
+                    self.pending = Some(Pending::Reference);
+                }
+            }
             Action::Confirm => {
                 if self.exchange.is_some() {
                     self.exchange_go_on(now_s);
@@ -1910,6 +1975,21 @@ impl Model {
 
     fn control(&mut self, r: ControlReport, now_s: f64) {
         let t = r.time_s;
+        if let (Some(shown), Some(d)) = (self.referencing, &r.drive) {
+            if d.reference != shown && d.reference.is_some() {
+                let phase = d.reference.map(|p| p.describe()).unwrap_or_default();
+                self.log(t, Severity::Info, format!("referencing: {phase}"));
+                self.referencing = Some(d.reference);
+            } else if d.reference.is_none() && shown.is_some() {
+                // The drive ended it: done, or a stop.
+                self.referencing = None;
+                if d.unreferenced {
+                    self.log(t, Severity::Warning, "referencing ended unfinished".into());
+                } else {
+                    self.log(t, Severity::Info, "carts referenced: READY".into());
+                }
+            }
+        }
         if let Some(d) = &r.drive {
             if d.handover {
                 self.log(

@@ -37,7 +37,7 @@ impl Theme {
                     .add_modifier(Modifier::BOLD),
                 strong,
             ),
-            Mode::Hold => self.pick(
+            Mode::Hold | Mode::Unreferenced => self.pick(
                 Style::new()
                     .fg(Color::Black)
                     .bg(Color::Yellow)
@@ -51,7 +51,7 @@ impl Theme {
                     .add_modifier(Modifier::BOLD),
                 strong,
             ),
-            Mode::Exchange => self.pick(
+            Mode::Exchange | Mode::Referencing => self.pick(
                 Style::new()
                     .fg(Color::White)
                     .bg(Color::Magenta)

@@ -3,7 +3,7 @@
 use super::keys::Action;
 use super::model::{CHART_WINDOW_S, Model};
 use crate::drive::{self, ExchangeRequest};
-use crate::robot::{Axis, AxisCommand, CartId, PerAxis};
+use crate::robot::{Axis, AxisCommand, CartId, PerAxis, Reference};
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Alignment, Constraint, Layout, Rect};
 use ratatui::style::Style;
@@ -318,11 +318,18 @@ fn cart_panel(m: &Model, cart: CartId, area: Rect, buf: &mut Buffer) {
             Axis::Translation => ("T ", "mm ", 2),
             Axis::Rotation => ("R ", "deg", 1),
         };
-        lines.push(Line::from(format!(
-            "{name}{} {:+7.prec$} {unit}",
-            stroke_bar(bar_w, p.half_stroke(), usable(axis), c.axes[axis].position),
-            c.axes[axis].position,
-        )));
+        // An unreferenced cart's position is its drivers' count from
+        // power-up: no place in the stroke to draw.
+        let line = match c.reference {
+            Reference::Referenced => format!(
+                "{name}{} {:+7.prec$} {unit}",
+                stroke_bar(bar_w, p.half_stroke(), usable(axis), c.axes[axis].position),
+                c.axes[axis].position,
+            ),
+            Reference::Referencing => format!("{name}position unknown: referencing"),
+            Reference::Unreferenced => format!("{name}position unknown: not referenced"),
+        };
+        lines.push(Line::from(line));
     }
     for axis in Axis::ALL {
         let (name, unit) = match axis {

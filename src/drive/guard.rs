@@ -224,6 +224,7 @@ mod tests {
             ),
             grip,
             grip_since_s: 0.0,
+            reference: crate::robot::Reference::Referenced,
         }
     }
 

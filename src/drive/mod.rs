@@ -10,14 +10,16 @@ pub mod exchange;
 pub mod guard;
 mod paper;
 mod predict;
+mod reference;
 
 pub use exchange::{ExchangePhase, ExchangeRequest};
 pub use guard::GuardReport;
+pub use reference::ReferencePhase;
 
 use crate::config::{AxisParams, Config, StrategyName};
 use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState, PerAxis,
-    PerCart, Setpoint, Telemetry,
+    PerCart, Reference, Setpoint, Telemetry,
 };
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +33,12 @@ pub struct Intent {
     /// An instrument exchange: open (go to the loading pose and release) or
     /// close (clamp and finish).
     pub exchange: ExchangeRequest,
+    /// The operator confirmed referencing the carts that are not
+    /// referenced (and, with both grippers open, that no instrument is
+    /// loaded). Without it no cart that is not referenced moves, nor any
+    /// other.
+    #[serde(default)]
+    pub reference: bool,
 }
 
 impl Intent {
@@ -38,6 +46,7 @@ impl Intent {
         velocity: PerAxis::new(0.0, 0.0),
         halt: true,
         exchange: ExchangeRequest::None,
+        reference: false,
     };
 
     pub fn velocity(trans_mm_s: f64, rot_deg_s: f64) -> Self {
@@ -45,6 +54,7 @@ impl Intent {
             velocity: PerAxis::new(trans_mm_s, rot_deg_s),
             halt: false,
             exchange: ExchangeRequest::None,
+            reference: false,
         }
     }
 
@@ -217,6 +227,15 @@ pub struct DriveOutput {
     /// strategy keeps up.
     pub shortfall: PerAxis<f64>,
     pub guard: GuardReport,
+    /// The referencing in progress, if any.
+    #[serde(default)]
+    pub reference: Option<ReferencePhase>,
+    /// Ask the firmware to reference this cart now.
+    #[serde(default)]
+    pub reference_request: Option<CartId>,
+    /// Some cart is not referenced: nothing moves.
+    #[serde(default)]
+    pub unreferenced: bool,
 }
 
 impl DriveOutput {
@@ -234,6 +253,7 @@ pub struct Drive {
     last: Setpoint,
     handovers: u64,
     exchange: Option<exchange::Exchange>,
+    referencing: Option<reference::Referencing>,
     /// Translation (mm) and rotation (deg) of the loading pose.
     loading_pose: PerAxis<f64>,
     /// The setpoints on their way to the robot, to decide on the state in
@@ -258,6 +278,7 @@ impl Drive {
             },
             handovers: 0,
             exchange: None,
+            referencing: None,
             loading_pose: PerAxis::new(0.0, config.rotation.loading_angle_deg),
             predictor: predict::Predictor::default(),
             grip_changed_s: None,
@@ -321,7 +342,32 @@ impl Drive {
             ));
         }
         let exchanging = self.exchange.is_some();
+        // Referencing: asked for by the operator while a cart is not
+        // referenced; a halt or the operator's withdrawal ends it.
+        let unreferenced = CartId::ALL
+            .iter()
+            .any(|&c| measured.carts[c].reference != Reference::Referenced);
+        if intent.halt || !intent.reference {
+            self.referencing = None;
+        } else if self.referencing.is_none() && unreferenced && !exchanging {
+            self.referencing = Some(reference::Referencing::new(measured));
+        }
+        let mut reference_request = None;
         let (mut step, commanded) = if intent.halt {
+            (self.halt_step(), PerAxis::new(0.0, 0.0))
+        } else if let Some(r) = &mut self.referencing {
+            let (setpoint, ask) = r.step(measured, &self.last);
+            reference_request = ask;
+            let step = StrategyStep {
+                setpoint,
+                leader: self.strategy.leader(),
+                phase: Phase::Halted,
+                swapped: false,
+                usable_end: PerAxis::new(None, None),
+            };
+            (step, PerAxis::new(0.0, 0.0))
+        } else if unreferenced {
+            // No motion before referencing: every axis holds, grips kept.
             (self.halt_step(), PerAxis::new(0.0, 0.0))
         } else if let Some(ex) = &mut self.exchange {
             let setpoint = ex.step(intent.exchange, telemetry, &self.params);
@@ -359,6 +405,13 @@ impl Drive {
         if step.swapped {
             self.handovers += 1;
         }
+        let reference_now = self.referencing.map(|r| r.phase);
+        if reference_now == Some(ReferencePhase::Done) {
+            // Both referenced: driving starts afresh from the grippers as
+            // they are.
+            self.referencing = None;
+            self.strategy = strategy(self.strategy.name());
+        }
         let phase_now = self.exchange.map(|e| e.phase);
         // Done stays reported until the console has seen it (its request
         // falls back to none); driving then resumes afresh with both carts
@@ -379,6 +432,9 @@ impl Drive {
             exchange: if exchanging { phase_now } else { None },
             shortfall,
             guard,
+            reference: reference_now,
+            reference_request,
+            unreferenced,
         }
     }
 

@@ -6,11 +6,11 @@
 
 use super::protocol::{
     Decoder, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry,
-    fingerprint, state,
+    fingerprint, reference, state,
 };
 use crate::config::Config;
 use crate::robot::{
-    AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
+    Axis, AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
 };
 use crate::sim::SimRobot;
 
@@ -44,7 +44,22 @@ pub struct FirmwareSim {
     pub lie: Option<Lie>,
 
     faults_seen: usize,
+    /// Per cart: referencing as reported (`protocol::reference`).
+    reference: [u8; 2],
+    /// Per cart and axis: where the cart really is minus where its driver
+    /// counts it (a stepper driver counts from where it stood at power-up;
+    /// 0 once referenced).
+    offset: PerCart<PerAxis<f64>>,
+    /// Per cart and axis while referencing: its limit switch found.
+    switch_found: PerCart<PerAxis<bool>>,
 }
+
+/// Referencing: each axis moves towards the rear end of its stroke at
+/// this speed (mm/s, deg/s) until its limit switch closes.
+pub const HOMING_SPEED: PerAxis<f64> = PerAxis::new(5.0, 10.0);
+
+/// The limit switches close this far inside the rear hard end (mm, deg).
+pub const SWITCH_INSET: PerAxis<f64> = PerAxis::new(1.0, 3.0);
 
 /// Telemetry a broken firmware might send (fault injection).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -134,7 +149,40 @@ impl FirmwareSim {
             decoder: Decoder::new(),
             time_s: 0.0,
             booted_at_s: 0.0,
+            reference: [reference::REFERENCED; 2],
+            offset: PerCart([PerAxis::new(0.0, 0.0); 2]),
+            switch_found: PerCart([PerAxis::new(false, false); 2]),
         }
+    }
+
+    /// As a robot powers up: each cart wherever it was left (drawn from
+    /// `seed`, anywhere clear of the switches), its drivers counting from
+    /// there, not referenced.
+    pub fn boot_unreferenced(&mut self, config: &Config, seed: u64) {
+        let axes = config.axes();
+        let mut x = seed | 1;
+        let mut draw = || {
+            // xorshift64*: any spread will do, reproducibly.
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for c in CartId::ALL {
+            let mut at = PerAxis::new(0.0, 0.0);
+            for a in Axis::ALL {
+                let room = axes[a].half_stroke() - SWITCH_INSET[a] - 0.5;
+                at[a] = (2.0 * draw() - 1.0) * room;
+            }
+            self.sim.place_cart(c, at.trans, at.rot);
+            self.offset[c] = at;
+            self.reference[c.index()] = reference::UNREFERENCED;
+        }
+    }
+
+    /// How cart `c` is referenced (`protocol::reference`).
+    pub fn reference(&self, c: CartId) -> u8 {
+        self.reference[c.index()]
     }
 
     pub fn state(&self) -> u8 {
@@ -224,11 +272,79 @@ impl FirmwareSim {
                         self.state = state::DISARMED;
                     }
                 }
+                Message::Reference { cart } => {
+                    // Only armed, only a released cart told to stay so,
+                    // one cart at a time: referencing moves the cart over
+                    // its stroke, which it must not do holding anything.
+                    let Some(&c) = CartId::ALL.get(usize::from(cart)) else {
+                        continue;
+                    };
+                    let released = self.sim.telemetry().carts[c].grip == GripState::Released
+                        && self.setpoint.carts[c].grip == GripCommand::Release;
+                    let busy = self.reference.contains(&reference::REFERENCING);
+                    if self.state == state::ARMED && released && !busy {
+                        self.reference[c.index()] = reference::REFERENCING;
+                        self.switch_found[c] = PerAxis::new(false, false);
+                    }
+                }
                 // A firmware ignores what only it sends.
                 Message::HelloReply { .. } | Message::Telemetry { .. } => {}
             }
         }
         out
+    }
+
+    /// What the carts do this cycle: the setpoint in force, except that an
+    /// unreferenced cart's axes hold (no motion before referencing; its
+    /// gripper still obeys), and a referencing cart follows its procedure,
+    /// its gripper released: each axis to its rear limit switch at the
+    /// homing speed, where its count is set to the switch's place; then
+    /// home, the centre. A setpoint that expired pauses it.
+    fn acting(&mut self, expired: bool) -> Setpoint {
+        let mut acting = self.setpoint;
+        let physical = self.sim.telemetry();
+        for c in CartId::ALL {
+            match self.reference[c.index()] {
+                reference::REFERENCED => {}
+                reference::UNREFERENCED => {
+                    acting.carts[c].axes =
+                        PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0));
+                }
+                _ => {
+                    acting.carts[c].grip = GripCommand::Release;
+                    let axes = self.sim.params().axes;
+                    for a in Axis::ALL {
+                        let switch = -(axes[a].half_stroke() - SWITCH_INSET[a]);
+                        if !self.switch_found[c][a] && physical.carts[c].axes[a].position <= switch
+                        {
+                            // The switch closes: the count is set to where it is.
+                            self.switch_found[c][a] = true;
+                            self.offset[c][a] = 0.0;
+                        }
+                    }
+                    let found = self.switch_found[c];
+                    for a in Axis::ALL {
+                        acting.carts[c].axes[a] = if expired {
+                            AxisCommand::Velocity(0.0)
+                        } else if !found[a] {
+                            AxisCommand::Velocity(-HOMING_SPEED[a])
+                        } else if found.trans && found.rot {
+                            AxisCommand::Position(0.0)
+                        } else {
+                            AxisCommand::Velocity(0.0)
+                        };
+                    }
+                    let home = Axis::ALL.iter().all(|&a| {
+                        let s = physical.carts[c].axes[a];
+                        s.position == 0.0 && s.velocity == 0.0
+                    });
+                    if found.trans && found.rot && home {
+                        self.reference[c.index()] = reference::REFERENCED;
+                    }
+                }
+            }
+        }
+        acting
     }
 
     /// Its motors accelerate and brake only at `fraction` of what it reports
@@ -253,8 +369,17 @@ impl FirmwareSim {
             self.state = state::WATCHDOG;
             self.watchdog_trips = self.watchdog_trips.saturating_add(1);
         }
+        // A stop ends a referencing unfinished: that cart is not referenced.
+        if self.state != state::ARMED {
+            for r in &mut self.reference {
+                if *r == reference::REFERENCING {
+                    *r = reference::UNREFERENCED;
+                }
+            }
+        }
         // A setpoint past its ttl: brake, grips kept; the next one resumes.
-        if self.state != state::ARMED || now_s > self.valid_until_s {
+        let expired = self.state != state::ARMED || now_s > self.valid_until_s;
+        if expired {
             self.hold();
         }
         // Both grippers told to open only happens in an exchange.
@@ -264,16 +389,18 @@ impl FirmwareSim {
         self.sim.set_exchange(both_open);
         let dt = now_s - self.time_s;
         if dt > 0.0 {
-            self.sim.step(&self.setpoint, dt.min(0.1));
+            let acting = self.acting(expired);
+            self.sim.step(&acting, dt.min(0.1));
             self.time_s = now_s;
         }
         let t = self.sim.telemetry();
         let cart = |c: CartId| {
             let s = t.carts[c];
             WireCartTelemetry {
-                trans_mm: s.axes.trans.position as f32,
+                // As its drivers count.
+                trans_mm: (s.axes.trans.position - self.offset[c].trans) as f32,
                 trans_mm_s: s.axes.trans.velocity as f32,
-                rot_deg: s.axes.rot.position as f32,
+                rot_deg: (s.axes.rot.position - self.offset[c].rot) as f32,
                 rot_deg_s: s.axes.rot.velocity as f32,
                 grip: grip_code(s.grip),
                 // As a Tic does: safe start holds its motor until the
@@ -283,6 +410,7 @@ impl FirmwareSim {
                 } else {
                     super::serial::TIC_SAFE_START_VIOLATION
                 },
+                reference: self.reference[c.index()],
             }
         };
         let mut carts = [cart(CartId::A), cart(CartId::B)];

@@ -91,6 +91,9 @@ pub trait Link: Send {
     }
     /// The operator re-arms after a fault (the firmware's "exit safe start").
     fn arm(&mut self) {}
+    /// Asks the robot to reference a cart (a robot whose positions are
+    /// always known does nothing).
+    fn reference(&mut self, _cart: crate::robot::CartId) {}
     /// An exchange has opened both grippers on purpose (or closed them again).
     fn set_exchange(&mut self, _instrument_free: bool) {}
     /// Setpoints from now on go out enabled or not (enable = 0: the robot

@@ -74,8 +74,11 @@ impl TelemetryMonitor {
                         now.push(((kind, Some(c), Some(axis)), d));
                     }
                 }
+                // An unreferenced cart's position is its drivers' count
+                // from power-up, not a place in the stroke.
                 let pos = carts[c].axes[axis].position;
-                if pos.abs() >= self.half_stroke[axis] - AT_END[axis] {
+                let referenced = carts[c].reference == crate::robot::Reference::Referenced;
+                if referenced && pos.abs() >= self.half_stroke[axis] - AT_END[axis] {
                     now.push(((FaultKind::HardEnd, Some(c), Some(axis)), v(c).abs()));
                 }
             }
@@ -120,6 +123,7 @@ mod tests {
             ),
             grip,
             grip_since_s: 0.0,
+            reference: crate::robot::Reference::Referenced,
         }
     }
 

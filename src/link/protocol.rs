@@ -21,9 +21,10 @@ cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same
 setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
 arm 0x03: seq u32
+reference 0x04: cart u8
 telemetry 0x82: applied_seq u32, firmware_time_ms u32, \
-cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8, driver_errors u16; cart b: the same; \
-state u8, watchdog_trips u16, bad_frames u16
+cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8, driver_errors u16, reference u8; \
+cart b: the same; state u8, watchdog_trips u16, bad_frames u16
 ";
 
 /// Longest payload (message and CRC) a decoder accepts.
@@ -97,6 +98,18 @@ pub struct WireCartTelemetry {
     /// 0 released, 1 clamping, 2 clamped, 3 releasing.
     pub grip: u8,
     pub driver_errors: u16,
+    /// 0 not referenced, 1 referencing, 2 referenced (see `reference`).
+    pub reference: u8,
+}
+
+/// A cart's referencing as telemetry reports it.
+pub mod reference {
+    /// Positions are counted from wherever the cart stood at power-up.
+    pub const UNREFERENCED: u8 = 0;
+    /// The firmware is finding the cart's limit switches.
+    pub const REFERENCING: u8 = 1;
+    /// Positions are from home, as the wire defines them.
+    pub const REFERENCED: u8 = 2;
 }
 
 /// The robot's parameters, as the firmware reports them.
@@ -158,6 +171,10 @@ pub enum Message {
     },
     Arm {
         seq: u32,
+    },
+    /// Asks the firmware to reference a cart (0 A, 1 B).
+    Reference {
+        cart: u8,
     },
     Telemetry {
         applied_seq: u32,
@@ -282,7 +299,8 @@ fn body_len(kind: u8) -> Option<usize> {
         0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 * 4 + 2 * (2 + 2),
         0x02 => 4 + 2 + 1 + 2 * 11,
         0x03 => 4,
-        0x82 => 4 + 4 + 2 * 19 + 1 + 2 + 2,
+        0x04 => 1,
+        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2,
         _ => return None,
     })
 }
@@ -294,6 +312,7 @@ impl Message {
             Message::HelloReply { .. } => 0x81,
             Message::Setpoint { .. } => 0x02,
             Message::Arm { .. } => 0x03,
+            Message::Reference { .. } => 0x04,
             Message::Telemetry { .. } => 0x82,
         }
     }
@@ -369,6 +388,7 @@ impl Message {
                 }
             }
             Message::Arm { seq } => w.u32(*seq),
+            Message::Reference { cart } => w.u8(*cart),
             Message::Telemetry {
                 applied_seq,
                 firmware_time_ms,
@@ -385,6 +405,7 @@ impl Message {
                     }
                     w.u8(c.grip);
                     w.u16(c.driver_errors);
+                    w.u8(c.reference);
                 }
                 w.u8(*state);
                 w.u16(*watchdog_trips);
@@ -502,6 +523,7 @@ impl Message {
                 }
             }
             0x03 => Message::Arm { seq: r.u32() },
+            0x04 => Message::Reference { cart: r.u8() },
             _ => {
                 let applied_seq = r.u32();
                 let firmware_time_ms = r.u32();
@@ -512,6 +534,7 @@ impl Message {
                     rot_deg_s: r.f32(),
                     grip: r.u8(),
                     driver_errors: r.u16(),
+                    reference: r.u8(),
                 };
                 let a = cart();
                 let b = cart();

@@ -30,6 +30,9 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
         fw.protocol_version = v;
     }
     fw.cycle_ms = args.cycle_ms;
+    if !args.referenced {
+        fw.boot_unreferenced(config, u64::from(boot_id));
+    }
     let cycle = Duration::from_millis(u64::from(args.cycle_ms));
     writeln!(out, "roboevi firmware simulator on {path}")
         .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))

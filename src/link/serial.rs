@@ -12,7 +12,7 @@ use crate::config::Config;
 use crate::control::Clock;
 use crate::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
-    Setpoint, Telemetry,
+    Reference, Setpoint, Telemetry,
 };
 use std::collections::VecDeque;
 use std::io::{Read, Write};
@@ -546,6 +546,11 @@ impl Link for SerialLink {
             ),
             grip: grip(c.grip),
             grip_since_s: grips[i].1,
+            reference: match c.reference {
+                super::protocol::reference::REFERENCED => Reference::Referenced,
+                super::protocol::reference::REFERENCING => Reference::Referencing,
+                _ => Reference::Unreferenced,
+            },
         };
         let telemetry = Telemetry {
             time_s: now_s,
@@ -637,6 +642,15 @@ impl Link for SerialLink {
 
     fn setpoint_ttl_s(&self) -> f64 {
         f64::from(self.ttl_ms) / 1000.0
+    }
+
+    fn reference(&mut self, cart: CartId) {
+        let _ = self.to_port.try_send(
+            Message::Reference {
+                cart: cart.index() as u8,
+            }
+            .encode(),
+        );
     }
 
     fn latency_s(&self) -> f64 {

@@ -340,6 +340,7 @@ impl SimRobot {
             axes: c.axes,
             grip: c.gripper.state,
             grip_since_s: c.gripper.state_since_s,
+            reference: crate::robot::Reference::Referenced,
         };
         Telemetry {
             time_s: self.time_s,
