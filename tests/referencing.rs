@@ -305,3 +305,53 @@ fn the_firmware_moves_no_unreferenced_cart() {
     assert_eq!(after.carts[CartId::B].grip, GripState::Released);
     assert_eq!(fw.reference(CartId::A), reference::UNREFERENCED);
 }
+
+/// With no instrument held (both grippers open), both carts reference in
+/// turn and no gripper is ever told to clamp.
+#[test]
+fn with_no_instrument_both_carts_reference_with_their_grippers_open() {
+    let config = Config::default();
+    let mut fw = FirmwareSim::new(&config, 5);
+    fw.boot_unreferenced(&config, 3);
+    fw.boot_with_grippers_open();
+    let mut host = Host::new(&config);
+    let confirmed = Intent {
+        reference: true,
+        ..Intent::velocity(0.0, 0.0)
+    };
+    let mut t = 0.0;
+    let mut phases = Vec::new();
+    loop {
+        let (_, o) = host.cycle(&mut fw, t, &confirmed);
+        if !o.unreferenced && o.reference.is_none() {
+            break;
+        }
+        for c in CartId::ALL {
+            assert_eq!(
+                o.setpoint.carts[c].grip,
+                GripCommand::Release,
+                "{:?}",
+                o.reference
+            );
+        }
+        if let Some(p) = o.reference
+            && phases.last() != Some(&p)
+        {
+            phases.push(p);
+        }
+        t += 0.005;
+        assert!(t < 30.0, "not referenced within 30 s: {phases:?}");
+    }
+    use roboevi::drive::ReferencePhase::*;
+    assert_eq!(
+        phases,
+        [
+            Requested(CartId::A),
+            Homing(CartId::A),
+            Requested(CartId::B),
+            Homing(CartId::B),
+            Done
+        ]
+    );
+    assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
+}

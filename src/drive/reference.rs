@@ -116,8 +116,15 @@ impl Referencing {
             Clamps(c) if grip(c) == GripState::Clamped => self.next(tel),
             p => p,
         };
-        // Grips: as they were, except what the phase changes.
-        let mut grips = PerCart(CartId::ALL.map(|c| last.carts[c].grip));
+        // Grips: as they were, except what the phase changes; with no
+        // instrument, both open throughout.
+        let mut grips = PerCart(CartId::ALL.map(|c| {
+            if self.held {
+                last.carts[c].grip
+            } else {
+                GripCommand::Release
+            }
+        }));
         match self.phase {
             HolderClamps(h) => grips[h] = GripCommand::Clamp,
             Releases(c) | Requested(c) | Homing(c) => {

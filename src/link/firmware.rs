@@ -180,6 +180,16 @@ impl FirmwareSim {
         }
     }
 
+    /// Both grippers open at power-up, as a firmware restarted during an
+    /// exchange leaves them (for tests).
+    pub fn boot_with_grippers_open(&mut self) {
+        for c in CartId::ALL {
+            self.setpoint.carts[c].grip = GripCommand::Release;
+            self.sim.set_gripper(c, GripCommand::Release, 0.0);
+        }
+        self.sim.set_exchange(true);
+    }
+
     /// How cart `c` is referenced (`protocol::reference`).
     pub fn reference(&self, c: CartId) -> u8 {
         self.reference[c.index()]
