@@ -552,6 +552,9 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
     } else if m.hold {
         let hold = items.remove(2);
         items.insert(0, hold);
+    } else if m.unreferenced() && m.referencing.is_none() {
+        // The one way on from here, first.
+        items.insert(0, (k.label(Action::Reference), "reference the carts"));
     }
     let mut spans = Vec::new();
     let mut used = 0usize;
