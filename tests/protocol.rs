@@ -425,11 +425,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
                 ),
                 grip: grip(c.grip),
                 grip_since_s: since[i],
-                reference: match c.reference {
-                    reference::REFERENCED => roboevi::robot::Reference::Referenced,
-                    reference::REFERENCING => roboevi::robot::Reference::Referencing,
-                    _ => roboevi::robot::Reference::Unreferenced,
-                },
+                reference: roboevi::link::serial::reference_state(c.reference),
             }
         };
         let measured = Telemetry {
@@ -438,29 +434,11 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
         };
         let o = drive.step(&intent, &measured);
         seq += 1;
-        let wire = |c: CartId| {
-            let s = o.setpoint.carts[c];
-            let axis = |a: AxisCommand| match a {
-                AxisCommand::Velocity(v) => WireAxis {
-                    position_mode: false,
-                    value: v as f32,
-                },
-                AxisCommand::Position(x) => WireAxis {
-                    position_mode: true,
-                    value: x as f32,
-                },
-            };
-            WireCart {
-                trans: axis(s.axes.trans),
-                rot: axis(s.axes.rot),
-                clamp: s.grip == GripCommand::Clamp,
-            }
-        };
         let sp = Message::Setpoint {
             seq,
             ttl_ms: 10,
             enable: true,
-            carts: [wire(CartId::A), wire(CartId::B)],
+            carts: roboevi::link::serial::wire_carts(&o.setpoint),
         }
         .frame();
         let clamps = [

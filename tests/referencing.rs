@@ -10,7 +10,7 @@ use roboevi::link::firmware::FirmwareSim;
 use roboevi::link::protocol::*;
 use roboevi::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
-    Reference, Telemetry,
+    Telemetry,
 };
 
 /// The host's side of one 5 ms cycle: telemetry in, the drive, the
@@ -63,18 +63,9 @@ impl Host {
                             velocity: f64::from(c.rot_deg_s),
                         },
                     ),
-                    grip: [
-                        GripState::Released,
-                        GripState::Clamping,
-                        GripState::Clamped,
-                        GripState::Releasing,
-                    ][usize::from(c.grip.min(3))],
+                    grip: roboevi::link::serial::grip(c.grip),
                     grip_since_s: self.since[i],
-                    reference: match c.reference {
-                        reference::REFERENCED => Reference::Referenced,
-                        reference::REFERENCING => Reference::Referencing,
-                        _ => Reference::Unreferenced,
-                    },
+                    reference: roboevi::link::serial::reference_state(c.reference),
                 }
             })),
         };
@@ -83,29 +74,11 @@ impl Host {
             fw.receive(&Message::Arm { seq: 1 }.frame(), t);
         }
         self.seq += 1;
-        let wire = |c: CartId| {
-            let s = o.setpoint.carts[c];
-            let axis = |a: AxisCommand| match a {
-                AxisCommand::Velocity(v) => WireAxis {
-                    position_mode: false,
-                    value: v as f32,
-                },
-                AxisCommand::Position(x) => WireAxis {
-                    position_mode: true,
-                    value: x as f32,
-                },
-            };
-            WireCart {
-                trans: axis(s.axes.trans),
-                rot: axis(s.axes.rot),
-                clamp: s.grip == GripCommand::Clamp,
-            }
-        };
         let sp = Message::Setpoint {
             seq: self.seq,
             ttl_ms: 10,
             enable: true,
-            carts: [wire(CartId::A), wire(CartId::B)],
+            carts: roboevi::link::serial::wire_carts(&o.setpoint),
         };
         fw.receive(&sp.frame(), t);
         if let Some(c) = o.reference_request {

@@ -253,13 +253,45 @@ fn reader_thread(
 }
 
 /// A grip code (0-3; others are refused before this is asked).
-fn grip(code: u8) -> GripState {
+pub fn grip(code: u8) -> GripState {
     match code {
         1 => GripState::Clamping,
         2 => GripState::Clamped,
         3 => GripState::Releasing,
         _ => GripState::Released,
     }
+}
+
+/// A cart's reference code (`protocol::reference`; others read as not
+/// referenced).
+pub fn reference_state(code: u8) -> Reference {
+    match code {
+        super::protocol::reference::REFERENCED => Reference::Referenced,
+        super::protocol::reference::REFERENCING => Reference::Referencing,
+        _ => Reference::Unreferenced,
+    }
+}
+
+/// A setpoint's carts as the wire carries them.
+pub fn wire_carts(setpoint: &Setpoint) -> [WireCart; 2] {
+    CartId::ALL.map(|c| {
+        let s = setpoint.carts[c];
+        let axis = |a: AxisCommand| match a {
+            AxisCommand::Velocity(v) => WireAxis {
+                position_mode: false,
+                value: v as f32,
+            },
+            AxisCommand::Position(x) => WireAxis {
+                position_mode: true,
+                value: x as f32,
+            },
+        };
+        WireCart {
+            trans: axis(s.axes.trans),
+            rot: axis(s.axes.rot),
+            clamp: s.grip == GripCommand::Clamp,
+        }
+    })
 }
 
 impl SerialLink {
@@ -546,11 +578,7 @@ impl Link for SerialLink {
             ),
             grip: grip(c.grip),
             grip_since_s: grips[i].1,
-            reference: match c.reference {
-                super::protocol::reference::REFERENCED => Reference::Referenced,
-                super::protocol::reference::REFERENCING => Reference::Referencing,
-                _ => Reference::Unreferenced,
-            },
+            reference: reference_state(c.reference),
         };
         let telemetry = Telemetry {
             time_s: now_s,
@@ -601,24 +629,6 @@ impl Link for SerialLink {
             self.arm();
         }
         self.seq = self.seq.wrapping_add(1);
-        let cart = |c: CartId| {
-            let s = setpoint.carts[c];
-            let axis = |a: AxisCommand| match a {
-                AxisCommand::Velocity(v) => WireAxis {
-                    position_mode: false,
-                    value: v as f32,
-                },
-                AxisCommand::Position(x) => WireAxis {
-                    position_mode: true,
-                    value: x as f32,
-                },
-            };
-            WireCart {
-                trans: axis(s.axes.trans),
-                rot: axis(s.axes.rot),
-                clamp: s.grip == GripCommand::Clamp,
-            }
-        };
         self.sent.push_back((self.seq, self.clock.now_s()));
         if self.sent.len() > 256 {
             self.sent.pop_front();
@@ -627,7 +637,7 @@ impl Link for SerialLink {
             seq: self.seq,
             ttl_ms: self.ttl_ms,
             enable: self.enabled,
-            carts: [cart(CartId::A), cart(CartId::B)],
+            carts: wire_carts(setpoint),
         }
         .encode();
         self.to_port.try_send(frame).map_err(|e| {
