@@ -11,6 +11,7 @@
 use crate::config::InstrumentProfile;
 use crate::config::{Config, StrategyName};
 use crate::drive::{Drive, DriveOutput, ExchangePhase, ExchangeRequest, Intent};
+pub use crate::link::Clock;
 use crate::link::{Link, LinkError, LinkHealth};
 use crate::robot::{Axis, CartId, GripState, PerAxis, Telemetry};
 use std::collections::VecDeque;
@@ -146,30 +147,6 @@ impl OperatorCommand {
 
     fn fraction(&self, j: AxisJog, now_s: f64, period_s: f64) -> f64 {
         (j.until_s - now_s).clamp(0.0, period_s) / period_s
-    }
-}
-
-/// A console clock: seconds since the console started.
-#[derive(Clone, Copy, Debug)]
-pub struct Clock {
-    start: Instant,
-}
-
-impl Clock {
-    pub fn start() -> Self {
-        Clock {
-            start: Instant::now(),
-        }
-    }
-
-    pub fn now_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
-    }
-}
-
-impl Default for Clock {
-    fn default() -> Self {
-        Clock::start()
     }
 }
 

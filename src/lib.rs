@@ -4,16 +4,15 @@
 //! control) -> link (simulator or serial firmware) -> telemetry -> model ->
 //! screen. The drive and the simulator are pure: time is passed in.
 
-pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod console;
 pub mod control;
 pub mod drive;
 pub mod experiment;
-pub mod limits;
+pub mod input;
 pub mod link;
+pub mod protocol;
 pub mod record;
 pub mod robot;
 pub mod sim;
-pub mod tracking;

@@ -304,3 +304,33 @@ pub fn follow(s: &mut AxisTelemetry, command: AxisCommand, return_speed: f64, a:
         integrate(s, target, a, h);
     }
 }
+
+/// The parameters of one axis in that axis's unit (mm or deg), times in s.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AxisParams {
+    pub stroke: f64,
+    pub return_speed: f64,
+    pub acceleration: f64,
+    pub clamp_time_s: f64,
+    pub release_time_s: f64,
+    pub velocity_limit: f64,
+    pub end_margin: f64,
+    pub match_tolerance: f64,
+}
+
+impl AxisParams {
+    /// Distance from home to either hard end.
+    pub fn half_stroke(&self) -> f64 {
+        self.stroke / 2.0
+    }
+
+    /// Time to change velocity by `dv` at the acceleration limit.
+    pub fn time_to_change_s(&self, dv: f64) -> f64 {
+        dv.abs() / self.acceleration
+    }
+
+    /// Distance to come to rest from velocity `v`.
+    pub fn braking_distance(&self, v: f64) -> f64 {
+        v * v / (2.0 * self.acceleration)
+    }
+}

@@ -157,14 +157,15 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
     // together, no control loop): the same physics gives the same error to
     // within a tenth of a millimetre, and a moving instrument's error is not
     // zero (the one-period lag).
-    let spec = roboevi::tracking::TrackingSpec {
-        trans: Some(roboevi::tracking::Move {
+    let spec = roboevi::experiment::tracking::TrackingSpec {
+        trans: Some(roboevi::experiment::tracking::Move {
             velocity: 10.0,
             distance: 20.0,
         }),
         rot: None,
     };
-    let headless = roboevi::tracking::run(&config, config.drive.strategy, &spec, |_| {});
+    let headless =
+        roboevi::experiment::tracking::run(&config, config.drive.strategy, &spec, |_| {});
     let cell = table.cells.iter().find(|c| c.velocity == 10.0).unwrap();
     assert!(cell.mae > 0.0);
     assert!(

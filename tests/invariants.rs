@@ -8,9 +8,9 @@
 use std::collections::VecDeque;
 
 use proptest::prelude::*;
+use roboevi::config::limits::rest_to_rest_time_s;
 use roboevi::config::{Config, StrategyName};
 use roboevi::drive::{Drive, DriveOutput, Intent};
-use roboevi::limits::rest_to_rest_time_s;
 use roboevi::robot::{Axis, AxisCommand, AxisTelemetry, CartId, GripCommand, PerAxis, Setpoint};
 use roboevi::sim::{self, SimRobot};
 

@@ -7,13 +7,14 @@ use crossterm::event::KeyCode;
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use roboevi::config::Config;
+use roboevi::console::SessionRecorder;
 use roboevi::console::jog::ReleaseMode;
 use roboevi::console::replay::Replay;
 use roboevi::console::theme::Theme;
 use roboevi::console::trial::{Method, Outcome};
 use roboevi::console::{Harness, Input, Model, run};
 use roboevi::control::{ControlLoop, ControlReport};
-use roboevi::record::{Entry, Recorder, Recording, SessionInfo, SessionRecorder};
+use roboevi::record::{Entry, Recorder, Recording, SessionInfo};
 use std::path::PathBuf;
 
 mod common;
@@ -166,7 +167,7 @@ fn trials_are_recorded_and_summarised_per_target_and_method() {
     let (rec, _) = trials_session();
     let _ = std::fs::remove_file(&rec.path);
     assert_eq!(rec.damage, None);
-    let results = roboevi::experiment::command::trial_results(&rec);
+    let results = roboevi::experiment::trials::trial_results(&rec);
     assert_eq!(results.len(), 3, "{results:?}");
     let r1 = &results[0];
     assert_eq!(

@@ -3,7 +3,7 @@
 //! wakes, so the console notices a thread that has died.
 
 use super::model::Msg;
-use super::pad::{PadButton, PadEvent, PadStick};
+use crate::input::pad::{PadButton, PadEvent, PadStick};
 use gilrs::{Axis, Button, EventType, GilrsBuilder};
 use std::time::Duration;
 

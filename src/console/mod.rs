@@ -2,15 +2,17 @@
 
 pub mod gamepad;
 pub mod jog;
-pub mod keys;
+pub mod mode;
 pub mod model;
-pub mod pad;
 pub mod replay;
 pub mod runtime;
+pub mod session;
 pub mod terminal;
 pub mod theme;
 pub mod trial;
 pub mod view;
 
+pub use crate::input::{keys, pad};
 pub use model::{Input, KeyKind, Mode, Model, Msg};
 pub use runtime::{Harness, Runtime, run};
+pub use session::SessionRecorder;

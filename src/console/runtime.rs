@@ -103,7 +103,7 @@ pub fn run<B: Backend>(
             repaint_all(terminal)?;
             let now = rt.now_s();
             model.update(
-                Msg::Input(super::model::Input::Signal(super::model::Signal::Cont)),
+                Msg::Input(crate::input::Input::Signal(crate::input::Signal::Cont)),
                 now,
             );
             rt.send(model.command(now));
@@ -168,7 +168,7 @@ pub struct Harness {
     pub sent: Vec<(f64, OperatorCommand)>,
     pub keep_sent: bool,
     /// Records the session as the terminal console does.
-    pub recorder: Option<crate::record::SessionRecorder>,
+    pub recorder: Option<super::SessionRecorder>,
     /// (taken-in time, read time) of inputs queued with `input_read`.
     late: Vec<(f64, f64)>,
     /// Times at which the console suspended itself.
@@ -207,13 +207,13 @@ impl Harness {
     }
 
     /// Queues an input at virtual time `at_s` (in order).
-    pub fn input(&mut self, at_s: f64, input: super::model::Input) -> &mut Self {
+    pub fn input(&mut self, at_s: f64, input: crate::input::Input) -> &mut Self {
         self.message(at_s, Msg::Input(input))
     }
 
     /// Queues an input read from its device at `read_s` but taken in only
     /// at `at_s` (a console that fell behind).
-    pub fn input_read(&mut self, at_s: f64, read_s: f64, input: super::model::Input) -> &mut Self {
+    pub fn input_read(&mut self, at_s: f64, read_s: f64, input: crate::input::Input) -> &mut Self {
         self.late.push((at_s, read_s));
         self.message(at_s, Msg::Input(input))
     }
@@ -231,7 +231,7 @@ impl Harness {
     }
 
     /// Queues a gamepad event at virtual time `at_s` (in order).
-    pub fn pad(&mut self, at_s: f64, event: super::pad::PadEvent) -> &mut Self {
+    pub fn pad(&mut self, at_s: f64, event: crate::input::pad::PadEvent) -> &mut Self {
         self.message(at_s, Msg::Pad(event))
     }
 

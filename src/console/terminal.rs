@@ -3,14 +3,15 @@
 //! control thread, and the runtime that joins them for the event loop.
 
 use super::jog::ReleaseMode;
-use super::keys::{Action, KeyMap};
-use super::model::{Input, KeyKind, Model, Msg, Signal};
+use super::model::{Model, Msg};
 use super::runtime::{self, AppEvent, Runtime};
 use super::theme::Theme;
 use crate::config::Config;
 use crate::control::{
     Clock, ControlLoop, ControlReport, ControlThread, OperatorCommand, PANIC_HALT, StopLatch,
 };
+use crate::input::keys::{Action, KeyMap};
+use crate::input::{Input, KeyKind, Signal};
 use crate::link::SimLink;
 use crossterm::event::{
     self, Event, KeyEventKind, KeyboardEnhancementFlags, PopKeyboardEnhancementFlags,
@@ -282,7 +283,7 @@ fn spawn_signal_thread(
 }
 
 struct TerminalRuntime {
-    recorder: Option<crate::record::SessionRecorder>,
+    recorder: Option<super::SessionRecorder>,
     clock: Clock,
     rx: Receiver<UiEvent>,
     mailbox: Arc<Mailbox>,
@@ -466,7 +467,7 @@ pub fn run_console(
         Some(dir) => {
             let info = crate::record::SessionInfo::new("console", config, &link_name);
             let path = dir.join(crate::record::file_name("session", info.started_unix_s));
-            Some(crate::record::SessionRecorder::new(
+            Some(super::SessionRecorder::new(
                 crate::record::Recorder::create(&path, &info)?,
             ))
         }
@@ -506,7 +507,7 @@ pub fn run_console(
         let estop = config
             .pad_mapping()
             .map(|m| m.estop)
-            .unwrap_or(super::pad::PadButton::East);
+            .unwrap_or(crate::input::pad::PadButton::East);
         super::gamepad::spawn(
             move |msg| pads.send(UiEvent::Msg(msg)).is_ok(),
             estop,

@@ -2,7 +2,8 @@
 //! the monochrome theme (`NO_COLOR`) keeps the emphasis with bold, reversed
 //! and underlined text.
 
-use super::model::{Mode, Severity};
+use super::mode::Mode;
+use crate::record::events::Severity;
 use crate::robot::GripState;
 use ratatui::style::{Color, Modifier, Style};
 

@@ -1,8 +1,8 @@
 //! The screen, a pure function of the model.
 
-use super::keys::Action;
 use super::model::{CHART_WINDOW_S, Model};
 use crate::drive::{self, ExchangeRequest};
+use crate::input::keys::Action;
 use crate::robot::{Axis, AxisCommand, CartId, PerAxis, Reference};
 use ratatui::buffer::Buffer;
 use ratatui::layout::{Alignment, Constraint, Layout, Rect};
@@ -13,8 +13,7 @@ use ratatui::widgets::{
     Axis as ChartAxis, Block, Chart, Clear, Dataset, GraphType, Paragraph, Widget, Wrap,
 };
 
-pub const MIN_WIDTH: u16 = 80;
-pub const MIN_HEIGHT: u16 = 24;
+pub use super::model::{MIN_HEIGHT, MIN_WIDTH};
 
 impl Widget for &Model {
     fn render(self, area: Rect, buf: &mut Buffer) {

@@ -134,7 +134,7 @@ fn at_rest(cart: &CartTelemetry) -> CartTelemetry {
 fn cycle_demand_s(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
     d.release_time_s
         + 2.0 * p.time_to_change_s(speed)
-        + crate::limits::rest_to_rest_time_s(
+        + crate::config::limits::rest_to_rest_time_s(
             p.stroke - 2.0 * p.end_margin,
             p.acceleration,
             p.return_speed,

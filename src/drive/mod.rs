@@ -102,7 +102,7 @@ impl DriveParams {
             clamp_time_s: c.gripper_clamp_time_s(),
             release_time_s: c.gripper_release_time_s(),
             latency_s: 0.0,
-            setpoint_ttl_s: crate::link::setpoint_ttl_s(c.control_period_s()),
+            setpoint_ttl_s: crate::protocol::setpoint_ttl_s(c.control_period_s()),
         }
     }
 

@@ -6,21 +6,19 @@
 //! report folder gets the table and the figures.
 
 pub mod analyze;
-pub mod command;
 pub mod plot;
 pub mod report;
+pub mod tracking;
+pub mod trials;
 
 use crate::config::Config;
 use crate::control::{AxisJog, ControlLoop, ControlReport, OperatorCommand};
 use crate::drive::ExchangeRequest;
+pub use crate::record::events::{REST_S, Step, StepEvent};
 use crate::record::{Recorder, Topic};
 use crate::robot::{Axis, PerAxis};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
-
-/// At rest before each step's motion, and after it to let the robot settle
-/// (the settle time counts in the error, as in `roboevi sim`).
-pub const REST_S: f64 = 0.5;
 
 /// What to run.
 #[derive(Clone, Debug, PartialEq)]
@@ -173,75 +171,6 @@ pub fn run_order(velocities: &[f64]) -> Vec<f64> {
     let mut v = velocities.to_vec();
     v.sort_by(|a, b| a.abs().total_cmp(&b.abs()).then(b.total_cmp(a)));
     v
-}
-
-/// One velocity held on one axis over a distance.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct Step {
-    pub index: u32,
-    pub instrument: String,
-    pub instrument_index: usize,
-    #[serde(with = "axis_name")]
-    #[schemars(schema_with = "axis_name::schema")]
-    pub axis: Axis,
-    /// Axis units per second, signed.
-    pub velocity: f64,
-    /// Axis units, > 0.
-    pub distance: f64,
-    pub repetition: u32,
-}
-
-impl Step {
-    pub fn motion_s(&self) -> f64 {
-        self.distance / self.velocity.abs()
-    }
-
-    pub fn duration_s(&self) -> f64 {
-        2.0 * REST_S + self.motion_s() + REST_S
-    }
-
-    pub fn label(&self) -> String {
-        format!(
-            "{} {} {:+} {}/s",
-            self.instrument,
-            self.axis.name(),
-            self.velocity,
-            self.axis.unit()
-        )
-    }
-}
-
-mod axis_name {
-    use crate::robot::Axis;
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    pub fn serialize<S: Serializer>(a: &Axis, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(match a {
-            Axis::Translation => "translation",
-            Axis::Rotation => "rotation",
-        })
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Axis, D::Error> {
-        match String::deserialize(d)?.as_str() {
-            "translation" => Ok(Axis::Translation),
-            "rotation" => Ok(Axis::Rotation),
-            other => Err(serde::de::Error::custom(format!("unknown axis {other:?}"))),
-        }
-    }
-
-    pub fn schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
-        schemars::json_schema!({"type": "string", "enum": ["translation", "rotation"]})
-    }
-}
-
-/// A step's start (its motion begins) and end (settled), on `/experiment`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum StepEvent {
-    Start { step: Step },
-    End { index: u32 },
-    Interrupted { index: u32 },
 }
 
 /// One control tick of a step, relative to the step's start.

@@ -2,8 +2,8 @@
 //! velocity and instrument), the overall MAE per axis, the relative error,
 //! as Markdown and CSV, and the figures.
 
+use super::trials::sample_sd;
 use super::{StepResult, plot};
-use crate::console::trial::sample_sd;
 use crate::robot::Axis;
 use serde::Serialize;
 use std::fmt::Write as _;

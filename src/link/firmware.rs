@@ -4,19 +4,17 @@
 //! Pure, with time passed in: `roboevi firmware-sim` runs it on a
 //! pseudo-terminal in real time, tests run it directly.
 
-use super::protocol::{
+use crate::config::Config;
+use crate::protocol::{
     Decoder, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry,
     fingerprint, reference, state,
 };
-use crate::config::Config;
 use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
 };
 use crate::sim::SimRobot;
 
-/// The watchdog's limit without a valid setpoint (or the setpoint's own
-/// time-to-live when shorter).
-pub const WATCHDOG_S: f64 = 0.05;
+pub use crate::protocol::WATCHDOG_S;
 
 pub struct FirmwareSim {
     sim: SimRobot,
@@ -78,7 +76,7 @@ pub enum Lie {
 }
 
 fn wire_to_cart(c: &WireCart) -> CartSetpoint {
-    let axis = |a: super::protocol::WireAxis| {
+    let axis = |a: crate::protocol::WireAxis| {
         let v = if a.value.is_finite() {
             a.value as f64
         } else {
@@ -447,7 +445,7 @@ impl FirmwareSim {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::link::protocol::WireAxis;
+    use crate::protocol::WireAxis;
 
     fn setpoint(seq: u32, v_mm_s: f32) -> Vec<u8> {
         setpoint_grips(seq, v_mm_s, [true, true])

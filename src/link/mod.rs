@@ -3,26 +3,20 @@
 //! writes them. The robot behind the link is the in-process simulator or,
 //! later, the firmware over serial.
 
+mod clock;
 pub mod firmware;
 pub mod monitor;
-pub mod protocol;
 pub mod pty;
 pub mod serial;
 mod sim_link;
 
+pub use crate::protocol;
+pub use crate::protocol::setpoint_ttl_s;
+pub use clock::Clock;
 pub use sim_link::SimLink;
 
 use crate::robot::{PerAxis, Setpoint, Telemetry};
 use std::fmt;
-
-/// How long a setpoint stays valid on the robot: two control periods (so one
-/// late period costs nothing), never longer than the watchdog. Past it the
-/// robot brakes every axis by itself, grips kept, until a newer setpoint
-/// comes; the drive keeps every axis able to stop clear of its hard ends
-/// within this time, so a console that stalls never drives a cart into one.
-pub fn setpoint_ttl_s(control_period_s: f64) -> f64 {
-    (2.0 * control_period_s).min(firmware::WATCHDOG_S)
-}
 
 /// Why the link cannot deliver telemetry.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]

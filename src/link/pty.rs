@@ -1,18 +1,56 @@
 //! `roboevi firmware-sim`: the simulated firmware on a pseudo-terminal, in
 //! real time, so that `roboevi --port /dev/pts/N` drives it like the robot.
 
+use super::Clock;
 use super::firmware::FirmwareSim;
-use crate::cli::{CliError, FirmwareSimArgs};
 use crate::config::Config;
-use crate::control::Clock;
 use std::io::{self, Read, Write};
 use std::time::{Duration, Instant};
 
+/// What the simulated firmware does besides being a good firmware: the
+/// faults it injects and how it boots.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FirmwareSimOptions {
+    /// Report this fingerprint instead of the right one.
+    pub fingerprint: Option<u32>,
+    /// Report this protocol version instead of the right one.
+    pub protocol_version: Option<u16>,
+    /// Drop every Nth frame from the host.
+    pub drop_every: Option<u32>,
+    /// Stop answering this long after the first hello, as if unplugged.
+    pub vanish_after_s: Option<f64>,
+    /// Stop reading the host after this long while still sending telemetry.
+    pub stall_after_s: Option<f64>,
+    /// Restart after this long: new boot id, disarmed.
+    pub reboot_after_s: Option<f64>,
+    /// Flip one bit in every Nth telemetry frame.
+    pub corrupt_every: Option<u32>,
+    /// Send every Nth telemetry frame after the one that follows it.
+    pub reorder_every: Option<u32>,
+    /// Hold every telemetry frame this long before sending it.
+    pub delay_ms: u64,
+    /// Send telemetry that cannot be true, from `lie_after_s` on.
+    pub lie: Option<super::firmware::Lie>,
+    /// The motors accelerate and brake at only this fraction of what is
+    /// reported.
+    pub weak_acceleration: Option<f64>,
+    /// When `lie` starts, after the first hello.
+    pub lie_after_s: Option<f64>,
+    /// Telemetry every this many ms.
+    pub cycle_ms: u16,
+    /// Boot referenced, the carts at home.
+    pub referenced: bool,
+}
+
 #[cfg(unix)]
-pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Result<(), CliError> {
+pub fn serve(
+    config: &Config,
+    args: &FirmwareSimOptions,
+    out: &mut dyn Write,
+) -> Result<(), String> {
     use serialport::SerialPort;
-    let (mut master, slave) = serialport::TTYPort::pair()
-        .map_err(|e| CliError::Runtime(format!("cannot create a pseudo-terminal: {e}")))?;
+    let (mut master, slave) =
+        serialport::TTYPort::pair().map_err(|e| format!("cannot create a pseudo-terminal: {e}"))?;
     let path = slave.name().unwrap_or_default();
     let boot_id =
         std::process::id().wrapping_mul(2_654_435_761) ^ (Instant::now().elapsed().subsec_nanos());
@@ -37,7 +75,7 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
     writeln!(out, "roboevi firmware simulator on {path}")
         .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))
         .and_then(|_| out.flush())
-        .map_err(|e| CliError::Runtime(format!("cannot write the output: {e}")))?;
+        .map_err(|e| format!("cannot write the output: {e}"))?;
     // The slave stays open here too, so the device exists before and
     // between consoles.
     let _slave = slave;
@@ -148,8 +186,6 @@ pub fn serve(config: &Config, args: &FirmwareSimArgs, out: &mut dyn Write) -> Re
 }
 
 #[cfg(not(unix))]
-pub fn serve(_: &Config, _: &FirmwareSimArgs, _: &mut dyn Write) -> Result<(), CliError> {
-    Err(CliError::Runtime(
-        "the firmware simulator needs a Unix pseudo-terminal".into(),
-    ))
+pub fn serve(_: &Config, _: &FirmwareSimOptions, _: &mut dyn Write) -> Result<(), String> {
+    Err("the firmware simulator needs a Unix pseudo-terminal".into())
 }

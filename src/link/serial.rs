@@ -3,13 +3,14 @@
 //! telemetry (positions as the firmware measured them) and hands over
 //! setpoints.
 
-use super::protocol::{
+use super::Clock;
+use super::{Link, LinkError, LinkHealth};
+use crate::config::Config;
+use crate::protocol::{
     Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
     WireCartTelemetry, fingerprint, state,
 };
-use super::{Link, LinkError, LinkHealth};
-use crate::config::Config;
-use crate::control::Clock;
+pub use crate::protocol::{LATENCY_S, MAX_FIRMWARE_CYCLE_MS};
 use crate::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
     Reference, Setpoint, Telemetry,
@@ -20,15 +21,8 @@ use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// Delay from a setpoint sent to it acting on the robot: telemetry is up to
-/// one firmware cycle old and a setpoint waits up to one cycle to be
-/// applied.
-pub const LATENCY_S: f64 = 0.010;
 /// No valid telemetry for this long is a lost link.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
-/// The longest firmware cycle (PROTOCOL.md): telemetry up to one cycle old
-/// and a setpoint waiting up to one cycle make two, within `LATENCY_S`.
-pub const MAX_FIRMWARE_CYCLE_MS: u16 = 5;
 /// A firmware clock this far behind the last telemetry means a restart, not
 /// a late frame.
 const RESTART_JUMP_MS: u32 = 500;
@@ -266,8 +260,8 @@ pub fn grip(code: u8) -> GripState {
 /// referenced).
 pub fn reference_state(code: u8) -> Reference {
     match code {
-        super::protocol::reference::REFERENCED => Reference::Referenced,
-        super::protocol::reference::REFERENCING => Reference::Referencing,
+        crate::protocol::reference::REFERENCED => Reference::Referenced,
+        crate::protocol::reference::REFERENCING => Reference::Referencing,
         _ => Reference::Unreferenced,
     }
 }
@@ -565,7 +559,7 @@ impl Link for SerialLink {
             }
         }
         let grips = self.grips;
-        let cart = |i: usize, c: &super::protocol::WireCartTelemetry| CartTelemetry {
+        let cart = |i: usize, c: &crate::protocol::WireCartTelemetry| CartTelemetry {
             axes: PerAxis::new(
                 AxisTelemetry {
                     position: c.trans_mm as f64,

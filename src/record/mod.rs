@@ -8,13 +8,15 @@
 //! whole once flushed, so a console killed at any point leaves a file that
 //! reads up to its last second.
 
+pub mod events;
 pub mod export;
 pub mod mcap;
 
 use crate::config::Config;
-use crate::console::model::{Input, LogEntry, Model, Msg};
-use crate::console::pad::PadEvent;
 use crate::control::{ControlReport, OperatorCommand};
+use crate::input::Input;
+use crate::input::pad::PadEvent;
+use crate::record::events::LogEntry;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -70,8 +72,8 @@ impl Topic {
     /// very types written, nested types inlined (tools that plot fields read
     /// them without resolving references), doc comments as descriptions.
     pub fn schema(self) -> serde_json::Value {
-        use crate::console::trial::TrialEvent;
-        use crate::experiment::StepEvent;
+        use crate::record::events::StepEvent;
+        use crate::record::events::TrialEvent;
         let settings = schemars::generate::SchemaSettings::draft2020_12().with(|s| {
             s.inline_subschemas = true;
         });
@@ -137,8 +139,8 @@ impl SessionInfo {
         SessionInfo {
             kind: kind.into(),
             version: env!("CARGO_PKG_VERSION").into(),
-            protocol_version: crate::link::protocol::PROTOCOL_VERSION,
-            fingerprint: format!("{:08X}", crate::link::protocol::fingerprint()),
+            protocol_version: crate::protocol::PROTOCOL_VERSION,
+            fingerprint: format!("{:08X}", crate::protocol::fingerprint()),
             link: link.into(),
             started_unix_s: SystemTime::now()
                 .duration_since(UNIX_EPOCH)
@@ -419,97 +421,27 @@ impl Drop for Recorder {
     }
 }
 
-/// What the console's event loop hands the recorder: the message, the model
-/// after it, and the command that followed.
-pub struct SessionRecorder {
-    pub recorder: Recorder,
-    last_command: Option<OperatorCommand>,
-    last_mode: Option<&'static str>,
-    log_seen: u64,
-    trial_seen: usize,
-}
-
 #[derive(Serialize, schemars::JsonSchema)]
-struct InputBody<'a> {
-    input: &'a Input,
+pub(crate) struct InputBody<'a> {
+    pub input: &'a Input,
 }
 #[derive(Serialize, schemars::JsonSchema)]
-struct PadBody<'a> {
-    event: &'a PadEvent,
+pub(crate) struct PadBody<'a> {
+    pub event: &'a PadEvent,
 }
 #[derive(Serialize, schemars::JsonSchema)]
-struct CommandBody<'a> {
-    command: &'a OperatorCommand,
+pub(crate) struct CommandBody<'a> {
+    pub command: &'a OperatorCommand,
 }
 #[derive(Serialize, schemars::JsonSchema)]
-struct ModeBody {
+pub(crate) struct ModeBody {
     /// READY, RUN, HOLD, E-STOP or EXCHANGE.
-    mode: &'static str,
+    pub mode: &'static str,
 }
 #[derive(Serialize, schemars::JsonSchema)]
-struct TextBody<'a> {
-    severity: &'a crate::console::model::Severity,
-    text: &'a str,
-}
-
-impl SessionRecorder {
-    pub fn new(recorder: Recorder) -> Self {
-        SessionRecorder {
-            recorder,
-            last_command: None,
-            last_mode: None,
-            log_seen: 0,
-            trial_seen: 0,
-        }
-    }
-
-    pub fn observe(&mut self, now_s: f64, msg: &Msg, model: &Model, command: &OperatorCommand) {
-        let r = &mut self.recorder;
-        match msg {
-            Msg::Control(report) => r.write_report(report),
-            Msg::Input(input) => r.write(Topic::Input, now_s, &InputBody { input }),
-            Msg::Pad(event) => {
-                // Heartbeats only say the pad thread lives.
-                if *event != PadEvent::Heartbeat {
-                    r.write(Topic::Pad, now_s, &PadBody { event })
-                }
-            }
-            Msg::PadUnavailable(_) | Msg::RecordingProblem(_) | Msg::Tick => {}
-        }
-        // The command's issue time changes every update; record changes of
-        // what it asks.
-        let changed = self.last_command.is_none_or(|c| {
-            OperatorCommand {
-                issued_s: command.issued_s,
-                ..c
-            } != *command
-        });
-        if changed {
-            r.write(Topic::Command, now_s, &CommandBody { command });
-            self.last_command = Some(*command);
-        }
-        let mode = model.mode().label();
-        if self.last_mode != Some(mode) {
-            r.write(Topic::Mode, now_s, &ModeBody { mode });
-            self.last_mode = Some(mode);
-        }
-        let new = (model.log_total - self.log_seen).min(model.log.len() as u64) as usize;
-        for e in model.log.iter().skip(model.log.len() - new) {
-            r.write(
-                Topic::Log,
-                e.time_s,
-                &TextBody {
-                    severity: &e.severity,
-                    text: &e.text,
-                },
-            );
-        }
-        self.log_seen = model.log_total;
-        for e in &model.trials.events[self.trial_seen..] {
-            r.write(Topic::Trial, e.time_s, &EventBody { event: e });
-        }
-        self.trial_seen = model.trials.events.len();
-    }
+pub(crate) struct TextBody<'a> {
+    pub severity: &'a crate::record::events::Severity,
+    pub text: &'a str,
 }
 
 /// A trial's or an experiment step's event.
@@ -528,8 +460,8 @@ pub enum Entry {
     Command(OperatorCommand),
     Log(LogEntry),
     Mode(String),
-    Trial(crate::console::trial::TrialEvent),
-    Experiment(crate::experiment::StepEvent),
+    Trial(crate::record::events::TrialEvent),
+    Experiment(crate::record::events::StepEvent),
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -572,11 +504,11 @@ struct ModeIn {
 }
 #[derive(Deserialize)]
 struct TrialIn {
-    event: crate::console::trial::TrialEvent,
+    event: crate::record::events::TrialEvent,
 }
 #[derive(Deserialize)]
 struct ExperimentIn {
-    event: crate::experiment::StepEvent,
+    event: crate::record::events::StepEvent,
 }
 
 fn parse<T: for<'de> Deserialize<'de>>(data: &[u8]) -> Result<(f64, T), String> {
@@ -620,7 +552,7 @@ fn decode(topic: Topic, data: &[u8]) -> Result<Stamp, String> {
 
 #[derive(Deserialize)]
 struct LogIn {
-    severity: crate::console::model::Severity,
+    severity: crate::record::events::Severity,
     text: String,
 }
 

@@ -6,16 +6,19 @@
 //! file does not have is an error. Every value is checked; each problem is
 //! one line naming the key, the value and the allowed range.
 
-use crate::console::keys::{Action, KeyMap};
-use crate::console::pad::{PadButton, PadMapping};
-use crate::limits::{self, Homing};
+use crate::input::keys::{Action, KeyMap};
+use crate::input::pad::{PadButton, PadMapping};
+pub mod limits;
+
+pub use crate::robot::AxisParams;
 use crate::robot::PerAxis;
+use limits::Homing;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
 
 /// The built-in configuration file.
-pub const DEFAULT_TOML: &str = include_str!("../assets/roboevi.toml");
+pub const DEFAULT_TOML: &str = include_str!("../../assets/roboevi.toml");
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -34,13 +37,37 @@ pub struct Config {
     pub trials: TrialsConfig,
 }
 
+/// How the instrument is moved in a trial (the paper compares both).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Robotic,
+    Manual,
+}
+
+impl Method {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Robotic => "robotic",
+            Method::Manual => "manual",
+        }
+    }
+
+    pub fn other(self) -> Method {
+        match self {
+            Method::Robotic => Method::Manual,
+            Method::Manual => Method::Robotic,
+        }
+    }
+}
+
 /// Navigation trials (see `console::trial`).
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrialsConfig {
     pub targets: Vec<String>,
     pub time_limit_s: f64,
-    pub method: crate::console::trial::Method,
+    pub method: Method,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize, schemars::JsonSchema)]
@@ -119,7 +146,7 @@ pub struct ConsoleConfig {
     pub max_fps: f64,
 }
 
-/// Key names per action (see `console::keys`).
+/// Key names per action (see `input::keys`).
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct KeysConfig {
@@ -291,36 +318,6 @@ pub struct SimConfig {
     pub substep_ms: f64,
 }
 
-/// The parameters of one axis in that axis's unit (mm or deg), times in s.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct AxisParams {
-    pub stroke: f64,
-    pub return_speed: f64,
-    pub acceleration: f64,
-    pub clamp_time_s: f64,
-    pub release_time_s: f64,
-    pub velocity_limit: f64,
-    pub end_margin: f64,
-    pub match_tolerance: f64,
-}
-
-impl AxisParams {
-    /// Distance from home to either hard end.
-    pub fn half_stroke(&self) -> f64 {
-        self.stroke / 2.0
-    }
-
-    /// Time to change velocity by `dv` at the acceleration limit.
-    pub fn time_to_change_s(&self, dv: f64) -> f64 {
-        dv.abs() / self.acceleration
-    }
-
-    /// Distance to come to rest from velocity `v`.
-    pub fn braking_distance(&self, v: f64) -> f64 {
-        v * v / (2.0 * self.acceleration)
-    }
-}
-
 impl Default for Config {
     fn default() -> Self {
         // The built-in file is checked by a unit test, so this cannot fail in
@@ -446,12 +443,12 @@ impl Config {
         // At most 2/5 of the firmware's setpoint lifetime: a robot that gets
         // a setpoint every period never reaches its watchdog, even with a
         // period or two late.
-        let period_max_ms = (0.4 * crate::link::firmware::WATCHDOG_S * 1000.0).round();
+        let period_max_ms = (0.4 * crate::protocol::WATCHDOG_S * 1000.0).round();
         if !(self.control_period_ms >= 0.5 && self.control_period_ms <= period_max_ms) {
             c.problems.push(format!(
                 "control_period_ms = {}: must be between 0.5 and {period_max_ms} ms (the robot's watchdog stops it {:.0} ms after the last setpoint)",
                 fmt_value(self.control_period_ms),
-                crate::link::firmware::WATCHDOG_S * 1000.0
+                crate::protocol::WATCHDOG_S * 1000.0
             ));
         }
         let t = &self.translation;

@@ -27,6 +27,28 @@ cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8,
 cart b: the same; state u8, watchdog_trips u16, bad_frames u16
 ";
 
+/// The firmware's watchdog: without a valid setpoint for this long (or the
+/// setpoint's own time-to-live when shorter) it brakes every axis.
+pub const WATCHDOG_S: f64 = 0.05;
+
+/// The longest firmware cycle a host accepts: telemetry up to one cycle old
+/// and a setpoint waiting up to one cycle make two, within `LATENCY_S`.
+pub const MAX_FIRMWARE_CYCLE_MS: u16 = 5;
+
+/// Delay from a setpoint sent to it acting on the robot: telemetry is up to
+/// one firmware cycle old and a setpoint waits up to one cycle to be
+/// applied.
+pub const LATENCY_S: f64 = 0.010;
+
+/// How long a setpoint stays valid on the robot: two control periods (so one
+/// late period costs nothing), never longer than the watchdog. Past it the
+/// robot brakes every axis by itself, grips kept, until a newer setpoint
+/// comes; the drive keeps every axis able to stop clear of its hard ends
+/// within this time, so a console that stalls never drives a cart into one.
+pub fn setpoint_ttl_s(control_period_s: f64) -> f64 {
+    (2.0 * control_period_s).min(WATCHDOG_S)
+}
+
 /// Longest payload (message and CRC) a decoder accepts.
 pub const MAX_PAYLOAD: usize = 128;
 

@@ -11,7 +11,7 @@
 //! by bisection: it never assumes that holding is monotone beyond that.
 
 use crate::config::{Config, StrategyName};
-use crate::tracking::{self, Move, TrackingReport, TrackingSpec};
+use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
 use serde::Serialize;
 
 /// The motions of the benchmark.
@@ -132,8 +132,8 @@ pub fn strategy_bound(config: &Config, strategy: StrategyName) -> (f64, f64) {
     let axes = config.axes();
     let homing = strategy.homing();
     (
-        crate::limits::acceleration_bound(&axes.trans, homing),
-        crate::limits::acceleration_bound(&axes.rot, homing),
+        crate::config::limits::acceleration_bound(&axes.trans, homing),
+        crate::config::limits::acceleration_bound(&axes.rot, homing),
     )
 }
 

@@ -1,8 +1,11 @@
 //! Command line: what each subcommand takes and does.
 
+pub mod bench;
+mod experiment;
+
+use crate::config::limits::{self, AxisBounds};
 use crate::config::{Config, ConfigError, StrategyName};
-use crate::limits::{self, AxisBounds};
-use crate::tracking::{self, Move, TrackingReport, TrackingSpec};
+use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
 use clap::{Args, Parser, Subcommand};
 use std::fmt;
 use std::io::{BufWriter, Write};
@@ -250,6 +253,28 @@ pub struct FirmwareSimArgs {
     pub referenced: bool,
 }
 
+impl FirmwareSimArgs {
+    /// The options of the firmware simulator these arguments ask for.
+    pub fn options(&self) -> crate::link::pty::FirmwareSimOptions {
+        crate::link::pty::FirmwareSimOptions {
+            fingerprint: self.fingerprint,
+            protocol_version: self.protocol_version,
+            drop_every: self.drop_every,
+            vanish_after_s: self.vanish_after_s,
+            stall_after_s: self.stall_after_s,
+            reboot_after_s: self.reboot_after_s,
+            corrupt_every: self.corrupt_every,
+            reorder_every: self.reorder_every,
+            delay_ms: self.delay_ms,
+            lie: self.lie,
+            weak_acceleration: self.weak_acceleration,
+            lie_after_s: self.lie_after_s,
+            cycle_ms: self.cycle_ms,
+            referenced: self.referenced,
+        }
+    }
+}
+
 fn hex_u32(s: &str) -> Result<u32, String> {
     u32::from_str_radix(s.trim_start_matches("0x"), 16)
         .map_err(|_| format!("'{s}' is not a hexadecimal number"))
@@ -417,24 +442,26 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         Some(Command::Replay(_)) => Err(CliError::Usage(
             "replay needs the terminal: run it as `roboevi replay FILE`".into(),
         )),
-        Some(Command::Export(args)) => crate::experiment::command::export(args, out),
+        Some(Command::Export(args)) => experiment::export(args, out),
         Some(Command::Experiment { which }) => match which {
             ExperimentCommand::Tracking(args) => {
                 let port = cli.port.clone().map(|p| (p, cli.baud));
-                crate::experiment::command::tracking(&config, args, port, out)
+                experiment::tracking(&config, args, port, out)
             }
-            ExperimentCommand::Analyze(args) => crate::experiment::command::analyze(args, out),
-            ExperimentCommand::Trials(args) => crate::experiment::command::trials(args, out),
+            ExperimentCommand::Analyze(args) => experiment::analyze(args, out),
+            ExperimentCommand::Trials(args) => experiment::trials(args, out),
         },
-        Some(Command::FirmwareSim(args)) => crate::link::pty::serve(&config, args, out),
+        Some(Command::FirmwareSim(args)) => {
+            crate::link::pty::serve(&config, &args.options(), out).map_err(CliError::Runtime)
+        }
         Some(Command::Bench {
             which: BenchCommand::Drive { json },
         }) => {
-            let b = crate::bench::drive(&config);
+            let b = bench::drive(&config);
             let text = if *json {
                 serde_json::to_string_pretty(&b).unwrap_or_default()
             } else {
-                crate::bench::drive_text(&b)
+                bench::drive_text(&b)
             };
             writeln!(out, "{text}").map_err(io)
         }
@@ -448,25 +475,20 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                     json,
                 },
         }) => {
-            let b = crate::bench::control_loop(
-                &config,
-                *seconds,
-                *load,
-                !*normal_priority,
-                port.as_deref(),
-            )
-            .map_err(CliError::Runtime)?;
+            let b =
+                bench::control_loop(&config, *seconds, *load, !*normal_priority, port.as_deref())
+                    .map_err(CliError::Runtime)?;
             let text = if *json {
                 serde_json::to_string(&b).unwrap_or_default()
             } else {
-                crate::bench::loop_text(&b)
+                bench::loop_text(&b)
             };
             writeln!(out, "{text}").map_err(io)
         }
         Some(Command::Bench {
             which: BenchCommand::Spin { seconds },
         }) => {
-            crate::bench::spin(*seconds);
+            bench::spin(*seconds);
             Ok(())
         }
         Some(Command::Limits { json }) => {

@@ -1,10 +1,11 @@
 //! The `export` and `experiment` subcommands.
 
-use super::{Pace, Progress, Protocol, Step, Truth, analyze, report};
-use crate::cli::{AnalyzeArgs, AxesChoice, CliError, ExportArgs, TrackingArgs, TrialsArgs};
+use super::{AnalyzeArgs, AxesChoice, CliError, ExportArgs, TrackingArgs, TrialsArgs};
 use crate::config::Config;
-use crate::console::trial::{self, TrialKind, TrialResult};
+use crate::console::trial::TrialKind;
 use crate::control::{Clock, ControlLoop};
+use crate::experiment::trials::{self as trial, trial_results};
+use crate::experiment::{Pace, Progress, Protocol, Step, Truth, analyze, report};
 use crate::record::{self, Entry, Recorder, Recording, SessionInfo};
 use std::io::{BufRead, IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -325,7 +326,7 @@ pub fn tracking(
     let _ = ctrlc::set_handler(|| INTERRUPT.store(true, Ordering::SeqCst));
     INTERRUPT.store(false, Ordering::SeqCst);
     let mut progress = StderrProgress::new();
-    let run = super::run(
+    let run = crate::experiment::run(
         &mut make_control,
         &steps,
         truth,
@@ -469,39 +470,6 @@ pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> 
     }
     writeln!(out, "{}", table.markdown(&source)).map_err(io)?;
     writeln!(out, "report in {}: {}", dir.display(), written.join(", ")).map_err(io)
-}
-
-/// The finished trials of a recording.
-pub fn trial_results(rec: &Recording) -> Vec<TrialResult> {
-    let session = rec
-        .path
-        .file_name()
-        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-    rec.entries
-        .iter()
-        .filter_map(|e| match &e.entry {
-            Entry::Trial(t) => match &t.kind {
-                TrialKind::Ended {
-                    number,
-                    target,
-                    method,
-                    outcome,
-                    duration_s,
-                    branch_insertions,
-                } => Some(TrialResult {
-                    session: session.clone(),
-                    number: *number,
-                    target: target.clone(),
-                    method: *method,
-                    outcome: *outcome,
-                    duration_s: *duration_s,
-                    branch_insertions: *branch_insertions,
-                }),
-                _ => None,
-            },
-            _ => None,
-        })
-        .collect()
 }
 
 pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {

@@ -13,7 +13,7 @@
 //! reach +V again before clamping, and each end of the travel overshoots by
 //! V^2 / (2a); the bound is then found by bisection on V.
 
-use crate::config::AxisParams;
+use crate::robot::AxisParams;
 use serde::Serialize;
 
 /// Where a released follower returns to.
@@ -169,7 +169,7 @@ pub fn axis_bounds(p: &AxisParams, control_period_s: f64) -> AxisBounds {
 /// period: a setpoint's lifetime plus a serial link's delay (the longest of
 /// the links).
 pub fn stall_horizon_s(control_period_s: f64) -> f64 {
-    crate::link::setpoint_ttl_s(control_period_s) + crate::link::serial::LATENCY_S
+    crate::protocol::setpoint_ttl_s(control_period_s) + crate::protocol::LATENCY_S
 }
 
 #[cfg(test)]

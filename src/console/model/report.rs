@@ -1,0 +1,268 @@
+//! Taking in the control loop's reports: telemetry, drive state, link
+//! faults and the log lines they give rise to.
+
+use super::*;
+
+impl Model {
+    /// The event log line of a trial event.
+    pub(super) fn trial_logged(&mut self, e: &TrialEvent) {
+        let text = match &e.kind {
+            TrialKind::Started {
+                number,
+                target,
+                method,
+                time_limit_s,
+            } => format!(
+                "trial {number} started: {target}, {}, limit {time_limit_s:.0} s",
+                method.as_str()
+            ),
+            TrialKind::BranchInsertion { number, count } => {
+                format!("trial {number}: unintended branch insertion {count}")
+            }
+            TrialKind::Ended {
+                number,
+                target,
+                outcome,
+                duration_s,
+                branch_insertions,
+                ..
+            } => format!(
+                "trial {number} {}: {target} in {duration_s:.1} s, {branch_insertions} branch insertions",
+                match outcome {
+                    Outcome::Success => "reached the target",
+                    Outcome::Failure => "failed",
+                    Outcome::TimeLimit => "failed: time limit",
+                }
+            ),
+        };
+        self.log(e.time_s, Severity::Info, text);
+    }
+
+    pub(super) fn control(&mut self, r: ControlReport, now_s: f64) {
+        let t = r.time_s;
+        if let (Some(shown), Some(d)) = (self.referencing, &r.drive) {
+            if d.reference != shown && d.reference.is_some() {
+                let phase = d.reference.map(|p| p.describe()).unwrap_or_default();
+                self.log(t, Severity::Info, format!("referencing: {phase}"));
+                self.referencing = Some(d.reference);
+            } else if d.reference.is_none() && shown.is_some() {
+                // The drive ended it: done, or a stop.
+                self.referencing = None;
+                if d.unreferenced {
+                    self.log(t, Severity::Warning, "referencing ended unfinished".into());
+                } else {
+                    self.log(t, Severity::Info, "carts referenced: READY".into());
+                }
+            }
+        }
+        if let Some(d) = &r.drive {
+            if d.handover {
+                self.log(
+                    t,
+                    Severity::Info,
+                    format!("handover: cart {} leads", d.leader),
+                );
+                self.handover_marks.push_back((t, r.instrument));
+            }
+            let short = d.fell_short();
+            if short && !self.last_short {
+                self.log(
+                    t,
+                    Severity::Warning,
+                    "stroke ran short: instrument slowed".into(),
+                );
+            }
+            self.last_short = short;
+        }
+        if let Some(tel) = &r.telemetry {
+            let grips = PerCart(CartId::ALL.map(|c| tel.carts[c].grip));
+            if let Some(prev) = self.last_grips {
+                for c in CartId::ALL {
+                    if grips[c] != prev[c] {
+                        self.log(t, Severity::Info, format!("cart {c} {}", grips[c].label()));
+                    }
+                }
+            }
+            self.last_grips = Some(grips);
+        }
+        for f in &r.faults {
+            self.fault_count += 1;
+            // A fault is a stop like any other: the robot is held (grips
+            // kept) until the operator has looked and resumes.
+            if self.hold {
+                self.log(t, Severity::Fault, format!("fault: {f}"));
+            } else {
+                self.hold = true;
+                self.stop_motion(now_s, "fault");
+                let key = self.keymap.label(Action::Hold);
+                self.log(
+                    t,
+                    Severity::Fault,
+                    format!("fault: {f}: HOLD; {key} resumes"),
+                );
+            }
+        }
+        if r.stale_command && !self.last_stale {
+            // A stop like any other: nothing that generates motion (an assist,
+            // a correction) resumes by itself when the console comes back.
+            let had_assist = self.assist.is_some();
+            self.stop_motion(now_s, "operator input stale");
+            self.stopped = true;
+            self.log(
+                t,
+                Severity::Warning,
+                if had_assist {
+                    "operator input stale: halted; assists ended".into()
+                } else {
+                    "operator input stale: halted".into()
+                },
+            );
+        }
+        self.last_stale = r.stale_command;
+        // A stale link's age grows every step; any other change of error
+        // (a watchdog trip, then a restart) is news.
+        let error_key = r.link_error.as_ref().map(|e| match e {
+            crate::link::LinkError::Stale { .. } => "stale".to_string(),
+            crate::link::LinkError::Late { .. } => "late".to_string(),
+            e => e.to_string(),
+        });
+        // Reports computed before a re-arm reached the control loop still
+        // carry the fault it cleared.
+        let before_rearm = t < self.rearmed_s + 2.0 * self.settings.control_period_s;
+        match &r.link_error {
+            Some(e) if !(before_rearm || self.hold && self.link_fault) => {
+                // HOLD until the operator re-arms: motion never resumes by
+                // itself; and a fault still there after a re-arm holds again.
+                self.hold = true;
+                self.link_fault = true;
+                self.stop_motion(now_s, "link fault");
+                let key = self.keymap.label(Action::Hold);
+                self.log(
+                    t,
+                    Severity::Fault,
+                    format!("{e}: HOLD; {key} re-arms once the link is back"),
+                );
+            }
+            Some(e) if self.last_link_error.is_some() && error_key != self.last_link_error => {
+                self.log(t, Severity::Fault, format!("{e}"));
+            }
+            None if self.last_link_error.is_some() => {
+                self.log(t, Severity::Info, "link back".into())
+            }
+            _ => {}
+        }
+        self.last_link_error = error_key;
+
+        if self
+            .history
+            .back()
+            .is_none_or(|s| t - s.time_s >= CHART_SAMPLE_S)
+        {
+            self.history.push_back(ChartSample {
+                time_s: t,
+                ideal: r.ideal,
+                actual: r.instrument,
+            });
+        }
+        while self
+            .history
+            .front()
+            .is_some_and(|s| s.time_s < t - CHART_WINDOW_S)
+        {
+            self.history.pop_front();
+        }
+        while self
+            .handover_marks
+            .front()
+            .is_some_and(|&(h, _)| h < t - CHART_WINDOW_S)
+        {
+            self.handover_marks.pop_front();
+        }
+        if let Some(e) = &mut self.exchange {
+            if r.exchange != e.phase {
+                if let Some(p) = r.exchange {
+                    if p != ExchangePhase::Done {
+                        let text = format!("exchange: {}", p.describe());
+                        e.phase = Some(p);
+                        let sev = if p.instrument_free() {
+                            Severity::Warning
+                        } else {
+                            Severity::Info
+                        };
+                        self.log(t, sev, text);
+                    }
+                }
+            }
+            let e = self.exchange.unwrap_or_else(|| unreachable!());
+            // Only the drive says an exchange is over: a report without
+            // telemetry (the drive not stepped) says nothing of it.
+            let finished =
+                e.request == ExchangeRequest::Close && r.exchange == Some(ExchangePhase::Done);
+            if finished {
+                let took = t - e.started_s;
+                let text = if e.cancelled {
+                    format!(
+                        "exchange cancelled after {took:.1} s: {} clamped again",
+                        self.profile().name
+                    )
+                } else {
+                    format!(
+                        "exchange done in {took:.1} s: {} loaded",
+                        self.profile().name
+                    )
+                };
+                self.exchange = None;
+                self.stopped = true;
+                self.log(t, Severity::Info, text);
+                if !e.cancelled {
+                    // The chart is the loaded instrument's: the next one's
+                    // depth and angle count afresh, not as a drop.
+                    self.history.clear();
+                    self.handover_marks.clear();
+                }
+                // Its length stops need to know where its tip is.
+                if !e.cancelled && self.profile().max_travel_mm().is_some() {
+                    self.length_typed.clear();
+                    self.pending = Some(Pending::InsertedLength);
+                }
+            }
+        }
+        // At rest, or nothing more to stop: the link is gone (the
+        // firmware's watchdog holds the robot).
+        if self.quitting.is_some() && (r.at_rest || r.link_error.is_some()) {
+            self.quit_done = true;
+        }
+        if self.visible_change(&r) || now_s - self.last_stats_s >= STATS_REFRESH_S {
+            self.last_stats_s = now_s;
+            self.dirty = true;
+        }
+        self.report = Some(r);
+    }
+
+    /// Whether a new report changes what the screen shows.
+    pub(super) fn visible_change(&self, new: &ControlReport) -> bool {
+        let Some(old) = &self.report else { return true };
+        let counts = |h: Option<crate::link::LinkHealth>| {
+            h.map(|h| (h.lost_frames, h.bad_frames_in, h.bad_frames_out))
+        };
+        if counts(old.link_health) != counts(new.link_health) {
+            return true;
+        }
+        let moved = |a: f64, b: f64| (a - b).abs() >= 0.005;
+        match (&old.telemetry, &new.telemetry) {
+            (Some(o), Some(n)) => {
+                CartId::ALL.iter().any(|&c| {
+                    o.carts[c].grip != n.carts[c].grip
+                        || Axis::ALL.iter().any(|&a| {
+                            moved(o.carts[c].axes[a].position, n.carts[c].axes[a].position)
+                                || moved(o.carts[c].axes[a].velocity, n.carts[c].axes[a].velocity)
+                        })
+                }) || old.drive.map(|d| (d.leader, d.phase))
+                    != new.drive.map(|d| (d.leader, d.phase))
+                    || Axis::ALL.iter().any(|&a| moved(old.ideal[a], new.ideal[a]))
+            }
+            (None, None) => false,
+            _ => true,
+        }
+    }
+}

@@ -1,0 +1,292 @@
+//! Modes and stops: what refuses motion, the stop, hold and E-STOP paths,
+//! signals and job control, and the prompts the operator confirms.
+
+use super::*;
+
+impl Model {
+    /// The robot says a cart is not referenced (the drive holds it).
+    pub fn unreferenced(&self) -> bool {
+        self.report
+            .as_ref()
+            .and_then(|r| r.drive)
+            .is_some_and(|d| d.unreferenced)
+    }
+
+    pub(super) fn moving(&self) -> bool {
+        if self.jog.active(self.now_s) || self.pad_moving {
+            return true;
+        }
+        self.report
+            .as_ref()
+            .is_some_and(|r| !r.at_rest && r.drive.is_some_and(|d| d.phase != Phase::Halted))
+            && self.report.as_ref().is_some_and(|r| {
+                Axis::ALL
+                    .iter()
+                    .any(|&a| r.instrument_velocity[a].abs() > 1e-6)
+            })
+    }
+
+    pub(super) fn motion_refusal(&self) -> Option<String> {
+        if self.pending == Some(Pending::InsertedLength) {
+            Some(format!(
+                "state how far the instrument is inserted first (type mm, {})",
+                self.keymap.label(Action::Confirm)
+            ))
+        } else if self.exchange.is_some() {
+            Some("instrument exchange in progress".to_string())
+        } else if self.referencing.is_some() {
+            Some("referencing the carts".to_string())
+        } else if self.unreferenced() && !self.estop && !self.hold {
+            Some(format!(
+                "the carts are not referenced: press {} to reference them",
+                self.keymap.label(Action::Reference)
+            ))
+        } else if self.estop {
+            Some(format!(
+                "E-STOP is latched: press {} to reset",
+                self.keymap.label(Action::Reset)
+            ))
+        } else if self.hold {
+            Some(format!(
+                "HOLD: press {} to resume",
+                self.keymap.label(Action::Hold)
+            ))
+        } else if self.quitting.is_some() {
+            Some("quitting".to_string())
+        } else if let Some((cols, rows)) = self.too_small() {
+            Some(format!(
+                "the terminal is too small to show the robot ({cols}x{rows}, need {}x{})",
+                MIN_WIDTH, MIN_HEIGHT
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Enter or `n` during an exchange: both lead to clamping, the safe
+    /// direction, so they are taken whatever stop is in force. A stop key or
+    /// a reset E-STOP is lifted by them (they are the operator's way on);
+    /// under HOLD or a latched E-STOP the clamping waits for the resume.
+    pub(super) fn exchange_go_on(&mut self, now_s: f64) {
+        let wait = if self.estop {
+            Some(format!(
+                "once E-STOP is reset ({})",
+                self.keymap.label(Action::Reset)
+            ))
+        } else if self.hold {
+            Some(format!(
+                "once resumed from HOLD ({})",
+                self.keymap.label(Action::Hold)
+            ))
+        } else {
+            None
+        };
+        match wait {
+            Some(when) => self.log(
+                now_s,
+                Severity::Warning,
+                format!("exchange: the grippers clamp {when}"),
+            ),
+            None => self.stopped = false,
+        }
+    }
+
+    /// No gripper holds the instrument: Some(false) as the telemetry says
+    /// now, Some(true) as the last telemetry said (none at the moment).
+    pub fn unheld(&self) -> Option<bool> {
+        let none_clamped =
+            |g: PerCart<GripState>| CartId::ALL.iter().all(|&c| g[c] != GripState::Clamped);
+        match self.report.as_ref().and_then(|r| r.telemetry.as_ref()) {
+            Some(tel) => {
+                none_clamped(PerCart(CartId::ALL.map(|c| tel.carts[c].grip))).then_some(false)
+            }
+            None => self.last_grips.filter(|&g| none_clamped(g)).map(|_| true),
+        }
+    }
+
+    /// Whether the console should stop itself now (a job-control stop was
+    /// asked and the robot is at rest, or a second has passed).
+    pub fn take_suspend(&mut self, now_s: f64) -> bool {
+        let Some(since) = self.suspend_asked else {
+            return false;
+        };
+        let at_rest = self.report.as_ref().is_none_or(|r| r.at_rest);
+        if at_rest || now_s - since > 1.0 {
+            self.suspend_asked = None;
+            self.suspended_self = true;
+            return true;
+        }
+        false
+    }
+
+    /// Whether the terminal's modes must be set again.
+    pub fn take_reenter(&mut self) -> bool {
+        std::mem::take(&mut self.reenter)
+    }
+
+    /// Every motion to rest and the stick disarmed: the common part of all
+    /// stops (keys, pad, signals, link faults, a screen too small).
+    pub(super) fn stop_motion(&mut self, now_s: f64, why: &str) {
+        // A stop ends a referencing (the drive ends it too); the operator
+        // starts it again.
+        self.referencing = None;
+        self.cancel_assist(now_s, why);
+        self.cancel_modifiers(now_s, why);
+        self.jog.stop_all(now_s);
+        self.pads.disarm();
+        self.pad_moving = false;
+    }
+
+    pub(super) fn signal(&mut self, sig: Signal, now_s: f64) {
+        match sig {
+            Signal::Tstp => {
+                self.stop_motion(now_s, sig.name());
+                self.hold = true;
+                self.suspend_asked = Some(now_s);
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    format!("{}: HOLD, axes to rest, grips kept; suspending", sig.name()),
+                );
+            }
+            Signal::Cont => {
+                self.stop_motion(now_s, sig.name());
+                self.hold = true;
+                if !std::mem::take(&mut self.suspended_self) {
+                    self.reenter = true;
+                }
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    format!(
+                        "continued: HOLD until {} resumes",
+                        self.keymap.label(Action::Hold)
+                    ),
+                );
+            }
+            _ => {
+                self.stop_motion(now_s, sig.name());
+                if self.ended_by.is_none() {
+                    self.ended_by = Some(sig);
+                    self.ended_in_exchange = self.exchange.is_some();
+                    let text = if self.ended_in_exchange {
+                        format!(
+                            "{}: axes to rest, then the console ends; the exchange stays open, grippers as they are",
+                            sig.name()
+                        )
+                    } else {
+                        format!(
+                            "{}: axes to rest, grips kept, then the console ends",
+                            sig.name()
+                        )
+                    };
+                    self.log(now_s, Severity::Fault, text);
+                }
+                if self.quitting.is_none() {
+                    self.quitting = Some(now_s);
+                }
+            }
+        }
+    }
+
+    pub(super) fn refuse(&mut self, why: String, now_s: f64) {
+        // Once a second at most, however fast the key repeats.
+        if now_s - self.last_refusal_s > 1.0 {
+            self.last_refusal_s = now_s;
+            self.log(now_s, Severity::Warning, format!("motion refused: {why}"));
+        }
+    }
+
+    /// The prompt waiting for the operator, in full.
+    pub fn prompt_text(&self) -> Option<String> {
+        let p = self.pending?;
+        Some(match p {
+            Pending::TrialTarget => {
+                let targets: Vec<String> = self
+                    .trials
+                    .targets
+                    .iter()
+                    .enumerate()
+                    .map(|(i, t)| format!("{} {t}", i + 1))
+                    .collect();
+                format!(
+                    "Trial target: {} ({}; {} switches)",
+                    targets.join(", "),
+                    self.trials.method.as_str(),
+                    self.keymap.label(Action::Trial)
+                )
+            }
+            Pending::InsertedLength => format!(
+                "{}: inserted {}_ mm past the grippers? {} confirms (alone: 0)",
+                self.profile().name,
+                self.length_typed,
+                self.keymap.label(Action::Confirm)
+            ),
+            other => other.prompt().to_string(),
+        })
+    }
+
+    pub(super) fn confirm(&mut self, p: Pending, now_s: f64) {
+        match p {
+            Pending::Reference => {
+                if self.estop || self.hold || self.exchange.is_some() || !self.unreferenced() {
+                    return;
+                }
+                self.stop_motion(now_s, "referencing");
+                self.referencing = Some(None);
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "REFERENCING: each cart in turn to its limit switches and home".into(),
+                );
+            }
+            Pending::StartExchange => {
+                // Checked again: the prompt may have waited while something
+                // started or stopped.
+                if let Some(why) = self.motion_refusal() {
+                    self.refuse(why, now_s);
+                    return;
+                }
+                if self.pad_moving || self.mode() != Mode::Ready {
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "exchange refused: only from rest".into(),
+                    );
+                    return;
+                }
+                self.jog.stop_all(now_s);
+                self.cancel_assist(now_s, "exchange");
+                self.cancel_modifiers(now_s, "exchange");
+                self.exchange = Some(ExchangeUi {
+                    started_s: now_s,
+                    selected: self.instrument,
+                    request: ExchangeRequest::Open,
+                    cancelled: false,
+                    phase: None,
+                });
+                self.stopped = false;
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "EXCHANGE: carts to the loading pose, then both grippers open".into(),
+                );
+            }
+            Pending::Zero => {
+                self.zero_seq += 1;
+                // Marks keep pointing at the same places: shifted into the
+                // new frame, where here is 0.
+                let here = self.position();
+                for m in self.stored[self.instrument].iter_mut().flatten() {
+                    *m = m.zip(here).map(|_, (m, h)| m - h);
+                }
+                self.log(
+                    now_s,
+                    Severity::Info,
+                    format!("{}: depth and angle zeroed here", self.profile().name),
+                );
+            }
+            Pending::Mark | Pending::GoTo | Pending::TrialTarget | Pending::InsertedLength => {}
+        }
+    }
+}
