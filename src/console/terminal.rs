@@ -8,7 +8,8 @@ use super::runtime::{self, AppEvent, Runtime};
 use super::theme::Theme;
 use crate::config::Config;
 use crate::control::{
-    Clock, ControlLoop, ControlReport, ControlThread, OperatorCommand, PANIC_HALT, StopLatch,
+    Clock, ControlLoop, ControlReport, ControlSeam, ControlThread, OperatorCommand, PANIC_HALT,
+    StopLatch,
 };
 use crate::input::keys::{Action, KeyMap};
 use crate::input::{Input, KeyKind, Signal};
@@ -291,7 +292,8 @@ struct TerminalRuntime {
     /// E-STOPs read and handed to the model; acknowledged to the control
     /// thread with the command that follows.
     estops_delivered: u64,
-    control: Option<ControlThread>,
+    /// The control loop behind the seam: commands in, reports out.
+    control: Option<Box<dyn ControlSeam>>,
     ui_tick: Duration,
     next_tick: Instant,
     native: bool,
@@ -479,15 +481,20 @@ pub fn run_console(
     let mailbox = Arc::new(Mailbox::default());
     let latch = StopLatch::new();
     let (wake, boxed) = (tx.clone(), mailbox.clone());
-    let control = ControlThread::spawn(control, clock, latch.clone(), move |r| {
-        if boxed.put(r) {
-            return !matches!(
-                wake.try_send(UiEvent::Wake),
-                Err(TrySendError::Disconnected(_))
-            );
-        }
-        true
-    });
+    let control: Box<dyn ControlSeam> = Box::new(ControlThread::spawn(
+        control,
+        clock,
+        latch.clone(),
+        move |r| {
+            if boxed.put(r) {
+                return !matches!(
+                    wake.try_send(UiEvent::Wake),
+                    Err(TrySendError::Disconnected(_))
+                );
+            }
+            true
+        },
+    ));
     if let Err(e) = spawn_signal_thread(mailbox.clone(), tx.clone(), latch.clone()) {
         control.shutdown();
         return Err(format!("cannot handle signals: {e}"));

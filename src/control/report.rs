@@ -1,0 +1,84 @@
+//! What one control step did, for the console, the recording and the
+//! experiments.
+
+use crate::config::StrategyName;
+use crate::drive::{DriveOutput, ExchangePhase};
+use crate::link::{LinkError, LinkHealth};
+use crate::robot::{PerAxis, Telemetry};
+
+/// What one control step did, for the console model.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct ControlReport {
+    pub time_s: f64,
+    pub telemetry: Option<Telemetry>,
+    pub drive: Option<DriveOutput>,
+    pub link_error: Option<LinkError>,
+    /// The operator command had expired (stale input).
+    pub stale_command: bool,
+    /// The loaded instrument's depth (mm) and angle (deg), integrated from
+    /// the clamped carts' motion, from its zero.
+    pub instrument: PerAxis<f64>,
+    /// The instrument's true depth and angle where the link knows them (the
+    /// simulator), for checks; never shown as the measurement.
+    pub truth: Option<PerAxis<f64>>,
+    /// The loaded instrument (profile index).
+    pub instrument_index: usize,
+    /// The exchange in progress.
+    pub exchange: Option<ExchangePhase>,
+    /// The integral of the commanded velocity.
+    pub ideal: PerAxis<f64>,
+    /// Instrument velocity: of the clamped cart(s).
+    pub instrument_velocity: PerAxis<f64>,
+    pub handovers: u64,
+    pub strategy: StrategyName,
+    /// Fault events the robot reported on this step.
+    pub faults: Vec<String>,
+    /// Control steps per second over the last second.
+    pub rate_hz: f64,
+    /// Longest period between two steps over the last five seconds.
+    pub worst_period_s: f64,
+    /// Every axis of both carts at rest.
+    pub at_rest: bool,
+    /// Round trip, rates and errors of a serial link.
+    pub link_health: Option<LinkHealth>,
+    /// What the control thread was granted to keep time (none: the loop is
+    /// stepped by something else, a test or a replay).
+    #[serde(default)]
+    pub timing: Option<Timing>,
+}
+
+/// What the control thread was granted to keep its period on a loaded
+/// machine.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+pub struct Timing {
+    /// Real-time scheduling (SCHED_FIFO): the loop runs ahead of every
+    /// normal process.
+    pub realtime: bool,
+    /// The console's memory is locked in RAM: no page fault waits for the
+    /// disk.
+    pub memory_locked: bool,
+}
+
+impl ControlReport {
+    /// This report stands for an older one that nobody will see (the
+    /// console fell behind): what that one said and must not be lost, its
+    /// faults and a handover, is carried on.
+    pub fn absorb(&mut self, older: ControlReport) {
+        let mut faults = older.faults;
+        faults.append(&mut self.faults);
+        self.faults = faults;
+        if let (Some(d), Some(o)) = (&mut self.drive, &older.drive) {
+            d.handover |= o.handover;
+        }
+    }
+}

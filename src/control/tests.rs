@@ -1,0 +1,200 @@
+use super::*;
+use crate::link::SimLink;
+use std::sync::Mutex;
+
+fn control() -> ControlLoop {
+    let c = Config::default();
+    ControlLoop::new(&c, Box::new(SimLink::new(&c)))
+}
+
+fn jog(trans_mm_s: f64, until_s: f64, now_s: f64) -> OperatorCommand {
+    OperatorCommand {
+        jog: PerAxis::new(
+            AxisJog {
+                velocity: trans_mm_s,
+                until_s,
+                since_s: 0.0,
+                exact: true,
+            },
+            AxisJog::default(),
+        ),
+        halt: false,
+        issued_s: now_s,
+        ..OperatorCommand::halt(now_s)
+    }
+}
+
+/// A link that tells, per write, whether it went out enabled.
+struct Told {
+    inner: SimLink,
+    enabled: bool,
+    writes: std::sync::Arc<Mutex<Vec<bool>>>,
+}
+impl Link for Told {
+    fn name(&self) -> String {
+        "TOLD".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, crate::link::LinkError> {
+        self.inner.read(now_s)
+    }
+    fn write(
+        &mut self,
+        sp: &crate::robot::Setpoint,
+        now_s: f64,
+    ) -> Result<(), crate::link::LinkError> {
+        self.writes.lock().unwrap().push(self.enabled);
+        self.inner.write(sp, now_s)
+    }
+    fn set_enabled(&mut self, enabled: bool) {
+        self.enabled = enabled;
+        self.inner.set_enabled(enabled);
+    }
+}
+
+/// A disabling stop goes out as enable = 0 on every setpoint while it
+/// lasts, from the first; a plain halt (stale input, Space) does not.
+#[test]
+fn a_disabling_stop_sends_enable_0_throughout_and_a_halt_does_not() {
+    let config = Config::default();
+    let writes = std::sync::Arc::new(Mutex::new(Vec::new()));
+    let link = Told {
+        inner: SimLink::new(&config),
+        enabled: true,
+        writes: writes.clone(),
+    };
+    let mut c = ControlLoop::new(&config, Box::new(link));
+    let mut t = 0.0;
+    let run = |c: &mut ControlLoop, cmd: OperatorCommand, until: f64, t: &mut f64| {
+        while *t < until {
+            c.tick(
+                *t,
+                &OperatorCommand {
+                    issued_s: *t,
+                    ..cmd
+                },
+            );
+            *t += 0.005;
+        }
+    };
+    run(&mut c, jog(10.0, 100.0, 0.0), 1.0, &mut t);
+    run(&mut c, OperatorCommand::halt(0.0), 1.5, &mut t);
+    let stop_at = writes.lock().unwrap().len();
+    let disabled = OperatorCommand {
+        disable: true,
+        ..OperatorCommand::halt(0.0)
+    };
+    run(&mut c, disabled, 2.0, &mut t);
+    let during = writes.lock().unwrap().len();
+    run(&mut c, jog(10.0, 100.0, 0.0), 2.5, &mut t);
+    let w = writes.lock().unwrap().clone();
+    assert!(
+        w[..stop_at].iter().all(|&e| e),
+        "a halt is no disabling stop"
+    );
+    assert!(
+        w[stop_at..during].iter().all(|&e| !e),
+        "every setpoint of the stop"
+    );
+    assert!(w[during..].iter().all(|&e| e), "enabled again after it");
+}
+
+#[test]
+fn a_step_covers_exactly_its_distance() {
+    let mut c = control();
+    // 1 mm at 10 mm/s: 100 ms, deadline inside a period on purpose.
+    let cmd = jog(10.0, 0.1023, 0.0);
+    let mut t = 0.0;
+    let mut last = None;
+    while t < 0.5 {
+        let mut cmd = cmd;
+        cmd.issued_s = t;
+        last = Some(c.tick(t, &cmd));
+        t += 0.005;
+    }
+    let r = last.unwrap();
+    assert!((r.ideal.trans - 1.023).abs() < 1e-9, "{:?}", r.ideal);
+    assert!(
+        (r.instrument.trans - 1.023).abs() < 1e-6,
+        "{:?}",
+        r.instrument
+    );
+    // The instrument is at rest (the follower may still be on its way
+    // to where the strategy keeps it).
+    assert_eq!(r.instrument_velocity, PerAxis::new(0.0, 0.0));
+}
+
+#[test]
+fn a_stale_command_halts_the_robot() {
+    let mut c = control();
+    let cmd = jog(10.0, 100.0, 0.0);
+    let mut t = 0.0;
+    let mut stale_seen = false;
+    let mut moved_after_stale = 0.0;
+    let mut at_stale = None;
+    while t < 1.0 {
+        let r = c.tick(t, &cmd);
+        if r.stale_command {
+            stale_seen = true;
+            let pos = r.instrument.trans;
+            let start = *at_stale.get_or_insert(pos);
+            moved_after_stale = pos - start;
+            assert_eq!(r.drive.unwrap().phase, crate::drive::Phase::Halted);
+        }
+        t += 0.005;
+    }
+    assert!(stale_seen);
+    // From 10 mm/s it brakes within 0.05 mm at 1000 mm/s^2.
+    assert!(moved_after_stale < 0.06, "{moved_after_stale}");
+}
+
+#[test]
+fn odometry_follows_the_clamped_carts_through_handovers() {
+    let c = Config::default();
+    let mut ctl = ControlLoop::new(&c, Box::new(SimLink::new(&c)));
+    let mut odo = 0.0;
+    let mut t = 0.0;
+    let mut prev: Option<Telemetry> = None;
+    while t < 3.0 {
+        let cmd = jog(15.0, t + 1.0, t);
+        let r = ctl.tick(t, &cmd);
+        // Recompute odometry independently from the telemetry.
+        if let (Some(tel), Some(p)) = (r.telemetry, prev) {
+            let held: Vec<_> = CartId::ALL
+                .into_iter()
+                .filter(|&k| {
+                    tel.carts[k].grip == GripState::Clamped && p.carts[k].grip == GripState::Clamped
+                })
+                .collect();
+            if let Some(&k) = held.first() {
+                odo += tel.carts[k].axes.trans.position - p.carts[k].axes.trans.position;
+            }
+        }
+        prev = r.telemetry;
+        t += 0.005;
+    }
+    let truth = ctl.link().instrument_truth().unwrap().trans;
+    assert!(ctl.drive.handovers() >= 3);
+    assert!(
+        (odo - truth).abs() < 0.05,
+        "odometry {odo} vs truth {truth}"
+    );
+}
+
+#[test]
+fn the_rate_after_a_stall_counts_the_steps_of_the_last_second() {
+    let mut c = control();
+    let mut t = 0.0;
+    let mut r = None;
+    while t < 2.0 {
+        r = Some(c.tick(t, &OperatorCommand::halt(t)));
+        t += 0.005;
+    }
+    let rate = r.unwrap().rate_hz;
+    assert!((rate - 200.0).abs() <= 1.0, "{rate}");
+    // Three seconds without a step, then two at once.
+    t += 3.0;
+    c.tick(t, &OperatorCommand::halt(t));
+    let r = c.tick(t + 20e-6, &OperatorCommand::halt(t));
+    assert_eq!(r.rate_hz, 2.0);
+    assert!(r.worst_period_s > 2.9);
+}
