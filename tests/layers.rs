@@ -1,0 +1,179 @@
+//! The source tree's layers point one way: each top-level module of `src/`
+//! imports only from modules below it in the data path (README, Layout).
+//! A `use crate::...` (or a `crate::` path in code) that reaches upward
+//! fails here, naming the file, the line and both floors.
+
+use std::path::{Path, PathBuf};
+
+/// The floors, lowest first. A module may use its own floor and those
+/// before it.
+const FLOORS: [&str; 13] = [
+    "robot",
+    "protocol",
+    "input",
+    "config",
+    "sim",
+    "drive",
+    "link",
+    "control",
+    "record",
+    "experiment",
+    "console",
+    "cli",
+    "main",
+];
+
+/// Source files over this many lines should be split into rooms.
+const MAX_LINES: usize = 900;
+
+fn floor(module: &str) -> Option<usize> {
+    FLOORS.iter().position(|&f| f == module)
+}
+
+fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).expect("src/ is readable") {
+        let path = entry.expect("a directory entry").path();
+        if path.is_dir() {
+            sources(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// The top-level module a file belongs to (`src/link/serial.rs`: `link`).
+fn module_of(src: &Path, file: &Path) -> String {
+    let rel = file.strip_prefix(src).expect("under src/");
+    let first = rel
+        .components()
+        .next()
+        .expect("a path")
+        .as_os_str()
+        .to_string_lossy();
+    first.trim_end_matches(".rs").to_string()
+}
+
+/// Whether a file holds only tests (`tests.rs`, or a test module's file).
+fn is_test_file(text: &str, file: &Path) -> bool {
+    file.file_name().is_some_and(|n| n == "tests.rs")
+        || text.trim_start().starts_with("use super::*;")
+}
+
+/// The top-level modules named by `crate::` paths on a line.
+fn crate_modules(line: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut rest = line;
+    while let Some(i) = rest.find("crate::") {
+        let before = rest[..i].chars().next_back();
+        rest = &rest[i + "crate::".len()..];
+        if before.is_some_and(|c| c.is_alphanumeric() || c == '_') {
+            continue; // e.g. `mycrate::`
+        }
+        let ident = |s: &str| -> String {
+            s.chars()
+                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                .collect()
+        };
+        if let Some(group) = rest.strip_prefix('{') {
+            // `crate::{a::X, b}`: the first segment of each item.
+            let end = group.find('}').unwrap_or(group.len());
+            for item in group[..end].split(',') {
+                let name = ident(item.trim());
+                if !name.is_empty() {
+                    found.push(name);
+                }
+            }
+        } else {
+            let name = ident(rest);
+            if !name.is_empty() {
+                found.push(name);
+            }
+        }
+    }
+    found
+}
+
+struct Problem(String);
+
+fn problems() -> Vec<Problem> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    sources(&src, &mut files);
+    files.sort();
+    let mut problems = Vec::new();
+    for file in &files {
+        let text = std::fs::read_to_string(file).expect("a source file");
+        let rel = file
+            .strip_prefix(&src)
+            .unwrap_or(file)
+            .display()
+            .to_string();
+        let lines = text.lines().count();
+        if lines > MAX_LINES {
+            problems.push(Problem(format!(
+                "src/{rel}: {lines} lines (split it by concern: at most {MAX_LINES})"
+            )));
+        }
+        if is_test_file(&text, file) {
+            continue;
+        }
+        let module = module_of(&src, file);
+        if module == "lib" {
+            continue;
+        }
+        let Some(own) = floor(&module) else {
+            problems.push(Problem(format!(
+                "src/{rel}: module `{module}` has no floor in this test's list"
+            )));
+            continue;
+        };
+        // Code after the first test module is test code.
+        let code = text.split("#[cfg(test)]").next().unwrap_or("");
+        for (n, line) in code.lines().enumerate() {
+            let line = line.split("//").next().unwrap_or("");
+            for used in crate_modules(line) {
+                match floor(&used) {
+                    Some(f) if f > own => problems.push(Problem(format!(
+                        "src/{rel}:{}: `{module}` uses `{used}`, a floor above it",
+                        n + 1
+                    ))),
+                    Some(_) => {}
+                    None => problems.push(Problem(format!(
+                        "src/{rel}:{}: `crate::{used}` is no module this test knows",
+                        n + 1
+                    ))),
+                }
+            }
+        }
+    }
+    problems
+}
+
+#[test]
+fn every_module_uses_only_the_floors_below_it_and_no_file_runs_long() {
+    let found = problems();
+    assert!(
+        found.is_empty(),
+        "{} problem(s):\n{}",
+        found.len(),
+        found
+            .iter()
+            .map(|p| p.0.as_str())
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+}
+
+#[test]
+fn the_reader_of_imports_finds_what_it_must() {
+    assert_eq!(crate_modules("use crate::config::Config;"), ["config"]);
+    assert_eq!(
+        crate_modules("use crate::{robot::Axis, link};"),
+        ["robot", "link"]
+    );
+    assert_eq!(
+        crate_modules("let x = crate::console::model::Model::new(); crate::cli::run()"),
+        ["console", "cli"]
+    );
+    assert!(crate_modules("use mycrate::console;").is_empty());
+}
