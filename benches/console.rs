@@ -72,7 +72,7 @@ fn bench_render(config: &Config) {
             percentile(&times, 0.5),
             percentile(&times, 0.99),
             times.len(),
-            model.history.len()
+            model.chart.samples.len()
         );
     }
 }

@@ -441,17 +441,20 @@ fn chart_panel(m: &Model, axis: Axis, area: Rect, buf: &mut Buffer) {
     let x0 = now - CHART_WINDOW_S;
     let pick = |v: PerAxis<f64>| v[axis];
     let ideal: Vec<(f64, f64)> = m
-        .history
+        .chart
+        .samples
         .iter()
         .map(|s| (s.time_s - now, pick(s.ideal)))
         .collect();
     let actual: Vec<(f64, f64)> = m
-        .history
+        .chart
+        .samples
         .iter()
         .map(|s| (s.time_s - now, pick(s.actual)))
         .collect();
     let marks: Vec<(f64, f64)> = m
-        .handover_marks
+        .chart
+        .handovers
         .iter()
         .filter(|(h, _)| *h >= x0)
         .map(|(h, v)| (h - now, pick(*v)))

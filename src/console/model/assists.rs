@@ -250,7 +250,7 @@ impl Model {
             self.refuse(why, now_s);
             return;
         }
-        if self.pad_moving {
+        if self.pad_motion.moving {
             self.stop_motion(now_s, "keyboard and gamepad at once");
             self.log(
                 now_s,

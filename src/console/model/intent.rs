@@ -3,6 +3,55 @@
 
 use super::*;
 
+/// Key presses that waited too long before the model took them in (a
+/// stalled console, a laggy SSH link) are dropped, never turned into
+/// motion; the log says how many, once a second at most.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StaleInput {
+    /// Motion input older than this when taken in is dropped (s).
+    pub max_age_s: f64,
+    /// Dropped since the last log line.
+    pub(super) dropped: u64,
+    last_told_s: f64,
+}
+
+impl StaleInput {
+    pub fn new(max_age_s: f64) -> Self {
+        StaleInput {
+            max_age_s,
+            dropped: 0,
+            last_told_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// An age that cannot be known (NaN) is not taken for old.
+    pub fn too_old(&self, age_s: f64) -> bool {
+        !(age_s.is_nan() || age_s <= self.max_age_s)
+    }
+
+    /// The log line for what was dropped, when one is due.
+    pub fn tell(&mut self, now_s: f64) -> Option<String> {
+        if self.dropped == 0 || now_s - self.last_told_s < 1.0 {
+            return None;
+        }
+        let n = std::mem::take(&mut self.dropped);
+        self.last_told_s = now_s;
+        Some(format!(
+            "{n} key press{} older than {:.0} ms dropped: not turned into motion",
+            if n == 1 { "" } else { "es" },
+            self.max_age_s * 1000.0
+        ))
+    }
+}
+
+/// The gamepad's motion: whether the stick moves the instrument now, and
+/// since when (its jog starts then).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PadMotion {
+    pub moving: bool,
+    pub since_s: f64,
+}
+
 impl Model {
     /// Jog speed per axis, in axis units per second.
     pub fn speed(&self) -> PerAxis<f64> {
@@ -56,12 +105,12 @@ impl Model {
     /// commands motion, else the keyboard's.
     pub fn command(&self, now_s: f64) -> OperatorCommand {
         let halt = self.estop || self.hold || self.stopped || self.quitting.is_some();
-        let mut jog = if self.pad_moving {
+        let mut jog = if self.pad_motion.moving {
             let v = self.pad_velocity(now_s);
             v.map(|_, v| AxisJog {
                 velocity: v,
                 until_s: now_s + PAD_DEADLINE_S,
-                since_s: self.pad_since_s,
+                since_s: self.pad_motion.since_s,
                 exact: false,
             })
         } else {
@@ -160,22 +209,22 @@ impl Model {
                 "prompt cancelled: the gamepad commands motion".into(),
             );
         }
-        if pad_cmd && !self.pad_moving {
-            self.pad_since_s = now_s;
+        if pad_cmd && !self.pad_motion.moving {
+            self.pad_motion.since_s = now_s;
             self.stopped = false;
             self.cancel_assist(now_s, "gamepad motion");
             if v.rot != 0.0 {
                 self.cancel_modifiers(now_s, "gamepad rotation");
             }
         }
-        if !pad_cmd && self.pad_moving && !self.pads.alive(now_s) {
+        if !pad_cmd && self.pad_motion.moving && !self.pads.alive(now_s) {
             self.log(
                 now_s,
                 Severity::Warning,
                 "gamepad silent: motion stopped".into(),
             );
         }
-        self.pad_moving = pad_cmd;
+        self.pad_motion.moving = pad_cmd;
     }
 
     pub(super) fn pad(&mut self, ev: PadEvent, now_s: f64) {
@@ -242,7 +291,7 @@ impl Model {
                 self.pads.disarm();
             }
         }
-        if self.pad_moving || self.pads.deflected() {
+        if self.pad_motion.moving || self.pads.deflected() {
             self.dirty = true;
         }
     }
@@ -260,7 +309,7 @@ impl Model {
         else {
             return false;
         };
-        if age_s.is_nan() || age_s <= self.stale_input_s {
+        if !self.stale.too_old(age_s) {
             return false;
         }
         !matches!(
@@ -272,22 +321,12 @@ impl Model {
     /// A stale input was dropped: said in the log (on the next tick, so a
     /// burst is one line; once a second at most).
     pub fn input_dropped(&mut self, _now_s: f64) {
-        self.dropped_inputs += 1;
+        self.stale.dropped += 1;
     }
 
     pub(super) fn tell_dropped_inputs(&mut self, now_s: f64) {
-        if self.dropped_inputs > 0 && now_s - self.last_drop_log_s >= 1.0 {
-            let n = std::mem::take(&mut self.dropped_inputs);
-            self.last_drop_log_s = now_s;
-            self.log(
-                now_s,
-                Severity::Warning,
-                format!(
-                    "{n} key press{} older than {:.0} ms dropped: not turned into motion",
-                    if n == 1 { "" } else { "es" },
-                    self.stale_input_s * 1000.0
-                ),
-            );
+        if let Some(text) = self.stale.tell(now_s) {
+            self.log(now_s, Severity::Warning, text);
         }
     }
 }

@@ -276,7 +276,7 @@ impl Model {
                 if toggling_off {
                     return;
                 }
-                if self.pad_moving {
+                if self.pad_motion.moving {
                     // The stick commands motion: keyboard and gamepad never
                     // command together, an assist no more than a key.
                     self.stop_motion(now_s, "keyboard and gamepad at once");

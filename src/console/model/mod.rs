@@ -2,6 +2,7 @@
 //! time comes with each message; the screen is drawn from the model alone.
 
 mod assists;
+mod chart;
 mod intent;
 mod keys;
 mod report;
@@ -21,6 +22,7 @@ use crate::input::pad::{PadAction, PadEvent, PadNotice, Pads};
 pub use crate::input::{Input, KeyKind, Signal};
 pub use crate::record::events::{LogEntry, Severity};
 use crate::robot::{Axis, CartId, GripState, PerAxis, PerCart};
+pub use chart::{CHART_WINDOW_S, Chart, ChartSample};
 use crossterm::event::{KeyCode, KeyModifiers};
 use std::collections::VecDeque;
 
@@ -123,13 +125,6 @@ pub enum Msg {
     Tick,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ChartSample {
-    pub time_s: f64,
-    pub ideal: PerAxis<f64>,
-    pub actual: PerAxis<f64>,
-}
-
 /// What the console needs from the configuration.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Settings {
@@ -171,9 +166,6 @@ pub enum PadSupport {
 /// A gamepad command lasts this long unless refreshed (every UI update).
 pub const PAD_DEADLINE_S: f64 = 0.1;
 
-/// Seconds of history on the chart.
-pub const CHART_WINDOW_S: f64 = 10.0;
-const CHART_SAMPLE_S: f64 = 0.02;
 const LOG_LINES: usize = 200;
 /// Loop statistics and times in state are redrawn this often when idle.
 const STATS_REFRESH_S: f64 = 0.2;
@@ -198,13 +190,8 @@ pub struct Model {
     pub ended_by: Option<Signal>,
     /// The session ended by a signal while an exchange had the grippers open.
     pub ended_in_exchange: bool,
-    /// A job-control stop was asked at this time: the console suspends
-    /// itself once the robot is at rest.
-    suspend_asked: Option<f64>,
-    /// Suspended by the console itself (the continue is expected).
-    suspended_self: bool,
-    /// The terminal's modes must be set again (continued by someone else).
-    reenter: bool,
+    /// Job control: a stop asked by the shell, a continue.
+    job: stops::JobControl,
     /// The terminal's size, once known.
     pub screen_size: Option<(u16, u16)>,
     /// What the operator has typed of the inserted length.
@@ -214,19 +201,15 @@ pub struct Model {
     inserted: (u64, f64),
     /// When the operator last re-armed after a link fault.
     rearmed_s: f64,
-    /// Motion input older than this when taken in is dropped (s).
-    stale_input_s: f64,
-    /// Stale inputs dropped since the last log line, and that line's time.
-    dropped_inputs: u64,
-    last_drop_log_s: f64,
+    /// Motion input that waited too long is dropped, and said so.
+    stale: intent::StaleInput,
     pub quitting: Option<f64>,
     pub quit_done: bool,
     pub help: bool,
     pub focused: bool,
     pub report: Option<ControlReport>,
-    pub history: VecDeque<ChartSample>,
-    /// (time, depth mm, angle deg) of each handover on the chart.
-    pub handover_marks: VecDeque<(f64, PerAxis<f64>)>,
+    /// The last seconds of depth and angle, for the chart.
+    pub chart: Chart,
     pub log: VecDeque<LogEntry>,
     /// Entries ever logged (the log keeps only the last ones).
     pub log_total: u64,
@@ -255,16 +238,12 @@ pub struct Model {
     settled_since: Option<f64>,
     /// Stored (depth mm, angle deg), per instrument.
     pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
-    /// When the gamepad's current motion began.
-    pad_since_s: f64,
-    pad_moving: bool,
+    /// The gamepad's motion now.
+    pad_motion: intent::PadMotion,
     /// Something on screen changed since the last draw.
     pub dirty: bool,
-    last_grips: Option<PerCart<GripState>>,
-    last_stale: bool,
-    last_link_error: Option<String>,
-    last_short: bool,
-    last_stats_s: f64,
+    /// What the reports before showed: the log tells changes only.
+    seen: report::Seen,
     last_refusal_s: f64,
 }
 
@@ -298,23 +277,18 @@ impl Model {
             stopped: false,
             ended_by: None,
             ended_in_exchange: false,
-            suspend_asked: None,
-            suspended_self: false,
-            reenter: false,
+            job: stops::JobControl::default(),
             screen_size: None,
-            stale_input_s: config.console.repeat_timeout_ms / 1000.0,
+            stale: intent::StaleInput::new(config.console.repeat_timeout_ms / 1000.0),
             rearmed_s: f64::NEG_INFINITY,
             length_typed: String::new(),
             inserted: (0, 0.0),
-            dropped_inputs: 0,
-            last_drop_log_s: f64::NEG_INFINITY,
             quitting: None,
             quit_done: false,
             help: false,
             focused: true,
             report: None,
-            history: VecDeque::with_capacity(1024),
-            handover_marks: VecDeque::new(),
+            chart: Chart::default(),
             log: VecDeque::with_capacity(LOG_LINES),
             log_total: 0,
             trials: Trials::new(
@@ -342,14 +316,9 @@ impl Model {
             } else {
                 PadSupport::Off
             },
-            pad_since_s: 0.0,
-            pad_moving: false,
+            pad_motion: intent::PadMotion::default(),
             dirty: true,
-            last_grips: None,
-            last_stale: false,
-            last_link_error: None,
-            last_short: false,
-            last_stats_s: f64::NEG_INFINITY,
+            seen: report::Seen::default(),
             last_refusal_s: f64::NEG_INFINITY,
         };
         m.log(
@@ -498,7 +467,8 @@ impl Model {
             Input::Signal(sig) => self.signal(sig, now_s),
             Input::Focus(focused) => {
                 self.focused = focused;
-                if !focused && (self.jog.active(now_s) || self.assist.is_some() || self.pad_moving)
+                if !focused
+                    && (self.jog.active(now_s) || self.assist.is_some() || self.pad_motion.moving)
                 {
                     self.stop_motion(now_s, "focus lost");
                     self.log(

@@ -3,6 +3,31 @@
 
 use super::*;
 
+/// What the reports before this one showed, so that the log tells changes
+/// (a grip that changed, a command that went stale, a link error that came
+/// or went, a stroke that ran short) once, not every period.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Seen {
+    pub grips: Option<PerCart<GripState>>,
+    pub stale_command: bool,
+    pub link_error: Option<String>,
+    pub stroke_short: bool,
+    /// When the statistics on screen were last refreshed.
+    pub stats_s: f64,
+}
+
+impl Default for Seen {
+    fn default() -> Self {
+        Seen {
+            grips: None,
+            stale_command: false,
+            link_error: None,
+            stroke_short: false,
+            stats_s: f64::NEG_INFINITY,
+        }
+    }
+}
+
 impl Model {
     /// The event log line of a trial event.
     pub(super) fn trial_logged(&mut self, e: &TrialEvent) {
@@ -62,28 +87,28 @@ impl Model {
                     Severity::Info,
                     format!("handover: cart {} leads", d.leader),
                 );
-                self.handover_marks.push_back((t, r.instrument));
+                self.chart.handover(t, r.instrument);
             }
             let short = d.fell_short();
-            if short && !self.last_short {
+            if short && !self.seen.stroke_short {
                 self.log(
                     t,
                     Severity::Warning,
                     "stroke ran short: instrument slowed".into(),
                 );
             }
-            self.last_short = short;
+            self.seen.stroke_short = short;
         }
         if let Some(tel) = &r.telemetry {
             let grips = PerCart(CartId::ALL.map(|c| tel.carts[c].grip));
-            if let Some(prev) = self.last_grips {
+            if let Some(prev) = self.seen.grips {
                 for c in CartId::ALL {
                     if grips[c] != prev[c] {
                         self.log(t, Severity::Info, format!("cart {c} {}", grips[c].label()));
                     }
                 }
             }
-            self.last_grips = Some(grips);
+            self.seen.grips = Some(grips);
         }
         for f in &r.faults {
             self.fault_count += 1;
@@ -102,7 +127,7 @@ impl Model {
                 );
             }
         }
-        if r.stale_command && !self.last_stale {
+        if r.stale_command && !self.seen.stale_command {
             // A stop like any other: nothing that generates motion (an assist,
             // a correction) resumes by itself when the console comes back.
             let had_assist = self.assist.is_some();
@@ -118,7 +143,7 @@ impl Model {
                 },
             );
         }
-        self.last_stale = r.stale_command;
+        self.seen.stale_command = r.stale_command;
         // A stale link's age grows every step; any other change of error
         // (a watchdog trip, then a restart) is news.
         let error_key = r.link_error.as_ref().map(|e| match e {
@@ -143,41 +168,17 @@ impl Model {
                     format!("{e}: HOLD; {key} re-arms once the link is back"),
                 );
             }
-            Some(e) if self.last_link_error.is_some() && error_key != self.last_link_error => {
+            Some(e) if self.seen.link_error.is_some() && error_key != self.seen.link_error => {
                 self.log(t, Severity::Fault, format!("{e}"));
             }
-            None if self.last_link_error.is_some() => {
+            None if self.seen.link_error.is_some() => {
                 self.log(t, Severity::Info, "link back".into())
             }
             _ => {}
         }
-        self.last_link_error = error_key;
+        self.seen.link_error = error_key;
 
-        if self
-            .history
-            .back()
-            .is_none_or(|s| t - s.time_s >= CHART_SAMPLE_S)
-        {
-            self.history.push_back(ChartSample {
-                time_s: t,
-                ideal: r.ideal,
-                actual: r.instrument,
-            });
-        }
-        while self
-            .history
-            .front()
-            .is_some_and(|s| s.time_s < t - CHART_WINDOW_S)
-        {
-            self.history.pop_front();
-        }
-        while self
-            .handover_marks
-            .front()
-            .is_some_and(|&(h, _)| h < t - CHART_WINDOW_S)
-        {
-            self.handover_marks.pop_front();
-        }
+        self.chart.sample(t, r.ideal, r.instrument);
         if let Some(e) = &mut self.exchange {
             if r.exchange != e.phase {
                 if let Some(p) = r.exchange {
@@ -217,8 +218,7 @@ impl Model {
                 if !e.cancelled {
                     // The chart is the loaded instrument's: the next one's
                     // depth and angle count afresh, not as a drop.
-                    self.history.clear();
-                    self.handover_marks.clear();
+                    self.chart.clear();
                 }
                 // Its length stops need to know where its tip is.
                 if !e.cancelled && self.profile().max_travel_mm().is_some() {
@@ -232,8 +232,8 @@ impl Model {
         if self.quitting.is_some() && (r.at_rest || r.link_error.is_some()) {
             self.quit_done = true;
         }
-        if self.visible_change(&r) || now_s - self.last_stats_s >= STATS_REFRESH_S {
-            self.last_stats_s = now_s;
+        if self.visible_change(&r) || now_s - self.seen.stats_s >= STATS_REFRESH_S {
+            self.seen.stats_s = now_s;
             self.dirty = true;
         }
         self.report = Some(r);

@@ -3,6 +3,49 @@
 
 use super::*;
 
+/// Job control: a stop asked by the shell (SIGTSTP) is carried out once the
+/// robot is at rest (or after a second); a continue the console did not
+/// expect means someone else stopped it, and the terminal's modes must be
+/// set again.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct JobControl {
+    /// A job-control stop was asked at this time.
+    asked_s: Option<f64>,
+    /// Suspended by the console itself (the continue is expected).
+    suspended_self: bool,
+    /// The terminal's modes must be set again.
+    reenter: bool,
+}
+
+impl JobControl {
+    pub fn stop_asked(&mut self, now_s: f64) {
+        self.asked_s = Some(now_s);
+    }
+
+    /// Whether to stop the process now.
+    pub fn take_suspend(&mut self, now_s: f64, at_rest: bool) -> bool {
+        let Some(since) = self.asked_s else {
+            return false;
+        };
+        if at_rest || now_s - since > 1.0 {
+            self.asked_s = None;
+            self.suspended_self = true;
+            return true;
+        }
+        false
+    }
+
+    pub fn continued(&mut self) {
+        if !std::mem::take(&mut self.suspended_self) {
+            self.reenter = true;
+        }
+    }
+
+    pub fn take_reenter(&mut self) -> bool {
+        std::mem::take(&mut self.reenter)
+    }
+}
+
 impl Model {
     /// The robot says a cart is not referenced (the drive holds it).
     pub fn unreferenced(&self) -> bool {
@@ -13,7 +56,7 @@ impl Model {
     }
 
     pub(super) fn moving(&self) -> bool {
-        if self.jog.active(self.now_s) || self.pad_moving {
+        if self.jog.active(self.now_s) || self.pad_motion.moving {
             return true;
         }
         self.report
@@ -100,28 +143,20 @@ impl Model {
             Some(tel) => {
                 none_clamped(PerCart(CartId::ALL.map(|c| tel.carts[c].grip))).then_some(false)
             }
-            None => self.last_grips.filter(|&g| none_clamped(g)).map(|_| true),
+            None => self.seen.grips.filter(|&g| none_clamped(g)).map(|_| true),
         }
     }
 
     /// Whether the console should stop itself now (a job-control stop was
     /// asked and the robot is at rest, or a second has passed).
     pub fn take_suspend(&mut self, now_s: f64) -> bool {
-        let Some(since) = self.suspend_asked else {
-            return false;
-        };
         let at_rest = self.report.as_ref().is_none_or(|r| r.at_rest);
-        if at_rest || now_s - since > 1.0 {
-            self.suspend_asked = None;
-            self.suspended_self = true;
-            return true;
-        }
-        false
+        self.job.take_suspend(now_s, at_rest)
     }
 
     /// Whether the terminal's modes must be set again.
     pub fn take_reenter(&mut self) -> bool {
-        std::mem::take(&mut self.reenter)
+        self.job.take_reenter()
     }
 
     /// Every motion to rest and the stick disarmed: the common part of all
@@ -134,7 +169,7 @@ impl Model {
         self.cancel_modifiers(now_s, why);
         self.jog.stop_all(now_s);
         self.pads.disarm();
-        self.pad_moving = false;
+        self.pad_motion.moving = false;
     }
 
     pub(super) fn signal(&mut self, sig: Signal, now_s: f64) {
@@ -142,7 +177,7 @@ impl Model {
             Signal::Tstp => {
                 self.stop_motion(now_s, sig.name());
                 self.hold = true;
-                self.suspend_asked = Some(now_s);
+                self.job.stop_asked(now_s);
                 self.log(
                     now_s,
                     Severity::Warning,
@@ -152,9 +187,7 @@ impl Model {
             Signal::Cont => {
                 self.stop_motion(now_s, sig.name());
                 self.hold = true;
-                if !std::mem::take(&mut self.suspended_self) {
-                    self.reenter = true;
-                }
+                self.job.continued();
                 self.log(
                     now_s,
                     Severity::Warning,
@@ -247,7 +280,7 @@ impl Model {
                     self.refuse(why, now_s);
                     return;
                 }
-                if self.pad_moving || self.mode() != Mode::Ready {
+                if self.pad_motion.moving || self.mode() != Mode::Ready {
                     self.log(
                         now_s,
                         Severity::Warning,
@@ -288,5 +321,32 @@ impl Model {
             }
             Pending::Mark | Pending::GoTo | Pending::TrialTarget | Pending::InsertedLength => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::JobControl;
+
+    #[test]
+    fn a_stop_waits_for_rest_or_a_second_and_its_own_continue_needs_no_reentry() {
+        let mut job = JobControl::default();
+        assert!(!job.take_suspend(0.0, true), "nothing asked");
+        job.stop_asked(10.0);
+        assert!(!job.take_suspend(10.5, false), "moving, within a second");
+        assert!(job.take_suspend(11.01, false), "a second has passed");
+        assert!(!job.take_suspend(11.02, true), "once per stop");
+        job.continued();
+        assert!(!job.take_reenter(), "our own stop: the terminal is ours");
+        job.stop_asked(20.0);
+        assert!(job.take_suspend(20.0, true), "at rest: at once");
+    }
+
+    #[test]
+    fn a_continue_nobody_here_asked_for_sets_the_terminal_again_once() {
+        let mut job = JobControl::default();
+        job.continued();
+        assert!(job.take_reenter());
+        assert!(!job.take_reenter());
     }
 }
