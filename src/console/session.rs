@@ -60,7 +60,7 @@ impl SessionRecorder {
             r.write(Topic::Mode, now_s, &ModeBody { mode });
             self.last_mode = Some(mode);
         }
-        let new = (model.log_total - self.log_seen).min(model.log.len() as u64) as usize;
+        let new = (model.log.total() - self.log_seen).min(model.log.len() as u64) as usize;
         for e in model.log.iter().skip(model.log.len() - new) {
             r.write(
                 Topic::Log,
@@ -71,7 +71,7 @@ impl SessionRecorder {
                 },
             );
         }
-        self.log_seen = model.log_total;
+        self.log_seen = model.log.total();
         for e in &model.trials.events[self.trial_seen..] {
             r.write(Topic::Trial, e.time_s, &EventBody { event: e });
         }

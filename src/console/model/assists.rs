@@ -251,12 +251,7 @@ impl Model {
             return;
         }
         if self.pad_motion.moving {
-            self.stop_motion(now_s, "keyboard and gamepad at once");
-            self.log(
-                now_s,
-                Severity::Warning,
-                "keyboard and gamepad at once: motion stopped; centre the stick".into(),
-            );
+            self.stop_both_at_once(now_s);
             return;
         }
         self.cancel_assist(now_s, "new assist");

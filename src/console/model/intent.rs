@@ -193,12 +193,7 @@ impl Model {
         let keyboard_motion = self.jog.active(now_s) || self.assist.is_some();
         if pad_cmd && keyboard_motion {
             // Assists included: none of them may go on after this stop.
-            self.stop_motion(now_s, "keyboard and gamepad at once");
-            self.log(
-                now_s,
-                Severity::Warning,
-                "keyboard and gamepad at once: motion stopped; centre the stick".into(),
-            );
+            self.stop_both_at_once(now_s);
             return;
         }
         if pad_cmd && self.pending == Some(Pending::StartExchange) {

@@ -279,12 +279,7 @@ impl Model {
                 if self.pad_motion.moving {
                     // The stick commands motion: keyboard and gamepad never
                     // command together, an assist no more than a key.
-                    self.stop_motion(now_s, "keyboard and gamepad at once");
-                    self.log(
-                        now_s,
-                        Severity::Warning,
-                        "keyboard and gamepad at once: motion stopped; centre the stick".into(),
-                    );
+                    self.stop_both_at_once(now_s);
                     return;
                 }
                 if let Some(why) = self.motion_refusal() {

@@ -5,6 +5,7 @@ mod assists;
 mod chart;
 mod intent;
 mod keys;
+mod log;
 mod report;
 mod stops;
 
@@ -24,7 +25,7 @@ pub use crate::record::events::{LogEntry, Severity};
 use crate::robot::{Axis, CartId, GripState, PerAxis, PerCart};
 pub use chart::{CHART_WINDOW_S, Chart, ChartSample};
 use crossterm::event::{KeyCode, KeyModifiers};
-use std::collections::VecDeque;
+pub use log::EventLog;
 
 /// A prompt waiting for the operator.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -166,7 +167,6 @@ pub enum PadSupport {
 /// A gamepad command lasts this long unless refreshed (every UI update).
 pub const PAD_DEADLINE_S: f64 = 0.1;
 
-const LOG_LINES: usize = 200;
 /// Loop statistics and times in state are redrawn this often when idle.
 const STATS_REFRESH_S: f64 = 0.2;
 /// A quit that has not come to rest by then ends anyway.
@@ -210,9 +210,7 @@ pub struct Model {
     pub report: Option<ControlReport>,
     /// The last seconds of depth and angle, for the chart.
     pub chart: Chart,
-    pub log: VecDeque<LogEntry>,
-    /// Entries ever logged (the log keeps only the last ones).
-    pub log_total: u64,
+    pub log: EventLog,
     pub trials: Trials,
     pub fault_count: usize,
     pub pads: Pads,
@@ -289,8 +287,7 @@ impl Model {
             focused: true,
             report: None,
             chart: Chart::default(),
-            log: VecDeque::with_capacity(LOG_LINES),
-            log_total: 0,
+            log: EventLog::default(),
             trials: Trials::new(
                 config.trials.targets.clone(),
                 config.trials.time_limit_s,
@@ -372,15 +369,7 @@ impl Model {
     }
 
     fn log(&mut self, time_s: f64, severity: Severity, text: String) {
-        if self.log.len() == LOG_LINES {
-            self.log.pop_front();
-        }
-        self.log.push_back(LogEntry {
-            time_s,
-            severity,
-            text,
-        });
-        self.log_total += 1;
+        self.log.push(time_s, severity, text);
         self.dirty = true;
     }
 

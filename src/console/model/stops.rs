@@ -172,6 +172,17 @@ impl Model {
         self.pad_motion.moving = false;
     }
 
+    /// Keyboard (or an assist) and gamepad never command together: both
+    /// at once stop every motion until the stick is centred.
+    pub(super) fn stop_both_at_once(&mut self, now_s: f64) {
+        self.stop_motion(now_s, "keyboard and gamepad at once");
+        self.log(
+            now_s,
+            Severity::Warning,
+            "keyboard and gamepad at once: motion stopped; centre the stick".into(),
+        );
+    }
+
     pub(super) fn signal(&mut self, sig: Signal, now_s: f64) {
         match sig {
             Signal::Tstp => {
