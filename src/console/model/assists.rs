@@ -285,4 +285,52 @@ impl Model {
             ),
         );
     }
+
+    /// An assist's key: cruise and spin toggle, a step starts.
+    pub(super) fn assist_key(&mut self, action: Action, now_s: f64) {
+        let toggling_off = matches!(
+            (action, self.assist),
+            (Action::Cruise, Some(Assist::Cruise { .. }))
+                | (Action::Spin, Some(Assist::Spin { .. }))
+        );
+        self.cancel_assist(now_s, "new assist");
+        if toggling_off {
+            return;
+        }
+        if self.pad_motion.moving {
+            // The stick commands motion: keyboard and gamepad never
+            // command together, an assist no more than a key.
+            self.stop_both_at_once(now_s);
+            return;
+        }
+        if let Some(why) = self.motion_refusal() {
+            self.refuse(why, now_s);
+            return;
+        }
+        self.stopped = false;
+        let a = self.settings.assists.clone();
+        self.assist = Some(match action {
+            Action::Cruise => Assist::Cruise { since_s: now_s },
+            Action::Spin => {
+                self.cancel_modifiers(now_s, "spin");
+                Assist::Spin { since_s: now_s }
+            }
+            _ => {
+                let (axis, dir, dist) = match action {
+                    Action::StepIn => (Axis::Translation, 1.0, a.step_mm),
+                    Action::StepOut => (Axis::Translation, -1.0, a.step_mm),
+                    Action::StepRotatePositive => (Axis::Rotation, 1.0, a.step_deg),
+                    _ => (Axis::Rotation, -1.0, a.step_deg),
+                };
+                let speed = self.speed()[axis];
+                self.jog.step(axis, dir, speed, dist, now_s);
+                let mut target = PerAxis::new(None, None);
+                target[axis] = Some(self.position()[axis] + dir * dist);
+                Assist::Step { target, tries: 0 }
+            }
+        });
+        if let Some(label) = self.assist_label() {
+            self.log(now_s, Severity::Info, format!("assist: {label}"));
+        }
+    }
 }

@@ -15,29 +15,7 @@ impl Model {
 
     pub(super) fn key(&mut self, action: Action, kind: KeyKind, now_s: f64) {
         if let Some((axis, dir)) = Self::motion_axis(action) {
-            if kind == KeyKind::Release {
-                self.jog.release(axis, dir, now_s);
-                return;
-            }
-            if let Some(why) = self.motion_refusal() {
-                self.refuse(why, now_s);
-                return;
-            }
-            // Operator motion input ends the assists that generate motion,
-            // and rotation input those that add rotation.
-            self.cancel_assist(now_s, "operator motion input");
-            if axis == Axis::Rotation {
-                self.cancel_modifiers(now_s, "operator rotation input");
-            }
-            self.stopped = false;
-            let speed = self.speed()[axis];
-            match kind {
-                KeyKind::Repeat => self.jog.repeat(axis, dir, speed, now_s),
-                _ => {
-                    let step = self.step()[axis];
-                    self.jog.press(axis, dir, speed, step, now_s)
-                }
-            }
+            self.motion_key(axis, dir, kind, now_s);
             return;
         }
         // Other actions act on presses only; repeats of them are ignored.
@@ -54,40 +32,7 @@ impl Model {
                     "stop: motion to rest, grips kept".into(),
                 );
             }
-            Action::Hold => {
-                if self.estop {
-                    return;
-                }
-                if self.hold && self.link_fault {
-                    let down = self
-                        .report
-                        .as_ref()
-                        .and_then(|r| r.link_error.as_ref())
-                        .is_some_and(|e| !matches!(e, crate::link::LinkError::Halted { .. }));
-                    if down {
-                        self.log(
-                            now_s,
-                            Severity::Warning,
-                            "the link is still down: cannot re-arm".into(),
-                        );
-                        return;
-                    }
-                    self.link_fault = false;
-                    self.arm_seq += 1;
-                    self.rearmed_s = now_s;
-                    self.log(now_s, Severity::Info, "re-armed".into());
-                }
-                self.hold = !self.hold;
-                // Into HOLD and out of it: the stick must be centred again
-                // before it commands anything.
-                self.stop_motion(now_s, "hold");
-                let text = if self.hold {
-                    "HOLD: axes to rest, grips kept"
-                } else {
-                    "resumed from HOLD"
-                };
-                self.log(now_s, Severity::Info, text.into());
-            }
+            Action::Hold => self.hold_key(now_s),
             Action::EStop => {
                 self.stop_motion(now_s, "E-STOP");
                 if !self.estop {
@@ -266,52 +211,7 @@ impl Model {
             | Action::StepIn
             | Action::StepOut
             | Action::StepRotatePositive
-            | Action::StepRotateNegative => {
-                let toggling_off = matches!(
-                    (action, self.assist),
-                    (Action::Cruise, Some(Assist::Cruise { .. }))
-                        | (Action::Spin, Some(Assist::Spin { .. }))
-                );
-                self.cancel_assist(now_s, "new assist");
-                if toggling_off {
-                    return;
-                }
-                if self.pad_motion.moving {
-                    // The stick commands motion: keyboard and gamepad never
-                    // command together, an assist no more than a key.
-                    self.stop_both_at_once(now_s);
-                    return;
-                }
-                if let Some(why) = self.motion_refusal() {
-                    self.refuse(why, now_s);
-                    return;
-                }
-                self.stopped = false;
-                let a = self.settings.assists.clone();
-                self.assist = Some(match action {
-                    Action::Cruise => Assist::Cruise { since_s: now_s },
-                    Action::Spin => {
-                        self.cancel_modifiers(now_s, "spin");
-                        Assist::Spin { since_s: now_s }
-                    }
-                    _ => {
-                        let (axis, dir, dist) = match action {
-                            Action::StepIn => (Axis::Translation, 1.0, a.step_mm),
-                            Action::StepOut => (Axis::Translation, -1.0, a.step_mm),
-                            Action::StepRotatePositive => (Axis::Rotation, 1.0, a.step_deg),
-                            _ => (Axis::Rotation, -1.0, a.step_deg),
-                        };
-                        let speed = self.speed()[axis];
-                        self.jog.step(axis, dir, speed, dist, now_s);
-                        let mut target = PerAxis::new(None, None);
-                        target[axis] = Some(self.position()[axis] + dir * dist);
-                        Assist::Step { target, tries: 0 }
-                    }
-                });
-                if let Some(label) = self.assist_label() {
-                    self.log(now_s, Severity::Info, format!("assist: {label}"));
-                }
-            }
+            | Action::StepRotateNegative => self.assist_key(action, now_s),
             Action::RotateOnRetract => {
                 self.rotate_on_retract = !self.rotate_on_retract;
                 let s = if self.rotate_on_retract { "on" } else { "off" };
@@ -328,5 +228,68 @@ impl Model {
             }
             Action::Insert | Action::Retract | Action::RotatePositive | Action::RotateNegative => {}
         }
+    }
+
+    /// A motion key: pressed, repeated or released.
+    fn motion_key(&mut self, axis: Axis, dir: f64, kind: KeyKind, now_s: f64) {
+        if kind == KeyKind::Release {
+            self.jog.release(axis, dir, now_s);
+            return;
+        }
+        if let Some(why) = self.motion_refusal() {
+            self.refuse(why, now_s);
+            return;
+        }
+        // Operator motion input ends the assists that generate motion,
+        // and rotation input those that add rotation.
+        self.cancel_assist(now_s, "operator motion input");
+        if axis == Axis::Rotation {
+            self.cancel_modifiers(now_s, "operator rotation input");
+        }
+        self.stopped = false;
+        let speed = self.speed()[axis];
+        match kind {
+            KeyKind::Repeat => self.jog.repeat(axis, dir, speed, now_s),
+            _ => {
+                let step = self.step()[axis];
+                self.jog.press(axis, dir, speed, step, now_s)
+            }
+        }
+    }
+
+    /// The hold key: HOLD, or a resume (and a re-arm after a link fault).
+    fn hold_key(&mut self, now_s: f64) {
+        if self.estop {
+            return;
+        }
+        if self.hold && self.link_fault {
+            let down = self
+                .report
+                .as_ref()
+                .and_then(|r| r.link_error.as_ref())
+                .is_some_and(|e| !matches!(e, crate::link::LinkError::Halted { .. }));
+            if down {
+                self.log(
+                    now_s,
+                    Severity::Warning,
+                    "the link is still down: cannot re-arm".into(),
+                );
+                return;
+            }
+            self.link_fault = false;
+            self.arm_seq += 1;
+            self.rearmed_s = now_s;
+            self.log(now_s, Severity::Info, "re-armed".into());
+        }
+        self.hold = !self.hold;
+        // Into HOLD and out of it: the stick must be centred again
+        // before it commands anything.
+        self.stop_motion(now_s, "hold");
+        let text = if self.hold {
+            "HOLD: axes to rest, grips kept"
+        } else {
+            "resumed from HOLD"
+        };
+        self.log(now_s, Severity::Info, text.into());
     }
 }

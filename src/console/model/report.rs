@@ -63,7 +63,32 @@ impl Model {
         self.log(e.time_s, Severity::Info, text);
     }
 
+    /// Takes in one control report: what changed is logged once, faults
+    /// and a lost link hold, the chart and the exchange follow, the screen
+    /// is redrawn when something on it changed.
     pub(super) fn control(&mut self, r: ControlReport, now_s: f64) {
+        self.follow_referencing(&r);
+        self.follow_drive(&r);
+        self.follow_grips(&r);
+        self.hold_on_faults(&r, now_s);
+        self.halt_on_stale_command(&r, now_s);
+        self.hold_on_link_error(&r, now_s);
+        self.chart.sample(r.time_s, r.ideal, r.instrument);
+        self.follow_exchange(&r);
+        // At rest, or nothing more to stop: the link is gone (the
+        // firmware's watchdog holds the robot).
+        if self.quitting.is_some() && (r.at_rest || r.link_error.is_some()) {
+            self.quit_done = true;
+        }
+        if self.visible_change(&r) || now_s - self.seen.stats_s >= STATS_REFRESH_S {
+            self.seen.stats_s = now_s;
+            self.dirty = true;
+        }
+        self.report = Some(r);
+    }
+
+    /// The referencing phases the drive reports, and its end.
+    fn follow_referencing(&mut self, r: &ControlReport) {
         let t = r.time_s;
         if let (Some(shown), Some(d)) = (self.referencing, &r.drive) {
             if d.reference != shown && d.reference.is_some() {
@@ -80,6 +105,11 @@ impl Model {
                 }
             }
         }
+    }
+
+    /// Handovers and a stroke that ran short.
+    fn follow_drive(&mut self, r: &ControlReport) {
+        let t = r.time_s;
         if let Some(d) = &r.drive {
             if d.handover {
                 self.log(
@@ -99,6 +129,11 @@ impl Model {
             }
             self.seen.stroke_short = short;
         }
+    }
+
+    /// Each grip that changed.
+    fn follow_grips(&mut self, r: &ControlReport) {
+        let t = r.time_s;
         if let Some(tel) = &r.telemetry {
             let grips = PerCart(CartId::ALL.map(|c| tel.carts[c].grip));
             if let Some(prev) = self.seen.grips {
@@ -110,6 +145,11 @@ impl Model {
             }
             self.seen.grips = Some(grips);
         }
+    }
+
+    /// Every fault the robot reported holds the robot (grips kept).
+    fn hold_on_faults(&mut self, r: &ControlReport, now_s: f64) {
+        let t = r.time_s;
         for f in &r.faults {
             self.fault_count += 1;
             // A fault is a stop like any other: the robot is held (grips
@@ -127,6 +167,11 @@ impl Model {
                 );
             }
         }
+    }
+
+    /// A command that went stale halts every motion.
+    fn halt_on_stale_command(&mut self, r: &ControlReport, now_s: f64) {
+        let t = r.time_s;
         if r.stale_command && !self.seen.stale_command {
             // A stop like any other: nothing that generates motion (an assist,
             // a correction) resumes by itself when the console comes back.
@@ -144,6 +189,11 @@ impl Model {
             );
         }
         self.seen.stale_command = r.stale_command;
+    }
+
+    /// A link fault holds until the operator re-arms; later changes of it are news.
+    fn hold_on_link_error(&mut self, r: &ControlReport, now_s: f64) {
+        let t = r.time_s;
         // A stale link's age grows every step; any other change of error
         // (a watchdog trip, then a restart) is news.
         let error_key = r.link_error.as_ref().map(|e| match e {
@@ -177,8 +227,11 @@ impl Model {
             _ => {}
         }
         self.seen.link_error = error_key;
+    }
 
-        self.chart.sample(t, r.ideal, r.instrument);
+    /// The exchange phases the drive reports, and its end.
+    fn follow_exchange(&mut self, r: &ControlReport) {
+        let t = r.time_s;
         if let Some(e) = &mut self.exchange {
             if r.exchange != e.phase {
                 if let Some(p) = r.exchange {
@@ -227,16 +280,6 @@ impl Model {
                 }
             }
         }
-        // At rest, or nothing more to stop: the link is gone (the
-        // firmware's watchdog holds the robot).
-        if self.quitting.is_some() && (r.at_rest || r.link_error.is_some()) {
-            self.quit_done = true;
-        }
-        if self.visible_change(&r) || now_s - self.seen.stats_s >= STATS_REFRESH_S {
-            self.seen.stats_s = now_s;
-            self.dirty = true;
-        }
-        self.report = Some(r);
     }
 
     /// Whether a new report changes what the screen shows.
