@@ -924,7 +924,7 @@ mod exchange_and_assists {
         app.key(KeyCode::Char('{'));
         app.run_to(12.0);
         assert!((app.angle() + 90.0).abs() < 1e-6, "{}", app.angle());
-        assert!(app.model.assist.is_none());
+        assert!(app.model.assists.active.is_none());
         assert_eq!(app.model.fault_count, 0);
     }
 
@@ -947,7 +947,7 @@ mod exchange_and_assists {
             assert!(text(t.backend().buffer()).contains("ASSIST cruise 5 mm/s"));
             app.key(cancel);
             app.run_to(app.now + 0.05);
-            assert!(app.model.assist.is_none(), "{name}");
+            assert!(app.model.assists.active.is_none(), "{name}");
             assert!(logged(&app, "assist cancelled"), "{name}");
             let c = app
                 .model
@@ -1005,7 +1005,7 @@ mod exchange_and_assists {
         );
         // Rotation input ends it.
         app.key(KeyCode::Left);
-        assert!(app.model.wiggle.is_none());
+        assert!(app.model.assists.wiggle.is_none());
         assert_eq!(app.model.fault_count, 0);
     }
 
@@ -1024,7 +1024,7 @@ mod exchange_and_assists {
             "turned {turned} deg in 2 s at 20 deg/s"
         );
         app.key(KeyCode::Char(' '));
-        assert!(!app.model.rotate_on_retract);
+        assert!(!app.model.assists.rotate_on_retract);
     }
 
     #[test]

@@ -264,9 +264,9 @@ impl Session {
         }
         if s.stops() {
             prop_assert!(
-                self.model.assist.is_none(),
+                self.model.assists.active.is_none(),
                 "an assist survived {s:?}: {:?}",
-                self.model.assist
+                self.model.assists.active
             );
             // A pad left deflected with LB held must be centred again; a
             // held key's repeats have ended with the step.

@@ -236,7 +236,7 @@ fn after_a_link_fault_the_gamepad_must_be_centred_before_it_drives() {
     app.harness.stall(app.now, 0.1);
     app.wait(0.5);
     assert!(
-        app.model.link_fault,
+        app.model.stops.link_fault,
         "no link fault: {:?}",
         app.model.log.back()
     );
@@ -307,7 +307,10 @@ fn a_stop_key_inside_a_prompt_stops() {
     // The mark prompt waits for a digit: the digit bound to E-STOP stops.
     app.key(KeyCode::Char('m')).key(KeyCode::Char('1'));
     assert_eq!(app.model.mode(), Mode::EStop);
-    assert!(app.model.stored[0][0].is_none(), "1 was taken as a slot");
+    assert!(
+        app.model.assists.stored[0][0].is_none(),
+        "1 was taken as a slot"
+    );
     app.key(KeyCode::Char('r'));
     // During an exchange too: 1 is not profile 1.
     app.key(KeyCode::Char('x')).key(KeyCode::Enter);
@@ -325,7 +328,7 @@ fn a_shifted_digit_chooses_nothing() {
         modifiers: KeyModifiers::SHIFT,
         kind: KeyKind::Press,
     });
-    assert!(app.model.stored[0][0].is_none());
+    assert!(app.model.assists.stored[0][0].is_none());
 }
 
 #[test]
@@ -505,7 +508,10 @@ fn an_assist_never_resumes_after_the_console_froze() {
     app.wait(5.0);
     app.wait(0.2);
     let depth = app.depth();
-    assert!(app.model.assist.is_none(), "the cruise survived the halt");
+    assert!(
+        app.model.assists.active.is_none(),
+        "the cruise survived the halt"
+    );
     app.wait(3.0);
     assert_eq!(app.depth(), depth, "moved by itself after the freeze");
     assert!(app.logged("operator input stale: halted; assists ended"));
@@ -519,7 +525,7 @@ fn assists_obey_the_arbitration_rules() {
     app.pad_driving(0.1, 6.0);
     app.run_to(1.0);
     app.key(KeyCode::Char('c'));
-    assert!(app.model.assist.is_none());
+    assert!(app.model.assists.active.is_none());
     assert!(app.logged("keyboard and gamepad at once: motion stopped"));
     app.wait(0.5);
     let depth = app.depth();
@@ -549,13 +555,16 @@ fn assists_obey_the_arbitration_rules() {
     );
     app.stick(app.now + 0.15, 1.0);
     app.wait(0.3);
-    assert!(app.model.assist.is_none(), "the step survived the conflict");
+    assert!(
+        app.model.assists.active.is_none(),
+        "the step survived the conflict"
+    );
 
     // Focus lost stops a cruise.
     let mut app = App::new();
     app.run_to(0.2).key(KeyCode::Char('c')).wait(0.5);
     app.input(Input::Focus(false));
-    assert!(app.model.assist.is_none());
+    assert!(app.model.assists.active.is_none());
     app.wait(0.3);
     let depth = app.depth();
     app.wait(1.0);

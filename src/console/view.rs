@@ -529,7 +529,7 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         (k.label(Action::Stop), "stop"),
         (
             k.label(Action::Hold),
-            if m.hold { "resume" } else { "hold" },
+            if m.stops.hold { "resume" } else { "hold" },
         ),
         (k.label(Action::Help), "help"),
         (k.label(Action::Quit), "quit"),
@@ -548,10 +548,10 @@ fn footer_bar(m: &Model, area: Rect, buf: &mut Buffer) {
         (k.label(Action::SpeedPreset), "speed"),
         (k.label(Action::Reset), "reset"),
     ];
-    if m.estop {
+    if m.stops.estop {
         let reset = items.pop().map(|(key, _)| (key, "reset E-STOP"));
         items.insert(0, reset.unwrap_or_default());
-    } else if m.hold {
+    } else if m.stops.hold {
         let hold = items.remove(2);
         items.insert(0, hold);
     } else if m.unreferenced() && m.referencing.is_none() {
@@ -639,22 +639,26 @@ fn exchange_overlay(m: &Model, area: Rect, buf: &mut Buffer) {
         )));
     }
     // A stop in force says so, and what Enter and n do meanwhile.
-    let stopped = if m.estop {
+    let stopped = if m.stops.estop {
         Some(format!(
             "E-STOP: {} resets; {} or {} clamp after that",
             k.label(Action::Reset),
             k.label(Action::Confirm),
             k.label(Action::Cancel)
         ))
-    } else if m.hold {
+    } else if m.stops.hold {
         Some(format!(
             "HOLD{}: {} resumes; {} or {} clamp after that",
-            if m.link_fault { " (link fault)" } else { "" },
+            if m.stops.link_fault {
+                " (link fault)"
+            } else {
+                ""
+            },
             k.label(Action::Hold),
             k.label(Action::Confirm),
             k.label(Action::Cancel)
         ))
-    } else if m.stopped {
+    } else if m.stops.stopped {
         Some(format!(
             "stopped: {} or {} goes on (clamps)",
             k.label(Action::Confirm),

@@ -3,12 +3,92 @@
 
 use super::*;
 
+/// The assists in force and the operator's stored positions. The model
+/// decides when an assist starts and ends (it knows the keys, the stops and
+/// the robot); this holds their state and the updates that need nothing
+/// else.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Assists {
+    /// The assist that generates motion (cruise, spin, a step, a return).
+    pub active: Option<Assist>,
+    pub rotate_on_retract: bool,
+    /// Wiggle on: the start of its phase (reset whenever advancing starts,
+    /// so each advance begins at the centre of the oscillation).
+    pub wiggle: Option<f64>,
+    wiggle_advancing: bool,
+    /// A step or return has been settled since then (landing check).
+    settled_since: Option<f64>,
+    /// Stored (depth mm, angle deg), per instrument.
+    pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
+}
+
+impl Assists {
+    pub fn new(instruments: usize) -> Self {
+        Assists {
+            active: None,
+            rotate_on_retract: false,
+            wiggle: None,
+            wiggle_advancing: false,
+            settled_since: None,
+            stored: vec![[None; SLOTS]; instruments],
+        }
+    }
+
+    /// Ends the assists that add rotation; whether one was on.
+    pub fn end_modifiers(&mut self) -> bool {
+        let was = self.rotate_on_retract || self.wiggle.is_some();
+        self.rotate_on_retract = false;
+        self.wiggle = None;
+        was
+    }
+
+    /// Rotate-on-retract on or off; whether it is now on.
+    pub fn toggle_rotate_on_retract(&mut self) -> bool {
+        self.rotate_on_retract = !self.rotate_on_retract;
+        self.rotate_on_retract
+    }
+
+    /// Wiggle on (its phase from now) or off; whether it is now on.
+    pub fn toggle_wiggle(&mut self, now_s: f64) -> bool {
+        self.wiggle = match self.wiggle {
+            Some(_) => None,
+            None => Some(now_s),
+        };
+        self.wiggle.is_some()
+    }
+
+    /// Each advance starts the wiggle's phase afresh.
+    pub fn advancing(&mut self, advancing: bool, now_s: f64) {
+        if self.wiggle.is_some() {
+            if advancing && !self.wiggle_advancing {
+                self.wiggle = Some(now_s);
+            }
+            self.wiggle_advancing = advancing;
+        }
+    }
+
+    /// Whether the robot has stayed settled long enough (0.15 s) to check a
+    /// step's landing; a movement starts the wait again.
+    pub fn settled_for_landing(&mut self, settled_now: bool, now_s: f64) -> bool {
+        if !settled_now {
+            self.settled_since = None;
+            return false;
+        }
+        let since = *self.settled_since.get_or_insert(now_s);
+        if now_s - since < 0.15 {
+            return false;
+        }
+        self.settled_since = None;
+        true
+    }
+}
+
 impl Model {
     /// What the active assists do, for the screen.
     pub fn assist_label(&self) -> Option<String> {
         let a = &self.settings.assists;
         let mut parts = Vec::new();
-        match self.assist {
+        match self.assists.active {
             Some(Assist::Cruise { .. }) => {
                 parts.push(format!("cruise {} mm/s", self.cruise_mm_s()))
             }
@@ -17,13 +97,13 @@ impl Model {
             Some(Assist::GoTo { slot, .. }) => parts.push(format!("to position {}", slot + 1)),
             None => {}
         }
-        if self.rotate_on_retract {
+        if self.assists.rotate_on_retract {
             parts.push(format!(
                 "rotate on retract {} deg/s",
                 a.rotate_on_retract_deg_s
             ));
         }
-        if self.wiggle.is_some() {
+        if self.assists.wiggle.is_some() {
             parts.push(format!(
                 "wiggle {} deg {} Hz",
                 a.wiggle_amplitude_deg, a.wiggle_frequency_hz
@@ -34,7 +114,7 @@ impl Model {
 
     /// Ends the assists that generate motion (and their motion).
     pub(super) fn cancel_assist(&mut self, now_s: f64, why: &str) {
-        if self.assist.take().is_some() {
+        if self.assists.active.take().is_some() {
             self.jog.stop_all(now_s);
             self.log(now_s, Severity::Info, format!("assist cancelled: {why}"));
         }
@@ -42,9 +122,7 @@ impl Model {
 
     /// Ends the assists that add rotation.
     pub(super) fn cancel_modifiers(&mut self, now_s: f64, why: &str) {
-        if self.rotate_on_retract || self.wiggle.is_some() {
-            self.rotate_on_retract = false;
-            self.wiggle = None;
+        if self.assists.end_modifiers() {
             self.log(
                 now_s,
                 Severity::Info,
@@ -120,7 +198,7 @@ impl Model {
             Some(Pending::Mark) if i < SLOTS => {
                 self.pending = None;
                 let at = self.position();
-                self.stored[self.instrument][i] = Some(at);
+                self.assists.stored[self.instrument][i] = Some(at);
                 self.log(
                     now_s,
                     Severity::Info,
@@ -162,7 +240,7 @@ impl Model {
     /// `LANDING` gets a correction step (the drive may have slowed the
     /// instrument on the way), at most three times.
     pub(super) fn land(&mut self, now_s: f64) {
-        let (target, tries) = match self.assist {
+        let (target, tries) = match self.assists.active {
             Some(Assist::Step { target, tries }) | Some(Assist::GoTo { target, tries, .. }) => {
                 (target, tries)
             }
@@ -178,23 +256,17 @@ impl Model {
                     && r.drive
                         .is_some_and(|d| d.phase == Phase::Normal && !d.fell_short())
             });
-        if !settled_now {
-            self.settled_since = None;
+        if !self.assists.settled_for_landing(settled_now, now_s) {
             return;
         }
-        let since = *self.settled_since.get_or_insert(now_s);
-        if now_s - since < 0.15 {
-            return;
-        }
-        self.settled_since = None;
         let here = self.position();
         let residual = target.map(|a, t| t.map(|t| t - here[a]).filter(|r| r.abs() > LANDING[a]));
         if residual.trans.is_none() && residual.rot.is_none() {
-            self.assist = None;
+            self.assists.active = None;
             return;
         }
         if tries >= 3 {
-            self.assist = None;
+            self.assists.active = None;
             self.log(
                 now_s,
                 Severity::Warning,
@@ -213,7 +285,7 @@ impl Model {
             .into_iter()
             .find(|&a| residual[a].is_some_and(|r| r.abs() > step[a]))
         {
-            self.assist = None;
+            self.assists.active = None;
             self.log(
                 now_s,
                 Severity::Warning,
@@ -231,14 +303,14 @@ impl Model {
                 self.jog.step(axis, r.signum(), slow, r.abs(), now_s);
             }
         }
-        match &mut self.assist {
+        match &mut self.assists.active {
             Some(Assist::Step { tries, .. }) | Some(Assist::GoTo { tries, .. }) => *tries += 1,
             _ => {}
         }
     }
 
     pub(super) fn go_to(&mut self, slot: usize, now_s: f64) {
-        let Some(target) = self.stored[self.instrument][slot] else {
+        let Some(target) = self.assists.stored[self.instrument][slot] else {
             self.log(
                 now_s,
                 Severity::Warning,
@@ -266,8 +338,8 @@ impl Model {
                 self.jog.step(axis, d.signum(), speed[axis], d.abs(), now_s);
             }
         }
-        self.stopped = false;
-        self.assist = Some(Assist::GoTo {
+        self.stops.stopped = false;
+        self.assists.active = Some(Assist::GoTo {
             slot,
             target: target.map(|_, x| Some(x)),
             tries: 0,
@@ -289,7 +361,7 @@ impl Model {
     /// An assist's key: cruise and spin toggle, a step starts.
     pub(super) fn assist_key(&mut self, action: Action, now_s: f64) {
         let toggling_off = matches!(
-            (action, self.assist),
+            (action, self.assists.active),
             (Action::Cruise, Some(Assist::Cruise { .. }))
                 | (Action::Spin, Some(Assist::Spin { .. }))
         );
@@ -307,9 +379,9 @@ impl Model {
             self.refuse(why, now_s);
             return;
         }
-        self.stopped = false;
+        self.stops.stopped = false;
         let a = self.settings.assists.clone();
-        self.assist = Some(match action {
+        self.assists.active = Some(match action {
             Action::Cruise => Assist::Cruise { since_s: now_s },
             Action::Spin => {
                 self.cancel_modifiers(now_s, "spin");

@@ -104,7 +104,8 @@ impl Model {
     /// The command for the control loop at `now_s`: the gamepad's while it
     /// commands motion, else the keyboard's.
     pub fn command(&self, now_s: f64) -> OperatorCommand {
-        let halt = self.estop || self.hold || self.stopped || self.quitting.is_some();
+        let halt =
+            self.stops.estop || self.stops.hold || self.stops.stopped || self.quitting.is_some();
         let mut jog = if self.pad_motion.moving {
             let v = self.pad_velocity(now_s);
             v.map(|_, v| AxisJog {
@@ -117,7 +118,7 @@ impl Model {
             self.jog.axes()
         };
         let a = &self.settings.assists;
-        match self.assist {
+        match self.assists.active {
             Some(Assist::Cruise { since_s }) => {
                 jog.trans = AxisJog {
                     velocity: self.cruise_mm_s(),
@@ -143,7 +144,7 @@ impl Model {
             0.0
         };
         let rot_idle = now_s >= jog.rot.until_s || jog.rot.velocity == 0.0;
-        if self.rotate_on_retract && trans_v < 0.0 && rot_idle {
+        if self.assists.rotate_on_retract && trans_v < 0.0 && rot_idle {
             jog.rot = AxisJog {
                 velocity: a.rotate_on_retract_deg_s,
                 until_s: jog.trans.until_s,
@@ -151,7 +152,7 @@ impl Model {
                 exact: false,
             };
         }
-        let wiggle = match self.wiggle {
+        let wiggle = match self.assists.wiggle {
             Some(since_s) if trans_v > 0.0 && rot_idle => Some(Wiggle {
                 amplitude_deg: a.wiggle_amplitude_deg,
                 frequency_hz: a.wiggle_frequency_hz,
@@ -172,7 +173,7 @@ impl Model {
             // A quit prompt can lapse by itself, and only an operator's
             // action may arm the robot again: the quit itself disables (the
             // control thread's shutdown), the prompt does not.
-            disable: self.estop || self.hold,
+            disable: self.stops.estop || self.stops.hold,
             reference: self.referencing.is_some(),
         }
     }
@@ -180,17 +181,14 @@ impl Model {
     /// Keeps the gamepad's motion state and the rule that keyboard and
     /// gamepad never command together.
     pub(super) fn arbitrate(&mut self, now_s: f64) {
-        if self.wiggle.is_some() {
+        if self.assists.wiggle.is_some() {
             let c = self.command(now_s);
             let advancing = now_s < c.jog.trans.until_s && c.jog.trans.velocity > 0.0;
-            if advancing && !self.wiggle_advancing {
-                self.wiggle = Some(now_s);
-            }
-            self.wiggle_advancing = advancing;
+            self.assists.advancing(advancing, now_s);
         }
         let v = self.pad_velocity(now_s);
         let pad_cmd = v.trans != 0.0 || v.rot != 0.0;
-        let keyboard_motion = self.jog.active(now_s) || self.assist.is_some();
+        let keyboard_motion = self.jog.active(now_s) || self.assists.active.is_some();
         if pad_cmd && keyboard_motion {
             // Assists included: none of them may go on after this stop.
             self.stop_both_at_once(now_s);
@@ -206,7 +204,7 @@ impl Model {
         }
         if pad_cmd && !self.pad_motion.moving {
             self.pad_motion.since_s = now_s;
-            self.stopped = false;
+            self.stops.stopped = false;
             self.cancel_assist(now_s, "gamepad motion");
             if v.rot != 0.0 {
                 self.cancel_modifiers(now_s, "gamepad rotation");
@@ -274,7 +272,7 @@ impl Model {
                         } else {
                             Axis::Rotation
                         };
-                        self.stopped = false;
+                        self.stops.stopped = false;
                         let speed = self.speed()[axis];
                         let step = self.step()[axis];
                         self.jog.step(axis, dir, speed, step, now_s);

@@ -25,7 +25,7 @@ impl Model {
         match action {
             Action::Stop => {
                 self.stop_motion(now_s, "stop");
-                self.stopped = true;
+                self.stops.stopped = true;
                 self.log(
                     now_s,
                     Severity::Info,
@@ -35,8 +35,8 @@ impl Model {
             Action::Hold => self.hold_key(now_s),
             Action::EStop => {
                 self.stop_motion(now_s, "E-STOP");
-                if !self.estop {
-                    self.estop = true;
+                if !self.stops.estop {
+                    self.stops.estop = true;
                     self.log(
                         now_s,
                         Severity::Fault,
@@ -48,16 +48,16 @@ impl Model {
                 }
             }
             Action::Reset => {
-                if self.estop {
+                if self.stops.estop {
                     self.pads.disarm();
-                    self.estop = false;
+                    self.stops.estop = false;
                     // Halted until the next operator action, except an
                     // exchange already asked to clamp: that goes on, towards
                     // the safe state only.
                     let closing = self
                         .exchange
                         .is_some_and(|e| e.request == ExchangeRequest::Close);
-                    self.stopped = !closing;
+                    self.stops.stopped = !closing;
                     self.log(now_s, Severity::Info, "E-STOP reset: READY".into());
                 }
             }
@@ -124,7 +124,7 @@ impl Model {
                 }
                 if !self.unreferenced() {
                     self.log(now_s, Severity::Info, "the carts are referenced".into());
-                } else if self.estop || self.hold || self.exchange.is_some() {
+                } else if self.stops.estop || self.stops.hold || self.exchange.is_some() {
                     self.log(
                         now_s,
                         Severity::Warning,
@@ -213,17 +213,19 @@ impl Model {
             | Action::StepRotatePositive
             | Action::StepRotateNegative => self.assist_key(action, now_s),
             Action::RotateOnRetract => {
-                self.rotate_on_retract = !self.rotate_on_retract;
-                let s = if self.rotate_on_retract { "on" } else { "off" };
+                let s = if self.assists.toggle_rotate_on_retract() {
+                    "on"
+                } else {
+                    "off"
+                };
                 self.log(now_s, Severity::Info, format!("rotate on retract {s}"));
             }
             Action::Wiggle => {
-                self.wiggle = if self.wiggle.is_some() {
-                    None
+                let s = if self.assists.toggle_wiggle(now_s) {
+                    "on"
                 } else {
-                    Some(now_s)
+                    "off"
                 };
-                let s = if self.wiggle.is_some() { "on" } else { "off" };
                 self.log(now_s, Severity::Info, format!("wiggle {s}"));
             }
             Action::Insert | Action::Retract | Action::RotatePositive | Action::RotateNegative => {}
@@ -246,7 +248,7 @@ impl Model {
         if axis == Axis::Rotation {
             self.cancel_modifiers(now_s, "operator rotation input");
         }
-        self.stopped = false;
+        self.stops.stopped = false;
         let speed = self.speed()[axis];
         match kind {
             KeyKind::Repeat => self.jog.repeat(axis, dir, speed, now_s),
@@ -259,10 +261,10 @@ impl Model {
 
     /// The hold key: HOLD, or a resume (and a re-arm after a link fault).
     fn hold_key(&mut self, now_s: f64) {
-        if self.estop {
+        if self.stops.estop {
             return;
         }
-        if self.hold && self.link_fault {
+        if self.stops.hold && self.stops.link_fault {
             let down = self
                 .report
                 .as_ref()
@@ -276,16 +278,16 @@ impl Model {
                 );
                 return;
             }
-            self.link_fault = false;
+            self.stops.link_fault = false;
             self.arm_seq += 1;
-            self.rearmed_s = now_s;
+            self.stops.rearmed_s = now_s;
             self.log(now_s, Severity::Info, "re-armed".into());
         }
-        self.hold = !self.hold;
+        self.stops.hold = !self.stops.hold;
         // Into HOLD and out of it: the stick must be centred again
         // before it commands anything.
         self.stop_motion(now_s, "hold");
-        let text = if self.hold {
+        let text = if self.stops.hold {
             "HOLD: axes to rest, grips kept"
         } else {
             "resumed from HOLD"

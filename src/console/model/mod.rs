@@ -182,10 +182,8 @@ pub struct Model {
     pub jog: Jog,
     pub speed_pct: f64,
     pub preset: usize,
-    pub estop: bool,
-    pub hold: bool,
-    /// Stopped by the stop key: halted until the next motion key.
-    pub stopped: bool,
+    /// E-STOP, HOLD, a stop and a link fault: what holds the robot now.
+    pub stops: stops::Stops,
     /// The signal that ended the session, if one did.
     pub ended_by: Option<Signal>,
     /// The session ended by a signal while an exchange had the grippers open.
@@ -199,8 +197,6 @@ pub struct Model {
     /// (sequence, mm): the latest inserted length stated, for the control
     /// loop (a new sequence sets the loaded instrument's travel).
     inserted: (u64, f64),
-    /// When the operator last re-armed after a link fault.
-    rearmed_s: f64,
     /// Motion input that waited too long is dropped, and said so.
     stale: intent::StaleInput,
     pub quitting: Option<f64>,
@@ -219,23 +215,13 @@ pub struct Model {
     pub instrument: usize,
     zero_seq: u64,
     arm_seq: u64,
-    /// The link failed: held until the operator re-arms (hold key).
-    pub link_fault: bool,
     pub pending: Option<Pending>,
     pub exchange: Option<ExchangeUi>,
     /// The operator confirmed referencing; the phase the drive last
     /// reported.
     pub referencing: Option<Option<crate::drive::ReferencePhase>>,
-    pub assist: Option<Assist>,
-    pub rotate_on_retract: bool,
-    /// Wiggle on: the start of its phase (reset whenever advancing starts,
-    /// so each advance begins at the centre of the oscillation).
-    pub wiggle: Option<f64>,
-    wiggle_advancing: bool,
-    /// A step or return has been settled since then (landing check).
-    settled_since: Option<f64>,
-    /// Stored (depth mm, angle deg), per instrument.
-    pub stored: Vec<[Option<PerAxis<f64>>; SLOTS]>,
+    /// The assists in force and the stored positions.
+    pub assists: assists::Assists,
     /// The gamepad's motion now.
     pad_motion: intent::PadMotion,
     /// Something on screen changed since the last draw.
@@ -270,15 +256,12 @@ impl Model {
             jog: Jog::new(mode),
             speed_pct,
             preset: 0,
-            estop: false,
-            hold: false,
-            stopped: false,
+            stops: stops::Stops::default(),
             ended_by: None,
             ended_in_exchange: false,
             job: stops::JobControl::default(),
             screen_size: None,
             stale: intent::StaleInput::new(config.console.repeat_timeout_ms / 1000.0),
-            rearmed_s: f64::NEG_INFINITY,
             length_typed: String::new(),
             inserted: (0, 0.0),
             quitting: None,
@@ -298,16 +281,10 @@ impl Model {
             instrument: 0,
             zero_seq: 0,
             arm_seq: 0,
-            link_fault: false,
             pending: None,
             exchange: None,
             referencing: None,
-            assist: None,
-            rotate_on_retract: false,
-            wiggle: None,
-            wiggle_advancing: false,
-            settled_since: None,
-            stored: vec![[None; SLOTS]; config.instruments.len().max(1)],
+            assists: assists::Assists::new(config.instruments.len().max(1)),
             pad_support: if config.gamepad.enabled {
                 PadSupport::On
             } else {
@@ -331,9 +308,9 @@ impl Model {
     }
 
     pub fn mode(&self) -> Mode {
-        if self.estop {
+        if self.stops.estop {
             Mode::EStop
-        } else if self.hold {
+        } else if self.stops.hold {
             // HOLD shows through an exchange too: nothing moves until resumed.
             Mode::Hold
         } else if self.exchange.is_some() {
@@ -402,7 +379,10 @@ impl Model {
             Msg::Tick => {
                 self.tell_dropped_inputs(now_s);
                 let speed = self.speed();
-                if matches!(self.assist, Some(Assist::Step { .. } | Assist::GoTo { .. })) {
+                if matches!(
+                    self.assists.active,
+                    Some(Assist::Step { .. } | Assist::GoTo { .. })
+                ) {
                     self.land(now_s);
                 } else {
                     self.jog.refresh(speed, now_s);
@@ -431,9 +411,9 @@ impl Model {
             Input::Resize => {}
             Input::Size { cols, rows } => {
                 self.screen_size = Some((cols, rows));
-                if self.too_small().is_some() && (self.moving() || self.assist.is_some()) {
+                if self.too_small().is_some() && (self.moving() || self.assists.active.is_some()) {
                     self.stop_motion(now_s, "terminal too small");
-                    self.stopped = true;
+                    self.stops.stopped = true;
                     self.log(
                         now_s,
                         Severity::Warning,
@@ -446,7 +426,7 @@ impl Model {
                 // A key held down could have lost its release: nothing that
                 // input started goes on.
                 self.stop_motion(now_s, "input lost");
-                self.stopped = true;
+                self.stops.stopped = true;
                 self.log(
                     now_s,
                     Severity::Warning,
@@ -457,7 +437,9 @@ impl Model {
             Input::Focus(focused) => {
                 self.focused = focused;
                 if !focused
-                    && (self.jog.active(now_s) || self.assist.is_some() || self.pad_motion.moving)
+                    && (self.jog.active(now_s)
+                        || self.assists.active.is_some()
+                        || self.pad_motion.moving)
                 {
                     self.stop_motion(now_s, "focus lost");
                     self.log(

@@ -154,10 +154,10 @@ impl Model {
             self.fault_count += 1;
             // A fault is a stop like any other: the robot is held (grips
             // kept) until the operator has looked and resumes.
-            if self.hold {
+            if self.stops.hold {
                 self.log(t, Severity::Fault, format!("fault: {f}"));
             } else {
-                self.hold = true;
+                self.stops.hold = true;
                 self.stop_motion(now_s, "fault");
                 let key = self.keymap.label(Action::Hold);
                 self.log(
@@ -175,9 +175,9 @@ impl Model {
         if r.stale_command && !self.seen.stale_command {
             // A stop like any other: nothing that generates motion (an assist,
             // a correction) resumes by itself when the console comes back.
-            let had_assist = self.assist.is_some();
+            let had_assist = self.assists.active.is_some();
             self.stop_motion(now_s, "operator input stale");
-            self.stopped = true;
+            self.stops.stopped = true;
             self.log(
                 t,
                 Severity::Warning,
@@ -203,13 +203,13 @@ impl Model {
         });
         // Reports computed before a re-arm reached the control loop still
         // carry the fault it cleared.
-        let before_rearm = t < self.rearmed_s + 2.0 * self.settings.control_period_s;
+        let before_rearm = self.stops.before_rearm(t, self.settings.control_period_s);
         match &r.link_error {
-            Some(e) if !(before_rearm || self.hold && self.link_fault) => {
+            Some(e) if !(before_rearm || self.stops.hold && self.stops.link_fault) => {
                 // HOLD until the operator re-arms: motion never resumes by
                 // itself; and a fault still there after a re-arm holds again.
-                self.hold = true;
-                self.link_fault = true;
+                self.stops.hold = true;
+                self.stops.link_fault = true;
                 self.stop_motion(now_s, "link fault");
                 let key = self.keymap.label(Action::Hold);
                 self.log(
@@ -266,7 +266,7 @@ impl Model {
                     )
                 };
                 self.exchange = None;
-                self.stopped = true;
+                self.stops.stopped = true;
                 self.log(t, Severity::Info, text);
                 if !e.cancelled {
                     // The chart is the loaded instrument's: the next one's

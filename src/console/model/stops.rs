@@ -3,6 +3,42 @@
 
 use super::*;
 
+/// What holds the robot now, besides a prompt: the E-STOP latch, HOLD (by
+/// the operator, a fault, a signal or a lost link), a stop key, and a link
+/// fault that only a re-arm clears.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Stops {
+    pub estop: bool,
+    pub hold: bool,
+    /// Stopped by the stop key: halted until the next motion key.
+    pub stopped: bool,
+    /// The link failed: held until the operator re-arms (hold key).
+    pub link_fault: bool,
+    /// When the operator last re-armed after a link fault.
+    pub(super) rearmed_s: f64,
+}
+
+impl Default for Stops {
+    fn default() -> Self {
+        Stops {
+            estop: false,
+            hold: false,
+            stopped: false,
+            link_fault: false,
+            rearmed_s: f64::NEG_INFINITY,
+        }
+    }
+}
+
+impl Stops {
+    /// Whether a report made at `time_s` may still carry a link fault that
+    /// a re-arm cleared (it was computed before the re-arm reached the
+    /// control loop).
+    pub fn before_rearm(&self, time_s: f64, control_period_s: f64) -> bool {
+        time_s < self.rearmed_s + 2.0 * control_period_s
+    }
+}
+
 /// Job control: a stop asked by the shell (SIGTSTP) is carried out once the
 /// robot is at rest (or after a second); a continue the console did not
 /// expect means someone else stopped it, and the terminal's modes must be
@@ -79,17 +115,17 @@ impl Model {
             Some("instrument exchange in progress".to_string())
         } else if self.referencing.is_some() {
             Some("referencing the carts".to_string())
-        } else if self.unreferenced() && !self.estop && !self.hold {
+        } else if self.unreferenced() && !self.stops.estop && !self.stops.hold {
             Some(format!(
                 "the carts are not referenced: press {} to reference them",
                 self.keymap.label(Action::Reference)
             ))
-        } else if self.estop {
+        } else if self.stops.estop {
             Some(format!(
                 "E-STOP is latched: press {} to reset",
                 self.keymap.label(Action::Reset)
             ))
-        } else if self.hold {
+        } else if self.stops.hold {
             Some(format!(
                 "HOLD: press {} to resume",
                 self.keymap.label(Action::Hold)
@@ -111,12 +147,12 @@ impl Model {
     /// a reset E-STOP is lifted by them (they are the operator's way on);
     /// under HOLD or a latched E-STOP the clamping waits for the resume.
     pub(super) fn exchange_go_on(&mut self, now_s: f64) {
-        let wait = if self.estop {
+        let wait = if self.stops.estop {
             Some(format!(
                 "once E-STOP is reset ({})",
                 self.keymap.label(Action::Reset)
             ))
-        } else if self.hold {
+        } else if self.stops.hold {
             Some(format!(
                 "once resumed from HOLD ({})",
                 self.keymap.label(Action::Hold)
@@ -130,7 +166,7 @@ impl Model {
                 Severity::Warning,
                 format!("exchange: the grippers clamp {when}"),
             ),
-            None => self.stopped = false,
+            None => self.stops.stopped = false,
         }
     }
 
@@ -187,7 +223,7 @@ impl Model {
         match sig {
             Signal::Tstp => {
                 self.stop_motion(now_s, sig.name());
-                self.hold = true;
+                self.stops.hold = true;
                 self.job.stop_asked(now_s);
                 self.log(
                     now_s,
@@ -197,7 +233,7 @@ impl Model {
             }
             Signal::Cont => {
                 self.stop_motion(now_s, sig.name());
-                self.hold = true;
+                self.stops.hold = true;
                 self.job.continued();
                 self.log(
                     now_s,
@@ -273,7 +309,11 @@ impl Model {
     pub(super) fn confirm(&mut self, p: Pending, now_s: f64) {
         match p {
             Pending::Reference => {
-                if self.estop || self.hold || self.exchange.is_some() || !self.unreferenced() {
+                if self.stops.estop
+                    || self.stops.hold
+                    || self.exchange.is_some()
+                    || !self.unreferenced()
+                {
                     return;
                 }
                 self.stop_motion(now_s, "referencing");
@@ -309,7 +349,7 @@ impl Model {
                     cancelled: false,
                     phase: None,
                 });
-                self.stopped = false;
+                self.stops.stopped = false;
                 self.log(
                     now_s,
                     Severity::Warning,
@@ -321,7 +361,7 @@ impl Model {
                 // Marks keep pointing at the same places: shifted into the
                 // new frame, where here is 0.
                 let here = self.position();
-                for m in self.stored[self.instrument].iter_mut().flatten() {
+                for m in self.assists.stored[self.instrument].iter_mut().flatten() {
                     *m = m.zip(here).map(|_, (m, h)| m - h);
                 }
                 self.log(
