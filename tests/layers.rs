@@ -149,6 +149,161 @@ fn problems() -> Vec<Problem> {
     problems
 }
 
+/// A file's module path: `src/link/serial.rs` is `link::serial`,
+/// `src/console/model/mod.rs` is `console::model`, `src/lib.rs` is ``.
+fn module_path(src: &Path, file: &Path) -> String {
+    let rel = file.strip_prefix(src).expect("under src/");
+    let mut parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    let last = parts.pop().expect("a file name");
+    let stem = last.trim_end_matches(".rs");
+    if stem != "mod" && stem != "lib" && stem != "main" {
+        parts.push(stem.to_string());
+    }
+    parts.join("::")
+}
+
+/// The paths a line names from `crate::` or `super::`, each as its
+/// segments (one level of braces expanded), with how it starts.
+fn paths(line: &str) -> Vec<(bool, Vec<String>)> {
+    let ident = |c: char| c.is_ascii_alphanumeric() || c == '_';
+    let mut found = Vec::new();
+    for (start, is_crate) in [("crate::", true), ("super::", false)] {
+        let mut at = 0;
+        while let Some(i) = line[at..].find(start) {
+            let begin = at + i;
+            at = begin + start.len();
+            if line[..begin].chars().next_back().is_some_and(ident) {
+                continue;
+            }
+            let mut prefix: Vec<String> = Vec::new();
+            let mut rest = &line[at..];
+            loop {
+                let name: String = rest.chars().take_while(|&c| ident(c)).collect();
+                if name.is_empty() {
+                    break;
+                }
+                rest = &rest[name.len()..];
+                prefix.push(name);
+                match rest.strip_prefix("::") {
+                    Some(r) => rest = r,
+                    None => break,
+                }
+            }
+            if let Some(group) = rest.strip_prefix('{') {
+                let end = group.find('}').unwrap_or(group.len());
+                for item in group[..end].split(',') {
+                    let first: String = item.trim().chars().take_while(|&c| ident(c)).collect();
+                    if !first.is_empty() {
+                        let mut p = prefix.clone();
+                        p.extend(
+                            item.trim()
+                                .split("::")
+                                .map(|s| s.chars().take_while(|&c| ident(c)).collect::<String>()),
+                        );
+                        found.push((is_crate, p));
+                    }
+                }
+            } else if !prefix.is_empty() {
+                found.push((is_crate, prefix));
+            }
+        }
+    }
+    found
+}
+
+/// File-to-file imports (the longest module each path names) and the
+/// cycles among them.
+fn file_cycles() -> Vec<Vec<String>> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    sources(&src, &mut files);
+    let mut text = BTreeMap::new();
+    for f in &files {
+        let t = std::fs::read_to_string(f).expect("a source file");
+        if is_test_file(&t, f) {
+            continue;
+        }
+        text.insert(module_path(&src, f), t);
+    }
+    let modules: BTreeSet<String> = text.keys().cloned().collect();
+    let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for (m, t) in &text {
+        let code = t.split("#[cfg(test)]").next().unwrap_or("");
+        // `super` is the parent module (of `link::serial`: `link`).
+        let here = {
+            let mut p: Vec<&str> = m.split("::").filter(|s| !s.is_empty()).collect();
+            p.pop();
+            p.join("::")
+        };
+        for line in code.lines() {
+            let line = line.split("//").next().unwrap_or("");
+            for (is_crate, segs) in paths(line) {
+                let mut cand = if is_crate {
+                    String::new()
+                } else {
+                    here.clone()
+                };
+                let mut best = if modules.contains(&cand) {
+                    Some(cand.clone())
+                } else {
+                    None
+                };
+                for s in segs {
+                    cand = if cand.is_empty() {
+                        s
+                    } else {
+                        format!("{cand}::{s}")
+                    };
+                    if modules.contains(&cand) {
+                        best = Some(cand.clone());
+                    }
+                }
+                if let Some(b) = best.filter(|b| b != m && !b.is_empty()) {
+                    edges.entry(m.clone()).or_default().insert(b);
+                }
+            }
+        }
+    }
+    // A cycle: a module that reaches itself.
+    let mut cycles = Vec::new();
+    for start in &modules {
+        let mut stack = vec![(start.clone(), vec![start.clone()])];
+        let mut seen = BTreeSet::new();
+        while let Some((at, path)) = stack.pop() {
+            for next in edges.get(&at).into_iter().flatten() {
+                if next == start {
+                    let mut c = path.clone();
+                    c.push(start.clone());
+                    cycles.push(c);
+                } else if seen.insert(next.clone()) {
+                    let mut p = path.clone();
+                    p.push(next.clone());
+                    stack.push((next.clone(), p));
+                }
+            }
+        }
+    }
+    cycles
+}
+
+#[test]
+fn no_source_file_imports_itself_round_a_cycle() {
+    let cycles = file_cycles();
+    assert!(
+        cycles.is_empty(),
+        "import cycles between files:\n{}",
+        cycles
+            .iter()
+            .map(|c| c.join(" -> "))
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+}
+
 #[test]
 fn every_module_uses_only_the_floors_below_it_and_no_file_runs_long() {
     let found = problems();
