@@ -335,10 +335,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
     use roboevi::config::{Config, StrategyName};
     use roboevi::drive::{Drive, Intent};
     use roboevi::link::firmware::FirmwareSim;
-    use roboevi::robot::{
-        AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis,
-        PerCart, Telemetry,
-    };
+    use roboevi::robot::{AxisCommand, CartId, GripCommand, GripState, PerCart, Telemetry};
     let config = Config::default();
     let mut fw = FirmwareSim::new(&config, 0xB007_1D00);
     fw.boot_unreferenced(&config, 0xB007_1D00);
@@ -410,24 +407,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
                 last_grip[i] = c.grip;
             }
         }
-        let cart = |i: usize| {
-            let c = &carts[i];
-            CartTelemetry {
-                axes: PerAxis::new(
-                    AxisTelemetry {
-                        position: c.trans_mm as f64,
-                        velocity: c.trans_mm_s as f64,
-                    },
-                    AxisTelemetry {
-                        position: c.rot_deg as f64,
-                        velocity: c.rot_deg_s as f64,
-                    },
-                ),
-                grip: grip(c.grip),
-                grip_since_s: since[i],
-                reference: roboevi::link::serial::reference_state(c.reference),
-            }
-        };
+        let cart = |i: usize| roboevi::link::serial::cart_telemetry(&carts[i], since[i]);
         let measured = Telemetry {
             time_s: now,
             carts: PerCart([cart(0), cart(1)]),

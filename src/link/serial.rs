@@ -266,6 +266,26 @@ pub fn reference_state(code: u8) -> Reference {
     }
 }
 
+/// A cart's telemetry as the wire carries it, in the console's terms; the
+/// time its grip state began is the host's to know.
+pub fn cart_telemetry(c: &crate::protocol::WireCartTelemetry, grip_since_s: f64) -> CartTelemetry {
+    CartTelemetry {
+        axes: PerAxis::new(
+            AxisTelemetry {
+                position: c.trans_mm as f64,
+                velocity: c.trans_mm_s as f64,
+            },
+            AxisTelemetry {
+                position: c.rot_deg as f64,
+                velocity: c.rot_deg_s as f64,
+            },
+        ),
+        grip: grip(c.grip),
+        grip_since_s,
+        reference: reference_state(c.reference),
+    }
+}
+
 /// A setpoint's carts as the wire carries them.
 pub fn wire_carts(setpoint: &Setpoint) -> [WireCart; 2] {
     CartId::ALL.map(|c| {
@@ -559,21 +579,7 @@ impl Link for SerialLink {
             }
         }
         let grips = self.grips;
-        let cart = |i: usize, c: &crate::protocol::WireCartTelemetry| CartTelemetry {
-            axes: PerAxis::new(
-                AxisTelemetry {
-                    position: c.trans_mm as f64,
-                    velocity: c.trans_mm_s as f64,
-                },
-                AxisTelemetry {
-                    position: c.rot_deg as f64,
-                    velocity: c.rot_deg_s as f64,
-                },
-            ),
-            grip: grip(c.grip),
-            grip_since_s: grips[i].1,
-            reference: reference_state(c.reference),
-        };
+        let cart = |i: usize, c: &crate::protocol::WireCartTelemetry| cart_telemetry(c, grips[i].1);
         let telemetry = Telemetry {
             time_s: now_s,
             carts: PerCart([cart(0, &carts[0]), cart(1, &carts[1])]),
