@@ -53,10 +53,32 @@ fn module_of(src: &Path, file: &Path) -> String {
     first.trim_end_matches(".rs").to_string()
 }
 
-/// Whether a file holds only tests (`tests.rs`, or a test module's file).
-fn is_test_file(text: &str, file: &Path) -> bool {
-    file.file_name().is_some_and(|n| n == "tests.rs")
-        || text.trim_start().starts_with("use super::*;")
+/// The files of test modules: those a `#[cfg(...test...)]` declares with
+/// `mod name;` (their imports are test code, free to reach anywhere).
+fn test_files(files: &[PathBuf]) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for file in files {
+        let text = std::fs::read_to_string(file).expect("a source file");
+        let name = file.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        // A mod.rs or lib.rs declares its children beside it; `a.rs`
+        // declares them in `a/`.
+        let dir = if matches!(name, "mod.rs" | "lib.rs" | "main.rs") {
+            file.parent().expect("a folder").to_path_buf()
+        } else {
+            file.with_extension("")
+        };
+        let lines: Vec<&str> = text.lines().collect();
+        for pair in lines.windows(2) {
+            let (attr, decl) = (pair[0].trim(), pair[1].trim());
+            if attr.starts_with("#[cfg(") && attr.contains("test") {
+                if let Some(m) = decl.strip_prefix("mod ").and_then(|d| d.strip_suffix(';')) {
+                    found.push(dir.join(format!("{m}.rs")));
+                    found.push(dir.join(m).join("mod.rs"));
+                }
+            }
+        }
+    }
+    found
 }
 
 /// The top-level modules named by `crate::` paths on a line.
@@ -93,13 +115,12 @@ fn crate_modules(line: &str) -> Vec<String> {
     found
 }
 
-struct Problem(String);
-
-fn problems() -> Vec<Problem> {
+fn problems() -> Vec<String> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
     sources(&src, &mut files);
     files.sort();
+    let tests = test_files(&files);
     let mut problems = Vec::new();
     for file in &files {
         let text = std::fs::read_to_string(file).expect("a source file");
@@ -110,11 +131,11 @@ fn problems() -> Vec<Problem> {
             .to_string();
         let lines = text.lines().count();
         if lines > MAX_LINES {
-            problems.push(Problem(format!(
+            problems.push(format!(
                 "src/{rel}: {lines} lines (split it by concern: at most {MAX_LINES})"
-            )));
+            ));
         }
-        if is_test_file(&text, file) {
+        if tests.contains(file) {
             continue;
         }
         let module = module_of(&src, file);
@@ -122,9 +143,9 @@ fn problems() -> Vec<Problem> {
             continue;
         }
         let Some(own) = floor(&module) else {
-            problems.push(Problem(format!(
+            problems.push(format!(
                 "src/{rel}: module `{module}` has no floor in this test's list"
-            )));
+            ));
             continue;
         };
         // Code after the first test module is test code.
@@ -133,15 +154,15 @@ fn problems() -> Vec<Problem> {
             let line = line.split("//").next().unwrap_or("");
             for used in crate_modules(line) {
                 match floor(&used) {
-                    Some(f) if f > own => problems.push(Problem(format!(
+                    Some(f) if f > own => problems.push(format!(
                         "src/{rel}:{}: `{module}` uses `{used}`, a floor above it",
                         n + 1
-                    ))),
+                    )),
                     Some(_) => {}
-                    None => problems.push(Problem(format!(
+                    None => problems.push(format!(
                         "src/{rel}:{}: `crate::{used}` is no module this test knows",
                         n + 1
-                    ))),
+                    )),
                 }
             }
         }
@@ -221,12 +242,13 @@ fn file_cycles() -> Vec<Vec<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
     let mut files = Vec::new();
     sources(&src, &mut files);
+    let tests = test_files(&files);
     let mut text = BTreeMap::new();
     for f in &files {
-        let t = std::fs::read_to_string(f).expect("a source file");
-        if is_test_file(&t, f) {
+        if tests.contains(f) {
             continue;
         }
+        let t = std::fs::read_to_string(f).expect("a source file");
         text.insert(module_path(&src, f), t);
     }
     let modules: BTreeSet<String> = text.keys().cloned().collect();
@@ -313,7 +335,7 @@ fn every_module_uses_only_the_floors_below_it_and_no_file_runs_long() {
         found.len(),
         found
             .iter()
-            .map(|p| p.0.as_str())
+            .map(String::as_str)
             .collect::<Vec<_>>()
             .join("\n")
     );
