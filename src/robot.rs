@@ -53,6 +53,14 @@ pub enum Axis {
 impl Axis {
     pub const ALL: [Axis; 2] = [Axis::Translation, Axis::Rotation];
 
+    /// 0 translation, 1 rotation (the wire's and the firmware's order).
+    pub fn index(self) -> usize {
+        match self {
+            Axis::Translation => 0,
+            Axis::Rotation => 1,
+        }
+    }
+
     /// Unit of a position on this axis.
     pub fn unit(self) -> &'static str {
         match self {

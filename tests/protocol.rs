@@ -99,14 +99,15 @@ fn message() -> impl Strategy<Value = Message> {
         (
             any::<u32>(),
             any::<u16>(),
-            any::<bool>(),
+            (any::<bool>(), any::<bool>()),
             wire_cart(),
             wire_cart()
         )
-            .prop_map(|(seq, ttl_ms, enable, a, b)| Message::Setpoint {
+            .prop_map(|(seq, ttl_ms, (enable, exchange), a, b)| Message::Setpoint {
                 seq,
                 ttl_ms,
                 enable,
+                exchange,
                 carts: [a, b]
             }),
         any::<u32>().prop_map(|seq| Message::Arm { seq }),
@@ -117,11 +118,19 @@ fn message() -> impl Strategy<Value = Message> {
             cart_telemetry(),
             cart_telemetry(),
             0u8..3,
-            any::<u16>(),
-            any::<u16>()
+            (any::<u16>(), any::<u16>()),
+            (any::<u16>(), 0u8..4)
         )
             .prop_map(
-                |(applied_seq, firmware_time_ms, a, b, state, watchdog_trips, bad_frames)| {
+                |(
+                    applied_seq,
+                    firmware_time_ms,
+                    a,
+                    b,
+                    state,
+                    (watchdog_trips, bad_frames),
+                    (refused, refusal),
+                )| {
                     Message::Telemetry {
                         applied_seq,
                         firmware_time_ms,
@@ -129,6 +138,8 @@ fn message() -> impl Strategy<Value = Message> {
                         state,
                         watchdog_trips,
                         bad_frames,
+                        refused,
+                        refusal,
                     }
                 }
             ),
@@ -418,6 +429,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
             seq,
             ttl_ms: 10,
             enable: true,
+            exchange: false,
             carts: roboevi::link::serial::wire_carts(&o.setpoint),
         }
         .frame();

@@ -78,6 +78,7 @@ impl Host {
             seq: self.seq,
             ttl_ms: 10,
             enable: true,
+            exchange: false,
             carts: roboevi::link::serial::wire_carts(&o.setpoint),
         };
         fw.receive(&sp.frame(), t);
@@ -223,6 +224,7 @@ fn the_firmware_references_only_a_released_cart_and_a_stop_ends_it() {
         seq: 100_000,
         ttl_ms: 10,
         enable: false,
+        exchange: false,
         carts: [WireCart {
             trans: WireAxis {
                 position_mode: false,
@@ -266,6 +268,7 @@ fn the_firmware_moves_no_unreferenced_cart() {
             seq: i + 1,
             ttl_ms: 10,
             enable: true,
+            exchange: false,
             carts: [cart(true), cart(false)],
         };
         fw.receive(&sp.frame(), t);

@@ -14,7 +14,7 @@ use alloc::{vec, vec::Vec};
 use core::fmt;
 
 /// Version of the protocol; both ends must agree.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;
 
 /// Every message's layout, in the order of its fields. The fingerprint is
 /// the CRC-32 of this text: a build whose layouts differ in any way has
@@ -25,13 +25,13 @@ hello_reply 0x81: protocol_version u16, fingerprint u32, host_nonce u32, firmwar
 boot_id u32, cycle_ms u16, stroke_mm f32, stroke_deg f32, return_speed_mm_s f32, return_speed_deg_s f32, acceleration_mm_s2 f32, \
 acceleration_deg_s2 f32, microsteps_per_mm f32, microsteps_per_deg f32, \
 cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same
-setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable), \
+setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable, bit 1 exchange), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
 arm 0x03: seq u32
 reference 0x04: cart u8
 telemetry 0x82: applied_seq u32, firmware_time_ms u32, \
 cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8, driver_errors u16, reference u8; \
-cart b: the same; state u8, watchdog_trips u16, bad_frames u16
+cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, refusal u8
 ";
 
 /// The firmware's watchdog: without a valid setpoint for this long (or the
@@ -165,6 +165,35 @@ pub struct GripperTimes {
     pub release_time_ms: u16,
 }
 
+/// Why the firmware refused a setpoint (telemetry's `refusal`): the
+/// firmware's own check of the rules the host's drive keeps. A refused
+/// setpoint is not applied; every axis brakes to rest, grips as they were.
+pub mod refusal {
+    /// Nothing refused since boot.
+    pub const NONE: u8 = 0;
+    /// It would open the last fully clamped gripper outside an exchange.
+    pub const LAST_GRIP: u8 = 1;
+    /// It would clamp or release a cart whose velocity differs from the
+    /// other engaged cart's.
+    pub const GRIP_AT_SPEED: u8 = 2;
+    /// It would move two engaged (clamped, clamping or releasing) carts
+    /// differently.
+    pub const CARTS_APART: u8 = 3;
+
+    /// The refusal's name, as the host shows it.
+    pub fn name(code: u8) -> Option<&'static str> {
+        Some(match code {
+            NONE => "none",
+            LAST_GRIP => "it would open the last clamped gripper outside an exchange",
+            GRIP_AT_SPEED => {
+                "it would clamp or release a cart moving unlike the other engaged cart"
+            }
+            CARTS_APART => "it would move two engaged carts differently",
+            _ => return None,
+        })
+    }
+}
+
 /// Firmware state in telemetry.
 pub mod state {
     /// Powered, not armed: axes hold, no setpoint is applied.
@@ -198,6 +227,8 @@ pub enum Message {
         seq: u32,
         ttl_ms: u16,
         enable: bool,
+        /// The operator has confirmed an exchange: both grippers may open.
+        exchange: bool,
         carts: [WireCart; 2],
     },
     Arm {
@@ -214,6 +245,10 @@ pub enum Message {
         state: u8,
         watchdog_trips: u16,
         bad_frames: u16,
+        /// Setpoints the firmware refused since boot (`refusal`).
+        refused: u16,
+        /// Why it refused the last one (`refusal::*`; 0 before any).
+        refusal: u8,
     },
 }
 
@@ -331,7 +366,7 @@ fn body_len(kind: u8) -> Option<usize> {
         0x02 => 4 + 2 + 1 + 2 * 11,
         0x03 => 4,
         0x04 => 1,
-        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2,
+        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2 + 2 + 1,
         _ => return None,
     })
 }
@@ -406,11 +441,12 @@ impl Message {
                 seq,
                 ttl_ms,
                 enable,
+                exchange,
                 carts,
             } => {
                 w.u32(*seq);
                 w.u16(*ttl_ms);
-                w.u8(u8::from(*enable));
+                w.u8(u8::from(*enable) | (u8::from(*exchange) << 1));
                 for c in carts {
                     for a in [c.trans, c.rot] {
                         w.u8(u8::from(a.position_mode));
@@ -428,6 +464,8 @@ impl Message {
                 state,
                 watchdog_trips,
                 bad_frames,
+                refused,
+                refusal,
             } => {
                 w.u32(*applied_seq);
                 w.u32(*firmware_time_ms);
@@ -442,6 +480,8 @@ impl Message {
                 w.u8(*state);
                 w.u16(*watchdog_trips);
                 w.u16(*bad_frames);
+                w.u16(*refused);
+                w.u8(*refusal);
             }
         }
     }
@@ -532,7 +572,9 @@ impl Message {
             0x02 => {
                 let seq = r.u32();
                 let ttl_ms = r.u16();
-                let enable = r.u8() & 1 == 1;
+                let flags = r.u8();
+                let enable = flags & 1 == 1;
+                let exchange = flags & 2 == 2;
                 let mut cart = || {
                     let mut axis = || WireAxis {
                         position_mode: r.u8() == 1,
@@ -552,6 +594,7 @@ impl Message {
                     seq,
                     ttl_ms,
                     enable,
+                    exchange,
                     carts: [a, b],
                 }
             }
@@ -578,6 +621,8 @@ impl Message {
                     state: r.u8(),
                     watchdog_trips: r.u16(),
                     bad_frames: r.u16(),
+                    refused: r.u16(),
+                    refusal: r.u8(),
                 }
             }
         })

@@ -296,16 +296,20 @@ impl ControlLoop {
     /// What the link passes on besides setpoints: an exchange that frees the
     /// instrument, the enable bit, a re-arm.
     fn tell_link(&mut self, command: &OperatorCommand) {
-        let free = self
-            .drive
-            .exchange_phase()
-            .is_some_and(|p| p.instrument_free());
-        self.link.set_exchange(free);
+        self.tell_exchange();
         self.link.set_enabled(!command.disable);
         if command.arm_seq != self.arm_seq {
             self.arm_seq = command.arm_seq;
             self.link.arm();
         }
+    }
+
+    fn tell_exchange(&mut self) {
+        let free = self
+            .drive
+            .exchange_phase()
+            .is_some_and(|p| p.instrument_free());
+        self.link.set_exchange(free);
     }
 
     /// This period's telemetry and what went wrong on the link. A halted
@@ -353,6 +357,9 @@ impl ControlLoop {
             }
         };
         let out = self.drive.step(&intent, tel);
+        // The setpoint that opens both grippers already says it belongs to
+        // an exchange: the firmware refuses it otherwise.
+        self.tell_exchange();
         if let Some(c) = out.reference_request {
             self.link.reference(c);
         }

@@ -1,56 +1,19 @@
-//! The robot's firmware, simulated behind the exact wire protocol
-//! (`assets/PROTOCOL.md`): it answers hello, applies setpoints while armed,
-//! reports telemetry every cycle, and has the firmware's own watchdog.
-//! Pure, with time passed in: `roboevi firmware-sim` runs it on a
-//! pseudo-terminal in real time, tests run it directly.
+//! The robot's firmware, simulated: the firmware's own logic (the
+//! `roboevi-firmware` crate, the code a board runs) on simulated Tic
+//! drivers and valves that move the simulator's carts. Pure, with time
+//! passed in: `roboevi firmware-sim` runs it on a pseudo-terminal in real
+//! time, tests run it directly.
 
 use crate::config::Config;
-use crate::protocol::{
-    Decoder, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireCart, WireCartTelemetry,
-    fingerprint, reference, state,
-};
-use crate::robot::{
-    Axis, AxisCommand, CartId, CartSetpoint, GripCommand, GripState, PerAxis, PerCart, Setpoint,
-};
+use crate::protocol::{Decoder, GripperTimes, Message, RobotParameters};
+use crate::robot::{Axis, AxisCommand, CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint};
 use crate::sim::SimRobot;
+use roboevi_firmware::machine::{
+    FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION,
+};
+use roboevi_firmware::{DriverCommand, Firmware, Identity, Readings, TicReading};
 
 pub use crate::protocol::WATCHDOG_S;
-
-pub struct FirmwareSim {
-    sim: SimRobot,
-    pub(crate) parameters: RobotParameters,
-    pub boot_id: u32,
-    /// What it reports in hello_reply (a test can make it differ).
-    pub fingerprint: u32,
-    pub protocol_version: u16,
-    /// Its cycle, ms: telemetry is sent once a cycle (told in hello_reply).
-    pub cycle_ms: u16,
-    state: u8,
-    setpoint: Setpoint,
-    applied_seq: u32,
-    /// The setpoint applies until then (its ttl); after it every axis
-    /// brakes to rest, armed still.
-    valid_until_s: f64,
-    /// Without a valid setpoint until then the watchdog trips (latched).
-    watchdog_at_s: f64,
-    watchdog_trips: u16,
-    decoder: Decoder,
-    time_s: f64,
-    /// Console-clock time of the last boot: the firmware's clock counts from it.
-    booted_at_s: f64,
-    /// Untrue telemetry it sends (fault injection).
-    pub lie: Option<Lie>,
-
-    faults_seen: usize,
-    /// Per cart: referencing as reported (`protocol::reference`).
-    reference: [u8; 2],
-    /// Per cart and axis: where the cart really is minus where its driver
-    /// counts it (a stepper driver counts from where it stood at power-up;
-    /// 0 once referenced).
-    offset: PerCart<PerAxis<f64>>,
-    /// Per cart and axis while referencing: its limit switch found.
-    switch_found: PerCart<PerAxis<bool>>,
-}
 
 /// Referencing: each axis moves towards the rear end of its stroke at
 /// this speed (mm/s, deg/s) until its limit switch closes.
@@ -75,87 +38,121 @@ pub enum Lie {
     Parameters,
 }
 
-fn wire_to_cart(c: &WireCart) -> CartSetpoint {
-    let axis = |a: crate::protocol::WireAxis| {
-        let v = if a.value.is_finite() {
-            a.value as f64
-        } else {
-            0.0
-        };
-        if a.position_mode {
-            AxisCommand::Position(v)
-        } else {
-            AxisCommand::Velocity(v)
+/// One simulated Tic: its count, flags and what it was last told. The
+/// cart's real position is the simulator's.
+#[derive(Clone, Copy, Debug)]
+struct SimTic {
+    /// Where the axis really is minus where the Tic counts it (mm, deg).
+    offset: f64,
+    uncertain: bool,
+    safe_start: bool,
+    /// Homing: towards the switch (false) or settling on it (true).
+    homing: Option<bool>,
+    command: AxisCommand,
+}
+
+impl SimTic {
+    fn new() -> Self {
+        SimTic {
+            offset: 0.0,
+            uncertain: false,
+            safe_start: true,
+            homing: None,
+            command: AxisCommand::Velocity(0.0),
         }
-    };
-    CartSetpoint {
-        axes: PerAxis::new(axis(c.trans), axis(c.rot)),
-        grip: if c.clamp {
-            GripCommand::Clamp
-        } else {
-            GripCommand::Release
-        },
     }
 }
 
-fn grip_code(g: GripState) -> u8 {
-    match g {
-        GripState::Released => 0,
-        GripState::Clamping => 1,
-        GripState::Clamped => 2,
-        GripState::Releasing => 3,
-    }
+pub struct FirmwareSim {
+    sim: SimRobot,
+    firmware: Firmware,
+    pub(crate) parameters: RobotParameters,
+    pub boot_id: u32,
+    /// What it reports in hello_reply (a test can make it differ).
+    pub fingerprint: u32,
+    pub protocol_version: u16,
+    /// Its cycle, ms: telemetry is sent once a cycle (told in hello_reply).
+    pub cycle_ms: u16,
+    /// `[cart][axis]`.
+    tics: [[SimTic; 2]; 2],
+    /// Per cart: its valve clamps (as the firmware last drove it).
+    valves: [bool; 2],
+    time_s: f64,
+    /// Console-clock time of the last boot: the firmware's clock counts from it.
+    booted_at_s: f64,
+    /// Untrue telemetry it sends (fault injection).
+    pub lie: Option<Lie>,
+    faults_seen: usize,
+}
+
+fn us(t_s: f64) -> u64 {
+    (t_s.max(0.0) * 1e6).round() as u64
 }
 
 impl FirmwareSim {
     pub fn new(config: &Config, boot_id: u32) -> Self {
         let t = &config.translation;
         let r = &config.rotation;
+        let parameters = RobotParameters {
+            stroke_mm: t.stroke_mm as f32,
+            stroke_deg: r.stroke_deg as f32,
+            return_speed_mm_s: t.return_speed_mm_s as f32,
+            return_speed_deg_s: r.return_speed_deg_s as f32,
+            acceleration_mm_s2: t.acceleration_mm_s2 as f32,
+            acceleration_deg_s2: r.acceleration_deg_s2 as f32,
+            microsteps_per_mm: t.microsteps_per_mm as f32,
+            microsteps_per_deg: r.microsteps_per_deg as f32,
+            grippers: CartId::ALL.map(|c| {
+                let g = config.gripper.cart(c);
+                GripperTimes {
+                    clamp_time_ms: g.clamp_time_ms.round() as u16,
+                    release_time_ms: g.release_time_ms.round() as u16,
+                }
+            }),
+        };
+        let id = Self::identity_of(parameters);
         FirmwareSim {
             lie: None,
             faults_seen: 0,
             sim: SimRobot::from_config(config),
-            parameters: RobotParameters {
-                stroke_mm: t.stroke_mm as f32,
-                stroke_deg: r.stroke_deg as f32,
-                return_speed_mm_s: t.return_speed_mm_s as f32,
-                return_speed_deg_s: r.return_speed_deg_s as f32,
-                acceleration_mm_s2: t.acceleration_mm_s2 as f32,
-                acceleration_deg_s2: r.acceleration_deg_s2 as f32,
-                microsteps_per_mm: t.microsteps_per_mm as f32,
-                microsteps_per_deg: r.microsteps_per_deg as f32,
-                grippers: CartId::ALL.map(|c| {
-                    let g = config.gripper.cart(c);
-                    GripperTimes {
-                        clamp_time_ms: g.clamp_time_ms.round() as u16,
-                        release_time_ms: g.release_time_ms.round() as u16,
-                    }
-                }),
-            },
+            firmware: Firmware::boot(id, boot_id, 0),
+            parameters,
             boot_id,
-            fingerprint: fingerprint(),
-            protocol_version: PROTOCOL_VERSION,
-            cycle_ms: 5,
-            state: state::DISARMED,
-            setpoint: Setpoint {
-                carts: PerCart([CartSetpoint::rest(GripCommand::Clamp); 2]),
-            },
-            applied_seq: 0,
-            valid_until_s: 0.0,
-            watchdog_at_s: 0.0,
-            watchdog_trips: 0,
-            decoder: Decoder::new(),
+            fingerprint: id.fingerprint,
+            protocol_version: id.protocol_version,
+            cycle_ms: id.cycle_ms,
+            tics: [[SimTic::new(); 2]; 2],
+            valves: [true; 2],
             time_s: 0.0,
             booted_at_s: 0.0,
-            reference: [reference::REFERENCED; 2],
-            offset: PerCart([PerAxis::new(0.0, 0.0); 2]),
-            switch_found: PerCart([PerAxis::new(false, false); 2]),
+        }
+    }
+
+    fn identity_of(parameters: RobotParameters) -> Identity {
+        let mut id = Identity::roboevi(parameters);
+        id.switch_inset = [SWITCH_INSET.trans as f32, SWITCH_INSET.rot as f32];
+        id.homing_speed = [HOMING_SPEED.trans as f32, HOMING_SPEED.rot as f32];
+        id
+    }
+
+    /// The firmware's identity as this simulator's fields say (a test or a
+    /// fault flag may have changed them since boot).
+    fn sync_identity(&mut self) {
+        let mut id = Self::identity_of(self.parameters);
+        id.fingerprint = self.fingerprint;
+        id.protocol_version = self.protocol_version;
+        id.cycle_ms = self.cycle_ms;
+        if self.lie == Some(Lie::Parameters) {
+            id.parameters.stroke_mm = f32::NAN;
+        }
+        if *self.firmware.identity() != id {
+            self.firmware.set_identity(id);
         }
     }
 
     /// As a robot powers up: each cart wherever it was left (drawn from
     /// `seed`, anywhere clear of the switches), its drivers counting from
-    /// there, not referenced.
+    /// there, their positions uncertain: not referenced.
     pub fn boot_unreferenced(&mut self, config: &Config, seed: u64) {
         let axes = config.axes();
         let mut x = seed | 1;
@@ -171,188 +168,81 @@ impl FirmwareSim {
             for a in Axis::ALL {
                 let room = axes[a].half_stroke() - SWITCH_INSET[a] - 0.5;
                 at[a] = (2.0 * draw() - 1.0) * room;
+                let tic = &mut self.tics[c.index()][a.index()];
+                tic.offset = at[a];
+                tic.uncertain = true;
             }
             self.sim.place_cart(c, at.trans, at.rot);
-            self.offset[c] = at;
-            self.reference[c.index()] = reference::UNREFERENCED;
         }
+        self.reboot(self.boot_id, self.booted_at_s, None);
     }
 
     /// Both grippers open at power-up, as a firmware restarted during an
     /// exchange leaves them (for tests).
     pub fn boot_with_grippers_open(&mut self) {
         for c in CartId::ALL {
-            self.setpoint.carts[c].grip = GripCommand::Release;
             self.sim.set_gripper(c, GripCommand::Release, 0.0);
         }
         self.sim.set_exchange(true);
+        self.reboot(self.boot_id, self.booted_at_s, Some([false, false]));
+        self.valves = [false, false];
+    }
+
+    fn reboot(&mut self, boot_id: u32, now_s: f64, valves: Option<[bool; 2]>) {
+        self.sync_identity();
+        let id = *self.firmware.identity();
+        let at = us(now_s);
+        self.firmware = match valves {
+            Some(v) => Firmware::boot_with_valves(id, boot_id, at, v),
+            None => Firmware::boot(id, boot_id, at),
+        };
+        self.boot_id = boot_id;
+        self.booted_at_s = now_s;
     }
 
     /// How cart `c` is referenced (`protocol::reference`).
     pub fn reference(&self, c: CartId) -> u8 {
-        self.reference[c.index()]
+        self.firmware.reference(c.index())
     }
 
     pub fn state(&self) -> u8 {
-        self.state
+        self.firmware.state()
     }
 
     pub fn watchdog_trips(&self) -> u16 {
-        self.watchdog_trips
+        self.firmware.watchdog_trips()
+    }
+
+    /// Setpoints refused since boot, and why the last was.
+    pub fn refused(&self) -> (u16, u8) {
+        self.firmware.refused()
     }
 
     pub fn sim(&self) -> &SimRobot {
         &self.sim
     }
 
-    /// Every axis to rest, grippers as commanded last.
     /// A restart (brown-out, reset button): the firmware comes back
     /// disarmed with a new boot id and its clock from zero. The mechanism
-    /// stays where it was; the axes hold and the valves keep their state.
+    /// stays where it was; the drivers keep power (and their counts), the
+    /// valves keep their state.
     pub fn restart(&mut self, boot_id: u32, now_s: f64) {
-        self.boot_id = boot_id;
-        self.state = state::DISARMED;
-        self.applied_seq = 0;
-        self.watchdog_trips = 0;
-        self.decoder = Decoder::new();
-        self.booted_at_s = now_s;
-        self.hold();
-    }
-
-    fn hold(&mut self) {
-        for c in CartId::ALL {
-            self.setpoint.carts[c] = CartSetpoint::rest(self.setpoint.carts[c].grip);
+        let valves = self.firmware.valves();
+        self.reboot(boot_id, now_s, Some(valves));
+        for tic in self.tics.iter_mut().flatten() {
+            // Its motor holds: a firmware that restarts sends nothing.
+            tic.command = AxisCommand::Velocity(0.0);
+            tic.homing = None;
         }
     }
 
     /// Bytes from the host at firmware time `now_s`; returns bytes to send.
     pub fn receive(&mut self, bytes: &[u8], now_s: f64) -> Vec<u8> {
-        let mut messages = Vec::new();
-        self.decoder.feed(bytes, |m| messages.push(m));
+        self.sync_identity();
         let mut out = Vec::new();
-        for m in messages {
-            match m {
-                Message::Hello { host_nonce, .. } => out.extend(
-                    Message::HelloReply {
-                        protocol_version: self.protocol_version,
-                        fingerprint: self.fingerprint,
-                        host_nonce,
-                        firmware_version: [0, 2, 0, 0],
-                        boot_id: self.boot_id,
-                        cycle_ms: self.cycle_ms,
-                        parameters: match self.lie {
-                            Some(Lie::Parameters) => RobotParameters {
-                                stroke_mm: f32::NAN,
-                                ..self.parameters
-                            },
-                            _ => self.parameters,
-                        },
-                    }
-                    .frame(),
-                ),
-                Message::Arm { seq } => {
-                    self.state = state::ARMED;
-                    self.applied_seq = seq.wrapping_sub(1);
-                    self.valid_until_s = now_s;
-                    self.watchdog_at_s = now_s + WATCHDOG_S;
-                }
-                Message::Setpoint {
-                    seq,
-                    ttl_ms,
-                    enable,
-                    carts,
-                } => {
-                    if self.state != state::ARMED || seq <= self.applied_seq {
-                        continue;
-                    }
-                    self.applied_seq = seq;
-                    self.valid_until_s = now_s + WATCHDOG_S.min(ttl_ms as f64 / 1000.0);
-                    self.watchdog_at_s = now_s + WATCHDOG_S;
-                    if enable {
-                        for c in CartId::ALL {
-                            self.setpoint.carts[c] = wire_to_cart(&carts[c.index()]);
-                        }
-                    } else {
-                        // To rest, grips as they were commanded (an
-                        // enable=0 setpoint's grip fields are ignored), and
-                        // nothing more applies until an arm.
-                        self.hold();
-                        self.state = state::DISARMED;
-                    }
-                }
-                Message::Reference { cart } => {
-                    // Only armed, only a released cart told to stay so,
-                    // one cart at a time: referencing moves the cart over
-                    // its stroke, which it must not do holding anything.
-                    let Some(&c) = CartId::ALL.get(usize::from(cart)) else {
-                        continue;
-                    };
-                    let released = self.sim.telemetry().carts[c].grip == GripState::Released
-                        && self.setpoint.carts[c].grip == GripCommand::Release;
-                    let busy = self.reference.contains(&reference::REFERENCING);
-                    if self.state == state::ARMED && released && !busy {
-                        self.reference[c.index()] = reference::REFERENCING;
-                        self.switch_found[c] = PerAxis::new(false, false);
-                    }
-                }
-                // A firmware ignores what only it sends.
-                Message::HelloReply { .. } | Message::Telemetry { .. } => {}
-            }
-        }
+        self.firmware
+            .receive(bytes, us(now_s), |frame| out.extend_from_slice(frame));
         out
-    }
-
-    /// What the carts do this cycle: the setpoint in force, except that an
-    /// unreferenced cart's axes hold (no motion before referencing; its
-    /// gripper still obeys), and a referencing cart follows its procedure,
-    /// its gripper released: each axis to its rear limit switch at the
-    /// homing speed, where its count is set to the switch's place; then
-    /// home, the centre. A setpoint that expired pauses it.
-    fn acting(&mut self, expired: bool) -> Setpoint {
-        let mut acting = self.setpoint;
-        let physical = self.sim.telemetry();
-        for c in CartId::ALL {
-            match self.reference[c.index()] {
-                reference::REFERENCED => {}
-                reference::UNREFERENCED => {
-                    acting.carts[c].axes =
-                        PerAxis::new(AxisCommand::Velocity(0.0), AxisCommand::Velocity(0.0));
-                }
-                _ => {
-                    acting.carts[c].grip = GripCommand::Release;
-                    let axes = self.sim.params().axes;
-                    for a in Axis::ALL {
-                        let switch = -(axes[a].half_stroke() - SWITCH_INSET[a]);
-                        if !self.switch_found[c][a] && physical.carts[c].axes[a].position <= switch
-                        {
-                            // The switch closes: the count is set to where it is.
-                            self.switch_found[c][a] = true;
-                            self.offset[c][a] = 0.0;
-                        }
-                    }
-                    let found = self.switch_found[c];
-                    for a in Axis::ALL {
-                        acting.carts[c].axes[a] = if expired {
-                            AxisCommand::Velocity(0.0)
-                        } else if !found[a] {
-                            AxisCommand::Velocity(-HOMING_SPEED[a])
-                        } else if found.trans && found.rot {
-                            AxisCommand::Position(0.0)
-                        } else {
-                            AxisCommand::Velocity(0.0)
-                        };
-                    }
-                    let home = Axis::ALL.iter().all(|&a| {
-                        let s = physical.carts[c].axes[a];
-                        s.position == 0.0 && s.velocity == 0.0
-                    });
-                    if found.trans && found.rot && home {
-                        self.reference[c.index()] = reference::REFERENCED;
-                    }
-                }
-            }
-        }
-        acting
     }
 
     /// Its motors accelerate and brake only at `fraction` of what it reports
@@ -370,82 +260,179 @@ impl FirmwareSim {
         self.sim.faults_since(&mut self.faults_seen)
     }
 
-    /// Advances the robot to `now_s`, runs the watchdog and returns the
-    /// telemetry frame of this cycle.
-    pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
-        if self.state == state::ARMED && now_s > self.watchdog_at_s {
-            self.state = state::WATCHDOG;
-            self.watchdog_trips = self.watchdog_trips.saturating_add(1);
+    /// What the four Tics report now.
+    fn readings(&self) -> Readings {
+        let t = self.sim.telemetry();
+        let id = *self.firmware.identity();
+        let mut r: Readings = [[None; 2]; 2];
+        for c in CartId::ALL {
+            for a in Axis::ALL {
+                let u = id.units(a.index());
+                let tic = &self.tics[c.index()][a.index()];
+                let s = t.carts[c].axes[a];
+                let mut flags = 0;
+                if tic.uncertain {
+                    flags |= FLAG_POSITION_UNCERTAIN;
+                }
+                if tic.homing.is_some() {
+                    flags |= FLAG_HOMING_ACTIVE;
+                }
+                r[c.index()][a.index()] = Some(TicReading {
+                    position: u.steps((s.position - tic.offset) as f32),
+                    velocity: u.speed(s.velocity as f32),
+                    error_status: if tic.safe_start {
+                        TIC_SAFE_START_VIOLATION
+                    } else {
+                        0
+                    },
+                    misc_flags: flags,
+                });
+            }
         }
-        // A stop ends a referencing unfinished: that cart is not referenced.
-        if self.state != state::ARMED {
-            for r in &mut self.reference {
-                if *r == reference::REFERENCING {
-                    *r = reference::UNREFERENCED;
+        r
+    }
+
+    /// What each Tic makes of its command, as the simulator's axis command.
+    fn drive_tics(&mut self, drivers: &[[DriverCommand; 2]; 2]) {
+        let t = self.sim.telemetry();
+        let id = *self.firmware.identity();
+        for c in CartId::ALL {
+            for a in Axis::ALL {
+                let u = id.units(a.index());
+                let k = f64::from(u.microsteps);
+                let at = t.carts[c].axes[a];
+                let switch = -(self.sim.params().axes[a].half_stroke() - SWITCH_INSET[a]);
+                let tic = &mut self.tics[c.index()][a.index()];
+                let cmd = drivers[c.index()][a.index()];
+                if !matches!(cmd, DriverCommand::Homing) {
+                    tic.homing = None;
+                }
+                tic.command = match cmd {
+                    DriverCommand::Velocity(v) => AxisCommand::Velocity(f64::from(v) / (k * 1e4)),
+                    DriverCommand::Position(x) => {
+                        AxisCommand::Position(f64::from(x) / k + tic.offset)
+                    }
+                    DriverCommand::SetPosition(x) => {
+                        tic.offset = at.position - f64::from(x) / k;
+                        tic.uncertain = false;
+                        AxisCommand::Velocity(0.0)
+                    }
+                    DriverCommand::GoHomeReverse => {
+                        tic.homing = Some(false);
+                        AxisCommand::Velocity(-HOMING_SPEED[a])
+                    }
+                    DriverCommand::Homing => match tic.homing {
+                        // Towards the switch until it closes, then back onto
+                        // it; at rest there the count is 0 and certain.
+                        Some(false) if at.position <= switch => {
+                            tic.homing = Some(true);
+                            AxisCommand::Position(switch)
+                        }
+                        Some(true) if at.position == switch && at.velocity == 0.0 => {
+                            tic.homing = None;
+                            tic.offset = switch;
+                            tic.uncertain = false;
+                            AxisCommand::Velocity(0.0)
+                        }
+                        _ => tic.command,
+                    },
+                };
+                // Safe start: a Tic that was not told to exit it holds.
+                if tic.safe_start {
+                    tic.command = AxisCommand::Velocity(0.0);
                 }
             }
         }
-        // A setpoint past its ttl: brake, grips kept; the next one resumes.
-        let expired = self.state != state::ARMED || now_s > self.valid_until_s;
-        if expired {
-            self.hold();
-        }
-        // Both grippers told to open only happens in an exchange.
-        let both_open = CartId::ALL
-            .iter()
-            .all(|&c| self.setpoint.carts[c].grip == GripCommand::Release);
-        self.sim.set_exchange(both_open);
+    }
+
+    /// Advances the robot to `now_s` on what its drivers and valves were
+    /// told, runs the firmware's cycle and returns its telemetry frame.
+    pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
+        self.sync_identity();
         let dt = now_s - self.time_s;
         if dt > 0.0 {
-            let acting = self.acting(expired);
-            self.sim.step(&acting, dt.min(0.1));
+            let setpoint = Setpoint {
+                carts: PerCart(CartId::ALL.map(|c| {
+                    let tics = &self.tics[c.index()];
+                    CartSetpoint {
+                        axes: PerAxis::new(tics[0].command, tics[1].command),
+                        grip: self.valve(c),
+                    }
+                })),
+            };
+            // Both grippers open only happens in an exchange.
+            let both_open = CartId::ALL.iter().all(|&c| self.valve(c) == GripCommand::Release);
+            self.sim.set_exchange(both_open);
+            self.sim.step(&setpoint, dt.min(0.1));
             self.time_s = now_s;
         }
-        let t = self.sim.telemetry();
-        let cart = |c: CartId| {
-            let s = t.carts[c];
-            WireCartTelemetry {
-                // As its drivers count.
-                trans_mm: (s.axes.trans.position - self.offset[c].trans) as f32,
-                trans_mm_s: s.axes.trans.velocity as f32,
-                rot_deg: (s.axes.rot.position - self.offset[c].rot) as f32,
-                rot_deg_s: s.axes.rot.velocity as f32,
-                grip: grip_code(s.grip),
-                // As a Tic does: safe start holds its motor until the
-                // "Exit safe start" an arm sends.
-                driver_errors: if self.state == state::ARMED {
-                    0
-                } else {
-                    super::serial::TIC_SAFE_START_VIOLATION
-                },
-                reference: self.reference[c.index()],
+        let readings = self.readings();
+        let out = self.firmware.cycle(us(now_s), &readings);
+        if out.exit_safe_start {
+            for tic in self.tics.iter_mut().flatten() {
+                tic.safe_start = false;
             }
-        };
-        let mut carts = [cart(CartId::A), cart(CartId::B)];
-        let mut fw_state = self.state;
+        }
+        self.drive_tics(&out.drivers);
+        self.valves = out.clamp;
+        let frame = out.telemetry.to_vec();
         match self.lie {
-            Some(Lie::Nan) => carts[0].trans_mm = f32::NAN,
-            Some(Lie::DriverError) => carts[0].driver_errors |= 1 << 2,
-            Some(Lie::State) => fw_state = 7,
-            Some(Lie::Grip) => carts[1].grip = 9,
-            Some(Lie::Parameters) | None => {}
+            None | Some(Lie::Parameters) => frame,
+            Some(lie) => lie_in(&frame, lie),
         }
-        Message::Telemetry {
-            applied_seq: self.applied_seq,
-            firmware_time_ms: ((now_s - self.booted_at_s).max(0.0) * 1000.0).round() as u32,
-            carts,
-            state: fw_state,
-            watchdog_trips: self.watchdog_trips,
-            bad_frames: self.decoder.bad_frames.min(u16::MAX as u64) as u16,
-        }
-        .frame()
     }
+
+    fn valve(&self, c: CartId) -> GripCommand {
+        if self.valves[c.index()] {
+            GripCommand::Clamp
+        } else {
+            GripCommand::Release
+        }
+    }
+}
+
+/// The telemetry frame, made untrue.
+fn lie_in(frame: &[u8], lie: Lie) -> Vec<u8> {
+    let mut m = None;
+    Decoder::new().feed(frame, |x| m = Some(x));
+    let Some(Message::Telemetry {
+        applied_seq,
+        firmware_time_ms,
+        mut carts,
+        mut state,
+        watchdog_trips,
+        bad_frames,
+        refused,
+        refusal,
+    }) = m
+    else {
+        return frame.to_vec();
+    };
+    match lie {
+        Lie::Nan => carts[0].trans_mm = f32::NAN,
+        Lie::DriverError => carts[0].driver_errors |= 1 << 2,
+        Lie::State => state = 7,
+        Lie::Grip => carts[1].grip = 9,
+        Lie::Parameters => {}
+    }
+    Message::Telemetry {
+        applied_seq,
+        firmware_time_ms,
+        carts,
+        state,
+        watchdog_trips,
+        bad_frames,
+        refused,
+        refusal,
+    }
+    .frame()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::WireAxis;
+    use crate::protocol::{WireAxis, WireCart, state};
+    use crate::robot::GripState;
 
     fn setpoint(seq: u32, v_mm_s: f32) -> Vec<u8> {
         setpoint_grips(seq, v_mm_s, [true, true])
@@ -467,6 +454,7 @@ mod tests {
             seq,
             ttl_ms: 50,
             enable: true,
+            exchange: false,
             carts: [cart(clamp[0]), cart(clamp[1])],
         }
         .frame()
@@ -545,6 +533,8 @@ mod tests {
         }
         fw.receive(&Message::Arm { seq: seq + 1 }.frame(), t + 0.03);
         fw.receive(&setpoint(seq + 1, 10.0), t + 0.03);
+        // Applied at the next cycle, moving from there on.
+        fw.tick(t + 0.035);
         fw.tick(t + 0.06);
         assert_eq!(fw.state(), state::ARMED);
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.position > p);
@@ -605,6 +595,7 @@ mod tests {
         fw.receive(&setpoint(5, 10.0), 0.0);
         fw.receive(&setpoint(4, -10.0), 0.001);
         fw.receive(&setpoint(5, -10.0), 0.002);
+        fw.tick(0.005);
         fw.tick(0.03);
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 0.0);
     }

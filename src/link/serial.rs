@@ -87,6 +87,11 @@ pub struct SerialLink {
     monitor: super::monitor::TelemetryMonitor,
     /// The lifetime each setpoint is sent with (see `setpoint_ttl_s`).
     ttl_ms: u16,
+    /// An operator-confirmed exchange frees the instrument: setpoints say
+    /// so, and the firmware lets both grippers open.
+    exchange: bool,
+    /// The firmware's count of refused setpoints when first seen.
+    refused_seen: Option<u16>,
 }
 
 /// What each bit of a Pololu Tic's "error status" variable means (Tic
@@ -435,6 +440,8 @@ impl SerialLink {
             grips: [(GripState::Released, 0.0); 2],
             monitor: super::monitor::TelemetryMonitor::new(config),
             ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
+            exchange: false,
+            refused_seen: None,
         };
         {
             // Frames the firmware sent before anyone listened are not lost
@@ -534,6 +541,8 @@ impl Link for SerialLink {
                 carts,
                 state: fw_state,
                 applied_seq,
+                refused,
+                refusal: why_refused,
                 ..
             },
             at,
@@ -613,6 +622,16 @@ impl Link for SerialLink {
             .filter(|&(_, bits)| bits != 0)
             .map(|(c, bits)| format!("cart {c} {}", driver_errors(bits)))
             .collect();
+        // A setpoint of ours refused: the firmware's own rules caught what
+        // the drive should never have sent. It braked; this is a fault.
+        let refused_now = self.refused_seen.is_some_and(|n| *refused != n);
+        self.refused_seen = Some(*refused);
+        if refused_now {
+            return halted(&format!(
+                "firmware refused a setpoint: {}",
+                crate::protocol::refusal::name(*why_refused).unwrap_or("an unknown reason")
+            ));
+        }
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
             // Disarmed by our own enable = 0 is no fault.
@@ -637,6 +656,7 @@ impl Link for SerialLink {
             seq: self.seq,
             ttl_ms: self.ttl_ms,
             enable: self.enabled,
+            exchange: self.exchange,
             carts: wire_carts(setpoint),
         }
         .encode();
@@ -677,6 +697,7 @@ impl Link for SerialLink {
     }
 
     fn set_exchange(&mut self, instrument_free: bool) {
+        self.exchange = instrument_free;
         self.monitor.set_exchange(instrument_free);
     }
 

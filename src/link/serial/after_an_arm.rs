@@ -58,6 +58,8 @@ fn firmware(
                         mut carts,
                         watchdog_trips,
                         bad_frames,
+                        refused,
+                        refusal,
                         ..
                     } = m
                         && trip.is_some_and(|t| applied_seq >= t)
@@ -70,6 +72,8 @@ fn firmware(
                             state: state::WATCHDOG,
                             watchdog_trips,
                             bad_frames,
+                            refused,
+                            refusal,
                         }
                         .frame();
                     }

@@ -1,0 +1,79 @@
+//! The machine on real hardware, one cycle at a time: read the four Tics,
+//! run the machine, send each Tic its command, drive the two valves. What
+//! a board build adds: the USB CDC port, a timer that calls
+//! [`Board::cycle`] every `cycle_ms`, and the I2C bus shared by the four
+//! Tics (for instance with `embedded-hal-bus`).
+
+use crate::machine::{Firmware, Readings};
+use crate::tic::Tic;
+use embedded_hal::digital::OutputPin;
+use pololu_tic::{HandlerError, TicBase};
+use roboevi_protocol::Frame;
+
+/// Four Tics `[cart][axis]`, two valve outputs (high clamps), the machine.
+pub struct Board<T, P> {
+    pub tics: [[Tic<T>; 2]; 2],
+    pub valves: [P; 2],
+    pub machine: Firmware,
+}
+
+impl<T: TicBase, P: OutputPin> Board<T, P> {
+    /// At power-up: the valves as the machine has them (both clamped), then
+    /// each Tic's limits. A Tic that does not answer is reported by the
+    /// first cycle (as a serial error) rather than stopping the boot.
+    pub fn new(machine: Firmware, tics: [[Tic<T>; 2]; 2], valves: [P; 2]) -> Self {
+        let mut board = Board {
+            tics,
+            valves,
+            machine,
+        };
+        board.drive_valves([true, true]);
+        let units = [
+            board.machine.identity().units(0),
+            board.machine.identity().units(1),
+        ];
+        for cart in &mut board.tics {
+            for (a, tic) in cart.iter_mut().enumerate() {
+                let _ = tic.setup(&units[a]);
+            }
+        }
+        board
+    }
+
+    fn drive_valves(&mut self, clamp: [bool; 2]) {
+        for (pin, clamp) in self.valves.iter_mut().zip(clamp) {
+            // A pin that fails leaves its valve as it was: grips kept.
+            let _ = if clamp { pin.set_high() } else { pin.set_low() };
+        }
+    }
+
+    /// Bytes from the USB port.
+    pub fn receive(&mut self, bytes: &[u8], now_us: u64, reply: impl FnMut(&[u8])) {
+        self.machine.receive(bytes, now_us, reply);
+    }
+
+    /// One cycle due at `now_us`; returns the telemetry frame to send.
+    pub fn cycle(&mut self, now_us: u64) -> Frame {
+        let mut readings: Readings = [[None; 2]; 2];
+        for (c, cart) in self.tics.iter_mut().enumerate() {
+            for (a, tic) in cart.iter_mut().enumerate() {
+                readings[c][a] = tic.read().ok();
+            }
+        }
+        let out = self.machine.cycle(now_us, &readings);
+        for (c, cart) in self.tics.iter_mut().enumerate() {
+            for (a, tic) in cart.iter_mut().enumerate() {
+                // A failed command shows next cycle, when the Tic's
+                // variables cannot be read either.
+                let _: Result<(), HandlerError> = (|| {
+                    if out.exit_safe_start {
+                        tic.start()?;
+                    }
+                    tic.command(out.drivers[c][a])
+                })();
+            }
+        }
+        self.drive_valves(out.clamp);
+        out.telemetry
+    }
+}
