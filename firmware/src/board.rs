@@ -49,7 +49,13 @@ impl<T: TicBase, P: OutputPin> Board<T, P> {
 
     /// Bytes from the USB port.
     pub fn receive(&mut self, bytes: &[u8], now_us: u64, reply: impl FnMut(&[u8])) {
-        self.machine.receive(bytes, now_us, reply);
+        if self.machine.receive(bytes, now_us, reply) {
+            for tic in self.tics.iter_mut().flatten() {
+                // One that fails still holds in safe start: the host sees
+                // its bit and holds.
+                let _ = tic.start();
+            }
+        }
     }
 
     /// One cycle due at `now_us`; returns the telemetry frame to send.
@@ -65,12 +71,7 @@ impl<T: TicBase, P: OutputPin> Board<T, P> {
             for (a, tic) in cart.iter_mut().enumerate() {
                 // A failed command shows next cycle, when the Tic's
                 // variables cannot be read either.
-                let _: Result<(), HandlerError> = (|| {
-                    if out.exit_safe_start {
-                        tic.start()?;
-                    }
-                    tic.command(out.drivers[c][a])
-                })();
+                let _: Result<(), HandlerError> = tic.command(out.drivers[c][a]);
             }
         }
         self.drive_valves(out.clamp);

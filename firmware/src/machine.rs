@@ -131,9 +131,6 @@ pub struct CycleOutput {
     pub drivers: [[DriverCommand; 2]; 2],
     /// Per cart: the valve clamps (true) or releases.
     pub clamp: [bool; 2],
-    /// Send "Energize" and "Exit safe start" to all four Tics first: the
-    /// host armed the firmware.
-    pub exit_safe_start: bool,
     /// The telemetry frame to send.
     pub telemetry: Frame,
 }
@@ -142,7 +139,8 @@ pub struct CycleOutput {
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Valve {
     clamp: bool,
-    since_us: u64,
+    /// When it last switched; `None`: its gripper is fully there.
+    since_us: Option<u64>,
 }
 
 /// One axis in the Tic's homing.
@@ -215,9 +213,9 @@ impl Firmware {
     /// Power-up at `now_us`: disarmed, both valves told to clamp (and taken
     /// as clamped), every axis at rest.
     pub fn boot(id: Identity, boot_id: u32, now_us: u64) -> Self {
-        let clamped = |c: usize| Valve {
+        let clamped = Valve {
             clamp: true,
-            since_us: now_us.saturating_sub(ms_to_us(id.parameters.grippers[c].clamp_time_ms)),
+            since_us: None,
         };
         Firmware {
             id,
@@ -235,7 +233,7 @@ impl Firmware {
                 axes: [REST; 2],
                 clamp: true,
             }; 2],
-            valves: [clamped(0), clamped(1)],
+            valves: [clamped; 2],
             referencing: [Referencing::No; 2],
             last: [[TicReading::default(); 2]; 2],
             lost: [[false; 2]; 2],
@@ -250,10 +248,7 @@ impl Firmware {
     pub fn boot_with_valves(id: Identity, boot_id: u32, now_us: u64, clamp: [bool; 2]) -> Self {
         let mut f = Self::boot(id, boot_id, now_us);
         for (c, v) in f.valves.iter_mut().enumerate() {
-            let g = id.parameters.grippers[c];
             v.clamp = clamp[c];
-            v.since_us =
-                now_us.saturating_sub(ms_to_us(g.clamp_time_ms.max(g.release_time_ms)));
             f.commanded[c].clamp = clamp[c];
         }
         f
@@ -311,8 +306,15 @@ impl Firmware {
     pub fn grip(&self, c: usize, now_us: u64) -> u8 {
         let v = self.valves[c];
         let g = self.id.parameters.grippers[c];
-        let took = now_us.saturating_sub(v.since_us);
-        match (v.clamp, took >= ms_to_us(if v.clamp { g.clamp_time_ms } else { g.release_time_ms })) {
+        let takes = ms_to_us(if v.clamp {
+            g.clamp_time_ms
+        } else {
+            g.release_time_ms
+        });
+        let there = v
+            .since_us
+            .is_none_or(|since| now_us.saturating_sub(since) >= takes);
+        match (v.clamp, there) {
             (true, true) => 2,
             (true, false) => 1,
             (false, true) => 0,
@@ -321,11 +323,14 @@ impl Firmware {
     }
 
     /// Bytes from the host; `reply` gets each frame to send back (a
-    /// hello_reply).
-    pub fn receive(&mut self, bytes: &[u8], now_us: u64, mut reply: impl FnMut(&[u8])) {
+    /// hello_reply). Returns true when they armed the firmware: the board
+    /// then sends "Energize" and "Exit safe start" to all four Tics at once,
+    /// so that the next cycle's readings are the started drivers'.
+    pub fn receive(&mut self, bytes: &[u8], now_us: u64, mut reply: impl FnMut(&[u8])) -> bool {
         let mut decoder = core::mem::take(&mut self.decoder);
         decoder.feed(bytes, |m| self.handle(m, now_us, &mut reply));
         self.decoder = decoder;
+        core::mem::take(&mut self.arm_pending)
     }
 
     fn handle(&mut self, m: Message, now_us: u64, reply: &mut impl FnMut(&[u8])) {
@@ -514,7 +519,7 @@ impl Firmware {
             if self.valves[c].clamp != cmd.clamp {
                 self.valves[c] = Valve {
                     clamp: cmd.clamp,
-                    since_us: now_us,
+                    since_us: Some(now_us),
                 };
             }
         }
@@ -525,11 +530,9 @@ impl Firmware {
                 *d = self.axis_command(c, a, expired);
             }
         }
-        let exit_safe_start = core::mem::take(&mut self.arm_pending);
         CycleOutput {
             drivers,
             clamp: [self.valves[0].clamp, self.valves[1].clamp],
-            exit_safe_start,
             telemetry: self.telemetry(now_us),
         }
     }

@@ -240,8 +240,14 @@ impl FirmwareSim {
     pub fn receive(&mut self, bytes: &[u8], now_s: f64) -> Vec<u8> {
         self.sync_identity();
         let mut out = Vec::new();
-        self.firmware
+        let armed = self
+            .firmware
             .receive(bytes, us(now_s), |frame| out.extend_from_slice(frame));
+        if armed {
+            for tic in self.tics.iter_mut().flatten() {
+                tic.safe_start = false;
+            }
+        }
         out
     }
 
@@ -368,11 +374,6 @@ impl FirmwareSim {
         }
         let readings = self.readings();
         let out = self.firmware.cycle(us(now_s), &readings);
-        if out.exit_safe_start {
-            for tic in self.tics.iter_mut().flatten() {
-                tic.safe_start = false;
-            }
-        }
         self.drive_tics(&out.drivers);
         self.valves = out.clamp;
         let frame = out.telemetry.to_vec();
