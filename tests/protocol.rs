@@ -103,13 +103,15 @@ fn message() -> impl Strategy<Value = Message> {
             wire_cart(),
             wire_cart()
         )
-            .prop_map(|(seq, ttl_ms, (enable, exchange), a, b)| Message::Setpoint {
-                seq,
-                ttl_ms,
-                enable,
-                exchange,
-                carts: [a, b]
-            }),
+            .prop_map(
+                |(seq, ttl_ms, (enable, exchange), a, b)| Message::Setpoint {
+                    seq,
+                    ttl_ms,
+                    enable,
+                    exchange,
+                    carts: [a, b]
+                }
+            ),
         any::<u32>().prop_map(|seq| Message::Arm { seq }),
         any::<u8>().prop_map(|cart| Message::Reference { cart }),
         (

@@ -4,6 +4,10 @@
 //! [`Firmware::cycle`] once every `cycle_ms` with what the drivers report;
 //! it sends the driver commands and the telemetry frame the cycle returns.
 
+// Carts and axes index parallel arrays (`[cart][axis]`, the wire's order):
+// the indices are the clearer loop.
+#![allow(clippy::needless_range_loop)]
+
 use crate::units::{AxisUnits, TIC_MAX_SPEED};
 use roboevi_protocol::{
     Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
@@ -404,9 +408,10 @@ impl Firmware {
                     return;
                 }
                 let released = self.grip(c, now_us) == 0 && !self.commanded[c].clamp;
-                let busy = self.referencing.iter().any(|r| {
-                    matches!(r, Referencing::Homing(_) | Referencing::Centring)
-                });
+                let busy = self
+                    .referencing
+                    .iter()
+                    .any(|r| matches!(r, Referencing::Homing(_) | Referencing::Centring));
                 if released && !busy {
                     self.referencing[c] = Referencing::Homing([Homing::Tell; 2]);
                 }
@@ -445,7 +450,8 @@ impl Firmware {
                 };
                 let apart = match (cmd[0].position_mode, cmd[1].position_mode) {
                     (false, false) => {
-                        !(libm::fabsf(finite(cmd[0]).value - finite(cmd[1]).value) <= ALIKE[a])
+                        let d = libm::fabsf(finite(cmd[0]).value - finite(cmd[1]).value);
+                        d > ALIKE[a] || d.is_nan()
                     }
                     _ => moves(0) || moves(1),
                 };

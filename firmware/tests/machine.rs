@@ -209,8 +209,14 @@ fn an_arm_names_the_next_seq_and_older_or_repeated_setpoints_are_dropped() {
     send(&mut fw, setpoint(10, [cart(-5.0, true); 2]), 7 * MS);
     assert_eq!(fw.applied_seq(), 10);
     let out = fw.cycle(10 * MS, &still());
-    assert_eq!(out.drivers[0][0], DriverCommand::Velocity(5 * 3200 * 10_000));
-    assert_eq!(out.drivers[1][0], DriverCommand::Velocity(5 * 3200 * 10_000));
+    assert_eq!(
+        out.drivers[0][0],
+        DriverCommand::Velocity(5 * 3200 * 10_000)
+    );
+    assert_eq!(
+        out.drivers[1][0],
+        DriverCommand::Velocity(5 * 3200 * 10_000)
+    );
 }
 
 /// The watchdog at its figure: armed 49 ms after the last setpoint,
@@ -222,7 +228,11 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
     let mut t = 0;
     let mut seq = 1;
     while t < 100 * MS {
-        send(&mut fw, setpoint(seq, [cart(5.0, true), cart(5.0, false)]), t);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(5.0, true), cart(5.0, false)]),
+            t,
+        );
         fw.cycle(t, &moving(5.0));
         seq += 1;
         t += 5 * MS;
@@ -235,7 +245,11 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
     assert_eq!(fw.watchdog_trips(), 1);
     assert_eq!(out.drivers, [[DriverCommand::Velocity(0); 2]; 2]);
     assert_eq!(out.clamp, [true, false]);
-    send(&mut fw, setpoint(seq, [cart(5.0, true), cart(5.0, true)]), last + 52 * MS);
+    send(
+        &mut fw,
+        setpoint(seq, [cart(5.0, true), cart(5.0, true)]),
+        last + 52 * MS,
+    );
     let out = fw.cycle(last + 55 * MS, &still());
     assert_eq!(out.drivers[0][0], DriverCommand::Velocity(0), "latched");
     assert_eq!(out.clamp, [true, false], "no grip change while latched");
@@ -247,11 +261,22 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
             ..
         }
     ));
-    assert!(fw.receive(&Message::Arm { seq: seq + 1 }.encode(), last + 56 * MS, |_| {}));
-    send(&mut fw, setpoint(seq + 1, [cart(5.0, true); 2]), last + 57 * MS);
+    assert!(fw.receive(
+        &Message::Arm { seq: seq + 1 }.encode(),
+        last + 56 * MS,
+        |_| {}
+    ));
+    send(
+        &mut fw,
+        setpoint(seq + 1, [cart(5.0, true); 2]),
+        last + 57 * MS,
+    );
     let out = fw.cycle(last + 60 * MS, &still());
     assert_eq!(fw.state(), state::ARMED);
-    assert_eq!(out.drivers[0][0], DriverCommand::Velocity(5 * 3200 * 10_000));
+    assert_eq!(
+        out.drivers[0][0],
+        DriverCommand::Velocity(5 * 3200 * 10_000)
+    );
 }
 
 /// A setpoint past its lifetime brakes every axis, armed still; the next
@@ -340,7 +365,11 @@ fn bad_frames_are_counted_and_the_next_good_one_is_read() {
 #[test]
 fn a_valve_switches_with_the_cycle_and_the_grip_takes_its_time() {
     let mut fw = armed(0);
-    send(&mut fw, setpoint(1, [cart(0.0, true), cart(0.0, false)]), MS);
+    send(
+        &mut fw,
+        setpoint(1, [cart(0.0, true), cart(0.0, false)]),
+        MS,
+    );
     let grip_b = |out: &roboevi_firmware::CycleOutput| match telemetry(out) {
         Message::Telemetry { carts, .. } => carts[1].grip,
         _ => unreachable!(),
@@ -350,12 +379,20 @@ fn a_valve_switches_with_the_cycle_and_the_grip_takes_its_time() {
     let mut seq = 2;
     let mut t = 10 * MS;
     while t < 55 * MS {
-        send(&mut fw, setpoint(seq, [cart(0.0, true), cart(0.0, false)]), t - MS);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(0.0, true), cart(0.0, false)]),
+            t - MS,
+        );
         assert_eq!(grip_b(&fw.cycle(t, &still())), 3, "at {t} µs");
         seq += 1;
         t += 5 * MS;
     }
-    send(&mut fw, setpoint(seq, [cart(0.0, true), cart(0.0, false)]), t - MS);
+    send(
+        &mut fw,
+        setpoint(seq, [cart(0.0, true), cart(0.0, false)]),
+        t - MS,
+    );
     assert_eq!(grip_b(&fw.cycle(t, &still())), 0, "released after 50 ms");
 }
 
@@ -368,7 +405,11 @@ mod refusals {
         let mut t = 0;
         let mut seq = 1;
         while t <= 60 * MS {
-            send(&mut fw, setpoint(seq, [cart(0.0, true), cart(0.0, false)]), t);
+            send(
+                &mut fw,
+                setpoint(seq, [cart(0.0, true), cart(0.0, false)]),
+                t,
+            );
             fw.cycle(t, &still());
             seq += 1;
             t += 5 * MS;
@@ -384,7 +425,11 @@ mod refusals {
     #[test]
     fn opening_the_last_clamped_gripper_is_refused_and_brakes() {
         let (mut fw, seq, t) = a_holds();
-        send(&mut fw, setpoint(seq, [cart(3.0, false), cart(0.0, false)]), t);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(3.0, false), cart(0.0, false)]),
+            t,
+        );
         assert_eq!(refused(&fw), (1, refusal::LAST_GRIP));
         assert_eq!(fw.applied_seq(), seq - 1, "not applied");
         let out = fw.cycle(t + 5 * MS, &still());
@@ -400,9 +445,17 @@ mod refusals {
         ));
         // So is opening one while the other is still on its way to clamp.
         let (mut fw, seq, t) = a_holds();
-        send(&mut fw, setpoint(seq, [cart(0.0, true), cart(0.0, true)]), t);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(0.0, true), cart(0.0, true)]),
+            t,
+        );
         fw.cycle(t + 5 * MS, &still());
-        send(&mut fw, setpoint(seq + 1, [cart(0.0, false), cart(0.0, true)]), t + 10 * MS);
+        send(
+            &mut fw,
+            setpoint(seq + 1, [cart(0.0, false), cart(0.0, true)]),
+            t + 10 * MS,
+        );
         assert_eq!(refused(&fw), (1, refusal::LAST_GRIP), "B only clamping");
     }
 
@@ -429,14 +482,26 @@ mod refusals {
     #[test]
     fn clamping_a_cart_moving_unlike_the_engaged_one_is_refused() {
         let (mut fw, seq, t) = a_holds();
-        send(&mut fw, setpoint(seq, [cart(5.0, true), cart(5.0, false)]), t);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(5.0, true), cart(5.0, false)]),
+            t,
+        );
         let mut r = still();
         r[0][0].as_mut().unwrap().velocity = 5 * 3200 * 10_000;
         fw.cycle(t + 5 * MS, &r);
-        send(&mut fw, setpoint(seq + 1, [cart(5.0, true), cart(5.0, true)]), t + 6 * MS);
+        send(
+            &mut fw,
+            setpoint(seq + 1, [cart(5.0, true), cart(5.0, true)]),
+            t + 6 * MS,
+        );
         assert_eq!(refused(&fw), (1, refusal::GRIP_AT_SPEED));
         fw.cycle(t + 10 * MS, &moving(5.0));
-        send(&mut fw, setpoint(seq + 2, [cart(5.0, true), cart(5.0, true)]), t + 11 * MS);
+        send(
+            &mut fw,
+            setpoint(seq + 2, [cart(5.0, true), cart(5.0, true)]),
+            t + 11 * MS,
+        );
         assert_eq!(refused(&fw), (1, refusal::GRIP_AT_SPEED), "taken");
         assert_eq!(fw.applied_seq(), seq + 2);
     }
@@ -464,7 +529,11 @@ mod refusals {
         let (mut fw, mut seq, mut t) = a_holds();
         let start = t;
         while t < start + 60 * MS {
-            send(&mut fw, setpoint(seq, [cart(0.0, false), cart(0.0, false)]), t);
+            send(
+                &mut fw,
+                setpoint(seq, [cart(0.0, false), cart(0.0, false)]),
+                t,
+            );
             fw.cycle(t, &still());
             seq += 1;
             t += 5 * MS;
@@ -504,14 +573,21 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
     // A released first (a position move of an engaged cart is refused).
     let mut t = 0;
     for seq in 1..=12 {
-        send(&mut fw, setpoint(seq, [cart(0.0, false), cart(0.0, true)]), t);
+        send(
+            &mut fw,
+            setpoint(seq, [cart(0.0, false), cart(0.0, true)]),
+            t,
+        );
         fw.cycle(t, &still());
         t += 5 * MS;
     }
     send(&mut fw, setpoint(13, carts), t);
     let out = fw.cycle(t + MS, &still());
     assert_eq!(fw.refused().0, 0);
-    assert_eq!(out.drivers[0][0], DriverCommand::Position((8.7495f32 * 3200.0).round() as i32));
+    assert_eq!(
+        out.drivers[0][0],
+        DriverCommand::Position((8.7495f32 * 3200.0).round() as i32)
+    );
     let mut fw = armed(0);
     send(&mut fw, setpoint(1, [cart(-90.0, true); 2]), 0);
     let out = fw.cycle(MS, &still());
@@ -521,7 +597,11 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
 #[test]
 fn values_that_are_not_numbers_are_rest() {
     let mut fw = armed(0);
-    send(&mut fw, setpoint(1, [cart(f32::NAN, true), cart(f32::NAN, true)]), 0);
+    send(
+        &mut fw,
+        setpoint(1, [cart(f32::NAN, true), cart(f32::NAN, true)]),
+        0,
+    );
     let out = fw.cycle(MS, &still());
     assert_eq!(out.drivers[0][0], DriverCommand::Velocity(0));
 }
@@ -576,16 +656,28 @@ fn referencing_homes_each_axis_sets_its_count_and_centres() {
     for _ in 0..12 {
         step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     }
-    fw.receive(&Message::Reference { cart: 1 }.encode(), clock.get(), |_| {});
+    fw.receive(
+        &Message::Reference { cart: 1 }.encode(),
+        clock.get(),
+        |_| {},
+    );
     assert_eq!(fw.reference(1), reference::REFERENCING);
     let out = step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     assert_eq!(out.drivers[1], [DriverCommand::GoHomeReverse; 2]);
-    assert_eq!(out.drivers[0], [DriverCommand::Velocity(0); 2], "A unreferenced: holds");
+    assert_eq!(
+        out.drivers[0],
+        [DriverCommand::Velocity(0); 2],
+        "A unreferenced: holds"
+    );
     for cart in &mut r[1] {
         cart.as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN | FLAG_HOMING_ACTIVE;
     }
     let out = step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
-    assert_eq!(out.drivers[1], [DriverCommand::Homing; 2], "nothing ends its homing");
+    assert_eq!(
+        out.drivers[1],
+        [DriverCommand::Homing; 2],
+        "nothing ends its homing"
+    );
     // The Tics are done: each is given the switch's count.
     for cart in &mut r[1] {
         cart.as_mut().unwrap().misc_flags = 0;
@@ -602,7 +694,11 @@ fn referencing_homes_each_axis_sets_its_count_and_centres() {
     r[1][1].as_mut().unwrap().position = fw.switch_steps(1);
     step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     let out = step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
-    assert_eq!(out.drivers[1], [DriverCommand::Position(0); 2], "to the centre");
+    assert_eq!(
+        out.drivers[1],
+        [DriverCommand::Position(0); 2],
+        "to the centre"
+    );
     assert_eq!(fw.reference(1), reference::REFERENCING);
     r[1] = [Some(TicReading::default()); 2];
     step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);

@@ -58,12 +58,18 @@ fn the_guides_example_set_target_position() {
 fn each_cycle_command_then_reset_command_timeout() {
     for (command, bytes) in [
         // Set target velocity 0xE3, microsteps per 10,000 s.
-        (DriverCommand::Velocity(-160_000_000), Some(w32(0xE3, -160_000_000))),
+        (
+            DriverCommand::Velocity(-160_000_000),
+            Some(w32(0xE3, -160_000_000)),
+        ),
         (DriverCommand::Position(-24_800), Some(w32(0xE0, -24_800))),
         // Go home 0x97, a 7-bit write: 0 reverse.
         (DriverCommand::GoHomeReverse, Some(vec![0x97, 0x00])),
         // Halt and set position 0xEC.
-        (DriverCommand::SetPosition(-24_800), Some(w32(0xEC, -24_800))),
+        (
+            DriverCommand::SetPosition(-24_800),
+            Some(w32(0xEC, -24_800)),
+        ),
         // Homing: nothing that would end it.
         (DriverCommand::Homing, None),
     ] {
@@ -78,17 +84,20 @@ fn each_cycle_command_then_reset_command_timeout() {
 #[test]
 fn setup_gives_the_limits_and_start_energizes_and_exits_safe_start() {
     let u = AxisUnits::new(3200.0, 17.5, 10.0, 1000.0);
-    let (mut t, mut bus) = tic(14, &[
-        // Set max speed 0xE6: 10 mm/s at 3200 microsteps/mm, per 10,000 s.
-        I2c::write(14, w32(0xE6, 320_000_000)),
-        // Set max acceleration 0xEA, max deceleration 0xE9: per second
-        // per 100 s.
-        I2c::write(14, w32(0xEA, 320_000_000)),
-        I2c::write(14, w32(0xE9, 320_000_000)),
-        // Energize 0x85, exit safe start 0x83.
-        I2c::write(14, vec![0x85]),
-        I2c::write(14, vec![0x83]),
-    ]);
+    let (mut t, mut bus) = tic(
+        14,
+        &[
+            // Set max speed 0xE6: 10 mm/s at 3200 microsteps/mm, per 10,000 s.
+            I2c::write(14, w32(0xE6, 320_000_000)),
+            // Set max acceleration 0xEA, max deceleration 0xE9: per second
+            // per 100 s.
+            I2c::write(14, w32(0xEA, 320_000_000)),
+            I2c::write(14, w32(0xE9, 320_000_000)),
+            // Energize 0x85, exit safe start 0x83.
+            I2c::write(14, vec![0x85]),
+            I2c::write(14, vec![0x83]),
+        ],
+    );
     t.setup(&u).unwrap();
     t.start().unwrap();
     bus.done();
@@ -102,10 +111,13 @@ fn a_reading_is_two_block_reads() {
     status.extend_from_slice(&0x0084u16.to_le_bytes());
     let mut motion = (-12_345i32).to_le_bytes().to_vec();
     motion.extend_from_slice(&7_000_000i32.to_le_bytes());
-    let (mut t, mut bus) = tic(16, &[
-        I2c::write_read(16, vec![0xA1, 0x00], status),
-        I2c::write_read(16, vec![0xA1, 0x22], motion),
-    ]);
+    let (mut t, mut bus) = tic(
+        16,
+        &[
+            I2c::write_read(16, vec![0xA1, 0x00], status),
+            I2c::write_read(16, vec![0xA1, 0x22], motion),
+        ],
+    );
     let r = t.read().unwrap();
     assert_eq!(r.misc_flags, 0b0001_0010);
     assert_eq!(r.error_status, 0x0084);

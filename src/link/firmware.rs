@@ -6,7 +6,9 @@
 
 use crate::config::Config;
 use crate::protocol::{Decoder, GripperTimes, Message, RobotParameters};
-use crate::robot::{Axis, AxisCommand, CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint};
+use crate::robot::{
+    Axis, AxisCommand, CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint,
+};
 use crate::sim::SimRobot;
 use roboevi_firmware::machine::{
     FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION,
@@ -367,7 +369,9 @@ impl FirmwareSim {
                 })),
             };
             // Both grippers open only happens in an exchange.
-            let both_open = CartId::ALL.iter().all(|&c| self.valve(c) == GripCommand::Release);
+            let both_open = CartId::ALL
+                .iter()
+                .all(|&c| self.valve(c) == GripCommand::Release);
             self.sim.set_exchange(both_open);
             self.sim.step(&setpoint, dt.min(0.1));
             self.time_s = now_s;
