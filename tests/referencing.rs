@@ -158,12 +158,20 @@ fn nothing_moves_before_referencing_and_the_instrument_stays_still_during_it() {
             "the instrument moved during referencing: {before:?} -> {after:?}"
         );
     }
-    // Both carts at home, their drivers counting from there.
+    // Both carts at home, their drivers counting from there: to within
+    // half a microstep (a Tic counts whole ones, so the switch's place is
+    // given to it rounded).
+    let config = Config::default();
+    let half_step = PerAxis::new(
+        0.5 / config.translation.microsteps_per_mm,
+        0.5 / config.rotation.microsteps_per_deg,
+    );
     for c in CartId::ALL {
         assert_eq!(fw.reference(c), reference::REFERENCED);
         let s = sim.telemetry().carts[c].axes;
         assert!(
-            s.trans.position.abs() < 1e-6 && s.rot.position.abs() < 1e-6,
+            s.trans.position.abs() <= half_step.trans + 1e-9
+                && s.rot.position.abs() <= half_step.rot + 1e-9,
             "{s:?}"
         );
     }

@@ -442,8 +442,17 @@ impl Firmware {
             }
         }
         if engaged[0] && engaged[1] {
+            // What each cart would do: one not referenced holds still,
+            // whatever its fields say.
+            let acts = |c: usize, a: usize| {
+                if self.referencing[c] == Referencing::Yes {
+                    axis(&carts[c], a)
+                } else {
+                    REST
+                }
+            };
             for a in 0..2 {
-                let cmd = [axis(&carts[0], a), axis(&carts[1], a)];
+                let cmd = [acts(0, a), acts(1, a)];
                 let moves = |c: usize| {
                     let p = self.id.units(a).position(self.last[c][a].position);
                     cmd[c].position_mode && libm::fabsf(finite(cmd[c]).value - p) > AT_TARGET[a]

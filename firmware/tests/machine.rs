@@ -523,6 +523,30 @@ mod refusals {
         assert_eq!(refused(&fw), (2, refusal::CARTS_APART));
     }
 
+    /// A cart not referenced holds still whatever its fields say: two
+    /// engaged carts told to move alike while one of them cannot move are
+    /// apart; both unreferenced, nothing moves, nothing is refused.
+    #[test]
+    fn carts_apart_counts_what_an_unreferenced_cart_would_do() {
+        let mut fw = Firmware::boot(id(), 1, 0);
+        let mut r = still();
+        r[1][0].as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN;
+        fw.cycle(0, &r);
+        fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+        send(&mut fw, setpoint(1, [cart(5.0, true); 2]), 0);
+        assert_eq!(
+            refused(&fw),
+            (1, refusal::CARTS_APART),
+            "A would move, B not"
+        );
+        let mut fw = Firmware::boot(id(), 1, 0);
+        r[0][0].as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN;
+        fw.cycle(0, &r);
+        fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+        send(&mut fw, setpoint(1, [cart(5.0, true), cart(-5.0, true)]), 0);
+        assert_eq!(refused(&fw), (0, refusal::NONE));
+    }
+
     /// Only refused setpoints: nothing feeds the watchdog.
     #[test]
     fn a_host_that_sends_only_refused_setpoints_trips_the_watchdog() {
