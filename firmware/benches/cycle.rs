@@ -4,27 +4,10 @@
 //! cart near its hard end so the braking limit is computed) next to a
 //! quiet one. `cargo bench -p roboevi-firmware`.
 
-use roboevi_firmware::{Firmware, Identity, Readings, TicReading};
-use roboevi_protocol::{GripperTimes, Message, RobotParameters, WireAxis, WireCart};
+use roboevi_firmware::{Firmware, Identity, ROBOEVI, Readings, TicReading};
+use roboevi_protocol::{Message, WireAxis, WireCart};
 use std::hint::black_box;
 use std::time::Instant;
-
-fn parameters() -> RobotParameters {
-    RobotParameters {
-        stroke_mm: 17.5,
-        stroke_deg: 78.4,
-        return_speed_mm_s: 100.0,
-        return_speed_deg_s: 180.0,
-        acceleration_mm_s2: 1000.0,
-        acceleration_deg_s2: 1000.0,
-        microsteps_per_mm: 3200.0,
-        microsteps_per_deg: 35.5556,
-        grippers: [GripperTimes {
-            clamp_time_ms: 50,
-            release_time_ms: 50,
-        }; 2],
-    }
-}
 
 fn setpoint(seq: u32) -> Message {
     let cart = WireCart {
@@ -61,7 +44,7 @@ fn time(rounds: usize, n: usize, mut f: impl FnMut(usize)) -> f64 {
 }
 
 fn main() {
-    let mut fw = Firmware::boot(Identity::roboevi(parameters()), 1, 0);
+    let mut fw = Firmware::boot(Identity::roboevi(ROBOEVI), 1, 0);
     let mut near_end: Readings = [[Some(TicReading::default()); 2]; 2];
     for cart in &mut near_end {
         let r = cart[0].as_mut().unwrap();
@@ -78,7 +61,7 @@ fn main() {
         fw.receive(black_box(&frames[i]), t_us, |_| {});
         black_box(fw.cycle(t_us, black_box(&near_end)));
     });
-    let mut quiet = Firmware::boot(Identity::roboevi(parameters()), 1, 0);
+    let mut quiet = Firmware::boot(Identity::roboevi(ROBOEVI), 1, 0);
     let still: Readings = [[Some(TicReading::default()); 2]; 2];
     let mut q_us = 0u64;
     let idle = time(5, 200_000, |_| {

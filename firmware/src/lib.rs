@@ -18,4 +18,4 @@ pub mod machine;
 pub mod tic;
 pub mod units;
 
-pub use machine::{CycleOutput, DriverCommand, Firmware, Identity, Readings, TicReading};
+pub use machine::{CycleOutput, DriverCommand, Firmware, Identity, ROBOEVI, Readings, TicReading};

@@ -10,7 +10,7 @@
 
 use crate::units::{AxisUnits, TIC_MAX_SPEED};
 use roboevi_protocol::{
-    Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
+    Decoder, Frame, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
     WireCartTelemetry, fingerprint, reference, refusal, state,
 };
 
@@ -36,6 +36,25 @@ pub const ALIKE: [f32; 2] = [0.5, 1.5];
 pub const AT_TARGET: [f32; 2] = [0.01, 0.1];
 /// The firmware keeps each axis this far inside its hard ends (mm, deg).
 pub const END_MARGIN: [f32; 2] = [0.0005, 0.005];
+
+/// The roboEVI robot's parameters, as its hello_reply reports them
+/// (`assets/PROTOCOL.md`, the hello_reply's table).
+pub const ROBOEVI: RobotParameters = RobotParameters {
+    stroke_mm: 17.5,
+    stroke_deg: 78.4,
+    return_speed_mm_s: 100.0,
+    return_speed_deg_s: 180.0,
+    acceleration_mm_s2: 1000.0,
+    acceleration_deg_s2: 1000.0,
+    // 200 full steps a turn at 1/8 microsteps: on a 0.5 mm lead, and
+    // geared 8:1 down to the gripper gear.
+    microsteps_per_mm: 1600.0 / 0.5,
+    microsteps_per_deg: 1600.0 * 8.0 / 360.0,
+    grippers: [GripperTimes {
+        clamp_time_ms: 50,
+        release_time_ms: 50,
+    }; 2],
+};
 
 /// What a firmware build is: the robot's parameters and the constants of
 /// its referencing.

@@ -6,31 +6,13 @@ use roboevi_firmware::machine::{
     FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION, TIC_SERIAL_ERROR,
 };
 use roboevi_firmware::units::TIC_MAX_SPEED;
-use roboevi_firmware::{DriverCommand, Firmware, Identity, Readings, TicReading};
+use roboevi_firmware::{DriverCommand, Firmware, Identity, ROBOEVI, Readings, TicReading};
 use roboevi_protocol::{
-    Decoder, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
-    fingerprint, reference, refusal, state,
+    Decoder, Message, PROTOCOL_VERSION, WireAxis, WireCart, fingerprint, reference, refusal, state,
 };
 
-fn parameters() -> RobotParameters {
-    RobotParameters {
-        stroke_mm: 17.5,
-        stroke_deg: 78.4,
-        return_speed_mm_s: 100.0,
-        return_speed_deg_s: 180.0,
-        acceleration_mm_s2: 1000.0,
-        acceleration_deg_s2: 1000.0,
-        microsteps_per_mm: 3200.0,
-        microsteps_per_deg: 35.5556,
-        grippers: [GripperTimes {
-            clamp_time_ms: 50,
-            release_time_ms: 50,
-        }; 2],
-    }
-}
-
 fn id() -> Identity {
-    Identity::roboevi(parameters())
+    Identity::roboevi(ROBOEVI)
 }
 
 const MS: u64 = 1000;
@@ -176,7 +158,7 @@ fn every_hello_is_answered_with_its_nonce_the_boot_id_and_the_parameters() {
                 firmware_version: [0, 3, 0, 0],
                 boot_id: 0xB0071D00,
                 cycle_ms: 5,
-                parameters: parameters(),
+                parameters: ROBOEVI,
             }]
         );
     }

@@ -12,8 +12,8 @@ use roboevi_firmware::board::Board;
 use roboevi_firmware::machine::TIC_SERIAL_ERROR;
 use roboevi_firmware::tic::{ADDRESSES, Tic};
 use roboevi_firmware::units::AxisUnits;
-use roboevi_firmware::{DriverCommand, Firmware, Identity};
-use roboevi_protocol::{Decoder, GripperTimes, Message, RobotParameters};
+use roboevi_firmware::{DriverCommand, Firmware, Identity, ROBOEVI};
+use roboevi_protocol::{Decoder, Message};
 
 type MockTic = pololu_tic::I2c<I2cMock, NoopDelay>;
 
@@ -126,29 +126,12 @@ fn a_reading_is_two_block_reads() {
     bus.done();
 }
 
-fn parameters() -> RobotParameters {
-    RobotParameters {
-        stroke_mm: 17.5,
-        stroke_deg: 78.4,
-        return_speed_mm_s: 10.0,
-        return_speed_deg_s: 180.0,
-        acceleration_mm_s2: 1000.0,
-        acceleration_deg_s2: 1000.0,
-        microsteps_per_mm: 3200.0,
-        microsteps_per_deg: 35.5556,
-        grippers: [GripperTimes {
-            clamp_time_ms: 50,
-            release_time_ms: 50,
-        }; 2],
-    }
-}
-
 /// A board at power-up and its first cycle, with cart B's rotation Tic not
 /// answering: valves driven to clamp, every Tic's limits set, each read,
 /// each told to stand still; the telemetry reports B's serial error.
 #[test]
 fn a_board_cycle_reads_commands_and_drives_the_valves() {
-    let id = Identity::roboevi(parameters());
+    let id = Identity::roboevi(ROBOEVI);
     let limits = |a: usize, addr: u8| {
         let u = id.units(a);
         vec![

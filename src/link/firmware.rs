@@ -472,6 +472,14 @@ mod tests {
         out.expect("a telemetry frame")
     }
 
+    /// The roboEVI parameters a firmware build is given are the
+    /// console's built-in configuration: the two cannot drift apart.
+    #[test]
+    fn the_firmware_crates_roboevi_is_the_built_in_configuration() {
+        let fw = FirmwareSim::new(&Config::default(), 7);
+        assert_eq!(fw.parameters, roboevi_firmware::ROBOEVI);
+    }
+
     #[test]
     fn disarmed_it_ignores_setpoints() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
