@@ -51,6 +51,8 @@ struct SimTic {
     /// Homing: towards the switch (false) or settling on it (true).
     homing: Option<bool>,
     command: AxisCommand,
+    /// Its command timeout tripped: no command for `TIC_COMMAND_TIMEOUT_S`.
+    timed_out: bool,
 }
 
 impl SimTic {
@@ -61,9 +63,18 @@ impl SimTic {
             safe_start: true,
             homing: None,
             command: AxisCommand::Velocity(0.0),
+            timed_out: false,
         }
     }
 }
+
+/// The Tics' "command timeout" setting (`firmware/README.md`): a Tic that
+/// hears nothing for this long stops its motor (decelerating) and reports
+/// error bit 6, the second watchdog behind the firmware's own.
+pub const TIC_COMMAND_TIMEOUT_S: f64 = 0.1;
+
+/// Tic error bit 6, "command timeout".
+const TIC_COMMAND_TIMEOUT: u16 = 1 << 6;
 
 pub struct FirmwareSim {
     sim: SimRobot,
@@ -292,6 +303,10 @@ impl FirmwareSim {
                         TIC_SAFE_START_VIOLATION
                     } else {
                         0
+                    } | if tic.timed_out {
+                        TIC_COMMAND_TIMEOUT
+                    } else {
+                        0
                     },
                     misc_flags: flags,
                 });
@@ -312,6 +327,8 @@ impl FirmwareSim {
                 let switch = -(self.sim.params().axes[a].half_stroke() - SWITCH_INSET[a]);
                 let tic = &mut self.tics[c.index()][a.index()];
                 let cmd = drivers[c.index()][a.index()];
+                // Every cycle ends with "Reset command timeout".
+                tic.timed_out = false;
                 if !matches!(cmd, DriverCommand::Homing) {
                     tic.homing = None;
                 }
@@ -359,21 +376,24 @@ impl FirmwareSim {
         self.sync_identity();
         let dt = now_s - self.time_s;
         if dt > 0.0 {
-            let setpoint = Setpoint {
-                carts: PerCart(CartId::ALL.map(|c| {
-                    let tics = &self.tics[c.index()];
-                    CartSetpoint {
-                        axes: PerAxis::new(tics[0].command, tics[1].command),
-                        grip: self.valve(c),
-                    }
-                })),
-            };
             // Both grippers open only happens in an exchange.
             let both_open = CartId::ALL
                 .iter()
                 .all(|&c| self.valve(c) == GripCommand::Release);
             self.sim.set_exchange(both_open);
-            self.sim.step(&setpoint, dt.min(0.1));
+            // The Tics act on their last command until their own command
+            // timeout; a firmware that stalled longer finds them stopped.
+            let live = dt.min(TIC_COMMAND_TIMEOUT_S);
+            self.sim.step(&self.tics_setpoint(), live);
+            if dt > live {
+                for tic in self.tics.iter_mut().flatten() {
+                    tic.command = AxisCommand::Velocity(0.0);
+                    tic.homing = None;
+                    tic.timed_out = true;
+                }
+                // Braking to rest takes well under a second.
+                self.sim.step(&self.tics_setpoint(), (dt - live).min(1.0));
+            }
             self.time_s = now_s;
         }
         let readings = self.readings();
@@ -384,6 +404,19 @@ impl FirmwareSim {
         match self.lie {
             None | Some(Lie::Parameters) => frame,
             Some(lie) => lie_in(&frame, lie),
+        }
+    }
+
+    /// What the Tics and valves are doing, as a setpoint of the simulator.
+    fn tics_setpoint(&self) -> Setpoint {
+        Setpoint {
+            carts: PerCart(CartId::ALL.map(|c| {
+                let tics = &self.tics[c.index()];
+                CartSetpoint {
+                    axes: PerAxis::new(tics[0].command, tics[1].command),
+                    grip: self.valve(c),
+                }
+            })),
         }
     }
 
@@ -599,6 +632,51 @@ mod tests {
             t += 0.005;
         }
         assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 4.0);
+    }
+
+    /// A firmware that stops cycling altogether (hung, not restarted): the
+    /// Tics' own command timeout stops the motors 100 ms after the last
+    /// command, grips as they were, and each reports error bit 6.
+    #[test]
+    fn a_firmware_that_hangs_is_stopped_by_the_tics_command_timeout() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        let mut t = 0.0;
+        for seq in 1..=60 {
+            fw.receive(&setpoint_grips(seq, 10.0, [true, false]), t);
+            fw.tick(t);
+            t += 0.005;
+        }
+        let before = fw.sim().telemetry().carts[CartId::A].axes.trans;
+        assert!(before.velocity > 9.9, "{before:?}");
+        let last = t - 0.005;
+        // Half a second without a cycle.
+        let frame = fw.tick(last + 0.5);
+        let after = fw.sim().telemetry().carts[CartId::A];
+        assert_eq!(after.axes.trans.velocity, 0.0);
+        // 100 ms at 10 mm/s, then braking from it at 1000 mm/s^2.
+        let most = 10.0 * TIC_COMMAND_TIMEOUT_S + 10.0 * 10.0 / 2000.0;
+        let went = after.axes.trans.position - before.position;
+        assert!(went <= most + 1e-6, "{went} mm, at most {most}");
+        assert!(went > 0.9 * most, "{went} mm: stopped before its timeout");
+        assert_eq!(after.grip, GripState::Clamped);
+        assert_eq!(
+            fw.sim().telemetry().carts[CartId::B].grip,
+            GripState::Released
+        );
+        match telemetry(&frame) {
+            Message::Telemetry { carts, .. } => {
+                for c in carts {
+                    assert_eq!(c.driver_errors & TIC_COMMAND_TIMEOUT, TIC_COMMAND_TIMEOUT);
+                }
+            }
+            other => panic!("{other:?}"),
+        }
+        // The next cycle's commands reset it.
+        match telemetry(&fw.tick(last + 0.505)) {
+            Message::Telemetry { carts, .. } => assert_eq!(carts[0].driver_errors, 0),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
