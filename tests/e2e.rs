@@ -452,6 +452,51 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
     assert!(after.contains("roboevi exited 0"), "{after}");
 }
 
+/// An instrument exchange over serial, on the firmware's own logic: the
+/// setpoints that open the second gripper carry the exchange bit, so the
+/// firmware opens both (it refuses that otherwise); both close on the new
+/// instrument; no fault on either side, nothing refused.
+#[test]
+fn an_exchange_over_serial_opens_both_grippers_with_the_firmwares_consent() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&[]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.send(b"x");
+    c.wait_for("Enter", Duration::from_secs(5));
+    c.send(b"\r");
+    c.wait_for("open: load the instrument", Duration::from_secs(15));
+    assert_eq!(c.mode(), "EXCHANGE", "{}", c.screen());
+    c.send(b"2");
+    c.pump(Duration::from_millis(200));
+    c.send(b"\r");
+    let screen = c.wait_for("exchange done", Duration::from_secs(10));
+    assert_eq!(c.number_after("faults"), 0.0, "{screen}");
+    assert!(!screen.contains("refused a setpoint"), "{screen}");
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+    let robot = fw.stderr();
+    assert!(!robot.contains("fault"), "the robot: {robot}");
+    let logged: Vec<String> = only_recording(&c)
+        .entries
+        .iter()
+        .filter_map(|s| match &s.entry {
+            roboevi::record::Entry::Log(l) => Some(l.text.clone()),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        logged.iter().any(|l| l.contains("both grippers opening")),
+        "{logged:#?}"
+    );
+    assert!(
+        !logged
+            .iter()
+            .any(|l| l.starts_with("fault: ") || l.contains("refused a setpoint")),
+        "{logged:#?}"
+    );
+}
+
 /// A robot that powers up as a real one does, its carts where they were
 /// left and not referenced: nothing moves, the console says how to go on;
 /// confirmed, the carts reference one at a time, then it drives.

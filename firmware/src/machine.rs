@@ -230,6 +230,8 @@ pub struct Firmware {
     arm_pending: bool,
     /// The first cycle has run (the boot's referencing decided).
     started: bool,
+    /// The setpoint in force came with the exchange bit.
+    exchange: bool,
 }
 
 impl Firmware {
@@ -262,6 +264,7 @@ impl Firmware {
             lost: [[false; 2]; 2],
             arm_pending: false,
             started: false,
+            exchange: false,
         }
     }
 
@@ -284,6 +287,12 @@ impl Firmware {
     /// Another identity from now on (a simulator's fault injection).
     pub fn set_identity(&mut self, id: Identity) {
         self.id = id;
+    }
+
+    /// The setpoint in force came with the exchange bit: the operator's
+    /// exchange has the instrument free.
+    pub fn exchange(&self) -> bool {
+        self.exchange
     }
 
     /// Per cart: its valve clamps.
@@ -406,6 +415,7 @@ impl Firmware {
                     return;
                 }
                 self.applied_seq = seq;
+                self.exchange = exchange;
                 let ttl_us = ms_to_us(ttl_ms).min(WATCHDOG_US);
                 self.valid_until_us = now_us + ttl_us;
                 self.watchdog_at_us = now_us + WATCHDOG_US;

@@ -90,6 +90,9 @@ pub struct FirmwareSim {
     tics: [[SimTic; 2]; 2],
     /// Per cart: its valve clamps (as the firmware last drove it).
     valves: [bool; 2],
+    /// Booted with both grippers open (during an exchange) and neither
+    /// closed since.
+    booted_open: bool,
     time_s: f64,
     /// Console-clock time of the last boot: the firmware's clock counts from it.
     booted_at_s: f64,
@@ -136,6 +139,7 @@ impl FirmwareSim {
             cycle_ms: id.cycle_ms,
             tics: [[SimTic::new(); 2]; 2],
             valves: [true; 2],
+            booted_open: false,
             time_s: 0.0,
             booted_at_s: 0.0,
         }
@@ -199,6 +203,7 @@ impl FirmwareSim {
         self.sim.set_exchange(true);
         self.reboot(self.boot_id, self.booted_at_s, Some([false, false]));
         self.valves = [false, false];
+        self.booted_open = true;
     }
 
     fn reboot(&mut self, boot_id: u32, now_s: f64, valves: Option<[bool; 2]>) {
@@ -376,11 +381,14 @@ impl FirmwareSim {
         self.sync_identity();
         let dt = now_s - self.time_s;
         if dt > 0.0 {
-            // Both grippers open only happens in an exchange.
-            let both_open = CartId::ALL
-                .iter()
-                .all(|&c| self.valve(c) == GripCommand::Release);
-            self.sim.set_exchange(both_open);
+            // The instrument is free when the host says so (the exchange
+            // bit of the setpoint in force), or after a boot with both
+            // grippers open until one closes.
+            if self.valves.iter().any(|&v| v) {
+                self.booted_open = false;
+            }
+            self.sim
+                .set_exchange(self.firmware.exchange() || self.booted_open);
             // The Tics act on their last command until their own command
             // timeout; a firmware that stalled longer finds them stopped.
             let live = dt.min(TIC_COMMAND_TIMEOUT_S);
@@ -677,6 +685,49 @@ mod tests {
             Message::Telemetry { carts, .. } => assert_eq!(carts[0].driver_errors, 0),
             other => panic!("{other:?}"),
         }
+    }
+
+    /// The instrument is free only while the host's setpoints carry the
+    /// exchange bit: both grippers open without it is the simulated robot's
+    /// fault (the firmware refuses to open the second gripper without it).
+    #[test]
+    fn both_grippers_open_is_an_exchange_only_when_the_host_says_so() {
+        let mut fw = FirmwareSim::new(&Config::default(), 7);
+        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        // (next seq, time)
+        let mut at = (1u32, 0.0f64);
+        let run = |fw: &mut FirmwareSim, at: &mut (u32, f64), clamp, exchange, cycles| {
+            for _ in 0..cycles {
+                let mut m = telemetry(&setpoint_grips(at.0, 0.0, clamp));
+                if let Message::Setpoint { exchange: x, .. } = &mut m {
+                    *x = exchange;
+                }
+                fw.receive(&m.frame(), at.1);
+                fw.tick(at.1);
+                *at = (at.0 + 1, at.1 + 0.005);
+            }
+        };
+        run(&mut fw, &mut at, [true, false], false, 20);
+        run(&mut fw, &mut at, [false, false], false, 20);
+        // Refused until the watchdog, unfed, trips 50 ms on.
+        assert_eq!(fw.refused(), (11, crate::protocol::refusal::LAST_GRIP));
+        assert_eq!(fw.state(), state::WATCHDOG);
+        assert_eq!(
+            fw.sim().telemetry().carts[CartId::A].grip,
+            GripState::Clamped
+        );
+        fw.receive(&Message::Arm { seq: at.0 }.frame(), at.1);
+        run(&mut fw, &mut at, [false, false], true, 20);
+        assert_eq!(
+            fw.sim().telemetry().carts[CartId::A].grip,
+            GripState::Released
+        );
+        assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
+        run(&mut fw, &mut at, [false, false], false, 2);
+        assert!(
+            !fw.sim().faults().is_empty(),
+            "both open, no exchange: no fault"
+        );
     }
 
     #[test]

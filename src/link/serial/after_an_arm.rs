@@ -166,3 +166,48 @@ fn a_fault_state_after_the_arm_was_taken_is_believed_at_once() {
         other => panic!("{other:?}"),
     }
 }
+
+/// A setpoint the firmware's own rules refuse (both grippers told to open
+/// without the exchange bit): the link halts at once, naming the refusal;
+/// the firmware kept both grippers clamped.
+#[test]
+fn a_refused_setpoint_halts_the_link_naming_the_refusal() {
+    let config = Config::default();
+    let done = Arc::new(AtomicBool::new(false));
+    let (path, firmware) = firmware(&config, None, Duration::ZERO, done.clone());
+    let clock = Clock::start();
+    let mut link = SerialLink::connect(&path, 115_200, &config, clock).unwrap();
+    let start = clock.now_s();
+    while clock.now_s() - start < 0.2 {
+        link.write(&rest(), clock.now_s()).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        if let Err(e) = link.read(clock.now_s()) {
+            done.store(true, Ordering::Relaxed);
+            panic!("at rest: {e}");
+        }
+    }
+    let open = Setpoint {
+        carts: PerCart([CartSetpoint::rest(GripCommand::Release); 2]),
+    };
+    let mut outcome = None;
+    while clock.now_s() - start < 1.0 && outcome.is_none() {
+        link.write(&open, clock.now_s()).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        outcome = link.read(clock.now_s()).err();
+    }
+    done.store(true, Ordering::Relaxed);
+    firmware.join().unwrap();
+    match outcome {
+        Some(LinkError::Halted { why, telemetry }) => {
+            assert_eq!(
+                why,
+                "firmware refused a setpoint: it would open the last clamped gripper outside an exchange"
+            );
+            let t = telemetry.unwrap();
+            for c in CartId::ALL {
+                assert_eq!(t.carts[c].grip, GripState::Clamped);
+            }
+        }
+        other => panic!("{other:?}"),
+    }
+}
