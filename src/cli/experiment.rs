@@ -566,3 +566,20 @@ pub fn trials(args: &TrialsArgs, out: &mut dyn Write) -> Result<(), CliError> {
     }
     Ok(())
 }
+
+/// The soak's progress on stderr: a bar on a terminal, nothing otherwise
+/// (indicatif hides itself when stderr is not a terminal).
+pub fn soak_progress(total_s: f64) -> impl FnMut(f64) {
+    let bar = indicatif::ProgressBar::new(total_s.ceil() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "soak: {pos}/{len} simulated s [{bar:30}] {elapsed_precise}, {eta} to go",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    move |done_s| {
+        bar.set_position(done_s as u64);
+        if done_s >= total_s {
+            bar.finish_and_clear();
+        }
+    }
+}

@@ -99,6 +99,23 @@ pub enum Command {
         #[command(subcommand)]
         which: ExperimentCommand,
     },
+    /// Random operator sessions through the console's control loop on the
+    /// simulator, in simulated time, every invariant checked at every
+    /// simulator substep; exits 1 on any violation
+    Soak(SoakArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct SoakArgs {
+    /// Simulated hours to run
+    #[arg(long, default_value_t = 1.0, value_parser = positive)]
+    pub sim_hours: f64,
+    /// Seed of the random sessions (the same seed runs the same sessions)
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Print one JSON object
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -484,6 +501,27 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 bench::loop_text(&b)
             };
             writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Soak(args)) => {
+            let report = crate::experiment::soak::run(
+                &config,
+                args.sim_hours * 3600.0,
+                args.seed,
+                experiment::soak_progress(args.sim_hours * 3600.0),
+            );
+            let text = if args.json {
+                serde_json::to_string(&report).unwrap_or_default()
+            } else {
+                crate::experiment::soak::text(&report)
+            };
+            writeln!(out, "{text}").map_err(io)?;
+            if report.violations > 0 {
+                return Err(CliError::Runtime(format!(
+                    "the soak found {} violations",
+                    report.violations
+                )));
+            }
+            Ok(())
         }
         Some(Command::Bench {
             which: BenchCommand::Spin { seconds },

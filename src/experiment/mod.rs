@@ -8,6 +8,7 @@
 pub mod analyze;
 pub mod plot;
 pub mod report;
+pub mod soak;
 pub mod tracking;
 pub mod trials;
 
