@@ -400,6 +400,48 @@ fn a_console_that_cannot_record_where_asked_does_not_start() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `bench transients`: per strategy a summary of the worst case, and every
+/// case; each change swept at the phases asked for.
+#[test]
+fn bench_transients_sums_up_each_strategy_and_lists_every_case() {
+    let o = roboevi(&["bench", "transients", "--phases", "2", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j = json(&o);
+    let summary = j["summary"].as_array().unwrap();
+    let names: Vec<&str> = summary
+        .iter()
+        .map(|s| s["strategy"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["paper", "adaptive"]);
+    let cases = j["cases"].as_array().unwrap();
+    for s in summary {
+        let mine: Vec<_> = cases
+            .iter()
+            .filter(|c| c["strategy"] == s["strategy"])
+            .collect();
+        assert_eq!(s["cases"].as_u64(), Some(mine.len() as u64), "{s}");
+        // 40 changes, 2 phases each.
+        assert_eq!(mine.len(), 80);
+        let worst = |key: &str| {
+            mine.iter()
+                .map(|c| c[key].as_f64().unwrap())
+                .fold(0.0, f64::max)
+        };
+        for (key, max) in [
+            ("stall_ms", "max_stall_ms"),
+            ("shortfall_mm", "max_shortfall_mm"),
+            ("shortfall_deg", "max_shortfall_deg"),
+        ] {
+            assert_eq!(s[max].as_f64(), Some(worst(key)), "{max}: {s}");
+        }
+        assert_eq!(s["faults"], 0, "{s}");
+    }
+    assert_one_line_error(
+        &roboevi(&["bench", "transients", "--phases", "0"]),
+        "0 is not in 1..=10000",
+    );
+}
+
 /// `bench loop` measures the real control thread, loaded if asked, and
 /// says whether it ran real-time; its busy processes end with it.
 #[test]

@@ -583,3 +583,20 @@ pub fn soak_progress(total_s: f64) -> impl FnMut(f64) {
         }
     }
 }
+
+/// A run's progress (0 to 1) on stderr: a bar on a terminal, nothing
+/// otherwise.
+pub fn fraction_progress(what: &'static str) -> impl FnMut(f64) {
+    let bar = indicatif::ProgressBar::new(1000).with_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{what}: [{{bar:30}}] {{percent:>3}}% {{elapsed_precise}}, {{eta}} to go"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    move |f| {
+        bar.set_position((f.clamp(0.0, 1.0) * 1000.0) as u64);
+        if f >= 1.0 {
+            bar.finish_and_clear();
+        }
+    }
+}

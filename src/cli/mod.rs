@@ -326,6 +326,19 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// What each change of command costs (reversals, speed-ups,
+    /// stop-and-go, a second axis added or removed) at many phases of the
+    /// handover cycle, each strategy, through the control loop in
+    /// simulated time: stall and shortfall
+    Transients {
+        /// Phase offsets per change over one handover cycle
+        #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        phases: u32,
+        /// Print one JSON object (`summary`: one object per strategy; `cases`:
+        /// every case)
+        #[arg(long)]
+        json: bool,
+    },
     /// A busy process (the load of `bench loop`)
     #[command(hide = true)]
     Spin {
@@ -499,6 +512,21 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 serde_json::to_string(&b).unwrap_or_default()
             } else {
                 bench::loop_text(&b)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Bench {
+            which: BenchCommand::Transients { phases, json },
+        }) => {
+            let t = crate::experiment::transients::sweep(
+                &config,
+                *phases as usize,
+                experiment::fraction_progress("bench transients"),
+            );
+            let text = if *json {
+                serde_json::to_string(&t).unwrap_or_default()
+            } else {
+                crate::experiment::transients::text(&t)
             };
             writeln!(out, "{text}").map_err(io)
         }

@@ -10,6 +10,7 @@ pub mod plot;
 pub mod report;
 pub mod soak;
 pub mod tracking;
+pub mod transients;
 pub mod trials;
 
 use crate::config::Config;
