@@ -477,14 +477,7 @@ fn an_exchange_over_serial_opens_both_grippers_with_the_firmwares_consent() {
     c.wait_for("roboevi exited", Duration::from_secs(10));
     let robot = fw.stderr();
     assert!(!robot.contains("fault"), "the robot: {robot}");
-    let logged: Vec<String> = only_recording(&c)
-        .entries
-        .iter()
-        .filter_map(|s| match &s.entry {
-            roboevi::record::Entry::Log(l) => Some(l.text.clone()),
-            _ => None,
-        })
-        .collect();
+    let logged = logged_lines(&c);
     assert!(
         logged.iter().any(|l| l.contains("both grippers opening")),
         "{logged:#?}"
@@ -871,6 +864,18 @@ fn only_recording(c: &Console) -> roboevi::record::Recording {
     roboevi::record::Recording::read(&files[0]).unwrap()
 }
 
+/// The event log's lines of the console's only recording.
+fn logged_lines(c: &Console) -> Vec<String> {
+    only_recording(c)
+        .entries
+        .iter()
+        .filter_map(|s| match &s.entry {
+            roboevi::record::Entry::Log(l) => Some(l.text.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
 #[test]
 fn a_burst_of_motion_keys_then_esc_stops_within_a_period_and_nothing_moves_after() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
@@ -1193,14 +1198,7 @@ fn telemetry_that_cannot_be_true_holds_the_robot_and_says_why() {
         let after = c.wait_for("roboevi exited", Duration::from_secs(10));
         assert!(after.contains("roboevi exited 0"), "{lie}: {after}");
         // The reason, whole, in the event log.
-        let logged: Vec<String> = only_recording(&c)
-            .entries
-            .iter()
-            .filter_map(|s| match &s.entry {
-                roboevi::record::Entry::Log(l) => Some(l.text.clone()),
-                _ => None,
-            })
-            .collect();
+        let logged = logged_lines(&c);
         assert!(
             logged
                 .iter()

@@ -17,6 +17,10 @@ fn id() -> Identity {
 
 const MS: u64 = 1000;
 
+/// 5 mm/s of translation as a Tic's target velocity: microsteps per
+/// 10,000 s at 3200 microsteps per mm.
+const FIVE_MM_S: DriverCommand = DriverCommand::Velocity(5 * 3200 * 10_000);
+
 /// Four Tics at rest at their counts' zero, started, certain.
 fn still() -> Readings {
     [[Some(TicReading::default()); 2]; 2]
@@ -191,14 +195,8 @@ fn an_arm_names_the_next_seq_and_older_or_repeated_setpoints_are_dropped() {
     send(&mut fw, setpoint(10, [cart(-5.0, true); 2]), 7 * MS);
     assert_eq!(fw.applied_seq(), 10);
     let out = fw.cycle(10 * MS, &still());
-    assert_eq!(
-        out.drivers[0][0],
-        DriverCommand::Velocity(5 * 3200 * 10_000)
-    );
-    assert_eq!(
-        out.drivers[1][0],
-        DriverCommand::Velocity(5 * 3200 * 10_000)
-    );
+    assert_eq!(out.drivers[0][0], FIVE_MM_S);
+    assert_eq!(out.drivers[1][0], FIVE_MM_S);
 }
 
 /// The watchdog at its figure: armed 49 ms after the last setpoint,
@@ -255,10 +253,7 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
     );
     let out = fw.cycle(last + 60 * MS, &still());
     assert_eq!(fw.state(), state::ARMED);
-    assert_eq!(
-        out.drivers[0][0],
-        DriverCommand::Velocity(5 * 3200 * 10_000)
-    );
+    assert_eq!(out.drivers[0][0], FIVE_MM_S);
 }
 
 /// A setpoint past its lifetime brakes every axis, armed still; the next

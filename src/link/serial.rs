@@ -35,6 +35,11 @@ const OUTBOX: usize = 64;
 /// still wanted.
 const READ_WAIT: Duration = Duration::from_millis(100);
 
+/// Entries a one-second window of frames (arrivals, round trips) keeps at
+/// most, the oldest going first: a second's worth at the fastest cycle
+/// (1 ms), five at the roboEVI's 5 ms, more than any backlog brings.
+const WINDOW_ROOM: usize = 1024;
+
 #[derive(Default)]
 struct Shared {
     telemetry: Option<(Message, f64)>,
@@ -228,10 +233,12 @@ fn reader_thread(
                         }
                         s.last_firmware_ms = Some(firmware_time_ms);
                         s.telemetry = Some((m, now));
-                        s.arrivals.push_back(now);
-                        while s.arrivals.front().is_some_and(|&t| t < now - 1.0) {
+                        while s.arrivals.front().is_some_and(|&t| t < now - 1.0)
+                            || s.arrivals.len() >= WINDOW_ROOM
+                        {
                             s.arrivals.pop_front();
                         }
+                        s.arrivals.push_back(now);
                     }
                     Message::HelloReply { cycle_ms, .. } => {
                         s.cycle_ms = f64::from(cycle_ms);
@@ -331,7 +338,13 @@ impl SerialLink {
         // Firmware may wait for DTR. A pseudo-terminal has no modem lines.
         let _ = port.write_data_terminal_ready(true);
         let (tx, rx) = mpsc::sync_channel(OUTBOX);
-        let shared = Arc::new(Mutex::new(Shared::default()));
+        // Room for the one-second windows however the frames bunch (a
+        // stalled machine delivers a backlog at once): the steady state
+        // never grows them, so it never allocates.
+        let shared = Arc::new(Mutex::new(Shared {
+            arrivals: VecDeque::with_capacity(WINDOW_ROOM),
+            ..Shared::default()
+        }));
         let writer = port
             .try_clone()
             .map_err(|e| format!("cannot open {path} for writing: {e}"))?;
@@ -434,8 +447,8 @@ impl SerialLink {
             nonce,
             enabled: true,
             boot_id,
-            sent: VecDeque::new(),
-            rtts: VecDeque::new(),
+            sent: VecDeque::with_capacity(WINDOW_ROOM),
+            rtts: VecDeque::with_capacity(WINDOW_ROOM),
             last_applied: 0,
             grips: [(GripState::Released, 0.0); 2],
             monitor: super::monitor::TelemetryMonitor::new(config),
@@ -564,6 +577,9 @@ impl Link for SerialLink {
             if let Some(&(q, sent_s)) = self.sent.front()
                 && q == *applied_seq
             {
+                if self.rtts.len() >= WINDOW_ROOM {
+                    self.rtts.pop_front();
+                }
                 self.rtts.push_back((*at, (at - sent_s).max(0.0)));
             }
         }
