@@ -106,21 +106,30 @@ fn over_serial_to_the_firmware_simulator() {
     let mut control = ControlLoop::new(&config, Box::new(link));
     let period = std::time::Duration::from_secs_f64(config.control_period_s());
     let mut handovers = 0;
-    let mut run = |seconds: f64, control: &mut ControlLoop| {
+    // `stall_at_s`: once that far in, the loop stalls 40 ms and then
+    // catches up, several steps back to back (as on a loaded machine).
+    let mut run = |seconds: f64, stall_at_s: Option<f64>, control: &mut ControlLoop| {
         let start = clock.now_s();
         let mut next = std::time::Instant::now();
+        let mut stall = stall_at_s;
         while clock.now_s() - start < seconds {
             let t = clock.now_s();
             let r = control.tick(t, &command(t, velocity(t - start)));
             assert!(r.faults.is_empty() && r.link_error.is_none(), "{r:?}");
             handovers = r.handovers;
             next += period;
+            if stall.is_some_and(|s| t - start >= s) {
+                stall = None;
+                std::thread::sleep(std::time::Duration::from_millis(40));
+            }
             std::thread::sleep(next.saturating_duration_since(std::time::Instant::now()));
         }
     };
-    run(3.0, &mut control);
+    run(3.0, None, &mut control);
     let before = dhat::HeapStats::get();
-    run(4.0, &mut control);
+    // The drive's queue of setpoints in flight once grew in such a burst:
+    // an allocation, on a loaded machine now and then.
+    run(4.0, Some(2.0), &mut control);
     let after = dhat::HeapStats::get();
     let _ = child.kill();
     let _ = child.wait();

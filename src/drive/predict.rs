@@ -24,7 +24,13 @@ use crate::robot::{
 /// Integration step of the prediction, as fine as the simulated robot's.
 const STEP_S: f64 = 0.000_25;
 
-#[derive(Clone, Debug, Default)]
+/// Setpoints in flight a predictor keeps room for from the start: a
+/// control loop catching up after a stall sends several within one link
+/// delay, and a queue that grew then would cost the control step an
+/// allocation. Far more than any burst; beyond it the oldest go.
+const IN_FLIGHT_ROOM: usize = 256;
+
+#[derive(Debug)]
 pub struct Predictor {
     /// Setpoints sent, each with the robot time of the telemetry it was
     /// decided on (it acts the link's delay later), oldest first.
@@ -33,9 +39,34 @@ pub struct Predictor {
     known: Option<(f64, PerCart<Grip>)>,
 }
 
+impl Default for Predictor {
+    fn default() -> Self {
+        Predictor {
+            sent: VecDeque::with_capacity(IN_FLIGHT_ROOM),
+            known: None,
+        }
+    }
+}
+
+/// A copy keeps the room too (a derived clone would size the queue to its
+/// length, and the copy would grow it in its steady state).
+impl Clone for Predictor {
+    fn clone(&self) -> Self {
+        let mut sent = VecDeque::with_capacity(IN_FLIGHT_ROOM.max(self.sent.len()));
+        sent.extend(self.sent.iter().copied());
+        Predictor {
+            sent,
+            known: self.known,
+        }
+    }
+}
+
 impl Predictor {
     /// A setpoint decided on telemetry of robot time `at_s` has been sent.
     pub fn record(&mut self, at_s: f64, setpoint: Setpoint) {
+        if self.sent.len() >= IN_FLIGHT_ROOM {
+            self.sent.pop_front();
+        }
         self.sent.push_back((at_s, setpoint));
     }
 
