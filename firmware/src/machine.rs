@@ -11,7 +11,7 @@
 use crate::units::{AxisUnits, TIC_MAX_SPEED};
 use roboevi_protocol::{
     Decoder, Frame, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
-    WireCartTelemetry, fingerprint, reference, refusal, state,
+    WireCartTelemetry, fingerprint, reference, refusal, state, tic_error,
 };
 
 /// The firmware's watchdog, µs: no applied setpoint for this long stops it.
@@ -19,9 +19,9 @@ pub const WATCHDOG_US: u64 = 50_000;
 
 /// Tic error bit 5 ("serial error"): also reported for a Tic that does not
 /// answer on the bus at all.
-pub const TIC_SERIAL_ERROR: u16 = 1 << 5;
+pub const TIC_SERIAL_ERROR: u16 = tic_error::SERIAL_ERROR;
 /// Tic error bit 7 ("safe start violation").
-pub const TIC_SAFE_START_VIOLATION: u16 = 1 << 7;
+pub const TIC_SAFE_START_VIOLATION: u16 = tic_error::SAFE_START_VIOLATION;
 /// Tic "misc flags 1" bit 1: position uncertain (user's guide, section 7,
 /// variable reference, offset 0x01).
 pub const FLAG_POSITION_UNCERTAIN: u8 = 1 << 1;
@@ -34,6 +34,9 @@ pub const ALIKE: [f32; 2] = [0.5, 1.5];
 /// A position target this close to where an engaged cart stands moves
 /// nothing (mm, deg).
 pub const AT_TARGET: [f32; 2] = [0.01, 0.1];
+/// The roboEVI's limit switches, this far inside each axis's rear hard end
+/// (mm, deg): where referencing counts from.
+pub const SWITCH_INSET: [f32; 2] = [1.0, 3.0];
 /// The firmware keeps each axis this far inside its hard ends (mm, deg).
 pub const END_MARGIN: [f32; 2] = [0.0005, 0.005];
 
@@ -67,10 +70,8 @@ pub struct Identity {
     pub protocol_version: u16,
     pub fingerprint: u32,
     /// Referencing: each axis's limit switch this far inside its rear hard
-    /// end (mm, deg).
+    /// end (mm, deg). (The homing speed is the Tics' own setting.)
     pub switch_inset: [f32; 2],
-    /// Referencing: the Tic's homing speed towards the switch (mm/s, deg/s).
-    pub homing_speed: [f32; 2],
 }
 
 impl Identity {
@@ -82,8 +83,7 @@ impl Identity {
             firmware_version: [0, 3, 0, 0],
             protocol_version: PROTOCOL_VERSION,
             fingerprint: fingerprint(),
-            switch_inset: [1.0, 3.0],
-            homing_speed: [5.0, 10.0],
+            switch_inset: SWITCH_INSET,
         }
     }
 
@@ -574,6 +574,25 @@ impl Firmware {
                 *d = self.axis_command(c, a, expired);
             }
         }
+        // Two engaged carts move alike: where keeping one inside its stroke
+        // slows it, the other slows with it (the slower of the two).
+        let engaged =
+            (0..2).all(|c| self.grip(c, now_us) != 0 && self.referencing[c] == Referencing::Yes);
+        if engaged {
+            for a in 0..2 {
+                if let (DriverCommand::Velocity(x), DriverCommand::Velocity(y)) =
+                    (drivers[0][a], drivers[1][a])
+                {
+                    let v = if x.unsigned_abs() <= y.unsigned_abs() {
+                        x
+                    } else {
+                        y
+                    };
+                    drivers[0][a] = DriverCommand::Velocity(v);
+                    drivers[1][a] = DriverCommand::Velocity(v);
+                }
+            }
+        }
         CycleOutput {
             drivers,
             clamp: [self.valves[0].clamp, self.valves[1].clamp],
@@ -663,10 +682,7 @@ impl Firmware {
 
     /// The count a Tic is given where its homing ended: the switch's place.
     pub fn switch_steps(&self, a: usize) -> i32 {
-        self.switch_steps_of(&self.id.units(a), a)
-    }
-
-    fn switch_steps_of(&self, u: &AxisUnits, a: usize) -> i32 {
+        let u = self.id.units(a);
         u.steps(-(0.5 * u.stroke - self.id.switch_inset[a]))
     }
 

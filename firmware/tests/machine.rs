@@ -595,6 +595,46 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
     assert_eq!(out.drivers[0][0], DriverCommand::Velocity(-TIC_MAX_SPEED));
 }
 
+/// Both carts clamped, told 10 mm/s, cart A 0.02 mm from where the
+/// firmware keeps it off its front end, cart B mid-stroke: A is slowed to
+/// what it can brake from, and B with it; the two never move apart.
+#[test]
+fn keeping_one_clamped_cart_inside_its_stroke_slows_the_other_alike() {
+    let mut fw = armed(0);
+    send(&mut fw, setpoint(1, [cart(10.0, true); 2]), 0);
+    let mut r = still();
+    r[0][0].as_mut().unwrap().position = (8.73 * 3200.0) as i32;
+    let out = fw.cycle(MS, &r);
+    let DriverCommand::Velocity(a) = out.drivers[0][0] else {
+        panic!("{:?}", out.drivers[0][0])
+    };
+    assert!(a < 10 * 3200 * 10_000, "A not slowed: {a}");
+    assert_eq!(out.drivers[1][0], out.drivers[0][0], "B moves as A");
+    // One of them released: each keeps its own.
+    let mut fw = armed(0);
+    let mut t = 0;
+    for seq in 1..=12 {
+        send(
+            &mut fw,
+            setpoint(seq, [cart(0.0, true), cart(0.0, false)]),
+            t,
+        );
+        fw.cycle(t, &r);
+        t += 5 * MS;
+    }
+    send(
+        &mut fw,
+        setpoint(13, [cart(10.0, true), cart(10.0, false)]),
+        t,
+    );
+    let out = fw.cycle(t + MS, &r);
+    assert_ne!(out.drivers[1][0], out.drivers[0][0]);
+    assert_eq!(
+        out.drivers[1][0],
+        DriverCommand::Velocity(10 * 3200 * 10_000)
+    );
+}
+
 #[test]
 fn values_that_are_not_numbers_are_rest() {
     let mut fw = armed(0);

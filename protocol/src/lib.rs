@@ -165,6 +165,29 @@ pub struct GripperTimes {
     pub release_time_ms: u16,
 }
 
+/// The bits of a Pololu Tic's "error status" variable that telemetry's
+/// `driver_errors` carries (Tic user's guide, section 5.4 "Error handling",
+/// and the variable reference, offset 0x02; `assets/PROTOCOL.md`).
+pub mod tic_error {
+    /// Their names, bit 0 first; bits 9 to 15 are the Tic's reserved ones.
+    pub const NAMES: [&str; 9] = [
+        "intentionally de-energized",
+        "motor driver error",
+        "low VIN",
+        "kill switch active",
+        "required input invalid",
+        "serial error",
+        "command timeout",
+        "safe start violation",
+        "ERR line high",
+    ];
+    pub const LOW_VIN: u16 = 1 << 2;
+    /// Also set by the firmware for a Tic that does not answer on its bus.
+    pub const SERIAL_ERROR: u16 = 1 << 5;
+    pub const COMMAND_TIMEOUT: u16 = 1 << 6;
+    pub const SAFE_START_VIOLATION: u16 = 1 << 7;
+}
+
 /// Why the firmware refused a setpoint (telemetry's `refusal`): the
 /// firmware's own check of the rules the host's drive keeps. A refused
 /// setpoint is not applied; every axis brakes to rest, grips as they were.

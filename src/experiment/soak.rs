@@ -196,7 +196,6 @@ pub fn run_on(
     let mut handovers = 0;
     let mut at_rest = true;
     let mut next_progress = 0.0;
-    let end_progress = sim_seconds;
     // After a link fault the operator looks, then re-arms.
     let mut rearm_at: Option<f64> = None;
     while now < sim_seconds {
@@ -264,7 +263,7 @@ pub fn run_on(
             next_progress = now + 60.0;
         }
     }
-    progress(end_progress.max(now));
+    progress(sim_seconds.max(now));
     let wall_seconds = started.elapsed().as_secs_f64();
     SoakReport {
         seed,

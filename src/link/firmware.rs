@@ -5,24 +5,28 @@
 //! time, tests run it directly.
 
 use crate::config::Config;
+use crate::protocol::tic_error;
 use crate::protocol::{Decoder, GripperTimes, Message, RobotParameters};
 use crate::robot::{
     Axis, AxisCommand, CartId, CartSetpoint, GripCommand, PerAxis, PerCart, Setpoint,
 };
 use crate::sim::SimRobot;
-use roboevi_firmware::machine::{
-    FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION,
-};
+use roboevi_firmware::machine::{FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN};
 use roboevi_firmware::{DriverCommand, Firmware, Identity, Readings, TicReading};
 
 pub use crate::protocol::WATCHDOG_S;
 
-/// Referencing: each axis moves towards the rear end of its stroke at
-/// this speed (mm/s, deg/s) until its limit switch closes.
+/// Referencing: each simulated Tic homes towards the rear end of its
+/// stroke at this speed (mm/s, deg/s; the Tics' "homing speed towards"
+/// setting) until its limit switch closes.
 pub const HOMING_SPEED: PerAxis<f64> = PerAxis::new(5.0, 10.0);
 
-/// The limit switches close this far inside the rear hard end (mm, deg).
-pub const SWITCH_INSET: PerAxis<f64> = PerAxis::new(1.0, 3.0);
+/// The limit switches close this far inside the rear hard end (mm, deg):
+/// the firmware's own figure.
+pub const SWITCH_INSET: PerAxis<f64> = PerAxis::new(
+    roboevi_firmware::machine::SWITCH_INSET[0] as f64,
+    roboevi_firmware::machine::SWITCH_INSET[1] as f64,
+);
 
 /// Telemetry a broken firmware might send (fault injection).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -72,9 +76,6 @@ impl SimTic {
 /// hears nothing for this long stops its motor (decelerating) and reports
 /// error bit 6, the second watchdog behind the firmware's own.
 pub const TIC_COMMAND_TIMEOUT_S: f64 = 0.1;
-
-/// Tic error bit 6, "command timeout".
-const TIC_COMMAND_TIMEOUT: u16 = 1 << 6;
 
 pub struct FirmwareSim {
     sim: SimRobot,
@@ -126,7 +127,7 @@ impl FirmwareSim {
                 }
             }),
         };
-        let id = Self::identity_of(parameters);
+        let id = Identity::roboevi(parameters);
         FirmwareSim {
             lie: None,
             faults_seen: 0,
@@ -145,23 +146,13 @@ impl FirmwareSim {
         }
     }
 
-    fn identity_of(parameters: RobotParameters) -> Identity {
-        let mut id = Identity::roboevi(parameters);
-        id.switch_inset = [SWITCH_INSET.trans as f32, SWITCH_INSET.rot as f32];
-        id.homing_speed = [HOMING_SPEED.trans as f32, HOMING_SPEED.rot as f32];
-        id
-    }
-
     /// The firmware's identity as this simulator's fields say (a test or a
     /// fault flag may have changed them since boot).
     fn sync_identity(&mut self) {
-        let mut id = Self::identity_of(self.parameters);
+        let mut id = Identity::roboevi(self.parameters);
         id.fingerprint = self.fingerprint;
         id.protocol_version = self.protocol_version;
         id.cycle_ms = self.cycle_ms;
-        if self.lie == Some(Lie::Parameters) {
-            id.parameters.stroke_mm = f32::NAN;
-        }
         if *self.firmware.identity() != id {
             self.firmware.set_identity(id);
         }
@@ -171,20 +162,14 @@ impl FirmwareSim {
     /// `seed`, anywhere clear of the switches), its drivers counting from
     /// there, their positions uncertain: not referenced.
     pub fn boot_unreferenced(&mut self, config: &Config, seed: u64) {
+        use rand::{RngExt, SeedableRng};
         let axes = config.axes();
-        let mut x = seed | 1;
-        let mut draw = || {
-            // xorshift64*: any spread will do, reproducibly.
-            x ^= x >> 12;
-            x ^= x << 25;
-            x ^= x >> 27;
-            (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         for c in CartId::ALL {
             let mut at = PerAxis::new(0.0, 0.0);
             for a in Axis::ALL {
                 let room = axes[a].half_stroke() - SWITCH_INSET[a] - 0.5;
-                at[a] = (2.0 * draw() - 1.0) * room;
+                at[a] = rng.random_range(-room..room);
                 let tic = &mut self.tics[c.index()][a.index()];
                 tic.offset = at[a];
                 tic.uncertain = true;
@@ -258,9 +243,11 @@ impl FirmwareSim {
     pub fn receive(&mut self, bytes: &[u8], now_s: f64) -> Vec<u8> {
         self.sync_identity();
         let mut out = Vec::new();
-        let armed = self
-            .firmware
-            .receive(bytes, us(now_s), |frame| out.extend_from_slice(frame));
+        let lie = self.lie;
+        let armed = self.firmware.receive(bytes, us(now_s), |frame| match lie {
+            Some(lie) => out.extend(lie_in(frame, lie)),
+            None => out.extend_from_slice(frame),
+        });
         if armed {
             for tic in self.tics.iter_mut().flatten() {
                 tic.safe_start = false;
@@ -305,11 +292,11 @@ impl FirmwareSim {
                     position: u.steps((s.position - tic.offset) as f32),
                     velocity: u.speed(s.velocity as f32),
                     error_status: if tic.safe_start {
-                        TIC_SAFE_START_VIOLATION
+                        tic_error::SAFE_START_VIOLATION
                     } else {
                         0
                     } | if tic.timed_out {
-                        TIC_COMMAND_TIMEOUT
+                        tic_error::COMMAND_TIMEOUT
                     } else {
                         0
                     },
@@ -408,10 +395,9 @@ impl FirmwareSim {
         let out = self.firmware.cycle(us(now_s), &readings);
         self.drive_tics(&out.drivers);
         self.valves = out.clamp;
-        let frame = out.telemetry.to_vec();
         match self.lie {
-            None | Some(Lie::Parameters) => frame,
-            Some(lie) => lie_in(&frame, lie),
+            None => out.telemetry.to_vec(),
+            Some(lie) => lie_in(&out.telemetry, lie),
         }
     }
 
@@ -437,41 +423,24 @@ impl FirmwareSim {
     }
 }
 
-/// The telemetry frame, made untrue.
+/// A frame the firmware sent, made untrue as `lie` says (the firmware
+/// itself stays truthful: the lie is told on the way out).
 fn lie_in(frame: &[u8], lie: Lie) -> Vec<u8> {
     let mut m = None;
     Decoder::new().feed(frame, |x| m = Some(x));
-    let Some(Message::Telemetry {
-        applied_seq,
-        firmware_time_ms,
-        mut carts,
-        mut state,
-        watchdog_trips,
-        bad_frames,
-        refused,
-        refusal,
-    }) = m
-    else {
-        return frame.to_vec();
-    };
-    match lie {
-        Lie::Nan => carts[0].trans_mm = f32::NAN,
-        Lie::DriverError => carts[0].driver_errors |= 1 << 2,
-        Lie::State => state = 7,
-        Lie::Grip => carts[1].grip = 9,
-        Lie::Parameters => {}
+    match (&mut m, lie) {
+        (Some(Message::Telemetry { carts, .. }), Lie::Nan) => carts[0].trans_mm = f32::NAN,
+        (Some(Message::Telemetry { carts, .. }), Lie::DriverError) => {
+            carts[0].driver_errors |= tic_error::LOW_VIN
+        }
+        (Some(Message::Telemetry { state, .. }), Lie::State) => *state = 7,
+        (Some(Message::Telemetry { carts, .. }), Lie::Grip) => carts[1].grip = 9,
+        (Some(Message::HelloReply { parameters, .. }), Lie::Parameters) => {
+            parameters.stroke_mm = f32::NAN
+        }
+        _ => return frame.to_vec(),
     }
-    Message::Telemetry {
-        applied_seq,
-        firmware_time_ms,
-        carts,
-        state,
-        watchdog_trips,
-        bad_frames,
-        refused,
-        refusal,
-    }
-    .frame()
+    m.map_or_else(|| frame.to_vec(), |m| m.frame())
 }
 
 #[cfg(test)]
@@ -675,7 +644,10 @@ mod tests {
         match telemetry(&frame) {
             Message::Telemetry { carts, .. } => {
                 for c in carts {
-                    assert_eq!(c.driver_errors & TIC_COMMAND_TIMEOUT, TIC_COMMAND_TIMEOUT);
+                    assert_eq!(
+                        c.driver_errors & tic_error::COMMAND_TIMEOUT,
+                        tic_error::COMMAND_TIMEOUT
+                    );
                 }
             }
             other => panic!("{other:?}"),

@@ -99,29 +99,13 @@ pub struct SerialLink {
     refused_seen: Option<u16>,
 }
 
-/// What each bit of a Pololu Tic's "error status" variable means (Tic
-/// user's guide, section 5.4 "Error handling" and the variable reference,
-/// "Error status", offset 0x02).
-pub const TIC_ERROR_BITS: [&str; 9] = [
-    "intentionally de-energized",
-    "motor driver error",
-    "low VIN",
-    "kill switch active",
-    "required input invalid",
-    "serial error",
-    "command timeout",
-    "safe start violation",
-    "ERR line high",
-];
-
-/// The "safe start violation" bit of the Tic's error status.
-pub const TIC_SAFE_START_VIOLATION: u16 = 1 << 7;
+use crate::protocol::tic_error;
 
 /// The Tic error bits in `bits`, named.
 pub fn driver_errors(bits: u16) -> String {
     let named: Vec<String> = (0..16)
         .filter(|b| bits & (1 << b) != 0)
-        .map(|b| match TIC_ERROR_BITS.get(b) {
+        .map(|b| match tic_error::NAMES.get(b) {
             Some(name) => (*name).to_string(),
             None => format!("bit {b}"),
         })
@@ -631,7 +615,7 @@ impl Link for SerialLink {
                 let bits = if believed_armed {
                     w.driver_errors
                 } else {
-                    w.driver_errors & !TIC_SAFE_START_VIOLATION
+                    w.driver_errors & !tic_error::SAFE_START_VIOLATION
                 };
                 (c, bits)
             })
