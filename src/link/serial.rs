@@ -623,8 +623,9 @@ impl Link for SerialLink {
             .map(|(c, bits)| format!("cart {c} {}", driver_errors(bits)))
             .collect();
         // A setpoint of ours refused: the firmware's own rules caught what
-        // the drive should never have sent. It braked; this is a fault.
-        let refused_now = self.refused_seen.is_some_and(|n| *refused != n);
+        // the drive should never have sent. It braked; this is a fault. (A
+        // count that went down is a restarted firmware's, told as such.)
+        let refused_now = self.refused_seen.is_some_and(|n| *refused > n);
         self.refused_seen = Some(*refused);
         if refused_now {
             return halted(&format!(
