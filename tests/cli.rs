@@ -99,7 +99,7 @@ fn paper_protocol_rotation_velocities_track_within_one_percent() {
 }
 
 #[test]
-fn adaptive_tracks_the_protocol_within_half_a_percent_with_whole_stroke_handovers() {
+fn adaptive_tracks_the_protocol_within_half_a_percent_and_never_falls_short() {
     let velocities = ["5", "10", "15", "19", "-5", "-10", "-15", "-19"];
     let angular = ["5", "20", "35", "52", "-5", "-20", "-35", "-52"];
     let runs = [
@@ -122,20 +122,16 @@ fn adaptive_tracks_the_protocol_within_half_a_percent_with_whole_stroke_handover
             assert_eq!(r["fault_events"], 0, "{v}: {r}");
             assert!(r["min_clamped_grippers"].as_u64().unwrap() >= 1, "{v}: {r}");
             assert!(r["relative_error_pct"].as_f64().unwrap() < 0.5, "{v}: {r}");
-            // Before any motion the follower waits at the rear for insertion
-            // and positive rotation: a fast start the other way can fall short
-            // in its first cycle only (a cycle lasts at least 0.25 s, 50 steps).
-            let short = r["shortfall_steps"].as_u64().unwrap();
-            if v.starts_with('-') {
-                assert!(short <= 50, "{v}: {short} steps short");
-            } else {
-                assert_eq!(short, 0, "{v}: {r}");
-            }
-            // Each handover moves the instrument by less than the whole
-            // usable stroke and more than half of it.
+            // At rest the follower waits near the centre, ready for a start
+            // at the limit either way: no start falls short, in either
+            // direction.
+            assert_eq!(r["shortfall_steps"], 0, "{v}: {r}");
+            // Each handover moves the instrument by at most the whole usable
+            // stroke and at least a third of it (the follower homes near the
+            // centre and clamps in time for a speed-up to the limit).
             let h = r["handovers"].as_f64().unwrap();
             assert!(
-                h >= distance / usable_stroke - 1.0 && h <= 2.0 * distance / usable_stroke,
+                h >= distance / usable_stroke - 1.0 && h <= 3.0 * distance / usable_stroke,
                 "{v}: {h} handovers"
             );
         }

@@ -1,28 +1,33 @@
-//! A faster strategy on the same hardware: predictive handover and
-//! direction-aware homing.
+//! A faster strategy on the same hardware: predictive handover and homing
+//! planned for the cycle the command needs.
 //!
-//! - **Homing**: a released follower returns to the rear end of its stroke
-//!   for the direction of motion, so the next time it leads it drives over
-//!   the whole stroke. At rest, and on an axis that is not commanded, it
-//!   waits at the rear for that axis's last direction (insertion and
-//!   positive rotation before any motion): from the centre, a start much
-//!   faster than the centre-homing bound could not be held, since its first
-//!   cycle would only have half a stroke. The price: the first fast start of
-//!   a session against that direction falls short in its first cycle. At low speeds the follower reaches
-//!   either end long before it is needed, so the rear costs no readiness for
-//!   a reversal and halves the handovers.
+//! - **Homing**: a released follower returns to a home just behind the
+//!   centre for the direction of motion, as far back as one handover cycle
+//!   needs and no further (`home_offsets`): near the centre up to the
+//!   paper's velocities, the rear end of the stroke only where the speed
+//!   demands the whole stroke (`roboevi limits`, raised velocity limits).
+//!   A leader that took over there has stroke both ways, so a reversal, a
+//!   stop and go or a start the other way costs nothing. The cycle is
+//!   planned for the command scaled up to the velocity limits (the first
+//!   axis to reach its limit sets the scale), so a speed-up finds the
+//!   follower where it needs to be. At rest each axis waits behind the
+//!   centre for its last direction (insertion and positive rotation before
+//!   any motion), far enough back for a start at its limit either way.
 //! - **Predictive handover**: each control step it counts the steps left
 //!   before the leader must begin to release (to stop clear of its end) and
 //!   the steps the follower needs to reach the instrument's velocity from
 //!   rest (ramping so that it arrives exactly on a step), to clamp, and the
-//!   link's latency, plus a step of slack. The follower, settled at its
-//!   rear, launches when the two meet, so it finishes clamping just before
-//!   the leader needs relief; the roles swap as soon as it is clamped.
-//! - A follower that is late (after a reversal or a speed-up) finishes its
+//!   link's latency, plus a step of slack; the same count at the planned
+//!   speed as well, whichever is due first. The follower, settled at its
+//!   home, launches when they meet, so it finishes clamping just before the
+//!   leader needs relief, even if the operator speeds up meanwhile; the
+//!   roles swap as soon as it is clamped.
+//! - A follower that is late (a second axis added at speed) finishes its
 //!   return first and the leader is slowed meanwhile, a reported shortfall:
 //!   launching it from mid-stroke would shorten every following cycle.
-//! - Translation and rotation share one schedule: the axis that runs out
-//!   first sets the time, and the follower matches both axes.
+//! - Translation and rotation share one schedule (one gripper clamps both):
+//!   the cycle is the longest either axis needs, and the follower matches
+//!   both axes.
 //!
 //! The rules it shares with `paper`: the leader and any follower touching
 //! the instrument respect the braking envelope, the follower matches what
@@ -52,17 +57,11 @@ pub struct Adaptive {
     launched: Option<PerAxis<f64>>,
     /// Last commanded direction per axis (+1 before any motion).
     last_dir: PerAxis<f64>,
-    /// Robot time of each axis's last change of direction.
-    reversed_at: PerAxis<f64>,
-    /// The axis has been commanded at all (the first direction is no
-    /// reversal of the assumed one).
-    commanded: PerAxis<bool>,
 }
 
-/// An axis whose command changed direction this recently counts as
-/// oscillating (a wiggle, back-and-forth jogging): its net travel is small,
-/// it needs room both ways, so the follower keeps it at the centre.
-const OSCILLATING_S: f64 = 3.0;
+/// Slack on the planned cycle: the follower's home leaves this fraction
+/// of the cycle's travel to spare.
+const HOME_SLACK: f64 = 0.1;
 
 impl Adaptive {
     pub fn new() -> Self {
@@ -70,8 +69,6 @@ impl Adaptive {
             leader: CartId::A,
             launched: None,
             last_dir: PerAxis::new(1.0, 1.0),
-            reversed_at: PerAxis::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
-            commanded: PerAxis::new(false, false),
         }
     }
 }
@@ -97,6 +94,26 @@ fn steps_left(cart: &CartTelemetry, v: PerAxis<f64>, d: &DriveParams) -> Option<
         .map(|&a| {
             let speed = v[a].abs();
             let room = release_point(&d.axes[a], d, speed) - v[a].signum() * cart.axes[a].position;
+            (room / (speed * d.control_period_s)).floor()
+        })
+        .reduce(f64::min)
+}
+
+/// `steps_left`, to the release point of the planned speed where that is
+/// higher: a leader relieved there keeps room for a speed-up.
+fn steps_left_planned(
+    cart: &CartTelemetry,
+    v: PerAxis<f64>,
+    plan: PerAxis<f64>,
+    d: &DriveParams,
+) -> Option<f64> {
+    Axis::ALL
+        .iter()
+        .filter(|&&a| v[a].abs() > MOVING)
+        .map(|&a| {
+            let speed = v[a].abs();
+            let end = release_point(&d.axes[a], d, speed.max(plan[a]));
+            let room = end - v[a].signum() * cart.axes[a].position;
             (room / (speed * d.control_period_s)).floor()
         })
         .reduce(f64::min)
@@ -128,25 +145,74 @@ fn at_rest(cart: &CartTelemetry) -> CartTelemetry {
     c
 }
 
-/// How long a leader must be able to go on after taking over: the other
-/// cart releases, brakes, returns across its whole stroke, ramps up and
-/// clamps, with two steps of slack.
-fn cycle_demand_s(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
-    d.release_time_s
-        + 2.0 * p.time_to_change_s(speed)
-        + crate::config::limits::rest_to_rest_time_s(
-            p.stroke - 2.0 * p.end_margin,
-            p.acceleration,
-            p.return_speed,
-        )
-        + d.clamp_time_s
-        + 2.0 * d.control_period_s
-        + d.latency_s
+/// The shortest handover cycle that holds the instrument at `speeds` (per
+/// axis, >= 0; 0: the axis does not move), seconds; infinite where none
+/// does. One cycle is one cart's time as sole leader plus the overlaps:
+/// while the other cart releases (coasting with the instrument), brakes,
+/// returns over the cycle's travel and what it coasted and braked, ramps
+/// up and clamps. Both axes share it (one gripper clamps both), so it is
+/// the longest over the moving axes: the smallest T with
+///
+/// ```text
+/// T >= t_release + 2 t_clamp + 2.5 v/a + return(v T + v t_release + v^2/2a) + slack
+/// ```
+///
+/// found by fixed-point iteration (it converges: the right side grows with
+/// T at v / v_return < 1).
+pub(crate) fn cycle_s(speeds: PerAxis<f64>, d: &DriveParams) -> f64 {
+    let slack = 3.0 * d.control_period_s + d.latency_s;
+    let demand = |t: f64| {
+        Axis::ALL
+            .iter()
+            .filter(|&&a| speeds[a] > MOVING)
+            .map(|&a| {
+                let (p, v) = (&d.axes[a], speeds[a]);
+                let travel = v * t + v * d.release_time_s + p.braking_distance(v);
+                d.release_time_s
+                    + 2.0 * d.clamp_time_s
+                    + 2.5 * p.time_to_change_s(v)
+                    + crate::config::limits::rest_to_rest_time_s(
+                        travel,
+                        p.acceleration,
+                        p.return_speed,
+                    )
+                    + slack
+            })
+            .fold(0.0, f64::max)
+    };
+    let mut t = 0.0;
+    for _ in 0..200 {
+        let next = demand(t);
+        if (next - t).abs() < 1e-6 {
+            return next;
+        }
+        t = next;
+        if t > 60.0 {
+            break;
+        }
+    }
+    if Axis::ALL.iter().any(|&a| speeds[a] > MOVING) {
+        f64::INFINITY
+    } else {
+        0.0
+    }
 }
 
-/// The rear end of the stroke for `dir`, less the end margin.
-fn rear(p: &AxisParams, dir: f64) -> f64 {
-    -dir * (p.half_stroke() - p.end_margin)
+/// How far behind the centre, against the direction of motion, the
+/// follower waits on each axis for a cycle at `speeds`: as close to the
+/// centre as the cycle's travel allows (a leader taking over there has
+/// room both ways, so a reversal costs nothing), up to the rear end where
+/// the speed demands the whole stroke.
+pub(crate) fn home_offsets(speeds: PerAxis<f64>, d: &DriveParams) -> PerAxis<f64> {
+    let t = cycle_s(speeds, d);
+    speeds.map(|a, v| {
+        let p = &d.axes[a];
+        if v <= MOVING {
+            return 0.0;
+        }
+        let travel = v * t * (1.0 + HOME_SLACK);
+        (travel - release_point(p, d, v)).clamp(0.0, p.half_stroke() - p.end_margin)
+    })
 }
 
 fn signs(v: PerAxis<f64>) -> PerAxis<f64> {
@@ -182,16 +248,35 @@ impl Strategy for Adaptive {
         // called off because a second axis, oscillating, changes direction.
         for a in Axis::ALL {
             if v[a].abs() > MOVING {
-                if v[a].signum() != self.last_dir[a] && self.commanded[a] {
-                    self.reversed_at[a] = telemetry.time_s;
-                }
                 self.last_dir[a] = v[a].signum();
-                self.commanded[a] = true;
             }
         }
-        let oscillating = self
-            .reversed_at
-            .map(|_, t| telemetry.time_s - t < OSCILLATING_S);
+        // The homes and the leader's relief are planned for the command
+        // scaled up to the velocity limits (the first axis to reach its
+        // limit sets the scale): whatever the operator does next along the
+        // same line (speed up, reverse, stop and go), the follower is where
+        // it needs to be and the leader has stroke left for it.
+        let scale = Axis::ALL
+            .iter()
+            .filter(|&&a| v[a].abs() > MOVING)
+            .map(|&a| d.axes[a].velocity_limit / v[a].abs())
+            .fold(f64::INFINITY, f64::min)
+            .max(1.0);
+        let plan = v.map(|_, va| {
+            if va.abs() > MOVING {
+                va.abs() * scale
+            } else {
+                0.0
+            }
+        });
+        let offsets = home_offsets(plan, d);
+        // At rest the next start may come on either axis at its limit:
+        // each waits far enough back for that too.
+        let rest_offsets = offsets.map(|a, o| {
+            let mut alone = PerAxis::new(0.0, 0.0);
+            alone[a] = d.axes[a].velocity_limit;
+            o.max(home_offsets(alone, d)[a])
+        });
         let lead_v = instrument_velocity(v, tel, self.leader, d);
 
         let f = self.leader.other();
@@ -219,45 +304,21 @@ impl Strategy for Adaptive {
         }
         let (l, f) = (self.leader, self.leader.other());
         let lead_v = instrument_velocity(v, tel, l, d);
-        // Home. A cycle lasts as long as the axis that runs out first takes
-        // to cross its whole stroke; that axis returns to the rear. Every
-        // other moving axis needs only room ahead for a cycle's travel (a
-        // slow rotation beside a fast translation need not cross its stroke
-        // each time): it stays where it comes to rest unless that room is
-        // missing. An axis that is not commanded while another moves stays
-        // too; at rest, each waits at the rear of its last direction.
+        // Home: behind the centre by the planned offset, for the direction
+        // of motion (at rest: the last one). An axis that is not commanded
+        // while another moves stays where it comes to rest.
         let any_moving = Axis::ALL.iter().any(|&a| v[a].abs() > MOVING);
-        let span = |a: Axis, speed: f64| {
-            let p = &d.axes[a];
-            release_point(p, d, speed) + p.half_stroke() - p.end_margin
-        };
-        let cycle_s = Axis::ALL
-            .iter()
-            .filter(|&&a| v[a].abs() > MOVING && !oscillating[a])
-            .map(|&a| span(a, v[a].abs()) / v[a].abs())
-            .fold(f64::INFINITY, f64::min);
         let home = v.map(|a, va| {
             let p = &d.axes[a];
             let s = tel[f].axes[a];
             // Where the follower comes to rest if it stops now.
             let stop = s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration);
-            if va.abs() > MOVING && oscillating[a] {
-                0.0
-            } else if va.abs() > MOVING {
-                let (dir, speed) = (va.signum(), va.abs());
-                let back = speed * cycle_s * 1.1;
-                if back >= span(a, speed) {
-                    // The axis that runs out first: the whole stroke.
-                    rear(p, dir)
-                } else {
-                    // Enough room ahead for a cycle's travel: stay, or move
-                    // back only as far as that needs.
-                    dir * (dir * stop).min(release_point(p, d, speed) - back)
-                }
+            if va.abs() > MOVING {
+                -va.signum() * offsets[a]
             } else if any_moving {
                 stop
             } else {
-                rear(p, self.last_dir[a])
+                -self.last_dir[a] * rest_offsets[a]
             }
         });
         // Where the follower will be once ramped up and clamped: it must have
@@ -266,27 +327,51 @@ impl Strategy for Adaptive {
         let mut at_clamp = tel[f];
         for a in Axis::ALL {
             let (s, p) = (tel[f].axes[a], &d.axes[a]);
-            let ramp = (lead_v[a] * lead_v[a].abs() - s.velocity * s.velocity.abs())
-                / (2.0 * p.acceleration);
+            // Travel while ramping at the limit from its velocity to the
+            // leader's (through zero, if it must turn).
+            let dv = lead_v[a] - s.velocity;
+            let ramp = if dv == 0.0 {
+                0.0
+            } else {
+                (lead_v[a] * lead_v[a] - s.velocity * s.velocity)
+                    / (2.0 * p.acceleration * dv.signum())
+            };
             at_clamp.axes[a].position = s.position + ramp + lead_v[a] * d.clamp_time_s;
         }
         let can_lead_after_clamp = steps_left(&at_clamp, v, d).is_none_or(|left| left > 2.0);
-        // Room ahead, from a cart's position, for the next cycle's demand.
+        // Room ahead, from where a cart clamps, for a whole cycle at the
+        // command (less the ramp and clamp already behind it there).
+        let cycle_now_s = cycle_s(v.map(|_, x| x.abs()), d);
         let roomy = |cart: &CartTelemetry| {
             Axis::ALL.iter().all(|&a| {
                 let speed = v[a].abs();
                 speed <= MOVING || {
-                    let room =
-                        release_point(&d.axes[a], d, speed) - v[a].signum() * cart.axes[a].position;
-                    room >= speed * cycle_demand_s(&d.axes[a], d, speed)
+                    let p = &d.axes[a];
+                    let room = release_point(p, d, plan[a].max(speed))
+                        - v[a].signum() * cart.axes[a].position;
+                    room >= speed * (cycle_now_s - d.clamp_time_s - 0.5 * p.time_to_change_s(speed))
                 }
             })
         };
         // Called off when the follower could not lead from where it would
         // clamp, or when relief is no longer coming (a reversal gave the
         // leader its stroke back): a few steps of hysteresis against flicker.
-        let relief_far = steps_left(&tel[l], v, d)
-            .is_none_or(|left| left > steps_needed(&at_rest(&tel[f]), v, d) + 6.0);
+        // Timed both on the command and as if it were already at the
+        // planned speed (a leader relieved in time for that is relieved in
+        // time for a speed-up during the handover): whichever is due first.
+        let v_plan = v.map(|a, va| va.signum() * plan[a].max(va.abs()));
+        let v_plan = v_plan.map(|a, vp| if v[a].abs() > MOVING { vp } else { 0.0 });
+        let margin = |cart: &CartTelemetry, rest: bool| {
+            let from = if rest { at_rest(cart) } else { *cart };
+            [
+                (v, steps_left_planned(&tel[l], v, plan, d)),
+                (v_plan, steps_left(&tel[l], v_plan, d)),
+            ]
+            .iter()
+            .filter_map(|(vv, left)| left.map(|left| left - steps_needed(&from, *vv, d)))
+            .reduce(f64::min)
+        };
+        let relief_far = margin(&tel[f], true).is_none_or(|m| m > 6.0);
         if self.launched.is_some()
             && tel[f].grip == GripState::Released
             && (!can_lead_after_clamp || relief_far)
@@ -301,10 +386,8 @@ impl Strategy for Adaptive {
             });
             // Counted on the command: a leader already slowed at its end has
             // no time left at all.
-            let left = steps_left(&tel[l], v, d);
-            let due_from_rest =
-                left.is_some_and(|left| left <= steps_needed(&at_rest(&tel[f]), v, d) + 1.0);
-            let due_from_here = left.is_some_and(|left| left <= steps_needed(&tel[f], v, d) + 1.0);
+            let due_from_rest = margin(&tel[f], true).is_some_and(|m| m <= 1.0);
+            let due_from_here = margin(&tel[f], false).is_some_and(|m| m <= 1.0);
             // Settled at home, or (after a new command moved home further
             // away) still on the way but with room enough from where it will
             // clamp: then its ramp from where it is counts.

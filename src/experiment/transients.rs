@@ -138,6 +138,18 @@ fn cycle_s(config: &Config, v: PerAxis<f64>, limits: PerAxis<f64>) -> f64 {
 
 /// Runs `change` for `strategy` with the change at `phase` of the cycle.
 pub fn run_case(config: &Config, strategy: StrategyName, change: &Change, phase: f64) -> Case {
+    run_case_traced(config, strategy, change, phase, |_, _| {})
+}
+
+/// `run_case`, with every control period's report and the lag at it (zero
+/// before the change) passed to `trace`.
+pub fn run_case_traced(
+    config: &Config,
+    strategy: StrategyName,
+    change: &Change,
+    phase: f64,
+    mut trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
+) -> Case {
     let mut config = config.clone();
     config.drive.strategy = strategy;
     let period = config.control_period_s();
@@ -202,6 +214,7 @@ pub fn run_case(config: &Config, strategy: StrategyName, change: &Change, phase:
             if Axis::ALL.iter().any(|&a| lag[a].abs() > STALL_LAG[a]) {
                 stalled_periods += 1;
             }
+            trace(&report, lag);
             // The reference moves on at the acceleration-limited command.
             let target = segments[segment - 1].1;
             for a in Axis::ALL {
