@@ -230,6 +230,29 @@ fn limits_print_the_paper_bounds_and_the_acceleration_aware_ones() {
     );
     assert!((j["rotation"]["paper_eq5_deg_s"].as_f64().unwrap() - 93.83).abs() < 0.01);
     assert!((j["rotation"]["whole_stroke_deg_s"].as_f64().unwrap() - 123.36).abs() < 0.01);
+    // The combined curve, from translation alone to rotation alone: each
+    // point holds less of one axis the more it holds of the other.
+    let curve = j["combined"].as_array().unwrap();
+    assert_eq!(curve.len(), 9);
+    let points: Vec<(f64, f64)> = curve
+        .iter()
+        .map(|p| {
+            (
+                p["trans_mm_s"].as_f64().unwrap(),
+                p["rot_deg_s"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(points[0].1, 0.0);
+    assert_eq!(points[8].0, 0.0);
+    assert!(points[0].0 > 29.0 && points[8].1 > 72.0, "{points:?}");
+    for w in points.windows(2) {
+        assert!(
+            w[1].0 <= w[0].0 + 1e-9 && w[1].1 >= w[0].1 - 1e-9,
+            "{points:?}"
+        );
+    }
+    assert!(text.contains("Both axes at once share one handover cycle"));
 }
 
 #[test]

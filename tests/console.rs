@@ -1505,3 +1505,82 @@ fn a_second_link_fault_after_a_re_arm_holds_again() {
     assert_eq!(app.model.mode(), Mode::Hold);
     assert!((app.depth() - held).abs() < 1e-9, "no motion while held");
 }
+
+/// Steady jogging never slows the instrument at a handover: at every speed
+/// preset, translation, rotation or both held down with auto-repeat keys
+/// (both keys repeating, as two held keys do), and reversing translation
+/// back and forth, for several handovers each, the log names handovers
+/// and never "stroke ran short".
+#[test]
+fn steady_jogging_at_every_preset_never_slows_a_handover() {
+    let config = Config::default();
+    let presets = config.console.speed_presets_pct.len();
+    let held: [&[KeyCode]; 4] = [
+        &[KeyCode::Up],
+        &[KeyCode::Left],
+        &[KeyCode::Up, KeyCode::Left],
+        &[KeyCode::Down, KeyCode::Right],
+    ];
+    for preset in 0..presets {
+        for keys in held {
+            let mut app = App::repeat_mode();
+            app.run_to(0.5);
+            for _ in 0..preset {
+                app.key(KeyCode::Tab);
+            }
+            // 8 s of auto-repeat, each key every 33 ms.
+            let start = app.now;
+            let mut t = start;
+            while t < start + 8.0 {
+                t += 1.0 / 30.0;
+                for (i, &k) in keys.iter().enumerate() {
+                    app.harness.input(t + 1e-3 * i as f64, Input::press(k));
+                }
+            }
+            app.run_to(start + 8.5);
+            let handovers = app
+                .model
+                .log
+                .iter()
+                .filter(|e| e.text.starts_with("handover"))
+                .count();
+            let slowed: Vec<String> = app
+                .model
+                .log
+                .iter()
+                .filter(|e| e.text.contains("stroke ran short"))
+                .map(|e| format!("{:.2} {}", e.time_s, e.text))
+                .collect();
+            assert!(
+                handovers >= 1,
+                "preset {preset} {keys:?}: {handovers} handovers"
+            );
+            assert!(slowed.is_empty(), "preset {preset} {keys:?}: {slowed:?}");
+        }
+    }
+    // Reversing translation at the top preset, every 1.3 s, for 8 s.
+    let mut app = App::repeat_mode();
+    app.run_to(0.5);
+    for _ in 1..presets {
+        app.key(KeyCode::Tab);
+    }
+    let start = app.now;
+    let mut t = start;
+    while t < start + 8.0 {
+        t += 1.0 / 30.0;
+        let k = if ((t - start) / 1.3) as u64 % 2 == 0 {
+            KeyCode::Up
+        } else {
+            KeyCode::Down
+        };
+        app.harness.input(t, Input::press(k));
+    }
+    app.run_to(start + 8.5);
+    let slowed = app
+        .model
+        .log
+        .iter()
+        .filter(|e| e.text.contains("stroke ran short"))
+        .count();
+    assert_eq!(slowed, 0);
+}

@@ -572,7 +572,7 @@ fn follows(o: &Outcome) -> Result<(), TestCaseError> {
 }
 
 macro_rules! invariants_for {
-    ($name:ident, $strategy:expr, $combined:expr, $combined_timing:expr $(, #[$one_axis:meta])?) => {
+    ($name:ident, $strategy:expr, $combined:expr, $combined_timing:expr) => {
         mod $name {
             use super::*;
 
@@ -592,19 +592,13 @@ macro_rules! invariants_for {
                 /// command (integrated with the acceleration limit from
                 /// where the window left it).
                 #[test]
-                $(#[$one_axis])?
                 fn instrument_follows_the_command_on_one_axis(plan in single_axis_plan(0.9), timing in console_timing()) {
                     follows(&drive_plan(&config(), $strategy, &plan, &timing)?)?;
                 }
 
-                /// Both axes together, within 0.8 of the limits in all. Not
-                /// met yet in every case, so not run by default: after a
-                /// change that leaves the second axis far from where the
-                /// next cycle needs it, the cart leading at the change
-                /// returns it only after its whole cycle, later than the
-                /// settling window (the README gives the measured rate).
+                /// Both axes together, within the strategy's fraction of the
+                /// limits in all, with its timing: as on one axis.
                 #[test]
-                #[ignore = "combined motion: not met yet (README, Following the operator)"]
                 fn instrument_follows_combined_motion(plan in plan($combined, $combined), timing in $combined_timing) {
                     follows(&drive_plan(&config(), $strategy, &plan, &timing)?)?;
                 }
@@ -613,20 +607,13 @@ macro_rules! invariants_for {
     };
 }
 
-// Combined motion, tried at: `adaptive` with the console's timing, `paper`
-// at exact timing.
-invariants_for!(paper, StrategyName::Paper, 0.8, Just(Timing::NOMINAL));
-// `adaptive` on one axis: not met yet, so not run by default (a case within
-// the first few: a follower sent on from the centre to the rear when its
-// axis stops counting as oscillating arrives late; the README, Following
-// the operator).
-invariants_for!(
-    adaptive,
-    StrategyName::Adaptive,
-    0.8,
-    console_timing(),
-    #[ignore = "adaptive on one axis: not met yet (README, Following the operator)"]
-);
+// Combined motion, tried at: `adaptive` within 0.8 of both limits with the
+// console's timing; `paper` (Algorithm 1 as written, centre homing) within
+// 0.6 at exact timing: both axes at 0.8 of both limits at once lie beyond
+// what centre homing holds (`roboevi bench drive`, combined: about 0.68 of
+// its single-axis bounds).
+invariants_for!(paper, StrategyName::Paper, 0.6, Just(Timing::NOMINAL));
+invariants_for!(adaptive, StrategyName::Adaptive, 0.8, console_timing());
 
 /// The adaptive follower waits at rest at the rear for the last direction:
 /// after a short slow retraction and a pause, a fast retraction from

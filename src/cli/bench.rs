@@ -46,6 +46,11 @@ pub fn unlimited(config: &Config) -> Config {
     let mut c = config.clone();
     c.translation.velocity_limit_mm_s = c.translation.return_speed_mm_s;
     c.rotation.velocity_limit_deg_s = c.rotation.return_speed_deg_s;
+    // The control loop holds the instrument to its own profile's limits too.
+    for i in &mut c.instruments {
+        i.velocity_limit_mm_s = c.translation.velocity_limit_mm_s;
+        i.velocity_limit_deg_s = c.rotation.velocity_limit_deg_s;
+    }
     c
 }
 
@@ -126,6 +131,18 @@ pub fn max_held_scale(
 /// The paper's protocol velocities, per axis.
 pub const PROTOCOL_MM_S: [f64; 4] = [5.0, 10.0, 15.0, 19.0];
 pub const PROTOCOL_DEG_S: [f64; 4] = [5.0, 20.0, 35.0, 52.0];
+
+/// The combined bound along `bound` (mm/s, deg/s) for the strategy's
+/// homing, as a fraction of it: the shared cycle, with the stall horizon
+/// of the simulator (a setpoint's lifetime, no link delay).
+pub fn combined_fraction(config: &Config, strategy: StrategyName, bound: (f64, f64)) -> f64 {
+    crate::config::limits::combined_bound(
+        crate::robot::PerAxis::new(bound.0, bound.1),
+        &config.axes(),
+        strategy.homing(),
+        crate::protocol::setpoint_ttl_s(config.control_period_s()),
+    )
+}
 
 /// The bound a strategy aims at, per axis (mm/s, deg/s).
 pub fn strategy_bound(config: &Config, strategy: StrategyName) -> (f64, f64) {
@@ -215,15 +232,22 @@ pub fn drive(config: &Config) -> DriveBench {
                     Motion::Combined => (true, true),
                 };
                 pct[i] = 100.0 * scale;
+                // Both axes share one handover cycle: their bound together
+                // is that of the shared cycle along the same direction.
+                let combined = if motion == Motion::Combined {
+                    combined_fraction(&c, strategy, bound)
+                } else {
+                    1.0
+                };
                 held.push(HeldRow {
                     motion,
                     control_period_ms: period,
                     strategy,
                     held_mm_s: t.then_some(scale * bound.0),
                     held_deg_s: r.then_some(scale * bound.1),
-                    bound_mm_s: t.then_some(bound.0),
-                    bound_deg_s: r.then_some(bound.1),
-                    pct_of_bound: 100.0 * scale,
+                    bound_mm_s: t.then_some(combined * bound.0),
+                    bound_deg_s: r.then_some(combined * bound.1),
+                    pct_of_bound: 100.0 * scale / combined,
                     handovers_per_200_mm: if t && !r {
                         per(Some(TRANSLATION_MM), 200.0)
                     } else {
@@ -278,7 +302,8 @@ pub fn drive(config: &Config) -> DriveBench {
                         }),
                     },
                 };
-                let r = tracking::run(&unlimited(config), strategy, &spec, |_| {});
+                // With the configured limits: what the operator gets.
+                let r = tracking::run(config, strategy, &spec, |_| {});
                 protocol.push(ProtocolRow {
                     strategy,
                     axis,

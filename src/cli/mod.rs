@@ -2,8 +2,8 @@
 
 pub mod bench;
 mod experiment;
+mod limits;
 
-use crate::config::limits::{self, AxisBounds};
 use crate::config::{Config, ConfigError, StrategyName};
 use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
 use clap::{Args, Parser, Subcommand};
@@ -559,9 +559,9 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         }
         Some(Command::Limits { json }) => {
             let text = if *json {
-                limits_json(&config)
+                limits::json(&config)
             } else {
-                limits_text(&config)
+                limits::text(&config)
             };
             writeln!(out, "{text}").map_err(io)
         }
@@ -714,102 +714,4 @@ fn sim_summary(r: &TrackingReport) -> String {
         s += &format!("\n  ... and {} more faults", r.faults.len() - 10);
     }
     s
-}
-
-fn limits_text(c: &Config) -> String {
-    let axes = c.axes();
-    let (t, r) = (
-        limits::axis_bounds(&axes.trans, c.control_period_s()),
-        limits::axis_bounds(&axes.rot, c.control_period_s()),
-    );
-    let accel = format!(
-        "{} mm/s^2, {} deg/s^2",
-        c.translation.acceleration_mm_s2, c.rotation.acceleration_deg_s2
-    );
-    let rows: [(String, f64, f64); 7] = [
-        (
-            "paper eq. 5: centre homing, instant acceleration".into(),
-            t.paper_eq5,
-            r.paper_eq5,
-        ),
-        (
-            "whole stroke, instant acceleration".into(),
-            t.whole_stroke,
-            r.whole_stroke,
-        ),
-        (
-            format!("centre homing, {accel} (paper)"),
-            t.centre_accel,
-            r.centre_accel,
-        ),
-        (
-            format!("whole stroke, {accel} (adaptive aims here)"),
-            t.whole_stroke_accel,
-            r.whole_stroke_accel,
-        ),
-        (
-            "Algorithm 1 as written (follower starts from rest)".into(),
-            t.algorithm1_accel,
-            r.algorithm1_accel,
-        ),
-        (
-            format!(
-                "whole stroke, ends kept (margins, {:.0} ms stall horizon)",
-                limits::stall_horizon_s(c.control_period_s()) * 1000.0
-            ),
-            t.whole_stroke_guarded,
-            r.whole_stroke_guarded,
-        ),
-        (
-            "velocity limit in force".into(),
-            axes.trans.velocity_limit,
-            axes.rot.velocity_limit,
-        ),
-    ];
-    let mut s = format!(
-        "Velocity bounds of the configured hardware (strategy {}, control period {} ms)\n\
-         stroke {} mm / {} deg, return {} mm/s / {} deg/s, clamp {} ms, release {} ms\n\n",
-        c.drive.strategy.as_str(),
-        c.control_period_ms,
-        axes.trans.stroke,
-        axes.rot.stroke,
-        axes.trans.return_speed,
-        axes.rot.return_speed,
-        c.gripper_clamp_time_s() * 1000.0,
-        c.gripper_release_time_s() * 1000.0,
-    );
-    s += &format!("{:<63} {:>12} {:>13}\n", "bound", "translation", "rotation");
-    for (name, tv, rv) in rows {
-        s += &format!("{:<63} {:>7.1} mm/s {:>7.1} deg/s\n", name, tv, rv);
-    }
-    s.trim_end().to_string()
-}
-
-fn limits_json(c: &Config) -> String {
-    let axes = c.axes();
-    let axis = |b: AxisBounds, limit: f64, suffix: &str| {
-        let mut m = serde_json::Map::new();
-        for (k, v) in [
-            ("paper_eq5", b.paper_eq5),
-            ("whole_stroke", b.whole_stroke),
-            ("centre_accel", b.centre_accel),
-            ("whole_stroke_accel", b.whole_stroke_accel),
-            ("algorithm1_accel", b.algorithm1_accel),
-            ("whole_stroke_guarded", b.whole_stroke_guarded),
-            ("velocity_limit", limit),
-        ] {
-            m.insert(
-                format!("{k}_{suffix}"),
-                serde_json::json!((v * 1000.0).round() / 1000.0),
-            );
-        }
-        serde_json::Value::Object(m)
-    };
-    let v = serde_json::json!({
-        "strategy": c.drive.strategy.as_str(),
-        "control_period_ms": c.control_period_ms,
-        "translation": axis(limits::axis_bounds(&axes.trans, c.control_period_s()), axes.trans.velocity_limit, "mm_s"),
-        "rotation": axis(limits::axis_bounds(&axes.rot, c.control_period_s()), axes.rot.velocity_limit, "deg_s"),
-    });
-    serde_json::to_string_pretty(&v).unwrap_or_default()
 }

@@ -13,7 +13,7 @@
 //! reach +V again before clamping, and each end of the travel overshoots by
 //! V^2 / (2a); the bound is then found by bisection on V.
 
-use crate::robot::AxisParams;
+use crate::robot::{Axis, AxisParams, PerAxis};
 use serde::Serialize;
 
 /// Where a released follower returns to.
@@ -129,6 +129,132 @@ pub fn algorithm1_bound(p: &AxisParams) -> f64 {
     bisect(
         |v| feasible_algorithm1(p, v),
         instant_bound(p, Homing::Centre),
+    )
+}
+
+/// Distance from home, in the direction of motion, at which a leader at
+/// `speed` must begin to release: it coasts with the instrument while its
+/// gripper opens, may run on for the stall horizon, and brakes, ending at
+/// the end margin.
+pub fn release_point(p: &AxisParams, speed: f64, release_s: f64, horizon_s: f64) -> f64 {
+    p.half_stroke() - p.end_margin - speed * (release_s + horizon_s) - p.braking_distance(speed)
+}
+
+/// The shortest handover cycle that holds the instrument at `speeds` (per
+/// axis, >= 0; 0: the axis does not move) when both axes share it (one
+/// gripper per cart clamps both), seconds; infinite where none does. While
+/// one cart leads, the other releases (coasting with the instrument),
+/// brakes, returns over the cycle's travel and what it coasted and braked,
+/// ramps up and clamps, so per moving axis
+///
+/// ```text
+/// T >= t_release + 2 t_clamp + 2.5 v/a + return(v T + v t_release + v^2/2a) + slack
+/// ```
+///
+/// and T is the smallest value that holds for every axis, found by
+/// fixed-point iteration (it converges: the right side grows with T at
+/// v / v_return < 1).
+pub fn shared_cycle_s(
+    speeds: PerAxis<f64>,
+    axes: &PerAxis<AxisParams>,
+    release_s: f64,
+    clamp_s: f64,
+    slack_s: f64,
+) -> f64 {
+    let moving = |a: Axis| speeds[a] > 1e-9;
+    let demand = |t: f64| {
+        Axis::ALL
+            .iter()
+            .filter(|&&a| moving(a))
+            .map(|&a| {
+                let (p, v) = (&axes[a], speeds[a]);
+                let travel = v * t + v * release_s + p.braking_distance(v);
+                release_s
+                    + 2.0 * clamp_s
+                    + 2.5 * p.time_to_change_s(v)
+                    + rest_to_rest_time_s(travel, p.acceleration, p.return_speed)
+                    + slack_s
+            })
+            .fold(0.0, f64::max)
+    };
+    if !Axis::ALL.iter().any(|&a| moving(a)) {
+        return 0.0;
+    }
+    let mut t = 0.0;
+    for _ in 0..200 {
+        let next = demand(t);
+        if (next - t).abs() < 1e-6 {
+            return next;
+        }
+        t = next;
+        if t > 60.0 {
+            break;
+        }
+    }
+    f64::INFINITY
+}
+
+/// Whether the shared cycle at `speeds` fits every axis's stroke with
+/// `travel_slack` (a fraction of the cycle's travel) to spare: from the
+/// centre (centre homing) or the rear end, less the margin (whole stroke),
+/// to the leader's release point.
+#[allow(clippy::too_many_arguments)]
+pub fn shared_cycle_fits(
+    speeds: PerAxis<f64>,
+    axes: &PerAxis<AxisParams>,
+    homing: Homing,
+    release_s: f64,
+    clamp_s: f64,
+    horizon_s: f64,
+    slack_s: f64,
+    travel_slack: f64,
+) -> bool {
+    let t = shared_cycle_s(speeds, axes, release_s, clamp_s, slack_s);
+    Axis::ALL.iter().all(|&a| {
+        let (p, v) = (&axes[a], speeds[a]);
+        let behind = match homing {
+            Homing::Centre => 0.0,
+            Homing::WholeStroke => p.half_stroke() - p.end_margin,
+        };
+        v <= 1e-9
+            || v * t * (1.0 + travel_slack) <= release_point(p, v, release_s, horizon_s) + behind
+    })
+}
+
+/// The combined bound along `direction` (per axis, >= 0, not both 0): the
+/// largest factor k for which both axes, at k x `direction` together, share
+/// a cycle that fits (acceleration, end margins and the stall horizon
+/// kept; no control-period slack).
+pub fn combined_bound(
+    direction: PerAxis<f64>,
+    axes: &PerAxis<AxisParams>,
+    homing: Homing,
+    horizon_s: f64,
+) -> f64 {
+    let release_s = axes.trans.release_time_s.max(axes.rot.release_time_s);
+    let clamp_s = axes.trans.clamp_time_s.max(axes.rot.clamp_time_s);
+    let upper = Axis::ALL
+        .iter()
+        .filter(|&&a| direction[a] > 1e-12)
+        .map(|&a| axes[a].return_speed / direction[a])
+        .fold(f64::INFINITY, f64::min);
+    if !upper.is_finite() {
+        return 0.0;
+    }
+    bisect(
+        |k| {
+            shared_cycle_fits(
+                direction.map(|_, d| d * k),
+                axes,
+                homing,
+                release_s,
+                clamp_s,
+                horizon_s,
+                0.0,
+                0.0,
+            )
+        },
+        upper,
     )
 }
 
@@ -252,5 +378,36 @@ mod tests {
             40.0 / 180.0 + 0.18,
             1e-12
         ));
+    }
+
+    /// The shared cycle on one axis is the single-axis problem: along
+    /// translation or rotation alone the combined bound lands within 1 %
+    /// of the whole-stroke bound with the ends kept. Both axes at once hold
+    /// less of each than either alone (they share one free phase), and
+    /// more than half.
+    #[test]
+    fn the_combined_bound_meets_the_single_axis_bounds_at_its_ends() {
+        let c = Config::default();
+        let axes = c.axes();
+        let horizon = stall_horizon_s(c.control_period_s());
+        let single = PerAxis::new(
+            guarded_bound(&axes.trans, Homing::WholeStroke, horizon),
+            guarded_bound(&axes.rot, Homing::WholeStroke, horizon),
+        );
+        let along = |t: f64, r: f64| {
+            combined_bound(PerAxis::new(t, r), &axes, Homing::WholeStroke, horizon)
+        };
+        assert!(close(along(1.0, 0.0), single.trans, 0.01 * single.trans));
+        assert!(close(along(0.0, 1.0), single.rot, 0.01 * single.rot));
+        let both = along(single.trans, single.rot);
+        assert!(both > 0.5 && both < 0.8, "{both}");
+        // Centre homing leaves each cart half the stroke: lower still.
+        let centre = combined_bound(
+            PerAxis::new(single.trans, single.rot),
+            &axes,
+            Homing::Centre,
+            horizon,
+        );
+        assert!(centre < 0.7 * both, "{centre} {both}");
     }
 }

@@ -231,7 +231,8 @@ impl KeysConfig {
 pub enum StrategyName {
     /// The paper's Algorithm 1: follower homes to the centre.
     Paper,
-    /// Predictive handover, follower homes towards the rear end.
+    /// Predictive handover; the follower homes just behind the centre, as
+    /// far back as the speed needs.
     Adaptive,
 }
 

@@ -33,8 +33,12 @@ pub struct ControlLoop {
     last_tick_s: Option<f64>,
     /// Time of the first step.
     started_s: Option<f64>,
-    /// (time, period) of the steps over the last few seconds.
-    periods: VecDeque<(f64, f64)>,
+    /// Times of the steps over the last second, for the rate.
+    tick_times: VecDeque<f64>,
+    /// (time, period) of the steps over the last few seconds that no later
+    /// step's period has exceeded (longest first): the front is the
+    /// longest period of the window, found without a scan each step.
+    worst: VecDeque<(f64, f64)>,
     last_telemetry: Option<Telemetry>,
     /// Per instrument: travel since it was first loaded (mm, deg), and the
     /// reading of its zero.
@@ -53,6 +57,21 @@ pub struct ControlLoop {
 
 const WORST_WINDOW_S: f64 = 5.0;
 
+/// Room for the steps of `window_s` at `period_s` and a margin (a loop
+/// running up to twice as fast as configured), so that the windows never
+/// grow in the steady state.
+fn window_room(window_s: f64, period_s: f64) -> usize {
+    (2.0 * window_s / period_s.max(1e-4)).ceil() as usize + 64
+}
+
+/// A copy of `q` with room for `room` (a plain clone has room for what it
+/// holds only).
+fn copy_with_room<T: Copy>(q: &VecDeque<T>, room: usize) -> VecDeque<T> {
+    let mut c = VecDeque::with_capacity(room.max(q.len()));
+    c.extend(q.iter().copied());
+    c
+}
+
 impl ControlLoop {
     pub fn new(config: &Config, link: Box<dyn Link>) -> Self {
         let mut drive = Drive::new(config);
@@ -64,7 +83,8 @@ impl ControlLoop {
             period_s: config.control_period_s(),
             last_tick_s: None,
             started_s: None,
-            periods: VecDeque::with_capacity(2048),
+            tick_times: VecDeque::with_capacity(window_room(1.0, config.control_period_s())),
+            worst: VecDeque::with_capacity(window_room(WORST_WINDOW_S, config.control_period_s())),
             last_telemetry: None,
             instruments: vec![
                 (PerAxis::default(), PerAxis::default());
@@ -118,7 +138,8 @@ impl ControlLoop {
             period_s: self.period_s,
             last_tick_s: self.last_tick_s,
             started_s: self.started_s,
-            periods: self.periods.clone(),
+            tick_times: copy_with_room(&self.tick_times, window_room(1.0, self.period_s)),
+            worst: copy_with_room(&self.worst, window_room(WORST_WINDOW_S, self.period_s)),
             last_telemetry: self.last_telemetry,
             instruments: self.instruments.clone(),
             active: self.active,
@@ -185,6 +206,9 @@ impl ControlLoop {
         self.take_in_instrument(&command);
         self.tell_link(&command);
         let (telemetry, link_error) = self.read_telemetry(now_s);
+        // The ideal as of now, the telemetry's time: what the operator's
+        // command has covered up to the period this tick begins.
+        let ideal_now = self.ideal;
         let drive = match &telemetry {
             Some(tel) => {
                 // A halted robot is only ever told to hold.
@@ -221,7 +245,7 @@ impl ControlLoop {
             truth: self.link.instrument_truth(),
             instrument_index: self.active,
             exchange: drive.and_then(|d| d.exchange),
-            ideal: self.ideal,
+            ideal: ideal_now,
             instrument_velocity,
             handovers: self.drive.handovers(),
             strategy: self.drive.strategy_name(),
@@ -239,24 +263,32 @@ impl ControlLoop {
     fn count_period(&mut self, now_s: f64) -> (f64, f64) {
         let dt = self.last_tick_s.map_or(self.period_s, |t| now_s - t);
         self.last_tick_s = Some(now_s);
-        self.periods.push_back((now_s, dt));
+        // (A step exactly one second ago is outside, however its time rounds.)
+        self.tick_times.push_back(now_s);
         while self
-            .periods
+            .tick_times
+            .front()
+            .is_some_and(|&t| t <= now_s - 1.0 + 1e-6)
+        {
+            self.tick_times.pop_front();
+        }
+        while self.worst.back().is_some_and(|&(_, p)| p <= dt) {
+            self.worst.pop_back();
+        }
+        self.worst.push_back((now_s, dt));
+        while self
+            .worst
             .front()
             .is_some_and(|&(t, _)| t < now_s - WORST_WINDOW_S)
         {
-            self.periods.pop_front();
+            self.worst.pop_front();
         }
         // Steps per second: those of the last second, once the loop has run
         // that long (after a stall that is what it is, never a rate from two
         // steps a few microseconds apart); before, from the span they cover.
         let started_s = *self.started_s.get_or_insert(now_s);
-        // (A step exactly one second ago is outside, however its time rounds.)
-        let recent = self
-            .periods
-            .iter()
-            .filter(|&&(t, _)| t > now_s - 1.0 + 1e-6);
-        let (n, first) = recent.fold((0usize, now_s), |(n, first), &(t, _)| (n + 1, first.min(t)));
+        let n = self.tick_times.len();
+        let first = self.tick_times.front().copied().unwrap_or(now_s);
         let rate_hz = if now_s - started_s >= 1.0 {
             n as f64
         } else if n > 1 && now_s > first {
@@ -264,7 +296,7 @@ impl ControlLoop {
         } else {
             0.0
         };
-        let worst_period_s = self.periods.iter().map(|&(_, p)| p).fold(0.0, f64::max);
+        let worst_period_s = self.worst.front().map_or(0.0, |&(_, p)| p);
         (rate_hz, worst_period_s)
     }
 

@@ -25,7 +25,9 @@ pub struct ControlReport {
     pub instrument_index: usize,
     /// The exchange in progress.
     pub exchange: Option<ExchangePhase>,
-    /// The integral of the commanded velocity.
+    /// The integral of the commanded velocity up to `time_s` (the period
+    /// this report's setpoint commands is not in it yet), to compare with
+    /// `instrument` and `truth` at the same time.
     pub ideal: PerAxis<f64>,
     /// Instrument velocity: of the clamped cart(s).
     pub instrument_velocity: PerAxis<f64>,

@@ -57,11 +57,29 @@ pub struct Adaptive {
     launched: Option<PerAxis<f64>>,
     /// Last commanded direction per axis (+1 before any motion).
     last_dir: PerAxis<f64>,
+    /// The plan for the last command, kept while the command and the
+    /// parameters stay the same (they mostly do: a search per step is not
+    /// needed).
+    planned: Option<(PerAxis<f64>, DriveParams, Plan)>,
+}
+
+/// Where the follower waits and what the leader keeps stroke for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Plan {
+    /// The speeds planned for per axis (0 where the axis does not move).
+    speeds: PerAxis<f64>,
+    /// Home behind the centre per axis, while moving.
+    offsets: PerAxis<f64>,
+    /// Home behind the centre per axis at rest.
+    rest_offsets: PerAxis<f64>,
 }
 
 /// Slack on the planned cycle: the follower's home leaves this fraction
 /// of the cycle's travel to spare.
 const HOME_SLACK: f64 = 0.1;
+
+/// Control periods of slack in a planned cycle.
+const CYCLE_SLACK_PERIODS: f64 = 3.0;
 
 impl Adaptive {
     pub fn new() -> Self {
@@ -69,20 +87,95 @@ impl Adaptive {
             leader: CartId::A,
             launched: None,
             last_dir: PerAxis::new(1.0, 1.0),
+            planned: None,
         }
+    }
+
+    /// The plan for command `v`: the homes and the leader's relief are
+    /// planned for the command scaled up towards the velocity limits (the
+    /// first axis to reach its limit sets the scale), so that whatever the
+    /// operator does next along the same line (speed up, reverse, stop and
+    /// go) the follower is where it needs to be and the leader has stroke
+    /// left for it; no further than a cycle can be held at all (limits
+    /// raised beyond the bound are not planned for). At rest the next start
+    /// may come on either axis, at its limit: each waits far enough back
+    /// for that too.
+    fn plan(&mut self, v: PerAxis<f64>, d: &DriveParams) -> Plan {
+        if let Some((pv, pd, plan)) = self.planned
+            && pv == v
+            && pd == *d
+        {
+            return plan;
+        }
+        let speeds = feasible_plan(v.map(|_, x| x.abs()), d);
+        let offsets = home_offsets(speeds, d);
+        let rest_offsets = offsets.map(|a, o| {
+            let mut alone = PerAxis::new(0.0, 0.0);
+            alone[a] = d.axes[a].velocity_limit;
+            o.max(home_offsets(feasible_plan(alone, d), d)[a])
+        });
+        let plan = Plan {
+            speeds,
+            offsets,
+            rest_offsets,
+        };
+        self.planned = Some((v, *d, plan));
+        plan
     }
 }
 
+/// Whether a cycle at `speeds` fits the stroke on every axis, with the
+/// home slack to spare.
+fn cycle_fits(speeds: PerAxis<f64>, d: &DriveParams) -> bool {
+    crate::config::limits::shared_cycle_fits(
+        speeds,
+        &d.axes,
+        crate::config::limits::Homing::WholeStroke,
+        d.release_time_s,
+        d.clamp_time_s,
+        d.horizon_s(),
+        CYCLE_SLACK_PERIODS * d.control_period_s + d.latency_s,
+        HOME_SLACK,
+    )
+}
+
+/// `speeds` (>= 0) scaled up by the largest factor that keeps every axis
+/// within its velocity limit and a cycle within the stroke (never down:
+/// a command beyond what can be held is planned for as it is).
+fn feasible_plan(speeds: PerAxis<f64>, d: &DriveParams) -> PerAxis<f64> {
+    let most = Axis::ALL
+        .iter()
+        .filter(|&&a| speeds[a] > MOVING)
+        .map(|&a| d.axes[a].velocity_limit / speeds[a])
+        .fold(f64::INFINITY, f64::min);
+    if !most.is_finite() {
+        return speeds;
+    }
+    let scaled = |k: f64| speeds.map(|_, x| x * k);
+    let k = if most <= 1.0 || cycle_fits(scaled(most), d) {
+        most.max(1.0)
+    } else if !cycle_fits(speeds, d) {
+        1.0
+    } else {
+        let (mut lo, mut hi) = (1.0, most);
+        for _ in 0..20 {
+            let mid = 0.5 * (lo + hi);
+            if cycle_fits(scaled(mid), d) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    };
+    scaled(k)
+}
+
 /// Distance from home, in the direction of motion, at which a leader at
-/// `speed` must begin to release: releasing and braking then end at the
-/// end margin.
+/// `speed` must begin to release (after the coasting release it must still
+/// be able to run on for the stall horizon and brake: the guard's envelope).
 pub(crate) fn release_point(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
-    // After the coasting release the leader must still be able to run on for
-    // the stall horizon and brake (the guard's envelope).
-    p.half_stroke()
-        - p.end_margin
-        - speed * (d.release_time_s + d.horizon_s())
-        - p.braking_distance(speed)
+    crate::config::limits::release_point(p, speed, d.release_time_s, d.horizon_s())
 }
 
 /// Whole control steps before `cart`, moving at `v`, reaches its release
@@ -145,57 +238,18 @@ fn at_rest(cart: &CartTelemetry) -> CartTelemetry {
     c
 }
 
-/// The shortest handover cycle that holds the instrument at `speeds` (per
-/// axis, >= 0; 0: the axis does not move), seconds; infinite where none
-/// does. One cycle is one cart's time as sole leader plus the overlaps:
-/// while the other cart releases (coasting with the instrument), brakes,
-/// returns over the cycle's travel and what it coasted and braked, ramps
-/// up and clamps. Both axes share it (one gripper clamps both), so it is
-/// the longest over the moving axes: the smallest T with
-///
-/// ```text
-/// T >= t_release + 2 t_clamp + 2.5 v/a + return(v T + v t_release + v^2/2a) + slack
-/// ```
-///
-/// found by fixed-point iteration (it converges: the right side grows with
-/// T at v / v_return < 1).
+/// The shortest handover cycle at `speeds` (see
+/// `limits::shared_cycle_s`), with three control periods and the link's
+/// delay of slack: the launch waits for a step, the clamp is sent a step
+/// after the match, the swap a step after the clamp.
 pub(crate) fn cycle_s(speeds: PerAxis<f64>, d: &DriveParams) -> f64 {
-    let slack = 3.0 * d.control_period_s + d.latency_s;
-    let demand = |t: f64| {
-        Axis::ALL
-            .iter()
-            .filter(|&&a| speeds[a] > MOVING)
-            .map(|&a| {
-                let (p, v) = (&d.axes[a], speeds[a]);
-                let travel = v * t + v * d.release_time_s + p.braking_distance(v);
-                d.release_time_s
-                    + 2.0 * d.clamp_time_s
-                    + 2.5 * p.time_to_change_s(v)
-                    + crate::config::limits::rest_to_rest_time_s(
-                        travel,
-                        p.acceleration,
-                        p.return_speed,
-                    )
-                    + slack
-            })
-            .fold(0.0, f64::max)
-    };
-    let mut t = 0.0;
-    for _ in 0..200 {
-        let next = demand(t);
-        if (next - t).abs() < 1e-6 {
-            return next;
-        }
-        t = next;
-        if t > 60.0 {
-            break;
-        }
-    }
-    if Axis::ALL.iter().any(|&a| speeds[a] > MOVING) {
-        f64::INFINITY
-    } else {
-        0.0
-    }
+    crate::config::limits::shared_cycle_s(
+        speeds,
+        &d.axes,
+        d.release_time_s,
+        d.clamp_time_s,
+        CYCLE_SLACK_PERIODS * d.control_period_s + d.latency_s,
+    )
 }
 
 /// How far behind the centre, against the direction of motion, the
@@ -251,32 +305,11 @@ impl Strategy for Adaptive {
                 self.last_dir[a] = v[a].signum();
             }
         }
-        // The homes and the leader's relief are planned for the command
-        // scaled up to the velocity limits (the first axis to reach its
-        // limit sets the scale): whatever the operator does next along the
-        // same line (speed up, reverse, stop and go), the follower is where
-        // it needs to be and the leader has stroke left for it.
-        let scale = Axis::ALL
-            .iter()
-            .filter(|&&a| v[a].abs() > MOVING)
-            .map(|&a| d.axes[a].velocity_limit / v[a].abs())
-            .fold(f64::INFINITY, f64::min)
-            .max(1.0);
-        let plan = v.map(|_, va| {
-            if va.abs() > MOVING {
-                va.abs() * scale
-            } else {
-                0.0
-            }
-        });
-        let offsets = home_offsets(plan, d);
-        // At rest the next start may come on either axis at its limit:
-        // each waits far enough back for that too.
-        let rest_offsets = offsets.map(|a, o| {
-            let mut alone = PerAxis::new(0.0, 0.0);
-            alone[a] = d.axes[a].velocity_limit;
-            o.max(home_offsets(alone, d)[a])
-        });
+        let Plan {
+            speeds: plan,
+            offsets,
+            rest_offsets,
+        } = self.plan(v, d);
         let lead_v = instrument_velocity(v, tel, self.leader, d);
 
         let f = self.leader.other();

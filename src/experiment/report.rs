@@ -34,6 +34,7 @@ pub struct Overall {
     pub axis: &'static str,
     pub unit: &'static str,
     pub runs: usize,
+    /// Mean and SD over the runs of each run's MAE.
     pub mae: f64,
     pub sd: f64,
     /// Mean and SD over the runs of each run's relative error.
@@ -114,20 +115,24 @@ pub fn table(results: &[StepResult]) -> Table {
         if runs.is_empty() {
             continue;
         }
-        let errors: Vec<f64> = runs.iter().flat_map(|r| r.abs_errors()).collect();
+        // Both figures one way, as the paper's "across all runs": each
+        // run's own MAE (and relative error), then their mean and SD over
+        // the runs.
+        let maes: Vec<f64> = runs
+            .iter()
+            .map(|r| mean(&r.abs_errors().collect::<Vec<f64>>()))
+            .collect();
         let relative: Vec<f64> = runs
             .iter()
-            .map(|r| {
-                let e: Vec<f64> = r.abs_errors().collect();
-                100.0 * mean(&e) / r.step.distance
-            })
+            .zip(&maes)
+            .map(|(r, mae)| 100.0 * mae / r.step.distance)
             .collect();
         overall.push(Overall {
             axis: axis_key(axis),
             unit: axis.unit(),
             runs: runs.len(),
-            mae: mean(&errors),
-            sd: sample_sd(&errors).unwrap_or(0.0),
+            mae: mean(&maes),
+            sd: sample_sd(&maes).unwrap_or(0.0),
             relative_error_pct: mean(&relative),
             relative_error_sd_pct: sample_sd(&relative).unwrap_or(0.0),
         });
@@ -177,8 +182,8 @@ impl Table {
         for o in &self.overall {
             let _ = writeln!(
                 s,
-                "Overall {}: MAE {:.2} +- {:.2} {} over {} runs; relative error {:.2} +- {:.2} %",
-                o.axis, o.mae, o.sd, o.unit, o.runs, o.relative_error_pct, o.relative_error_sd_pct
+                "Overall {} (mean +- SD over {} runs of each run's figure): MAE {:.2} +- {:.2} {}; relative error {:.2} +- {:.2} %",
+                o.axis, o.runs, o.mae, o.sd, o.unit, o.relative_error_pct, o.relative_error_sd_pct
             );
             s.push('\n');
         }

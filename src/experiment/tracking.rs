@@ -1,11 +1,13 @@
-//! The paper's motion-tracking protocol, run headless on the simulator:
-//! command a constant velocity until the ideal profile (the commanded
-//! velocity integrated over time) has covered the distance, then stop and
-//! let the robot settle. The drive and the simulator step together in
-//! simulated time, much faster than real time.
+//! The paper's motion-tracking protocol on the simulator: command a
+//! constant velocity until the ideal profile (the commanded velocity
+//! integrated over time) has covered the distance, then stop and let the
+//! robot settle. It runs through the console's own control loop (the same
+//! path as the console and `roboevi experiment tracking`) in simulated
+//! time, much faster than real time.
 
 use crate::config::{Config, StrategyName};
-use crate::drive::{Drive, Intent, last_period_velocity};
+use crate::control::{AxisJog, ControlLoop, OperatorCommand};
+use crate::link::SimLink;
 use crate::robot::{Axis, CartId, GripState, PerAxis};
 use crate::sim::{FaultEvent, SimRobot};
 use serde::Serialize;
@@ -91,15 +93,18 @@ pub struct TrackingReport {
     pub travel_deg: f64,
 }
 
-/// Runs the protocol; `on_sample` sees every control tick.
+/// Runs the protocol through the console's own control loop on the
+/// simulator, in simulated time; `on_sample` sees every control tick.
 pub fn run(
     config: &Config,
     strategy: StrategyName,
     spec: &TrackingSpec,
     mut on_sample: impl FnMut(&Sample),
 ) -> TrackingReport {
-    let mut sim = SimRobot::from_config(config);
-    let mut drive = Drive::with_strategy(config, strategy);
+    let mut config = config.clone();
+    config.drive.strategy = strategy;
+    let config = &config;
+    let mut control = ControlLoop::new(config, Box::new(SimLink::new(config)));
     let period = config.control_period_s();
     let moves = PerAxis::new(spec.trans, spec.rot);
     let motion_s = moves
@@ -108,62 +113,66 @@ pub fn run(
         .fold(0.0, f64::max);
     let end_s = motion_s + SETTLE_S;
 
-    let mut ideal: PerAxis<f64> = PerAxis::new(0.0, 0.0);
+    let mut command = OperatorCommand::halt(0.0);
+    command.halt = false;
+    // A retraction starts as deep as it goes (the instrument's tip must not
+    // leave the grippers), an insertion from where it was loaded.
+    let retract_mm = spec
+        .trans
+        .filter(|m| m.velocity < 0.0)
+        .map_or(0.0, |m| m.distance);
+    command.inserted = (1, retract_mm + 1.0);
+    // Idle first, commanding nothing.
+    let mut now = 0.0;
+    let mut last = None;
+    while now < PRE_ROLL_S - 1e-12 {
+        command.issued_s = now;
+        last = Some(control.tick(now, &command));
+        now += period;
+    }
+    let start_s = now;
+    let (ideal0, truth0, handovers_before) = last
+        .as_ref()
+        .map_or((PerAxis::new(0.0, 0.0), PerAxis::new(0.0, 0.0), 0), |r| {
+            (r.ideal, r.truth.unwrap_or(r.instrument), r.handovers)
+        });
+    command.jog = moves.map(|_, m| match m {
+        Some(m) => AxisJog {
+            velocity: m.velocity,
+            since_s: start_s,
+            until_s: start_s + m.distance / m.velocity.abs(),
+            exact: false,
+        },
+        None => AxisJog::default(),
+    });
+
     let mut abs_err_sum = PerAxis::new(0.0, 0.0);
     let mut max_err = PerAxis::new(0.0_f64, 0.0_f64);
     let mut samples = 0u64;
     let mut guard_interventions = 0;
     let mut shortfall_steps = 0;
-    // Idle first, commanding nothing.
-    let mut pre = 0.0;
-    while pre < PRE_ROLL_S - 1e-12 {
-        let out = drive.step(&Intent::velocity(0.0, 0.0), &sim.telemetry());
-        sim.step(&out.setpoint, period);
-        pre += period;
-    }
-    let handovers_before = drive.handovers();
+    let mut handovers = 0;
     let mut worst_dip_pct: f64 = 0.0;
     let mut steady_since = PerAxis::new(f64::INFINITY, f64::INFINITY);
     let mut last_cmd = PerAxis::new(f64::NAN, f64::NAN);
-    let mut last_pos = sim.instrument().map(|_, s| s.position);
+    let mut last_pos = PerAxis::new(0.0, 0.0);
+    let mut actual = PerAxis::new(0.0, 0.0);
     let mut t = 0.0;
     while t < end_s - 1e-12 {
-        let telemetry = sim.telemetry();
-        // Each axis moves until its ideal profile has covered its distance:
-        // a step profile, the last period shortened to end exactly on it.
-        let fraction = moves.map(|axis, m| match m {
-            Some(m) if ideal[axis].abs() < m.distance - 1e-9 => {
-                ((m.distance - ideal[axis].abs()) / (m.velocity.abs() * period)).min(1.0)
-            }
-            _ => 0.0,
-        });
-        let velocity = moves.map(|axis, m| {
-            let (f, v) = (fraction[axis], m.map_or(0.0, |m| m.velocity));
-            if f >= 1.0 {
-                v
-            } else if f <= 0.0 {
-                0.0
-            } else {
-                last_period_velocity(v, f, config.axes()[axis].acceleration, period)
-            }
-        });
-        let out = drive.step(
-            &Intent {
-                velocity,
-                ..Intent::velocity(0.0, 0.0)
-            },
-            &telemetry,
-        );
-        sim.step(&out.setpoint, period);
+        command.issued_s = now;
+        let r = control.tick(now, &command);
+        now += period;
         t += period;
-        for axis in Axis::ALL {
-            let v = moves[axis].map_or(0.0, |m| m.velocity);
-            ideal[axis] +=
-                drive.params().clamp_velocity(PerAxis::new(v, v))[axis] * fraction[axis] * period;
-        }
-        let inst = sim.instrument();
+        let (Some(out), Some(tel)) = (r.drive, r.telemetry) else {
+            continue;
+        };
+        let ideal = r.ideal.map(|a, x| x - ideal0[a]);
+        actual = r.truth.unwrap_or(r.instrument).map(|a, x| x - truth0[a]);
+        handovers = r.handovers - handovers_before;
         // Dips: once a command has been steady for longer than the axis takes
-        // to reach it, the instrument should move at it.
+        // to reach it, the instrument should move at it. (The report comes
+        // before the period it commands: its truth is where the last one
+        // left the instrument.)
         for axis in Axis::ALL {
             let c = out.commanded[axis];
             if c != last_cmd[axis] {
@@ -171,14 +180,14 @@ pub fn run(
                 last_cmd[axis] = c;
             }
             let a = config.axes()[axis].acceleration;
-            let v = (inst[axis].position - last_pos[axis]) / period;
-            if c != 0.0 && t - steady_since[axis] > c.abs() / a + 2.0 * period {
+            let v = (actual[axis] - last_pos[axis]) / period;
+            if c != 0.0 && t - steady_since[axis] > c.abs() / a + 3.0 * period {
                 worst_dip_pct = worst_dip_pct.max(100.0 * (c.abs() - v * c.signum()) / c.abs());
             }
-            last_pos[axis] = inst[axis].position;
+            last_pos[axis] = actual[axis];
         }
         for axis in Axis::ALL {
-            let e = (inst[axis].position - ideal[axis]).abs();
+            let e = (actual[axis] - ideal[axis]).abs();
             abs_err_sum[axis] += e;
             max_err[axis] = max_err[axis].max(e);
         }
@@ -189,17 +198,16 @@ pub fn run(
         if out.fell_short() {
             shortfall_steps += 1;
         }
-        let tel = sim.telemetry();
         let cart = |c: CartId| CartSample {
             trans_mm: tel.carts[c].axes.trans.position,
             rot_deg: tel.carts[c].axes.rot.position,
             grip: tel.carts[c].grip,
         };
         on_sample(&Sample {
-            time_s: t,
+            time_s: t - period,
             commanded: out.commanded,
             ideal,
-            actual: PerAxis::new(inst.trans.position, inst.rot.position),
+            actual,
             carts: [cart(CartId::A), cart(CartId::B)],
             leader: out.leader,
             handover: out.handover,
@@ -213,7 +221,8 @@ pub fn run(
         .iter()
         .filter_map(|(axis, m)| m.map(|m| 100.0 * mae[axis] / m.distance))
         .fold(0.0, f64::max);
-    let inst = sim.instrument();
+    let sim = control.link().simulator();
+    let faults = sim.map(|s| s.faults().to_vec()).unwrap_or_default();
     TrackingReport {
         strategy,
         control_period_ms: config.control_period_ms,
@@ -226,16 +235,16 @@ pub fn run(
         max_error_mm: max_err.trans,
         max_error_deg: max_err.rot,
         relative_error_pct: relative,
-        handovers: drive.handovers() - handovers_before,
-        fault_events: sim.faults().len(),
-        faults: sim.faults().to_vec(),
-        min_clamped_grippers: sim.min_clamped(),
+        handovers,
+        fault_events: faults.len(),
+        faults,
+        min_clamped_grippers: sim.map_or(0, SimRobot::min_clamped),
         guard_interventions,
         shortfall_steps,
         worst_dip_pct,
         duration_s: t,
-        travel_mm: inst.trans.position,
-        travel_deg: inst.rot.position,
+        travel_mm: actual.trans,
+        travel_deg: actual.rot,
     }
 }
 

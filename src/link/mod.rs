@@ -99,6 +99,11 @@ pub trait Link: Send {
     fn take_faults(&mut self) -> Vec<String> {
         Vec::new()
     }
+    /// The simulated robot behind the link, where there is one: its fault
+    /// record and grippers, for runs on the simulator that judge them.
+    fn simulator(&self) -> Option<&crate::sim::SimRobot> {
+        None
+    }
     /// A copy of the robot in its present state, where the link can make
     /// one (the simulator), for tests that branch a run.
     fn try_clone(&self) -> Option<Box<dyn Link>> {

@@ -167,6 +167,10 @@ impl Link for SimLink {
         self.enabled = enabled;
     }
 
+    fn simulator(&self) -> Option<&SimRobot> {
+        Some(&self.sim)
+    }
+
     fn instrument_truth(&self) -> Option<PerAxis<f64>> {
         let i = self.sim.instrument();
         Some(PerAxis::new(i.trans.position, i.rot.position))
