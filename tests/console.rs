@@ -1568,7 +1568,7 @@ fn steady_jogging_at_every_preset_never_slows_a_handover() {
     let mut t = start;
     while t < start + 8.0 {
         t += 1.0 / 30.0;
-        let k = if ((t - start) / 1.3) as u64 % 2 == 0 {
+        let k = if (((t - start) / 1.3) as u64).is_multiple_of(2) {
             KeyCode::Up
         } else {
             KeyCode::Down
