@@ -497,3 +497,40 @@ fn bench_loop_reports_the_period_error_under_load() {
     );
     assert_one_line_error(&roboevi(&["bench", "loop", "--seconds=0"]), "--seconds");
 }
+
+/// One row over the serial link to the firmware simulator, in real time:
+/// handovers, nothing slowed, no fault, the distance covered; a velocity
+/// beyond the limit is refused with the reason.
+#[cfg(unix)]
+#[test]
+fn bench_serial_runs_the_protocol_over_the_firmware_simulator() {
+    let j = json(&roboevi(&[
+        "bench",
+        "serial",
+        "--cycles-ms",
+        "2",
+        "--distance-mm",
+        "30",
+        "--json",
+    ]));
+    let rows = j["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 1);
+    let r = &rows[0];
+    assert_eq!(r["firmware_cycle_ms"], 2);
+    assert_eq!(r["fault_events"], 0, "{r}");
+    assert_eq!(r["shortfall_steps"], 0, "{r}");
+    assert_eq!(r["min_clamped_grippers"], 1, "{r}");
+    assert!(r["handovers"].as_u64().unwrap() >= 2, "{r}");
+    let travelled = r["travelled_mm"].as_f64().unwrap();
+    assert!((travelled - 30.0).abs() < 0.3, "{r}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["bench", "serial", "--trans-mm-s", "25"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("beyond the velocity limit of 19 mm/s"),
+        "{err}"
+    );
+}

@@ -626,3 +626,134 @@ pub fn loop_text(b: &LoopBench) -> String {
         ),
     }
 }
+
+/// One run of the tracking protocol over the serial link to `roboevi
+/// firmware-sim` in its own process, in real time.
+#[derive(Clone, Debug, Serialize)]
+pub struct SerialRow {
+    pub firmware_cycle_ms: u16,
+    pub trans_mm_s: f64,
+    pub distance_mm: f64,
+    pub handovers: u64,
+    /// Control steps on which the drive slowed the instrument.
+    pub shortfall_steps: u64,
+    /// From the console's own estimate (a real robot has no other).
+    pub mae_mm: f64,
+    pub relative_error_pct: f64,
+    /// How far the instrument went (the console's estimate): short of the
+    /// distance where the robot could not move as fast as it was told.
+    pub travelled_mm: f64,
+    pub fault_events: usize,
+    pub min_clamped_grippers: usize,
+    pub duration_s: f64,
+}
+
+/// Runs translation at `trans_mm_s` over `distance_mm` with the configured
+/// strategy, over a pseudo-terminal to a firmware simulator started for
+/// each cycle in `cycles_ms` (`config_path` passed on, so both sides
+/// describe the same robot).
+#[cfg(unix)]
+pub fn serial(
+    config: &Config,
+    config_path: Option<&std::path::Path>,
+    cycles_ms: &[u16],
+    trans_mm_s: f64,
+    distance_mm: f64,
+) -> Result<Vec<SerialRow>, String> {
+    use crate::control::{Clock, ControlLoop};
+    use crate::link::serial::SerialLink;
+    use std::io::BufRead;
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find this program: {e}"))?;
+    let spec = TrackingSpec {
+        trans: Some(Move {
+            velocity: trans_mm_s,
+            distance: distance_mm,
+        }),
+        rot: None,
+    };
+    let mut rows = Vec::new();
+    for &cycle in cycles_ms {
+        let mut cmd = std::process::Command::new(&exe);
+        if let Some(p) = config_path {
+            cmd.arg("--config").arg(p);
+        }
+        let mut child = cmd
+            .args(["firmware-sim", "--referenced", "--cycle-ms"])
+            .arg(cycle.to_string())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .map_err(|e| format!("cannot start the firmware simulator: {e}"))?;
+        // Its first line names the device: "... on /dev/pts/N". Its output
+        // stays open for the run (it writes more, and a closed pipe ends it).
+        let mut line = String::new();
+        let mut output = child.stdout.take().map(std::io::BufReader::new);
+        let read = output.as_mut().map(|out| out.read_line(&mut line));
+        let path = line
+            .trim()
+            .rsplit(' ')
+            .next()
+            .unwrap_or_default()
+            .to_string();
+        let result = match read {
+            Some(Ok(_)) if path.starts_with('/') => {
+                let clock = Clock::start();
+                SerialLink::connect(&path, 115_200, config, clock).map(|link| {
+                    let control = ControlLoop::new(config, Box::new(link));
+                    tracking::run_with(
+                        config,
+                        control,
+                        crate::experiment::Pace::RealTime(clock),
+                        &spec,
+                        |_| {},
+                    )
+                })
+            }
+            _ => Err(format!(
+                "the firmware simulator did not say its device: {:?}",
+                line.trim()
+            )),
+        };
+        let _ = child.kill();
+        let _ = child.wait();
+        drop(output);
+        let r = result?;
+        rows.push(SerialRow {
+            firmware_cycle_ms: cycle,
+            trans_mm_s,
+            distance_mm,
+            handovers: r.handovers,
+            shortfall_steps: r.shortfall_steps,
+            mae_mm: r.mae_mm,
+            relative_error_pct: r.relative_error_pct,
+            travelled_mm: r.travel_mm,
+            fault_events: r.fault_events,
+            min_clamped_grippers: r.min_clamped_grippers,
+            duration_s: r.duration_s,
+        });
+    }
+    Ok(rows)
+}
+
+pub fn serial_text(rows: &[SerialRow]) -> String {
+    let mut s = String::from(
+        "Over the serial link to roboevi firmware-sim (a pseudo-terminal), in real time:\n\n\
+         firmware cycle   velocity   distance  travelled  handovers  slowed steps    MAE mm  rel. error  faults  clamped\n",
+    );
+    for r in rows {
+        s += &format!(
+            "{:>11} ms {:>6.1} mm/s {:>7.0} mm {:>7.1} mm {:>10} {:>13} {:>9.3} {:>10.3}% {:>7} {:>8}\n",
+            r.firmware_cycle_ms,
+            r.trans_mm_s,
+            r.distance_mm,
+            r.travelled_mm,
+            r.handovers,
+            r.shortfall_steps,
+            r.mae_mm,
+            r.relative_error_pct,
+            r.fault_events,
+            r.min_clamped_grippers
+        );
+    }
+    s
+}

@@ -339,6 +339,23 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The tracking protocol over the serial link to `roboevi firmware-sim`
+    /// (started here, once per firmware cycle), in real time: translation
+    /// through real handovers, with the link's own delays
+    Serial {
+        /// Firmware cycles to run at, comma-separated (ms)
+        #[arg(long, value_name = "MS,...", value_delimiter = ',', default_values_t = [1u16, 2, 5], value_parser = clap::value_parser!(u16).range(1..=100))]
+        cycles_ms: Vec<u16>,
+        /// Translation velocity (mm/s; the configured limit applies)
+        #[arg(long, value_name = "MM_S", default_value_t = 10.0)]
+        trans_mm_s: f64,
+        /// Distance per run (mm)
+        #[arg(long, value_name = "MM", default_value_t = 100.0, value_parser = positive)]
+        distance_mm: f64,
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
+    },
     /// A busy process (the load of `bench loop`)
     #[command(hide = true)]
     Spin {
@@ -550,6 +567,45 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 )));
             }
             Ok(())
+        }
+        Some(Command::Bench {
+            which:
+                BenchCommand::Serial {
+                    cycles_ms,
+                    trans_mm_s,
+                    distance_mm,
+                    json,
+                },
+        }) => {
+            #[cfg(unix)]
+            {
+                let limit = config.translation.velocity_limit_mm_s;
+                if !trans_mm_s.is_finite() || trans_mm_s.abs() > limit {
+                    return Err(CliError::Usage(format!(
+                        "--trans-mm-s {trans_mm_s}: beyond the velocity limit of {limit} mm/s (translation.velocity_limit_mm_s)"
+                    )));
+                }
+                let rows = bench::serial(
+                    &config,
+                    cli.config.as_deref(),
+                    cycles_ms,
+                    *trans_mm_s,
+                    *distance_mm,
+                )
+                .map_err(CliError::Runtime)?;
+                if *json {
+                    writeln!(out, "{}", serde_json::json!({ "rows": rows })).map_err(io)
+                } else {
+                    write!(out, "{}", bench::serial_text(&rows)).map_err(io)
+                }
+            }
+            #[cfg(not(unix))]
+            {
+                let _ = (cycles_ms, trans_mm_s, distance_mm, json);
+                Err(CliError::Runtime(
+                    "bench serial needs pseudo-terminals (Unix)".into(),
+                ))
+            }
         }
         Some(Command::Bench {
             which: BenchCommand::Spin { seconds },

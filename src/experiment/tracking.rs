@@ -5,6 +5,7 @@
 //! path as the console and `roboevi experiment tracking`) in simulated
 //! time, much faster than real time.
 
+use super::Pace;
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
 use crate::link::SimLink;
@@ -21,6 +22,10 @@ pub const SETTLE_S: f64 = 0.5;
 /// operator moves: the follower reaches where the strategy keeps it. Not
 /// part of the error figures or the reported duration.
 pub const PRE_ROLL_S: f64 = 0.5;
+
+/// How long a run waits for the robot to answer well before it starts
+/// anyway (and its report shows what went wrong).
+const READY_WITHIN_S: f64 = 10.0;
 
 /// One axis of a run: a velocity held over a distance (its magnitude).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -99,13 +104,28 @@ pub fn run(
     config: &Config,
     strategy: StrategyName,
     spec: &TrackingSpec,
-    mut on_sample: impl FnMut(&Sample),
+    on_sample: impl FnMut(&Sample),
 ) -> TrackingReport {
     let mut config = config.clone();
     config.drive.strategy = strategy;
-    let config = &config;
-    let mut control = ControlLoop::new(config, Box::new(SimLink::new(config)));
+    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+    run_with(&config, control, Pace::Virtual, spec, on_sample)
+}
+
+/// The same on any control loop (its configuration `config`, its strategy
+/// that of `config`), at either pace: on the simulator in simulated time,
+/// or in real time over a link to firmware (then the measurement is the
+/// console's own estimate, and the faults are those the firmware reports).
+pub fn run_with(
+    config: &Config,
+    mut control: ControlLoop,
+    pace: Pace,
+    spec: &TrackingSpec,
+    mut on_sample: impl FnMut(&Sample),
+) -> TrackingReport {
+    let strategy = config.drive.strategy;
     let period = config.control_period_s();
+    let mut clock = Pacer::new(pace, period);
     let moves = PerAxis::new(spec.trans, spec.rot);
     let motion_s = moves
         .iter()
@@ -122,13 +142,27 @@ pub fn run(
         .filter(|m| m.velocity < 0.0)
         .map_or(0.0, |m| m.distance);
     command.inserted = (1, retract_mm + 1.0);
-    // Idle first, commanding nothing.
-    let mut now = 0.0;
-    let mut last = None;
-    while now < PRE_ROLL_S - 1e-12 {
+    // Idle first, commanding nothing, until the robot has answered well
+    // for the pre-roll (a link to firmware first says hello and arms).
+    let mut now = clock.now_s();
+    let begin_s = now;
+    let mut ready_since = None;
+    let mut last;
+    loop {
         command.issued_s = now;
-        last = Some(control.tick(now, &command));
-        now += period;
+        let r = control.tick(now, &command);
+        let good = r.drive.is_some() && r.link_error.is_none();
+        let since = if good {
+            *ready_since.get_or_insert(now)
+        } else {
+            ready_since = None;
+            now
+        };
+        last = Some(r);
+        now = clock.next();
+        if now - since >= PRE_ROLL_S - 1e-9 || now - begin_s > READY_WITHIN_S {
+            break;
+        }
     }
     let start_s = now;
     let (ideal0, truth0, handovers_before) = last
@@ -157,15 +191,24 @@ pub fn run(
     let mut last_cmd = PerAxis::new(f64::NAN, f64::NAN);
     let mut last_pos = PerAxis::new(0.0, 0.0);
     let mut actual = PerAxis::new(0.0, 0.0);
+    let mut reported_faults = Vec::new();
+    let mut fewest_clamped = 2;
     let mut t = 0.0;
     while t < end_s - 1e-12 {
         command.issued_s = now;
         let r = control.tick(now, &command);
-        now += period;
-        t += period;
+        reported_faults.extend(r.faults.iter().cloned());
+        now = clock.next();
+        t = now - start_s;
         let (Some(out), Some(tel)) = (r.drive, r.telemetry) else {
             continue;
         };
+        fewest_clamped = fewest_clamped.min(
+            CartId::ALL
+                .iter()
+                .filter(|&&c| tel.carts[c].grip == GripState::Clamped)
+                .count(),
+        );
         let ideal = r.ideal.map(|a, x| x - ideal0[a]);
         actual = r.truth.unwrap_or(r.instrument).map(|a, x| x - truth0[a]);
         handovers = r.handovers - handovers_before;
@@ -221,8 +264,15 @@ pub fn run(
         .iter()
         .filter_map(|(axis, m)| m.map(|m| 100.0 * mae[axis] / m.distance))
         .fold(0.0, f64::max);
+    // On the simulator its own record (each event with its time and
+    // magnitude); over a link to firmware what the firmware reported.
     let sim = control.link().simulator();
     let faults = sim.map(|s| s.faults().to_vec()).unwrap_or_default();
+    let fault_events = if sim.is_some() {
+        faults.len()
+    } else {
+        reported_faults.len()
+    };
     TrackingReport {
         strategy,
         control_period_ms: config.control_period_ms,
@@ -236,15 +286,65 @@ pub fn run(
         max_error_deg: max_err.rot,
         relative_error_pct: relative,
         handovers,
-        fault_events: faults.len(),
+        fault_events,
         faults,
-        min_clamped_grippers: sim.map_or(0, SimRobot::min_clamped),
+        // The simulator checks every substep; elsewhere every telemetry.
+        min_clamped_grippers: sim.map_or(fewest_clamped, SimRobot::min_clamped),
         guard_interventions,
         shortfall_steps,
         worst_dip_pct,
         duration_s: t,
         travel_mm: actual.trans,
         travel_deg: actual.rot,
+    }
+}
+
+/// Control ticks at a pace: in simulated time one period after another,
+/// in real time at the wall clock's next period (never two at once after a
+/// late one: the loop goes on from where it is).
+struct Pacer {
+    pace: Pace,
+    period_s: f64,
+    now_s: f64,
+    next: std::time::Instant,
+}
+
+impl Pacer {
+    fn new(pace: Pace, period_s: f64) -> Self {
+        let now_s = match &pace {
+            Pace::Virtual => 0.0,
+            Pace::RealTime(c) => c.now_s(),
+        };
+        Pacer {
+            pace,
+            period_s,
+            now_s,
+            next: std::time::Instant::now(),
+        }
+    }
+
+    fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    /// Waits for the next tick; its time.
+    fn next(&mut self) -> f64 {
+        match &self.pace {
+            Pace::Virtual => self.now_s += self.period_s,
+            Pace::RealTime(clock) => {
+                self.next += std::time::Duration::from_secs_f64(self.period_s);
+                let wait = self
+                    .next
+                    .saturating_duration_since(std::time::Instant::now());
+                if wait.is_zero() {
+                    self.next = std::time::Instant::now();
+                } else {
+                    std::thread::sleep(wait);
+                }
+                self.now_s = clock.now_s();
+            }
+        }
+        self.now_s
     }
 }
 
