@@ -1506,6 +1506,21 @@ fn a_second_link_fault_after_a_re_arm_holds_again() {
     assert!((app.depth() - held).abs() < 1e-9, "no motion while held");
 }
 
+/// Holds the keys `keys(time since start)` names down for `seconds` as
+/// auto-repeat does (each every 33 ms, a millisecond apart), then runs on
+/// half a second.
+fn auto_repeat<'k>(app: &mut App, seconds: f64, keys: impl Fn(f64) -> &'k [KeyCode]) {
+    let start = app.now;
+    let mut t = start;
+    while t < start + seconds {
+        t += 1.0 / 30.0;
+        for (i, &k) in keys(t - start).iter().enumerate() {
+            app.harness.input(t + 1e-3 * i as f64, Input::press(k));
+        }
+    }
+    app.run_to(start + seconds + 0.5);
+}
+
 /// Steady jogging never slows the instrument at a handover: at every speed
 /// preset, translation, rotation or both held down with auto-repeat keys
 /// (both keys repeating, as two held keys do), and reversing translation
@@ -1529,15 +1544,7 @@ fn steady_jogging_at_every_preset_never_slows_a_handover() {
                 app.key(KeyCode::Tab);
             }
             // 8 s of auto-repeat, each key every 33 ms.
-            let start = app.now;
-            let mut t = start;
-            while t < start + 8.0 {
-                t += 1.0 / 30.0;
-                for (i, &k) in keys.iter().enumerate() {
-                    app.harness.input(t + 1e-3 * i as f64, Input::press(k));
-                }
-            }
-            app.run_to(start + 8.5);
+            auto_repeat(&mut app, 8.0, |_| keys);
             let handovers = app
                 .model
                 .log
@@ -1564,18 +1571,13 @@ fn steady_jogging_at_every_preset_never_slows_a_handover() {
     for _ in 1..presets {
         app.key(KeyCode::Tab);
     }
-    let start = app.now;
-    let mut t = start;
-    while t < start + 8.0 {
-        t += 1.0 / 30.0;
-        let k = if (((t - start) / 1.3) as u64).is_multiple_of(2) {
-            KeyCode::Up
+    auto_repeat(&mut app, 8.0, |since| {
+        if ((since / 1.3) as u64).is_multiple_of(2) {
+            &[KeyCode::Up]
         } else {
-            KeyCode::Down
-        };
-        app.harness.input(t, Input::press(k));
-    }
-    app.run_to(start + 8.5);
+            &[KeyCode::Down]
+        }
+    });
     let slowed = app
         .model
         .log

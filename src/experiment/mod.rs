@@ -217,6 +217,18 @@ pub enum Pace {
     RealTime(crate::control::Clock),
 }
 
+/// Sleeps until one period after `next` and moves `next` there; a tick
+/// already late goes on from now (never two at once after a late one).
+pub(crate) fn sleep_until_next(next: &mut std::time::Instant, period_s: f64) {
+    *next += std::time::Duration::from_secs_f64(period_s);
+    let wait = next.saturating_duration_since(std::time::Instant::now());
+    if wait.is_zero() {
+        *next = std::time::Instant::now();
+    } else {
+        std::thread::sleep(wait);
+    }
+}
+
 /// What a run reports as it goes.
 pub trait Progress {
     fn step(&mut self, step: &Step, of: usize, fraction: f64, left_s: f64);
@@ -255,15 +267,7 @@ impl Ticker<'_> {
         match &self.pace {
             Pace::Virtual => self.now += self.period,
             Pace::RealTime(clock) => {
-                self.next_tick += std::time::Duration::from_secs_f64(self.period);
-                let wait = self
-                    .next_tick
-                    .saturating_duration_since(std::time::Instant::now());
-                if wait.is_zero() {
-                    self.next_tick = std::time::Instant::now();
-                } else {
-                    std::thread::sleep(wait);
-                }
+                sleep_until_next(&mut self.next_tick, self.period);
                 self.now = clock.now_s();
             }
         }

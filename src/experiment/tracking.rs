@@ -332,15 +332,7 @@ impl Pacer {
         match &self.pace {
             Pace::Virtual => self.now_s += self.period_s,
             Pace::RealTime(clock) => {
-                self.next += std::time::Duration::from_secs_f64(self.period_s);
-                let wait = self
-                    .next
-                    .saturating_duration_since(std::time::Instant::now());
-                if wait.is_zero() {
-                    self.next = std::time::Instant::now();
-                } else {
-                    std::thread::sleep(wait);
-                }
+                super::sleep_until_next(&mut self.next, self.period_s);
                 self.now_s = clock.now_s();
             }
         }
