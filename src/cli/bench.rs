@@ -648,10 +648,83 @@ pub struct SerialRow {
     pub duration_s: f64,
 }
 
+/// A reversal of translation over the serial link, in real time: the
+/// stall and shortfall of `bench transients` for one case.
+#[derive(Clone, Debug, Serialize)]
+pub struct SerialChange {
+    pub firmware_cycle_ms: u16,
+    pub change: String,
+    pub phase: f64,
+    pub stall_ms: f64,
+    pub shortfall_mm: f64,
+    pub faults: usize,
+}
+
+/// What `bench serial` measured.
+#[derive(Clone, Debug, Serialize)]
+pub struct SerialBench {
+    pub rows: Vec<SerialRow>,
+    pub changes: Vec<SerialChange>,
+}
+
+/// Starts `roboevi firmware-sim` at firmware cycle `cycle` (with
+/// `config_path` passed on, so both sides describe the same robot), gives
+/// `run` a control loop over the serial link to it and its clock, and stops
+/// it again.
+#[cfg(unix)]
+fn with_firmware_sim<T>(
+    config: &Config,
+    config_path: Option<&std::path::Path>,
+    cycle: u16,
+    run: impl FnOnce(crate::control::ControlLoop, crate::control::Clock) -> T,
+) -> Result<T, String> {
+    use crate::control::{Clock, ControlLoop};
+    use crate::link::serial::SerialLink;
+    use std::io::BufRead;
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find this program: {e}"))?;
+    let mut cmd = std::process::Command::new(&exe);
+    if let Some(p) = config_path {
+        cmd.arg("--config").arg(p);
+    }
+    let mut child = cmd
+        .args(["firmware-sim", "--referenced", "--cycle-ms"])
+        .arg(cycle.to_string())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cannot start the firmware simulator: {e}"))?;
+    // Its first line names the device: "... on /dev/pts/N". Its output
+    // stays open for the run (it writes more, and a closed pipe ends it).
+    let mut line = String::new();
+    let mut output = child.stdout.take().map(std::io::BufReader::new);
+    let read = output.as_mut().map(|out| out.read_line(&mut line));
+    let path = line
+        .trim()
+        .rsplit(' ')
+        .next()
+        .unwrap_or_default()
+        .to_string();
+    let result = match read {
+        Some(Ok(_)) if path.starts_with('/') => {
+            let clock = Clock::start();
+            SerialLink::connect(&path, 115_200, config, clock)
+                .map(|link| run(ControlLoop::new(config, Box::new(link)), clock))
+        }
+        _ => Err(format!(
+            "the firmware simulator did not say its device: {:?}",
+            line.trim()
+        )),
+    };
+    let _ = child.kill();
+    let _ = child.wait();
+    drop(output);
+    result
+}
+
 /// Runs translation at `trans_mm_s` over `distance_mm` with the configured
 /// strategy, over a pseudo-terminal to a firmware simulator started for
-/// each cycle in `cycles_ms` (`config_path` passed on, so both sides
-/// describe the same robot).
+/// each cycle in `cycles_ms`, and then a reversal of translation at
+/// `trans_mm_s` (at `REVERSAL_PHASE` of the cycle) at the first cycle.
 #[cfg(unix)]
 pub fn serial(
     config: &Config,
@@ -659,11 +732,9 @@ pub fn serial(
     cycles_ms: &[u16],
     trans_mm_s: f64,
     distance_mm: f64,
-) -> Result<Vec<SerialRow>, String> {
-    use crate::control::{Clock, ControlLoop};
-    use crate::link::serial::SerialLink;
-    use std::io::BufRead;
-    let exe = std::env::current_exe().map_err(|e| format!("cannot find this program: {e}"))?;
+) -> Result<SerialBench, String> {
+    use crate::experiment::Pace;
+    use crate::experiment::transients::{Change, run_case_with};
     let spec = TrackingSpec {
         trans: Some(Move {
             velocity: trans_mm_s,
@@ -673,51 +744,9 @@ pub fn serial(
     };
     let mut rows = Vec::new();
     for &cycle in cycles_ms {
-        let mut cmd = std::process::Command::new(&exe);
-        if let Some(p) = config_path {
-            cmd.arg("--config").arg(p);
-        }
-        let mut child = cmd
-            .args(["firmware-sim", "--referenced", "--cycle-ms"])
-            .arg(cycle.to_string())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .map_err(|e| format!("cannot start the firmware simulator: {e}"))?;
-        // Its first line names the device: "... on /dev/pts/N". Its output
-        // stays open for the run (it writes more, and a closed pipe ends it).
-        let mut line = String::new();
-        let mut output = child.stdout.take().map(std::io::BufReader::new);
-        let read = output.as_mut().map(|out| out.read_line(&mut line));
-        let path = line
-            .trim()
-            .rsplit(' ')
-            .next()
-            .unwrap_or_default()
-            .to_string();
-        let result = match read {
-            Some(Ok(_)) if path.starts_with('/') => {
-                let clock = Clock::start();
-                SerialLink::connect(&path, 115_200, config, clock).map(|link| {
-                    let control = ControlLoop::new(config, Box::new(link));
-                    tracking::run_with(
-                        config,
-                        control,
-                        crate::experiment::Pace::RealTime(clock),
-                        &spec,
-                        |_| {},
-                    )
-                })
-            }
-            _ => Err(format!(
-                "the firmware simulator did not say its device: {:?}",
-                line.trim()
-            )),
-        };
-        let _ = child.kill();
-        let _ = child.wait();
-        drop(output);
-        let r = result?;
+        let r = with_firmware_sim(config, config_path, cycle, |control, clock| {
+            tracking::run_with(config, control, Pace::RealTime(clock), &spec, |_| {})
+        })?;
         rows.push(SerialRow {
             firmware_cycle_ms: cycle,
             trans_mm_s,
@@ -732,10 +761,41 @@ pub fn serial(
             duration_s: r.duration_s,
         });
     }
-    Ok(rows)
+    let mut changes = Vec::new();
+    if let Some(&cycle) = cycles_ms.first() {
+        let fraction = trans_mm_s / config.translation.velocity_limit_mm_s;
+        let change = Change {
+            name: format!("reverse translation at {trans_mm_s} mm/s"),
+            before: crate::robot::PerAxis::new(fraction, 0.0),
+            after: vec![(0.0, crate::robot::PerAxis::new(-fraction, 0.0))],
+        };
+        let c = with_firmware_sim(config, config_path, cycle, |control, clock| {
+            run_case_with(
+                config,
+                control,
+                Pace::RealTime(clock),
+                &change,
+                REVERSAL_PHASE,
+                |_, _| {},
+            )
+        })?;
+        changes.push(SerialChange {
+            firmware_cycle_ms: cycle,
+            change: c.change,
+            phase: c.phase,
+            stall_ms: c.stall_ms,
+            shortfall_mm: c.shortfall_mm,
+            faults: c.faults,
+        });
+    }
+    Ok(SerialBench { rows, changes })
 }
 
-pub fn serial_text(rows: &[SerialRow]) -> String {
+/// Where in the handover cycle `bench serial`'s reversal comes.
+pub const REVERSAL_PHASE: f64 = 0.3;
+
+pub fn serial_text(b: &SerialBench) -> String {
+    let rows = &b.rows;
     let mut s = String::from(
         "Over the serial link to roboevi firmware-sim (a pseudo-terminal), in real time:\n\n\
          firmware cycle   velocity   distance  travelled  handovers  slowed steps    MAE mm  rel. error  faults  clamped\n",
@@ -753,6 +813,12 @@ pub fn serial_text(rows: &[SerialRow]) -> String {
             r.relative_error_pct,
             r.fault_events,
             r.min_clamped_grippers
+        );
+    }
+    for c in &b.changes {
+        s += &format!(
+            "\n{} at {:.1} of the cycle, firmware cycle {} ms: stall {:.0} ms, shortfall {:.3} mm, {} faults\n",
+            c.change, c.phase, c.firmware_cycle_ms, c.stall_ms, c.shortfall_mm, c.faults
         );
     }
     s

@@ -585,7 +585,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                         "--trans-mm-s {trans_mm_s}: beyond the velocity limit of {limit} mm/s (translation.velocity_limit_mm_s)"
                     )));
                 }
-                let rows = bench::serial(
+                let b = bench::serial(
                     &config,
                     cli.config.as_deref(),
                     cycles_ms,
@@ -594,9 +594,9 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 )
                 .map_err(CliError::Runtime)?;
                 if *json {
-                    writeln!(out, "{}", serde_json::json!({ "rows": rows })).map_err(io)
+                    writeln!(out, "{}", serde_json::to_string(&b).unwrap_or_default()).map_err(io)
                 } else {
-                    write!(out, "{}", bench::serial_text(&rows)).map_err(io)
+                    write!(out, "{}", bench::serial_text(&b)).map_err(io)
                 }
             }
             #[cfg(not(unix))]

@@ -229,6 +229,81 @@ pub(crate) fn sleep_until_next(next: &mut std::time::Instant, period_s: f64) {
     }
 }
 
+/// Control ticks at a pace: in simulated time one period after another,
+/// in real time at the wall clock's next period (never two at once after a
+/// late one: the loop goes on from where it is).
+pub(crate) struct Pacer {
+    pace: Pace,
+    period_s: f64,
+    now_s: f64,
+    next: std::time::Instant,
+}
+
+impl Pacer {
+    pub(crate) fn new(pace: Pace, period_s: f64) -> Self {
+        let now_s = match &pace {
+            Pace::Virtual => 0.0,
+            Pace::RealTime(c) => c.now_s(),
+        };
+        Pacer {
+            pace,
+            period_s,
+            now_s,
+            next: std::time::Instant::now(),
+        }
+    }
+
+    pub(crate) fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    /// Waits for the next tick; its time.
+    pub(crate) fn next(&mut self) -> f64 {
+        match &self.pace {
+            Pace::Virtual => self.now_s += self.period_s,
+            Pace::RealTime(clock) => {
+                sleep_until_next(&mut self.next, self.period_s);
+                self.now_s = clock.now_s();
+            }
+        }
+        self.now_s
+    }
+}
+
+/// How long a run waits for the robot to answer well before it starts
+/// anyway (and its report shows what went wrong).
+const READY_WITHIN_S: f64 = 10.0;
+
+/// Ticks `command` (motion or not, as it says) until the robot has
+/// answered well for `settle_s` in a row (telemetry and no link error: a
+/// link to firmware first says hello and arms), or `READY_WITHIN_S` has
+/// passed. The time of the next tick and the last report.
+pub(crate) fn idle_until_ready(
+    control: &mut ControlLoop,
+    command: &mut OperatorCommand,
+    clock: &mut Pacer,
+    settle_s: f64,
+) -> (f64, Option<ControlReport>) {
+    let mut now = clock.now_s();
+    let begin_s = now;
+    let mut ready_since = None;
+    loop {
+        command.issued_s = now;
+        let r = control.tick(now, command);
+        let good = r.drive.is_some() && r.link_error.is_none();
+        let since = if good {
+            *ready_since.get_or_insert(now)
+        } else {
+            ready_since = None;
+            now
+        };
+        now = clock.next();
+        if now - since >= settle_s - 1e-9 || now - begin_s > READY_WITHIN_S {
+            return (now, Some(r));
+        }
+    }
+}
+
 /// What a run reports as it goes.
 pub trait Progress {
     fn step(&mut self, step: &Step, of: usize, fraction: f64, left_s: f64);

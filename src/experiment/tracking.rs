@@ -5,7 +5,7 @@
 //! path as the console and `roboevi experiment tracking`) in simulated
 //! time, much faster than real time.
 
-use super::Pace;
+use super::{Pace, Pacer};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
 use crate::link::SimLink;
@@ -22,10 +22,6 @@ pub const SETTLE_S: f64 = 0.5;
 /// operator moves: the follower reaches where the strategy keeps it. Not
 /// part of the error figures or the reported duration.
 pub const PRE_ROLL_S: f64 = 0.5;
-
-/// How long a run waits for the robot to answer well before it starts
-/// anyway (and its report shows what went wrong).
-const READY_WITHIN_S: f64 = 10.0;
 
 /// One axis of a run: a velocity held over a distance (its magnitude).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -144,26 +140,8 @@ pub fn run_with(
     command.inserted = (1, retract_mm + 1.0);
     // Idle first, commanding nothing, until the robot has answered well
     // for the pre-roll (a link to firmware first says hello and arms).
-    let mut now = clock.now_s();
-    let begin_s = now;
-    let mut ready_since = None;
-    let mut last;
-    loop {
-        command.issued_s = now;
-        let r = control.tick(now, &command);
-        let good = r.drive.is_some() && r.link_error.is_none();
-        let since = if good {
-            *ready_since.get_or_insert(now)
-        } else {
-            ready_since = None;
-            now
-        };
-        last = Some(r);
-        now = clock.next();
-        if now - since >= PRE_ROLL_S - 1e-9 || now - begin_s > READY_WITHIN_S {
-            break;
-        }
-    }
+    let (mut now, last) =
+        super::idle_until_ready(&mut control, &mut command, &mut clock, PRE_ROLL_S);
     let start_s = now;
     let (ideal0, truth0, handovers_before) = last
         .as_ref()
@@ -296,47 +274,6 @@ pub fn run_with(
         duration_s: t,
         travel_mm: actual.trans,
         travel_deg: actual.rot,
-    }
-}
-
-/// Control ticks at a pace: in simulated time one period after another,
-/// in real time at the wall clock's next period (never two at once after a
-/// late one: the loop goes on from where it is).
-struct Pacer {
-    pace: Pace,
-    period_s: f64,
-    now_s: f64,
-    next: std::time::Instant,
-}
-
-impl Pacer {
-    fn new(pace: Pace, period_s: f64) -> Self {
-        let now_s = match &pace {
-            Pace::Virtual => 0.0,
-            Pace::RealTime(c) => c.now_s(),
-        };
-        Pacer {
-            pace,
-            period_s,
-            now_s,
-            next: std::time::Instant::now(),
-        }
-    }
-
-    fn now_s(&self) -> f64 {
-        self.now_s
-    }
-
-    /// Waits for the next tick; its time.
-    fn next(&mut self) -> f64 {
-        match &self.pace {
-            Pace::Virtual => self.now_s += self.period_s,
-            Pace::RealTime(clock) => {
-                super::sleep_until_next(&mut self.next, self.period_s);
-                self.now_s = clock.now_s();
-            }
-        }
-        self.now_s
     }
 }
 

@@ -10,6 +10,7 @@
 //! reference by more than 0.1 mm or 0.3 deg; the **shortfall** is what it
 //! lags by at the end of the run, per axis.
 
+use super::{Pace, Pacer};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
 use crate::link::SimLink;
@@ -148,10 +149,27 @@ pub fn run_case_traced(
     strategy: StrategyName,
     change: &Change,
     phase: f64,
-    mut trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
+    trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
 ) -> Case {
     let mut config = config.clone();
     config.drive.strategy = strategy;
+    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+    run_case_with(&config, control, Pace::Virtual, change, phase, trace)
+}
+
+/// `run_case_traced` on any control loop (its configuration `config`, the
+/// strategy that of `config`), at either pace: in real time over a link to
+/// firmware the lag is measured on the console's own estimate, and the
+/// case starts once the robot answers.
+pub fn run_case_with(
+    config: &Config,
+    mut control: ControlLoop,
+    pace: Pace,
+    change: &Change,
+    phase: f64,
+    mut trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
+) -> Case {
+    let strategy = config.drive.strategy;
     let period = config.control_period_s();
     let limits = PerAxis::new(
         config.translation.velocity_limit_mm_s,
@@ -161,8 +179,13 @@ pub fn run_case_traced(
         config.translation.acceleration_mm_s2,
         config.rotation.acceleration_deg_s2,
     );
-    let mut control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
-    let change_at = SETTLE_S + phase * cycle_s(&config, change.before, limits);
+    let mut clock = Pacer::new(pace, period);
+    let mut command = OperatorCommand::halt(clock.now_s());
+    command.halt = false;
+    // Inserted far enough that no run retracts it to its limit.
+    command.inserted = (1, INSERTED_MM);
+    let (t0, _) = super::idle_until_ready(&mut control, &mut command, &mut clock, 0.2);
+    let change_at = t0 + SETTLE_S + phase * cycle_s(config, change.before, limits);
     let jog = |v: PerAxis<f64>, since_s: f64| PerAxis {
         trans: AxisJog {
             velocity: v.trans * limits.trans,
@@ -177,11 +200,7 @@ pub fn run_case_traced(
             exact: false,
         },
     };
-    let mut command = OperatorCommand::halt(0.0);
-    command.halt = false;
-    command.jog = jog(change.before, 0.0);
-    // Inserted far enough that no run retracts it to its limit.
-    command.inserted = (1, INSERTED_MM);
+    command.jog = jog(change.before, t0);
     // The segments after the change: (start, velocity as a fraction).
     let mut segments = Vec::new();
     let mut t = change_at;
@@ -190,10 +209,10 @@ pub fn run_case_traced(
         t += d;
     }
     let end_s = t + AFTER_S;
-    let mut now = 0.0;
+    let mut now = t0;
     let mut reference: Option<(PerAxis<f64>, PerAxis<f64>)> = None;
     let mut segment = 0;
-    let mut stalled_periods = 0u32;
+    let mut stalled_s = 0.0;
     let mut lag = PerAxis::new(0.0, 0.0);
     let mut faults = 0;
     while now < end_s {
@@ -204,6 +223,9 @@ pub fn run_case_traced(
         command.issued_s = now;
         let report = control.tick(now, &command);
         faults += report.faults.len();
+        let next = clock.next();
+        // In real time the periods vary: the reference moves on by each.
+        let dt = next - now;
         let truth = report.truth.unwrap_or(report.instrument);
         if segment > 0 {
             let (x, v) = reference.get_or_insert((truth, report.instrument_velocity));
@@ -212,26 +234,26 @@ pub fn run_case_traced(
                 l
             });
             if Axis::ALL.iter().any(|&a| lag[a].abs() > STALL_LAG[a]) {
-                stalled_periods += 1;
+                stalled_s += dt;
             }
             trace(&report, lag);
             // The reference moves on at the acceleration-limited command.
             let target = segments[segment - 1].1;
             for a in Axis::ALL {
                 let goal = target[a] * limits[a];
-                let dv = (goal - v[a]).clamp(-accel[a] * period, accel[a] * period);
+                let dv = (goal - v[a]).clamp(-accel[a] * dt, accel[a] * dt);
                 let v0 = v[a];
                 v[a] += dv;
-                x[a] += 0.5 * (v0 + v[a]) * period;
+                x[a] += 0.5 * (v0 + v[a]) * dt;
             }
         }
-        now += period;
+        now = next;
     }
     Case {
         strategy: strategy.as_str(),
         change: change.name.clone(),
         phase,
-        stall_ms: (f64::from(stalled_periods) * period * 1e6).round() / 1e3,
+        stall_ms: (stalled_s * 1e6).round() / 1e3,
         shortfall_mm: lag.trans.abs(),
         shortfall_deg: lag.rot.abs(),
         faults,
