@@ -424,8 +424,16 @@ impl ControlLoop {
     fn follow_instrument(&mut self, telemetry: Option<&Telemetry>) -> PerAxis<f64> {
         let mut velocity = PerAxis::new(0.0, 0.0);
         if let (Some(tel), Some(prev)) = (telemetry, &self.last_telemetry) {
+            let clamped_in = |t: &Telemetry, c: CartId| t.carts[c].grip == GripState::Clamped;
+            let throughout = |c: CartId| clamped_in(tel, c) && clamped_in(prev, c);
+            // A handover can finish inside one period (a firmware faster
+            // than the loop: one cart clamped at its start, the other at its
+            // end, no cart clamped at both). One gripper held at every
+            // instant and the two carts moved alike then, so the carts
+            // clamped at either end carried it.
+            let none_throughout = !CartId::ALL.iter().any(|&c| throughout(c));
             let held = |c: CartId| {
-                tel.carts[c].grip == GripState::Clamped && prev.carts[c].grip == GripState::Clamped
+                throughout(c) || (none_throughout && (clamped_in(tel, c) || clamped_in(prev, c)))
             };
             let n = CartId::ALL.iter().filter(|&&c| held(c)).count();
             if n > 0 {

@@ -198,3 +198,56 @@ fn the_rate_after_a_stall_counts_the_steps_of_the_last_second() {
     assert_eq!(r.rate_hz, 2.0);
     assert!(r.worst_period_s > 2.9);
 }
+
+/// A link that replays telemetry frames, one per read, and accepts every
+/// setpoint.
+struct Frames(std::collections::VecDeque<Telemetry>);
+impl Link for Frames {
+    fn name(&self) -> String {
+        "FRAMES".into()
+    }
+    fn read(&mut self, _now_s: f64) -> Result<Telemetry, crate::link::LinkError> {
+        let t = self.0.front().copied().expect("a frame");
+        if self.0.len() > 1 {
+            self.0.pop_front();
+        }
+        Ok(t)
+    }
+    fn write(&mut self, _: &crate::robot::Setpoint, _: f64) -> Result<(), crate::link::LinkError> {
+        Ok(())
+    }
+}
+
+/// A handover that finishes inside one control period (cart B clamping
+/// at its start and clamped at its end, cart A clamped at its start and
+/// releasing at its end: no cart clamped at both) still moves the
+/// instrument's estimate by what the carts moved, as a firmware faster
+/// than the loop reports it.
+#[test]
+fn odometry_keeps_a_handover_inside_one_period() {
+    let c = Config::default();
+    let frame = |t: f64, a: (f64, GripState), b: (f64, GripState)| {
+        let mut tel = SimLink::new(&c).read(0.0).unwrap();
+        tel.time_s = t;
+        for (cart, (x, grip)) in [(CartId::A, a), (CartId::B, b)] {
+            tel.carts[cart].axes.trans.position = x;
+            tel.carts[cart].axes.trans.velocity = 10.0;
+            tel.carts[cart].grip = grip;
+        }
+        tel
+    };
+    use GripState::*;
+    let frames = [
+        frame(0.000, (1.00, Clamped), (-2.00, Clamping)),
+        frame(0.005, (1.05, Releasing), (-1.95, Clamped)),
+        frame(0.010, (1.10, Releasing), (-1.90, Clamped)),
+    ];
+    let mut ctl = ControlLoop::new(&c, Box::new(Frames(frames.into_iter().collect())));
+    let mut r = None;
+    for k in 0..3 {
+        let t = 0.005 * k as f64;
+        r = Some(ctl.tick(t, &OperatorCommand::halt(t)));
+    }
+    let moved = r.unwrap().instrument.trans;
+    assert!((moved - 0.10).abs() < 1e-9, "estimate moved {moved} mm");
+}
