@@ -72,6 +72,8 @@ struct Plan {
     offsets: PerAxis<f64>,
     /// Home behind the centre per axis at rest.
     rest_offsets: PerAxis<f64>,
+    /// The shortest cycle at the command itself.
+    cycle_now_s: f64,
 }
 
 /// Slack on the planned cycle: the follower's home leaves this fraction
@@ -118,6 +120,7 @@ impl Adaptive {
             speeds,
             offsets,
             rest_offsets,
+            cycle_now_s: cycle_s(v.map(|_, x| x.abs()), d),
         };
         self.planned = Some((v, *d, plan));
         plan
@@ -181,15 +184,7 @@ pub(crate) fn release_point(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 
 /// Whole control steps before `cart`, moving at `v`, reaches its release
 /// point on the axis that gets there first (None: no axis moves).
 fn steps_left(cart: &CartTelemetry, v: PerAxis<f64>, d: &DriveParams) -> Option<f64> {
-    Axis::ALL
-        .iter()
-        .filter(|&&a| v[a].abs() > MOVING)
-        .map(|&a| {
-            let speed = v[a].abs();
-            let room = release_point(&d.axes[a], d, speed) - v[a].signum() * cart.axes[a].position;
-            (room / (speed * d.control_period_s)).floor()
-        })
-        .reduce(f64::min)
+    steps_left_planned(cart, v, PerAxis::new(0.0, 0.0), d)
 }
 
 /// `steps_left`, to the release point of the planned speed where that is
@@ -309,6 +304,7 @@ impl Strategy for Adaptive {
             speeds: plan,
             offsets,
             rest_offsets,
+            cycle_now_s,
         } = self.plan(v, d);
         let lead_v = instrument_velocity(v, tel, self.leader, d);
 
@@ -374,7 +370,6 @@ impl Strategy for Adaptive {
         let can_lead_after_clamp = steps_left(&at_clamp, v, d).is_none_or(|left| left > 2.0);
         // Room ahead, from where a cart clamps, for a whole cycle at the
         // command (less the ramp and clamp already behind it there).
-        let cycle_now_s = cycle_s(v.map(|_, x| x.abs()), d);
         let roomy = |cart: &CartTelemetry| {
             Axis::ALL.iter().all(|&a| {
                 let speed = v[a].abs();
@@ -392,8 +387,13 @@ impl Strategy for Adaptive {
         // Timed both on the command and as if it were already at the
         // planned speed (a leader relieved in time for that is relieved in
         // time for a speed-up during the handover): whichever is due first.
-        let v_plan = v.map(|a, va| va.signum() * plan[a].max(va.abs()));
-        let v_plan = v_plan.map(|a, vp| if v[a].abs() > MOVING { vp } else { 0.0 });
+        let v_plan = v.map(|a, va| {
+            if va.abs() > MOVING {
+                va.signum() * plan[a].max(va.abs())
+            } else {
+                0.0
+            }
+        });
         let margin = |cart: &CartTelemetry, rest: bool| {
             let from = if rest { at_rest(cart) } else { *cart };
             [

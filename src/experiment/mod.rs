@@ -234,7 +234,7 @@ pub(crate) fn sleep_until_next(next: &mut std::time::Instant, period_s: f64) {
 /// late one: the loop goes on from where it is).
 pub(crate) struct Pacer {
     pace: Pace,
-    period_s: f64,
+    pub(crate) period_s: f64,
     now_s: f64,
     next: std::time::Instant,
 }
@@ -330,22 +330,14 @@ pub type MakeControl<'a> = dyn FnMut(usize) -> Result<ControlLoop, String> + 'a;
 /// One control tick at the pace's next time: the command re-issued, the
 /// report recorded.
 struct Ticker<'a> {
-    pace: Pace,
-    period: f64,
-    next_tick: std::time::Instant,
+    clock: Pacer,
     now: f64,
     recorder: Option<&'a mut Recorder>,
 }
 
 impl Ticker<'_> {
     fn tick(&mut self, control: &mut ControlLoop, command: &mut OperatorCommand) -> ControlReport {
-        match &self.pace {
-            Pace::Virtual => self.now += self.period,
-            Pace::RealTime(clock) => {
-                sleep_until_next(&mut self.next_tick, self.period);
-                self.now = clock.now_s();
-            }
-        }
+        self.now = self.clock.next();
         command.issued_s = self.now;
         let report = control.tick(self.now, command);
         if let Some(r) = self.recorder.as_deref_mut() {
@@ -388,14 +380,10 @@ pub fn run(
 ) -> Run {
     let total_s: f64 = steps.iter().map(Step::duration_s).sum();
     let mut done_s = 0.0;
-    let now = match &pace {
-        Pace::Virtual => 0.0,
-        Pace::RealTime(c) => c.now_s(),
-    };
+    let clock = Pacer::new(pace, 0.0);
+    let now = clock.now_s();
     let mut t = Ticker {
-        pace,
-        period: 0.0,
-        next_tick: std::time::Instant::now(),
+        clock,
         now,
         recorder,
     };
@@ -416,7 +404,7 @@ pub fn run(
             }
             match make_control(step.instrument_index) {
                 Ok(c) => {
-                    t.period = c.period_s();
+                    t.clock.period_s = c.period_s();
                     control = Some((step.instrument_index, c));
                 }
                 Err(e) => {
