@@ -427,13 +427,18 @@ impl ControlLoop {
             let clamped_in = |t: &Telemetry, c: CartId| t.carts[c].grip == GripState::Clamped;
             let throughout = |c: CartId| clamped_in(tel, c) && clamped_in(prev, c);
             // A handover can finish inside one period (a firmware faster
-            // than the loop: one cart clamped at its start, the other at its
-            // end, no cart clamped at both). One gripper held at every
-            // instant and the two carts moved alike then, so the carts
-            // clamped at either end carried it.
+            // than the loop, or a loop that stalled): no cart clamped at
+            // both ends. The cart clamped at its end was closing on the
+            // instrument at its start, which a gripper only does while its
+            // cart moves with it: it carried the instrument throughout. (The
+            // cart clamped at the start may have been released and sent home
+            // meanwhile: its motion is not the instrument's.)
             let none_throughout = !CartId::ALL.iter().any(|&c| throughout(c));
             let held = |c: CartId| {
-                throughout(c) || (none_throughout && (clamped_in(tel, c) || clamped_in(prev, c)))
+                throughout(c)
+                    || (none_throughout
+                        && clamped_in(tel, c)
+                        && prev.carts[c].grip == GripState::Clamping)
             };
             let n = CartId::ALL.iter().filter(|&&c| held(c)).count();
             if n > 0 {

@@ -221,8 +221,9 @@ impl Link for Frames {
 /// A handover that finishes inside one control period (cart B clamping
 /// at its start and clamped at its end, cart A clamped at its start and
 /// releasing at its end: no cart clamped at both) still moves the
-/// instrument's estimate by what the carts moved, as a firmware faster
-/// than the loop reports it.
+/// instrument's estimate by what cart B moved, as a firmware faster than
+/// the loop reports it; a cart released meanwhile (free, on its way home)
+/// does not count.
 #[test]
 fn odometry_keeps_a_handover_inside_one_period() {
     let c = Config::default();
@@ -241,13 +242,23 @@ fn odometry_keeps_a_handover_inside_one_period() {
         frame(0.000, (1.00, Clamped), (-2.00, Clamping)),
         frame(0.005, (1.05, Releasing), (-1.95, Clamped)),
         frame(0.010, (1.10, Releasing), (-1.90, Clamped)),
+        frame(0.015, (1.15, Clamping), (-1.85, Clamped)),
+        // A stalled period: the next handover done inside it, A clamped,
+        // B released and on its way home.
+        frame(0.060, (1.60, Clamped), (-3.00, Released)),
     ];
     let mut ctl = ControlLoop::new(&c, Box::new(Frames(frames.into_iter().collect())));
-    let mut r = None;
-    for k in 0..3 {
-        let t = 0.005 * k as f64;
-        r = Some(ctl.tick(t, &OperatorCommand::halt(t)));
+    let mut moved = Vec::new();
+    for t in [0.0, 0.005, 0.010, 0.015, 0.060] {
+        moved.push(ctl.tick(t, &OperatorCommand::halt(t)).instrument.trans);
     }
-    let moved = r.unwrap().instrument.trans;
-    assert!((moved - 0.10).abs() < 1e-9, "estimate moved {moved} mm");
+    assert!(
+        (moved[2] - 0.10).abs() < 1e-9,
+        "estimate moved {moved:?} mm"
+    );
+    // 0.015 -> 0.060: only A carried it (+0.45 mm), not B's return.
+    assert!(
+        (moved[4] - 0.60).abs() < 1e-9,
+        "estimate moved {moved:?} mm"
+    );
 }
