@@ -14,5 +14,6 @@ pub mod input;
 pub mod link;
 pub mod protocol;
 pub mod record;
+pub mod remote;
 pub mod robot;
 pub mod sim;

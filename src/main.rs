@@ -66,12 +66,31 @@ fn console(cli: &Cli) -> ExitCode {
         }
     };
     use roboevi::console::terminal::LinkChoice;
-    let choice = match &cli.port {
-        Some(path) => LinkChoice::Serial {
+    let choice = match (&cli.port, &cli.connect) {
+        (Some(path), _) => LinkChoice::Serial {
             path: path.clone(),
             baud: cli.baud,
         },
-        None => LinkChoice::Sim,
+        (None, Some(endpoint)) => {
+            use roboevi::remote::Role;
+            if let Err(e) = roboevi::remote::check_endpoint(endpoint) {
+                eprintln!("roboevi: --connect: {e}");
+                return ExitCode::from(2);
+            }
+            LinkChoice::Remote(roboevi::remote::ConnectOptions {
+                endpoint: endpoint.clone(),
+                robot: cli.robot.clone(),
+                role: if cli.observe {
+                    Role::Observer
+                } else if cli.bedside {
+                    Role::Bedside
+                } else {
+                    Role::Remote
+                },
+                answer_within: std::time::Duration::from_secs(5),
+            })
+        }
+        (None, None) => LinkChoice::Sim,
     };
     let record = match cli.record_dir() {
         Ok(r) => r,

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 /// The floors, lowest first. A module may use its own floor and those
 /// before it.
-const FLOORS: [&str; 13] = [
+const FLOORS: [&str; 14] = [
     "robot",
     "protocol",
     "input",
@@ -17,6 +17,7 @@ const FLOORS: [&str; 13] = [
     "link",
     "control",
     "record",
+    "remote",
     "experiment",
     "console",
     "cli",

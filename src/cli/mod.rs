@@ -3,6 +3,7 @@
 pub mod bench;
 mod experiment;
 mod limits;
+pub mod serve;
 
 use crate::config::{Config, ConfigError, StrategyName};
 use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
@@ -48,6 +49,24 @@ pub struct Cli {
     /// directory, roboevi/recordings)
     #[arg(long, value_name = "DIR", conflicts_with = "no_record")]
     pub record_dir: Option<PathBuf>,
+
+    /// Open the console on a robot node (`roboevi serve`) at this endpoint
+    /// (tcp/HOST:PORT) instead of driving a robot from this process
+    #[arg(long, value_name = "ENDPOINT", conflicts_with = "port")]
+    pub connect: Option<String>,
+
+    /// With --connect: read-only (this console's E-STOP still stops the robot)
+    #[arg(long, requires = "connect")]
+    pub observe: bool,
+
+    /// With --connect: this is the bedside console, which takes control
+    /// from a remote one
+    #[arg(long, requires = "connect", conflicts_with = "observe")]
+    pub bedside: bool,
+
+    /// With --connect: the robot's name on the node
+    #[arg(long, value_name = "NAME", default_value = crate::remote::DEFAULT_ROBOT, requires = "connect")]
+    pub robot: String,
 
     #[command(subcommand)]
     pub command: Option<Command>,
@@ -103,6 +122,9 @@ pub enum Command {
     /// simulator, in simulated time, every invariant checked at every
     /// simulator substep; exits 1 on any violation
     Soak(SoakArgs),
+    /// The robot node: drive the robot (serial, or the simulator) for
+    /// consoles that connect over the network (`roboevi --connect`)
+    Serve(serve::ServeArgs),
 }
 
 #[derive(Args, Debug)]
@@ -339,6 +361,20 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Remote operation: a robot node in its own process (`roboevi
+    /// serve`) and a console's network side here, over loopback: command
+    /// to node setpoint latency, round trip, CPU
+    Remote {
+        /// How long to measure
+        #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = positive)]
+        seconds: f64,
+        /// Command frames per second
+        #[arg(long, value_name = "HZ", default_value_t = 100.0, value_parser = positive)]
+        rate_hz: f64,
+        /// Print one JSON object
+        #[arg(long)]
+        json: bool,
+    },
     /// The tracking protocol over the serial link to `roboevi firmware-sim`
     /// (started here, once per firmware cycle), in real time: translation
     /// through real handovers, with the link's own delays
@@ -544,6 +580,26 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
                 serde_json::to_string(&t).unwrap_or_default()
             } else {
                 crate::experiment::transients::text(&t)
+            };
+            writeln!(out, "{text}").map_err(io)
+        }
+        Some(Command::Serve(args)) => serve::serve(&config, args, out),
+        Some(Command::Bench {
+            which:
+                BenchCommand::Remote {
+                    seconds,
+                    rate_hz,
+                    json,
+                },
+        }) => {
+            let exe = std::env::current_exe()
+                .map_err(|e| CliError::Runtime(format!("cannot find this program: {e}")))?;
+            let b =
+                crate::remote::bench::run(&exe, *seconds, *rate_hz).map_err(CliError::Runtime)?;
+            let text = if *json {
+                serde_json::to_string(&b).unwrap_or_default()
+            } else {
+                crate::remote::bench::text(&b)
             };
             writeln!(out, "{text}").map_err(io)
         }

@@ -425,7 +425,12 @@ pub struct Session {
 /// The robot the console drives.
 pub enum LinkChoice {
     Sim,
-    Serial { path: String, baud: u32 },
+    Serial {
+        path: String,
+        baud: u32,
+    },
+    /// A robot node elsewhere (`roboevi serve`).
+    Remote(crate::remote::ConnectOptions),
 }
 
 pub fn run_console(
@@ -437,11 +442,12 @@ pub fn run_console(
     let clock = Clock::start();
     // The link first: a robot that does not answer, or answers wrongly, is
     // refused with its reason before anything else.
-    let link: Box<dyn crate::link::Link> = match choice {
-        LinkChoice::Sim => Box::new(SimLink::new(config)),
-        LinkChoice::Serial { path, baud } => Box::new(crate::link::serial::SerialLink::connect(
-            &path, baud, config, clock,
-        )?),
+    let link: Option<Box<dyn crate::link::Link>> = match &choice {
+        LinkChoice::Sim => Some(Box::new(SimLink::new(config))),
+        LinkChoice::Serial { path, baud } => Some(Box::new(
+            crate::link::serial::SerialLink::connect(path, *baud, config, clock)?,
+        )),
+        LinkChoice::Remote(_) => None,
     };
     if !io::stdout().is_terminal() || !io::stdin().is_terminal() {
         return Err("the console needs a terminal on stdin and stdout; for a headless run use `roboevi sim`".into());
@@ -461,8 +467,12 @@ pub fn run_console(
         }
     };
 
-    let control = ControlLoop::new(config, link);
-    let link_name = control.link_name();
+    let control = link.map(|link| ControlLoop::new(config, link));
+    let link_name = match (&control, &choice) {
+        (Some(c), _) => c.link_name(),
+        (None, LinkChoice::Remote(o)) => format!("node {} {}", o.robot, o.endpoint),
+        (None, _) => String::new(),
+    };
     // The recording before the robot can move: a session that cannot be
     // recorded does not start (the operator asked for a recording).
     let recorder = match record {
@@ -481,20 +491,29 @@ pub fn run_console(
     let mailbox = Arc::new(Mailbox::default());
     let latch = StopLatch::new();
     let (wake, boxed) = (tx.clone(), mailbox.clone());
-    let control: Box<dyn ControlSeam> = Box::new(ControlThread::spawn(
-        control,
-        clock,
-        latch.clone(),
-        move |r| {
-            if boxed.put(r) {
-                return !matches!(
-                    wake.try_send(UiEvent::Wake),
-                    Err(TrySendError::Disconnected(_))
-                );
-            }
-            true
-        },
-    ));
+    let deliver = move |r| {
+        if boxed.put(r) {
+            return !matches!(
+                wake.try_send(UiEvent::Wake),
+                Err(TrySendError::Disconnected(_))
+            );
+        }
+        true
+    };
+    // The bedside console's control loop in this process, or a robot
+    // node's behind the same seam.
+    let control: Box<dyn ControlSeam> = match (control, choice) {
+        (Some(control), _) => {
+            Box::new(ControlThread::spawn(control, clock, latch.clone(), deliver))
+        }
+        (None, LinkChoice::Remote(opts)) => Box::new(crate::remote::RemoteSeam::connect(
+            &opts,
+            clock,
+            latch.clone(),
+            deliver,
+        )?),
+        (None, _) => return Err("no robot to drive".into()),
+    };
     if let Err(e) = spawn_signal_thread(mailbox.clone(), tx.clone(), latch.clone()) {
         control.shutdown();
         return Err(format!("cannot handle signals: {e}"));

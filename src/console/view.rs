@@ -32,22 +32,28 @@ impl Widget for &Model {
         }
         let mid_h = ((area.height - 9) / 3).max(8);
         let health = self.report.as_ref().and_then(|r| r.link_health);
+        let node = self.report.as_ref().and_then(|r| r.remote.as_ref());
         let [status, carts, mid, chart, footer] = Layout::vertical([
-            Constraint::Length(1 + u16::from(health.is_some())),
+            Constraint::Length(1 + u16::from(health.is_some()) + u16::from(node.is_some())),
             Constraint::Length(7),
             Constraint::Length(mid_h),
             Constraint::Min(6),
             Constraint::Length(1),
         ])
         .areas(area);
-        match health {
-            Some(h) => {
-                let [top, wire] =
-                    Layout::vertical([Constraint::Length(1), Constraint::Length(1)]).areas(status);
-                status_bar(self, top, buf);
-                link_health_line(self, &h, wire, buf);
-            }
-            None => status_bar(self, status, buf),
+        let line = |i: u16| Rect {
+            y: status.y + i,
+            height: 1,
+            ..status
+        };
+        status_bar(self, line(0), buf);
+        let mut next = 1;
+        if let Some(v) = node {
+            node_line(self, v, line(next), buf);
+            next += 1;
+        }
+        if let Some(h) = health {
+            link_health_line(self, &h, line(next), buf);
         }
         let [a, b] =
             Layout::horizontal([Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)]).areas(carts);
@@ -174,6 +180,55 @@ fn trial_label(m: &Model, wide: bool) -> String {
         clock(m.trials.time_limit_s),
         a.branch_insertions
     )
+}
+
+/// A robot node's view: who holds control, its state, the round trip and
+/// the operator loop.
+fn node_line(m: &Model, v: &crate::control::RemoteView, area: Rect, buf: &mut Buffer) {
+    use crate::control::OperatingState;
+    let t = &m.theme;
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
+    let control = match (&v.holder, v.holds_control, v.observer) {
+        (_, true, _) => "control: this console".to_string(),
+        (Some(h), false, true) => format!("observing; control: {h}"),
+        (Some(h), false, false) => format!("control: {h} (read-only here)"),
+        (None, _, true) => "observing; control: nobody".to_string(),
+        (None, _, false) => "control: nobody".to_string(),
+    };
+    let name = match v.state {
+        OperatingState::Enabled => "ENABLED",
+        OperatingState::Paused => "PAUSED",
+        OperatingState::Fault => "FAULT",
+    };
+    let state = match (v.state, &v.hold) {
+        (OperatingState::Enabled, _) | (_, None) => name.to_string(),
+        (_, Some(why)) => format!("{name}: {why}"),
+    };
+    let mut spans = vec![
+        Span::styled(" NODE ", t.title()),
+        Span::raw(format!(" {control}  ")),
+        Span::styled(
+            format!(" {state} "),
+            if v.state == OperatingState::Enabled {
+                Style::new()
+            } else {
+                t.alarm()
+            },
+        ),
+        Span::raw(format!(
+            "  round trip {} ms  loop {} ms  {} consoles",
+            ms(v.rtt_ms),
+            ms(v.loop_age_ms),
+            v.present.len()
+        )),
+    ];
+    if v.speed_scale < 1.0 {
+        spans.push(Span::styled(
+            format!("  SPEED x{:.1}: slow link ", v.speed_scale),
+            t.alarm(),
+        ));
+    }
+    Paragraph::new(Line::from(spans)).render(area, buf);
 }
 
 fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mut Buffer) {

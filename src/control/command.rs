@@ -85,6 +85,14 @@ pub struct OperatorCommand {
     /// referenced, nothing moves without it).
     #[serde(default)]
     pub reference: bool,
+    /// The operator's E-STOP is latched (the in-process loop halts on
+    /// `halt` and `disable`; a robot node also stops for any console's).
+    #[serde(default)]
+    pub estop: bool,
+    /// Counts the operator's resumes from HOLD: a robot node leaves its own
+    /// HOLD only on a new value, sent with the motion input released.
+    #[serde(default)]
+    pub resume_seq: u64,
 }
 
 impl OperatorCommand {
@@ -101,6 +109,8 @@ impl OperatorCommand {
             wiggle: None,
             arm_seq: 0,
             inserted: (0, 0.0),
+            estop: false,
+            resume_seq: 0,
         }
     }
 

@@ -14,7 +14,7 @@ mod seam;
 mod thread;
 
 pub use command::{AxisJog, COMMAND_TTL_S, OperatorCommand, Wiggle};
-pub use report::{ControlReport, Timing};
+pub use report::{ControlReport, OperatingState, RemoteView, Timing};
 pub use seam::ControlSeam;
 pub use thread::{ControlThread, PANIC_HALT, StopLatch, keep_time};
 
@@ -255,6 +255,7 @@ impl ControlLoop {
             at_rest,
             link_health: self.link.health(now_s),
             timing: None,
+            remote: None,
         }
     }
 

@@ -47,6 +47,63 @@ pub struct ControlReport {
     /// stepped by something else, a test or a replay).
     #[serde(default)]
     pub timing: Option<Timing>,
+    /// The robot node's view when the control loop runs elsewhere (a
+    /// console connected to `roboevi serve`): who holds control, the node's
+    /// own HOLD, the round trip.
+    #[serde(default)]
+    pub remote: Option<RemoteView>,
+}
+
+/// A robot node's operating state, as CRTK names it: HOLD is `Paused`
+/// (power on, no motion, an explicit resume needed), an E-STOP `Fault`.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum OperatingState {
+    Enabled,
+    #[default]
+    Paused,
+    Fault,
+}
+
+/// What a console connected to a robot node shows of it.
+#[derive(
+    Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+pub struct RemoteView {
+    /// The node's robot name and the endpoint the console reached it on.
+    pub robot: String,
+    pub endpoint: String,
+    /// This console's id and whether it holds the control lease.
+    pub console: String,
+    pub holds_control: bool,
+    /// Observing: read-only (its E-STOP still stops the robot).
+    pub observer: bool,
+    /// The lease holder (console id and role), if any.
+    pub holder: Option<String>,
+    pub state: OperatingState,
+    /// Why the node holds, while it does.
+    pub hold: Option<String>,
+    /// Counts the node's HOLDs: a new one holds this console too.
+    pub holds: u64,
+    /// Command round trip (console -> node -> console), ms.
+    pub rtt_ms: Option<f64>,
+    /// Age of the state the operator saw when the node last heard from the
+    /// holder (the operator loop), ms.
+    pub loop_age_ms: Option<f64>,
+    /// The node's speed scale (1, or 0.5 on a slow operator loop).
+    pub speed_scale: f64,
+    /// Consoles present (liveliness), ids.
+    pub present: Vec<String>,
 }
 
 /// What the control thread was granted to keep its period on a loaded

@@ -111,6 +111,11 @@ impl StopLatch {
             || self.estops_read.load(Ordering::SeqCst) > self.estops_seen.load(Ordering::SeqCst)
     }
 
+    /// An E-STOP was read that the console has not taken in yet.
+    pub fn estop_pending(&self) -> bool {
+        self.estops_read.load(Ordering::SeqCst) > self.estops_seen.load(Ordering::SeqCst)
+    }
+
     /// Input was dropped before the console could take it in.
     pub fn input_lost(&self) {
         self.input_lost.store(true, Ordering::SeqCst);
@@ -142,10 +147,24 @@ impl ControlThread {
     /// As `spawn`; `realtime` asks for real-time scheduling and locked
     /// memory first (`keep_time`).
     pub fn spawn_with(
+        control: ControlLoop,
+        clock: Clock,
+        latch: Arc<StopLatch>,
+        realtime: bool,
+        deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
+    ) -> Self {
+        Self::spawn_sourced(control, clock, latch, realtime, |_, c| c, deliver)
+    }
+
+    /// As `spawn_with`; every step, `source(now_s, sent)` turns the command
+    /// last sent into the one in force (a robot node's gate: lease, stream
+    /// and loop ages, its own HOLD), on this thread, before the stops below.
+    pub fn spawn_sourced(
         mut control: ControlLoop,
         clock: Clock,
         latch: Arc<StopLatch>,
         realtime: bool,
+        mut source: impl FnMut(f64, OperatorCommand) -> OperatorCommand + Send + 'static,
         mut deliver: impl FnMut(ControlReport) -> bool + Send + 'static,
     ) -> Self {
         let command = Arc::new(Mutex::new(OperatorCommand::halt(clock.now_s())));
@@ -166,10 +185,11 @@ impl ControlThread {
                     next += period;
                     let now = clock.now_s();
                     let stopping = stop_flag.load(Ordering::Relaxed);
-                    let mut command = match cmd.lock() {
+                    let sent = match cmd.lock() {
                         Ok(c) => *c,
                         Err(p) => *p.into_inner(),
                     };
+                    let mut command = source(now, sent);
                     if stopping || PANIC_HALT.load(Ordering::Relaxed) || latch.halting() {
                         // Halt, keeping what the command says of the loaded
                         // instrument and of an exchange.

@@ -2,6 +2,8 @@
 //! binary uses its own part of them.
 #![allow(dead_code)]
 
+pub mod terminal;
+
 use roboevi::config::Config;
 use roboevi::control::ControlLoop;
 use roboevi::experiment::{self, Pace, Protocol, Truth};

@@ -175,6 +175,8 @@ impl Model {
             // control thread's shutdown), the prompt does not.
             disable: self.stops.estop || self.stops.hold,
             reference: self.referencing.is_some(),
+            estop: self.stops.estop,
+            resume_seq: self.resume_seq,
         }
     }
 

@@ -284,6 +284,9 @@ impl Model {
             self.log(now_s, Severity::Info, "re-armed".into());
         }
         self.stops.hold = !self.stops.hold;
+        if !self.stops.hold {
+            self.resume_seq += 1;
+        }
         // Into HOLD and out of it: the stick must be centred again
         // before it commands anything.
         self.stop_motion(now_s, "hold");

@@ -215,6 +215,8 @@ pub struct Model {
     pub instrument: usize,
     zero_seq: u64,
     arm_seq: u64,
+    /// Counts the resumes from HOLD (a robot node's HOLD ends on one).
+    resume_seq: u64,
     pub pending: Option<Pending>,
     pub exchange: Option<ExchangeUi>,
     /// The operator confirmed referencing; the phase the drive last
@@ -281,6 +283,7 @@ impl Model {
             instrument: 0,
             zero_seq: 0,
             arm_seq: 0,
+            resume_seq: 0,
             pending: None,
             exchange: None,
             referencing: None,

@@ -14,6 +14,9 @@ pub struct Seen {
     pub stroke_short: bool,
     /// When the statistics on screen were last refreshed.
     pub stats_s: f64,
+    /// A robot node's HOLD count and lease holder, as last reported.
+    pub node_holds: u64,
+    pub node_holder: Option<String>,
 }
 
 impl Default for Seen {
@@ -24,6 +27,8 @@ impl Default for Seen {
             link_error: None,
             stroke_short: false,
             stats_s: f64::NEG_INFINITY,
+            node_holds: 0,
+            node_holder: None,
         }
     }
 }
@@ -73,6 +78,7 @@ impl Model {
         self.hold_on_faults(&r, now_s);
         self.halt_on_stale_command(&r, now_s);
         self.hold_on_link_error(&r, now_s);
+        self.follow_node(&r, now_s);
         self.chart.sample(r.time_s, r.ideal, r.instrument);
         self.follow_exchange(&r);
         // At rest, or nothing more to stop: the link is gone (the
@@ -165,6 +171,40 @@ impl Model {
                     Severity::Fault,
                     format!("fault: {f}: HOLD; {key} resumes"),
                 );
+            }
+        }
+    }
+
+    /// A robot node's HOLD holds this console too (the operator resumes it
+    /// with the hold key, which the node needs); who holds control is news.
+    fn follow_node(&mut self, r: &ControlReport, now_s: f64) {
+        let Some(v) = &r.remote else {
+            return;
+        };
+        let t = r.time_s;
+        if v.holder != self.seen.node_holder {
+            let text = match (&v.holder, v.holds_control) {
+                (_, true) => "control: this console holds it".to_string(),
+                (Some(h), false) => format!("control: held by {h} (read-only here)"),
+                (None, false) => "control: nobody holds it".to_string(),
+            };
+            self.log(t, Severity::Info, text);
+            self.seen.node_holder = v.holder.clone();
+        }
+        if v.holds > self.seen.node_holds {
+            self.seen.node_holds = v.holds;
+            let why = v.hold.clone().unwrap_or_else(|| "HOLD".into());
+            if v.holds_control && !self.stops.hold && !self.stops.estop {
+                self.stops.hold = true;
+                self.stop_motion(now_s, "node hold");
+                let key = self.keymap.label(Action::Hold);
+                self.log(
+                    t,
+                    Severity::Fault,
+                    format!("node: HOLD: {why}; {key} resumes"),
+                );
+            } else {
+                self.log(t, Severity::Warning, format!("node: HOLD: {why}"));
             }
         }
     }

@@ -130,6 +130,14 @@ impl Model {
                 "HOLD: press {} to resume",
                 self.keymap.label(Action::Hold)
             ))
+        } else if let Some(v) = self.report.as_ref().and_then(|r| r.remote.as_ref())
+            && !v.holds_control
+        {
+            Some(match (&v.holder, v.observer) {
+                (_, true) => "observing: read-only".to_string(),
+                (Some(h), false) => format!("control is held by {h}: read-only"),
+                (None, false) => "waiting for control of the robot node".to_string(),
+            })
         } else if self.quitting.is_some() {
             Some("quitting".to_string())
         } else if let Some((cols, rows)) = self.too_small() {
