@@ -158,10 +158,12 @@ fn a_remote_console_jogs_the_robot_and_an_observer_sees_it() {
     obs.wait_for("observing", Duration::from_secs(20));
     // The observer sees the robot where the controller left it.
     obs.pump(Duration::from_millis(500));
+    c.pump(Duration::from_millis(200));
     let seen = obs.number_after("depth");
+    let here = c.number_after("depth");
     assert!(
-        (seen - c.number_after("depth")).abs() < 0.5,
-        "observer {seen}, console {depth}"
+        here >= depth && (seen - here).abs() < 0.05,
+        "observer {seen}, console {here}"
     );
     // Its motion keys move nothing.
     obs.hold_key(b"w", Duration::from_millis(500));
@@ -238,6 +240,8 @@ fn a_stopped_console_holds_and_stays_held_after_it_continues() {
     let resumes = node.count("resume");
     c.signal("CONT");
     c.wait_for_mode("HOLD", Duration::from_secs(5));
+    // The screen drawn afresh after the continue.
+    c.pump(Duration::from_millis(500));
     let depth = c.number_after("depth");
     // Jogging without a resume moves nothing.
     c.hold_key(b"w", Duration::from_millis(800));
@@ -262,7 +266,7 @@ fn consoles_contend_for_control_and_the_bedside_pre_empts() {
     let mut b = connect(&node.endpoint, &[]);
     b.wait_for("(read-only here)", Duration::from_secs(20));
     b.hold_key(b"w", Duration::from_millis(300));
-    b.wait_for("control is held by remote-", Duration::from_secs(5));
+    b.wait_for("motion refused: control is held by", Duration::from_secs(5));
     assert_eq!(node.count("lease"), 1, "{:#?}", node.events());
     // The bedside console takes control: the robot holds, A is read-only.
     let mut bed = connect(&node.endpoint, &["--bedside"]);
@@ -308,6 +312,8 @@ fn an_observers_estop_stops_the_robot() {
         |e| e["detail"].as_str().unwrap().contains("E-STOP still set"),
         Duration::from_secs(5),
     );
+    // The console is held again (it left its own HOLD on the resume).
+    c.wait_for_mode("HOLD", Duration::from_secs(5));
     obs.send(b"r");
     obs.wait_for("E-STOP reset", Duration::from_secs(5));
     c.wait_for_mode("HOLD", Duration::from_secs(5));
@@ -355,6 +361,21 @@ impl Proxy {
             endpoint,
             delay_ms,
             stalled,
+        }
+    }
+}
+
+impl Proxy {
+    /// Moves the delay to `ms` a millisecond per 10 ms.
+    fn ramp_to(&self, ms: u64) {
+        loop {
+            let now = self.delay_ms.load(Ordering::SeqCst);
+            if now == ms {
+                return;
+            }
+            let next = if now < ms { now + 1 } else { now - 1 };
+            self.delay_ms.store(next, Ordering::SeqCst);
+            std::thread::sleep(Duration::from_millis(10));
         }
     }
 }
@@ -413,7 +434,9 @@ fn a_slow_link_halves_the_speed_a_slower_one_and_a_stall_hold() {
     jog_past(&mut c, 1.0, Duration::from_secs(20));
     assert!(!c.screen().contains("SPEED x0.5"));
     // 150 ms each way: the operator loop is over 250 ms, the speed halved.
-    proxy.delay_ms.store(150, Ordering::SeqCst);
+    // (Raised a millisecond per 10 ms: a sudden step would also be a gap in
+    // the stream, which holds by itself.)
+    proxy.ramp_to(150);
     let holds = node.count("hold");
     c.wait_for("SPEED x0.5", Duration::from_secs(5));
     c.pump(Duration::from_secs(1));
@@ -427,11 +450,10 @@ fn a_slow_link_halves_the_speed_a_slower_one_and_a_stall_hold() {
     assert!((250.0..400.0).contains(&loop_ms), "loop {loop_ms} ms");
     // 250 ms each way: over 400 ms, HOLD.
     let before = wall_s();
-    proxy.delay_ms.store(250, Ordering::SeqCst);
+    proxy.ramp_to(250);
     hold_after(&node, before, "operator loop too slow");
     // A stall of the link for 150 ms: the stream is lost, HOLD.
-    proxy.delay_ms.store(0, Ordering::SeqCst);
-    std::thread::sleep(Duration::from_secs(1));
+    proxy.ramp_to(0);
     c.wait_for_mode("HOLD", Duration::from_secs(5));
     c.send(b"h");
     node.wait_event(

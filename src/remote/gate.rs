@@ -92,8 +92,11 @@ pub struct Gate {
     events: Vec<GateEvent>,
 }
 
+/// No motion input asserted: every jog at zero or past its deadline as of
+/// the command's issue, no oscillation.
 fn released(c: &OperatorCommand) -> bool {
-    c.jog.trans.velocity == 0.0 && c.jog.rot.velocity == 0.0 && c.wiggle.is_none()
+    let idle = |j: &crate::control::AxisJog| j.velocity == 0.0 || j.until_s <= c.issued_s;
+    idle(&c.jog.trans) && idle(&c.jog.rot) && c.wiggle.is_none()
 }
 
 impl Gate {
@@ -300,7 +303,11 @@ impl Gate {
                             self.event("resume", Some(&id), format!("resumed from: {was}"));
                         }
                         Some(why) => {
-                            self.event("refused", Some(&id), format!("resume refused: {why}"))
+                            self.event("refused", Some(&id), format!("resume refused: {why}"));
+                            // Still held: a new HOLD for the console, which
+                            // left its own on the resume.
+                            self.holds += 1;
+                            self.hold = Some(format!("resume refused: {why}"));
                         }
                     }
                 }

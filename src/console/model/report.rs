@@ -193,7 +193,10 @@ impl Model {
         }
         if v.holds > self.seen.node_holds {
             self.seen.node_holds = v.holds;
-            let why = v.hold.clone().unwrap_or_else(|| "HOLD".into());
+            // A HOLD already over (before this console connected) is not news.
+            let Some(why) = v.hold.clone() else {
+                return;
+            };
             if v.holds_control && !self.stops.hold && !self.stops.estop {
                 self.stops.hold = true;
                 self.stop_motion(now_s, "node hold");
