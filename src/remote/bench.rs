@@ -7,6 +7,8 @@
 
 use super::wire::{self, CommandFrame, Role, StateFrame, WIRE_VERSION};
 use crate::control::OperatorCommand;
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -137,7 +139,10 @@ pub fn run(exe: &Path, seconds: f64, rate_hz: f64) -> Result<RemoteBench, String
     let mut sent = Vec::with_capacity((seconds * rate_hz) as usize + 1);
     let (cpu_node0, cpu_self0) = (cpu_s(&node_pid), cpu_s("self"));
     let start = Instant::now();
-    let mut next = start;
+    // Frames at random phases of the node's control period (a fixed period
+    // here would lock onto it and measure one phase only): gaps uniform in
+    // 0.5 to 1.5 periods, the given rate on average.
+    let mut rng = StdRng::seed_from_u64(1);
     let mut seq = 0;
     while start.elapsed().as_secs_f64() < seconds {
         seq += 1;
@@ -156,8 +161,7 @@ pub fn run(exe: &Path, seconds: f64, rate_hz: f64) -> Result<RemoteBench, String
         let bytes = serde_json::to_vec(&frame).map_err(|e| e.to_string())?;
         sent.push((seq, super::wall_s()));
         let _ = publisher.put(bytes).wait();
-        next += period;
-        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        std::thread::sleep(period.mul_f64(rng.random_range(0.5..1.5)));
     }
     std::thread::sleep(Duration::from_millis(200));
     let elapsed = start.elapsed().as_secs_f64();

@@ -297,8 +297,10 @@ proptest! {
                 }
                 Op::Wait { ms } => (f64::from(ms) / 1000.0, None),
             };
+            let mut received_v = None;
             if let Some((who, f)) = frame {
                 let v = f.command.jog.trans.velocity;
+                received_v = Some(v);
                 gate.receive(f, t);
                 consoles[who].sync(&gate);
                 if gate.holder().is_some_and(|h| h.console == consoles[who].id) && consoles[who].epoch == gate.epoch {
@@ -308,7 +310,11 @@ proptest! {
             for e in gate.take_events() {
                 match e.event {
                     "hold" => resumed_since_hold = false,
-                    "resume" => resumed_since_hold = true,
+                    "resume" => {
+                        // Only a frame with the motion input released resumes.
+                        prop_assert_eq!(received_v, Some(0.0), "resumed with the input held");
+                        resumed_since_hold = true;
+                    }
                     _ => {}
                 }
             }
