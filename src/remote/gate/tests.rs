@@ -333,3 +333,53 @@ proptest! {
         }
     }
 }
+
+/// The frame as assets/REMOTE.md gives it, field for field.
+#[test]
+fn a_command_frame_is_the_json_the_spec_gives() {
+    let mut c = Console::new("remote-1-abcdef", Role::Remote);
+    let v = serde_json::to_value(c.frame(1.0, 2.5, 7)).unwrap();
+    for key in [
+        "version",
+        "console",
+        "role",
+        "epoch",
+        "seq",
+        "sent_s",
+        "seen_state_seq",
+        "release",
+        "command",
+    ] {
+        assert!(v.get(key).is_some(), "{key} in {v}");
+    }
+    assert_eq!(v["role"], "remote");
+    assert_eq!(v["version"], 1);
+    let cmd = &v["command"];
+    assert_eq!(cmd["jog"]["trans"]["velocity"], 2.5);
+    for key in ["until_s", "since_s", "exact"] {
+        assert!(cmd["jog"]["rot"].get(key).is_some(), "{key} in {cmd}");
+    }
+    assert_eq!(cmd["exchange"], "None");
+    assert_eq!(cmd["wiggle"], serde_json::Value::Null);
+    for key in [
+        "halt",
+        "issued_s",
+        "instrument",
+        "zero_seq",
+        "arm_seq",
+        "inserted",
+        "disable",
+        "reference",
+        "estop",
+        "resume_seq",
+    ] {
+        assert!(cmd.get(key).is_some(), "{key} in {cmd}");
+    }
+    // A frame written from the spec alone, defaults left out, is read.
+    let minimal = r#"{"version":1,"console":"x","role":"observer","epoch":0,"seq":1,"sent_s":0.5,
+        "seen_state_seq":0,"command":{"jog":{"trans":{"velocity":0,"until_s":0,"since_s":0,"exact":false},
+        "rot":{"velocity":0,"until_s":0,"since_s":0,"exact":false}},"halt":true,"issued_s":0.5,
+        "exchange":"None","instrument":0,"zero_seq":0,"wiggle":null,"arm_seq":0,"estop":true}}"#;
+    let f: CommandFrame = serde_json::from_str(minimal).unwrap();
+    assert!(f.command.estop && f.role == Role::Observer && !f.release);
+}
