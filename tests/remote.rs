@@ -468,3 +468,53 @@ fn a_slow_link_halves_the_speed_a_slower_one_and_a_stall_hold() {
     let delay = hold_after(&node, before, "stream lost");
     assert!(delay < 0.1, "{delay}");
 }
+
+#[test]
+fn the_node_records_its_session_and_ends_at_rest_on_sigterm() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = common::scratch("node-record");
+    let node = Node::start(&["--record-dir", dir.to_str().unwrap()]);
+    let mut c = controlling(&node, &[]);
+    jog_past(&mut c, 1.0, Duration::from_secs(20));
+    let pid = node.child.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    node.wait_event("stopped", |_| true, Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(500));
+    let files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let rec = roboevi::record::Recording::read(&files[0]).unwrap();
+    assert_eq!(rec.damage, None, "closed whole");
+    let controls: Vec<_> = rec.controls().collect();
+    assert!(controls.len() > 100, "{} control reports", controls.len());
+    let last = controls.last().unwrap();
+    assert!(last.at_rest, "at rest at the end");
+    assert!(
+        last.instrument.trans > 1.0,
+        "it moved: {}",
+        last.instrument.trans
+    );
+    let logs: Vec<String> = rec
+        .entries
+        .iter()
+        .filter_map(|s| match &s.entry {
+            roboevi::record::Entry::Log(l) => Some(l.text.clone()),
+            _ => None,
+        })
+        .collect();
+    for what in ["listening", "lease", "resume", "stopped"] {
+        assert!(
+            logs.iter().any(|l| l.contains(what)),
+            "{what} not in {logs:#?}"
+        );
+    }
+}

@@ -39,6 +39,9 @@ pub struct ServeArgs {
     /// HOLD when the operator loop is older than this
     #[arg(long, value_name = "MS", default_value_t = 400.0, value_parser = positive)]
     pub hold_loop_ms: f64,
+    /// Record the node's session (every control report and event) into DIR
+    #[arg(long, value_name = "DIR")]
+    pub record_dir: Option<std::path::PathBuf>,
     /// A controlling console not heard from for this long loses control
     #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = positive)]
     pub lease_s: f64,
@@ -71,6 +74,7 @@ impl ServeArgs {
                 ..GateConfig::default()
             },
             ros_domain: self.ros_domain,
+            record: self.record_dir.clone(),
         })
     }
 }
@@ -116,6 +120,11 @@ pub fn serve(config: &Config, args: &ServeArgs, out: &mut dyn Write) -> Result<(
     let name = ENDING
         .get(which.load(Ordering::SeqCst))
         .map_or("a stop", |(_, n)| n);
+    match &summary.recording {
+        Some((path, Ok(()))) => eprintln!("roboevi: recorded to {}", path.display()),
+        Some((path, Err(e))) => eprintln!("roboevi: recording {}: {e}", path.display()),
+        None => {}
+    }
     Err(CliError::Interrupted(format!(
         "ended by {name}: axes at rest, grips kept ({} states sent, {} dropped; {} command frames dropped)",
         summary.states, summary.states_dropped, summary.frames_dropped

@@ -379,6 +379,23 @@ impl Recorder {
     }
 
     /// A control report: it carries its own time.
+    /// A line of the session's log (a robot node's events).
+    pub fn write_event(&mut self, time_s: f64, text: &str, fault: bool) {
+        let severity = if fault {
+            events::Severity::Fault
+        } else {
+            events::Severity::Info
+        };
+        self.write(
+            Topic::Log,
+            time_s,
+            &TextBody {
+                severity: &severity,
+                text,
+            },
+        );
+    }
+
     pub fn write_report(&mut self, report: &ControlReport) {
         match serde_json::to_vec(report) {
             Ok(data) => self.push(Topic::Control, report.time_s, data),

@@ -90,6 +90,9 @@ pub struct Gate {
     loop_age_s: Option<f64>,
     refused: u64,
     events: Vec<GateEvent>,
+    /// The resume's issue time in the holder's clock: a jog begun before
+    /// it is not a fresh command and moves nothing.
+    resumed_console_s: f64,
 }
 
 /// No motion input asserted: every jog at zero or past its deadline as of
@@ -121,6 +124,7 @@ impl Gate {
             loop_age_s: None,
             refused: 0,
             events: Vec::new(),
+            resumed_console_s: f64::INFINITY,
         }
     }
 
@@ -299,6 +303,7 @@ impl Gate {
                     match why_not {
                         None => {
                             let was = self.hold.take().unwrap_or_default();
+                            self.resumed_console_s = frame.command.issued_s;
                             self.estop = false;
                             self.event("resume", Some(&id), format!("resumed from: {was}"));
                         }
@@ -394,9 +399,15 @@ impl Gate {
                 c.issued_s += offset;
                 for axis in crate::robot::Axis::ALL {
                     let j = &mut c.jog[axis];
+                    if j.since_s < self.resumed_console_s {
+                        *j = Default::default();
+                    }
                     j.until_s += offset;
                     j.since_s += offset;
                     j.velocity *= scale;
+                }
+                if c.wiggle.is_some_and(|w| w.since_s < self.resumed_console_s) {
+                    c.wiggle = None;
                 }
                 if let Some(w) = &mut c.wiggle {
                     w.since_s += offset;

@@ -31,6 +31,9 @@ pub struct ServeOptions {
     pub gate: GateConfig,
     /// The ROS 2 view (rmw_zenoh keys) in this ROS domain.
     pub ros_domain: Option<u32>,
+    /// Record the node's session (every control report, every event) into
+    /// this folder.
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// What reaches the control thread from Zenoh's threads.
@@ -48,6 +51,8 @@ const OUTGOING: usize = 64;
 /// How the node ended.
 #[derive(Debug, Default)]
 pub struct NodeSummary {
+    /// Where the node recorded, and how the recording ended.
+    pub recording: Option<(std::path::PathBuf, Result<(), String>)>,
     pub states: u64,
     pub states_dropped: u64,
     pub frames_dropped: u64,
@@ -157,6 +162,23 @@ pub fn serve(
         None => None,
     };
 
+    // The recording before the robot can move: a node asked to record that
+    // cannot does not start.
+    let recorder = match &opts.record {
+        Some(dir) => {
+            let link_name = link.name();
+            let info = crate::record::SessionInfo::new("node", config, &link_name);
+            let path = dir.join(crate::record::file_name("node", info.started_unix_s));
+            Some(Arc::new(Mutex::new(crate::record::Recorder::create(
+                &path, &info,
+            )?)))
+        }
+        None => None,
+    };
+    let record_path = recorder
+        .as_ref()
+        .and_then(|r| r.lock().ok().map(|r| r.path().to_path_buf()));
+
     // Events: printed and published off the control thread.
     let (tx_ev, rx_ev) = mpsc::channel::<Event>();
     let json = opts.json;
@@ -169,10 +191,20 @@ pub fn serve(
         endpoint: Some(opts.listen.clone()),
     });
     let (tx_line, rx_line) = mpsc::channel::<String>();
+    let events_recorder = recorder.clone();
     let writer = std::thread::Builder::new()
         .name("node-events".into())
         .spawn(move || {
             for e in rx_ev {
+                if let Some(r) = &events_recorder
+                    && let Ok(mut r) = r.lock()
+                {
+                    r.write_event(
+                        e.t_s,
+                        &event_line(&e, false),
+                        e.event == "fault" || e.event == "estop",
+                    );
+                }
                 let _ = tx_line.send(event_line(&e, json));
                 if let Ok(bytes) = serde_json::to_vec(&e) {
                     let _ = events_pub.put(bytes).wait();
@@ -189,7 +221,10 @@ pub fn serve(
     let (tx_state, rx_state) = mpsc::sync_channel::<StateFrame>(OUTGOING);
     let publisher = std::thread::Builder::new()
         .name("node-state".into())
-        .spawn(move || publish_states(rx_state, state_pub, ros))
+        .spawn({
+            let recorder = recorder.clone();
+            move || publish_states(rx_state, state_pub, ros, recorder)
+        })
         .map_err(|e| e.to_string())?;
 
     let gate = Arc::new(Mutex::new(Gate::new(opts.gate)));
@@ -272,11 +307,19 @@ pub fn serve(
     drop(tx_ev);
     let _ = publisher.join();
     let _ = writer.join();
+    let recording = match recorder.and_then(|r| Arc::try_unwrap(r).ok()) {
+        Some(r) => {
+            let r = r.into_inner().unwrap_or_else(|p| p.into_inner());
+            Some((r.path().to_path_buf(), r.close()))
+        }
+        None => record_path.map(|p| (p, Err("still in use at the end".to_string()))),
+    };
     for line in rx_line.try_iter() {
         write(out, line);
     }
     let _ = session.close().wait();
     Ok(NodeSummary {
+        recording,
         states: states.load(Ordering::Relaxed),
         states_dropped: states_dropped.load(Ordering::Relaxed),
         frames_dropped: frames_dropped.load(Ordering::Relaxed),
@@ -297,8 +340,14 @@ fn publish_states(
     rx: Receiver<StateFrame>,
     publisher: zenoh::pubsub::Publisher<'static>,
     mut ros: Option<super::ros::RosView>,
+    recorder: Option<Arc<Mutex<crate::record::Recorder>>>,
 ) {
     for frame in rx {
+        if let Some(r) = &recorder
+            && let Ok(mut r) = r.lock()
+        {
+            r.write_report(&frame.report);
+        }
         if let Ok(bytes) = serde_json::to_vec(&frame) {
             let _ = publisher.put(bytes).wait();
         }

@@ -34,6 +34,16 @@ pub struct Console {
 
 impl Drop for Console {
     fn drop(&mut self) {
+        // A console still running when its test ends (failed, or one that
+        // never quits) must not outlive it.
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let pid = self.console_pid();
+            let _ = std::process::Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
         if let Some(d) = &self.data {
             let _ = std::fs::remove_dir_all(d);
         }

@@ -121,6 +121,24 @@ fn a_granted_console_moves_only_after_its_resume_and_in_node_time() {
 }
 
 #[test]
+fn after_a_resume_only_a_jog_begun_after_it_moves() {
+    let mut gate = Gate::new(GateConfig::default());
+    let mut a = Console::new("a", Role::Remote);
+    let mut t = 1.0;
+    granted_and_resumed(&mut gate, &mut a, &mut t);
+    // A jog that began before the resume (its press earlier): nothing.
+    let seen = gate.state_sent(t);
+    let mut f = a.frame(t, 5.0, seen);
+    f.command.jog.trans.since_s -= 1.0;
+    gate.receive(f, t);
+    assert!(!moving(&gate.step(t)));
+    // One begun now moves.
+    let f = a.frame(t, 5.0, seen);
+    gate.receive(f, t);
+    assert!(moving(&gate.step(t)));
+}
+
+#[test]
 fn a_lost_stream_holds_and_its_return_does_not_resume() {
     let mut gate = Gate::new(GateConfig::default());
     let mut a = Console::new("a", Role::Remote);
