@@ -13,7 +13,6 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-use zenoh::qos::{CongestionControl, Priority};
 
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Percentiles {
@@ -119,13 +118,7 @@ pub fn run(exe: &Path, seconds: f64, rate_hz: f64) -> Result<RemoteBench, String
         })
         .wait()
         .map_err(|e| e.to_string())?;
-    let publisher = session
-        .declare_publisher(wire::key(robot, "ctl/command"))
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(|e| e.to_string())?;
+    let publisher = super::control_publisher(&session, wire::key(robot, "ctl/command"))?;
     // The node answers first.
     let ready = Instant::now() + Duration::from_secs(20);
     while states.lock().map_or(0, |s| s.len()) == 0 {

@@ -16,7 +16,6 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-use zenoh::qos::{CongestionControl, Priority};
 
 /// Where and as what a console connects.
 #[derive(Clone, Debug)]
@@ -193,13 +192,7 @@ impl RemoteSeam {
             .declare_token(key(&format!("alive/console/{console}")))
             .wait()
             .map_err(|e| e.to_string())?;
-        let publisher = session
-            .declare_publisher(key("ctl/command"))
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Drop)
-            .express(true)
-            .wait()
-            .map_err(|e| e.to_string())?;
+        let publisher = super::control_publisher(&session, key("ctl/command"))?;
         let deadline = Instant::now() + opts.answer_within;
         while !first.load(Ordering::SeqCst) {
             if Instant::now() > deadline {

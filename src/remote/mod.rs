@@ -43,6 +43,25 @@ fn session(listen: &[String], connect: &[String]) -> Result<zenoh::Session, Stri
     zenoh::open(cfg).wait().map_err(|e| e.to_string())
 }
 
+/// A publisher for the control path's traffic (commands, states): the
+/// highest priority, never batched, and a sample that finds the queue full
+/// is dropped rather than waited for (the stream's sequence numbers show
+/// the gap; the next sample supersedes it).
+fn control_publisher(
+    session: &zenoh::Session,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'static>, String> {
+    use zenoh::Wait;
+    use zenoh::qos::{CongestionControl, Priority};
+    session
+        .declare_publisher(key)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(|e| e.to_string())
+}
+
 /// Seconds since the Unix epoch.
 pub fn wall_s() -> f64 {
     std::time::SystemTime::now()

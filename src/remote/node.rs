@@ -144,13 +144,7 @@ pub fn serve(
         .declare_token(key("alive/robot"))
         .wait()
         .map_err(|e| e.to_string())?;
-    let state_pub = session
-        .declare_publisher(key("state"))
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(|e| e.to_string())?;
+    let state_pub = super::control_publisher(&session, key("state"))?;
     let events_pub = session
         .declare_publisher(key("events"))
         .priority(Priority::InteractiveHigh)
