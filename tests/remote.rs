@@ -485,7 +485,13 @@ fn the_node_records_its_session_and_ends_at_rest_on_sigterm() {
             .success()
     );
     node.wait_event("stopped", |_| true, Duration::from_secs(10));
-    std::thread::sleep(Duration::from_millis(500));
+    // The recording is closed last, before the node exits.
+    let mut node = node;
+    let end = Instant::now() + Duration::from_secs(20);
+    while node.child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < end, "the node did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let files: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .flatten()
