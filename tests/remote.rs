@@ -501,8 +501,15 @@ fn the_node_records_its_session_and_ends_at_rest_on_sigterm() {
     let rec = roboevi::record::Recording::read(&files[0]).unwrap();
     assert_eq!(rec.damage, None, "closed whole");
     let controls: Vec<_> = rec.controls().collect();
-    assert!(controls.len() > 100, "{} control reports", controls.len());
     let last = controls.last().unwrap();
+    // Every control period's report, none dropped (5 ms periods).
+    let span_s = last.time_s - controls[0].time_s;
+    let expected = span_s / 0.005;
+    assert!(
+        controls.len() > 50 && controls.len() as f64 >= 0.95 * expected,
+        "{} control reports over {span_s:.2} s",
+        controls.len()
+    );
     assert!(last.at_rest, "at rest at the end");
     assert!(
         last.instrument.trans > 1.0,
