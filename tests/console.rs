@@ -743,6 +743,125 @@ mod gamepad {
         assert!((app.depth() - 1.0).abs() < 1e-6, "{}", app.depth());
     }
 
+    /// The stick as a hand holds it: deflected at `(x, y)` with a little
+    /// jitter, reported every 16 ms (a pad's report rate), for `seconds`.
+    fn hold_stick(app: &mut App, from: f64, seconds: f64, at: impl Fn(f64) -> (f64, f64)) {
+        let mut t = from;
+        let mut i = 0u32;
+        while t < from + seconds {
+            let (x, y) = at(t - from);
+            // +-0.01, deterministic: a thumb is never quite still.
+            let jitter = 0.01 * (f64::from(i % 5) - 2.0) / 2.0;
+            let (x, y) = (
+                if x == 0.0 { 0.0 } else { x + jitter },
+                if y == 0.0 { 0.0 } else { y - jitter },
+            );
+            stick(app, t, x.clamp(-1.0, 1.0), y.clamp(-1.0, 1.0));
+            t += 0.016;
+            i += 1;
+        }
+    }
+
+    fn slowed(app: &App) -> Vec<String> {
+        app.model
+            .log
+            .iter()
+            .filter(|e| e.text.contains("stroke ran short"))
+            .map(|e| format!("{:.2} {}", e.time_s, e.text))
+            .collect()
+    }
+
+    /// Steady jogging with the stick never slows the instrument at a
+    /// handover: at every preset, full and part deflection, translation,
+    /// rotation or both (the diagonal), then reversing translation at the
+    /// top preset, the log names handovers and never "stroke ran short".
+    /// A retraction comes after an insertion at the same speed (the depth
+    /// window stops a retraction from where the instrument was loaded):
+    /// a start from rest after motion the other way.
+    #[test]
+    fn steady_stick_jogging_at_every_preset_never_slows_a_handover() {
+        let presets = Config::default().console.speed_presets_pct.len();
+        let holds: [(f64, f64); 5] = [
+            (0.0, 1.0),
+            (0.0, -0.6),
+            (-1.0, 0.0),
+            (0.7, 0.7),
+            (-0.5, -0.9),
+        ];
+        for preset in 0..presets {
+            for (x, y) in holds {
+                let mut app = App::repeat_mode();
+                heartbeats(&mut app, 0.0, 14.5);
+                connect(&mut app, 0.1);
+                stick(&mut app, 0.1, 0.0, 0.0);
+                app.run_to(0.2);
+                for _ in 0..preset {
+                    app.key(KeyCode::Tab);
+                }
+                button(&mut app, 0.3, PadButton::LeftTrigger, true);
+                let mut t = 0.4;
+                if y < 0.0 {
+                    hold_stick(&mut app, t, 7.0, |_| (0.0, 1.0));
+                    stick(&mut app, t + 7.0, 0.0, 0.0);
+                    t += 7.5;
+                }
+                hold_stick(&mut app, t, 6.0, |_| (x, y));
+                app.run_to(t + 5.9);
+                let c = app.model.report.as_ref().unwrap().drive.unwrap().commanded;
+                assert!(
+                    (c.trans != 0.0) == (y != 0.0)
+                        && (c.rot != 0.0) == (x != 0.0)
+                        && c.trans * y >= 0.0
+                        && c.rot * x <= 0.0,
+                    "preset {preset} ({x}, {y}): the stick commands {c:?}"
+                );
+                app.run_to(t + 6.5);
+                let handovers = app
+                    .model
+                    .log
+                    .iter()
+                    .filter(|e| e.text.starts_with("handover"))
+                    .count();
+                assert!(
+                    handovers >= 1,
+                    "preset {preset} ({x}, {y}): {handovers} handovers"
+                );
+                assert!(
+                    slowed(&app).is_empty(),
+                    "preset {preset} ({x}, {y}): {:?}",
+                    slowed(&app)
+                );
+            }
+        }
+        // Reversing translation at the top preset every 1.3 s, through
+        // the centre as a thumb does (a short ramp, not a jump).
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, 9.5);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        app.run_to(0.2);
+        for _ in 1..presets {
+            app.key(KeyCode::Tab);
+        }
+        button(&mut app, 0.3, PadButton::LeftTrigger, true);
+        hold_stick(&mut app, 0.4, 8.0, |since| {
+            let phase = since % 2.6;
+            let y = if phase < 1.3 { 1.0 } else { -1.0 };
+            // 100 ms through zero at each turn.
+            let edge = (phase - 1.3).abs().min(phase).min(2.6 - phase);
+            (0.0, y * (edge / 0.05).min(1.0))
+        });
+        app.run_to(8.4);
+        let handovers = app
+            .model
+            .log
+            .iter()
+            .filter(|e| e.text.starts_with("handover"))
+            .count();
+        assert!(handovers >= 3, "{handovers} handovers");
+        assert!(slowed(&app).is_empty(), "{:?}", slowed(&app));
+    }
+
     #[test]
     fn help_shows_the_pad_mapping() {
         let mut app = App::repeat_mode();
@@ -1525,7 +1644,7 @@ fn auto_repeat<'k>(app: &mut App, seconds: f64, keys: impl Fn(f64) -> &'k [KeyCo
 /// preset, translation, rotation or both held down with auto-repeat keys
 /// (both keys repeating, as two held keys do), and reversing translation
 /// back and forth, for several handovers each, the log names handovers
-/// and never "stroke ran short".
+/// and never "stroke ran short". (The stick: `gamepad::steady_stick_...`.)
 #[test]
 fn steady_jogging_at_every_preset_never_slows_a_handover() {
     let config = Config::default();
@@ -1543,8 +1662,18 @@ fn steady_jogging_at_every_preset_never_slows_a_handover() {
             for _ in 0..preset {
                 app.key(KeyCode::Tab);
             }
+            // A retraction after an insertion (the depth window stops one
+            // from where the instrument was loaded): a start from rest after
+            // motion the other way.
+            if keys.contains(&KeyCode::Down) {
+                auto_repeat(&mut app, 8.5, |_| &[KeyCode::Up]);
+            }
+            let depth = app.depth();
             // 8 s of auto-repeat, each key every 33 ms.
             auto_repeat(&mut app, 8.0, |_| keys);
+            if keys.contains(&KeyCode::Down) {
+                assert!(app.depth() < depth - 1.0, "preset {preset}: retracted");
+            }
             let handovers = app
                 .model
                 .log
