@@ -453,8 +453,8 @@ fn an_e_stop_over_serial_disarms_the_firmware_and_its_reset_arms_it() {
 }
 
 /// The firmware's cycle comes from its handshake: a 2 ms firmware's 500
-/// frames a second count no loss; one slower than the console's latency
-/// budget is refused, saying why.
+/// frames a second count no loss, a 10 ms firmware's 100 none either; one
+/// slower than the console's latency budget is refused, saying why.
 #[test]
 fn the_firmware_cycle_is_told_in_the_handshake_and_used() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
@@ -469,9 +469,20 @@ fn the_firmware_cycle_is_told_in_the_handshake_and_used() {
     c.wait_for("roboevi exited", Duration::from_secs(10));
     drop(fw);
     let fw = FirmwareSim::start(&["--cycle-ms", "10"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    c.pump(Duration::from_millis(1500));
+    let screen = c.screen();
+    let rate = c.number_after("telemetry");
+    assert!((80.0..=120.0).contains(&rate), "{screen}");
+    assert_eq!(c.number_after("lost"), 0.0, "{screen}");
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+    drop(fw);
+    let fw = FirmwareSim::start(&["--cycle-ms", "20"]);
     let err = refusal(&fw);
     assert!(
-        err.contains("refusing to arm: the firmware's cycle is 10 ms; roboevi needs 1 to 5 ms"),
+        err.contains("refusing to arm: the firmware's cycle is 20 ms; roboevi needs 1 to 10 ms"),
         "{err}"
     );
 }

@@ -48,8 +48,8 @@ fn main() {
     let mut near_end: Readings = [[Some(TicReading::default()); 2]; 2];
     for cart in &mut near_end {
         let r = cart[0].as_mut().unwrap();
-        r.position = (8.6 * 3200.0) as i32;
-        r.velocity = 10 * 3200 * 10_000;
+        r.position = (8.6 * 400.0) as i32;
+        r.velocity = 10 * 400 * 10_000;
         cart[1].as_mut().unwrap().velocity = (20.0 * 35.5556 * 10_000.0) as i32;
     }
     fw.cycle(0, &near_end);

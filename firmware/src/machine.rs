@@ -49,9 +49,10 @@ pub const ROBOEVI: RobotParameters = RobotParameters {
     return_speed_deg_s: 180.0,
     acceleration_mm_s2: 1000.0,
     acceleration_deg_s2: 1000.0,
-    // 200 full steps a turn at 1/8 microsteps: on a 0.5 mm lead, and
-    // geared 8:1 down to the gripper gear.
-    microsteps_per_mm: 1600.0 / 0.5,
+    // 200 full steps a turn at 1/8 microsteps: on a 4 mm lead (100 mm/s is
+    // 40,000 microsteps a second, within a Tic's 50,000), and geared 8:1
+    // down to the gripper gear.
+    microsteps_per_mm: 1600.0 / 4.0,
     microsteps_per_deg: 1600.0 * 8.0 / 360.0,
     grippers: [GripperTimes {
         clamp_time_ms: 50,
@@ -64,7 +65,7 @@ pub const ROBOEVI: RobotParameters = RobotParameters {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Identity {
     pub parameters: RobotParameters,
-    /// The cycle, ms: one telemetry frame every cycle (1 to 5).
+    /// The cycle, ms: one telemetry frame every cycle (1 to 10).
     pub cycle_ms: u16,
     pub firmware_version: [u8; 4],
     pub protocol_version: u16,
@@ -632,7 +633,11 @@ impl Firmware {
                 let cmd = self.commanded[c].axes[a];
                 let end = 0.5 * u.stroke - END_MARGIN[a];
                 if cmd.position_mode {
-                    DriverCommand::Position(u.steps(cmd.value.clamp(-end, end)))
+                    // Clamped in whole steps inside the margin: a target
+                    // rounded to the nearest step could lie past it (by up
+                    // to half a step, more than the margin itself).
+                    let end_steps = libm::floorf(end * u.microsteps) as i32;
+                    DriverCommand::Position(u.steps(cmd.value).clamp(-end_steps, end_steps))
                 } else {
                     // Never past a hard end: no faster than it can brake
                     // from, a cycle's travel allowed for.

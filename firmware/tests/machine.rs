@@ -18,8 +18,8 @@ fn id() -> Identity {
 const MS: u64 = 1000;
 
 /// 5 mm/s of translation as a Tic's target velocity: microsteps per
-/// 10,000 s at 3200 microsteps per mm.
-const FIVE_MM_S: DriverCommand = DriverCommand::Velocity(5 * 3200 * 10_000);
+/// 10,000 s at 400 microsteps per mm (`ROBOEVI`).
+const FIVE_MM_S: DriverCommand = DriverCommand::Velocity(5 * 400 * 10_000);
 
 /// Four Tics at rest at their counts' zero, started, certain.
 fn still() -> Readings {
@@ -30,7 +30,7 @@ fn still() -> Readings {
 fn moving(v_mm_s: f32) -> Readings {
     let mut r = still();
     for cart in &mut r {
-        cart[0].as_mut().unwrap().velocity = (v_mm_s * 3200.0 * 10_000.0) as i32;
+        cart[0].as_mut().unwrap().velocity = (v_mm_s * 400.0 * 10_000.0) as i32;
     }
     r
 }
@@ -465,7 +465,7 @@ mod refusals {
             t,
         );
         let mut r = still();
-        r[0][0].as_mut().unwrap().velocity = 5 * 3200 * 10_000;
+        r[0][0].as_mut().unwrap().velocity = 5 * 400 * 10_000;
         fw.cycle(t + 5 * MS, &r);
         send(
             &mut fw,
@@ -553,13 +553,13 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
     for (at_mm, most_mm_s) in [(0.0, 50.0), (8.0, 40.0), (8.7, 10.0), (8.75, 0.0)] {
         let mut r = still();
         for c in &mut r {
-            c[0].as_mut().unwrap().position = (at_mm * 3200.0) as i32;
+            c[0].as_mut().unwrap().position = (at_mm * 400.0) as i32;
         }
         let out = fw.cycle(MS, &r);
         let DriverCommand::Velocity(v) = out.drivers[0][0] else {
             panic!("{:?}", out.drivers[0][0])
         };
-        let v_mm_s = v as f32 / 3200.0 / 10_000.0;
+        let v_mm_s = v as f32 / 400.0 / 10_000.0;
         assert!(v_mm_s <= most_mm_s + 1e-3, "at {at_mm} mm: {v_mm_s} mm/s");
         let stop_at = at_mm + v_mm_s * v_mm_s / 2000.0;
         assert!(stop_at <= 8.75, "at {at_mm} mm: stops at {stop_at} mm");
@@ -587,10 +587,10 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
     assert_eq!(fw.refused().0, 0);
     assert_eq!(
         out.drivers[0][0],
-        DriverCommand::Position((8.7495f32 * 3200.0).round() as i32)
+        DriverCommand::Position((8.7495f32 * 400.0).floor() as i32)
     );
     let mut fw = armed(0);
-    send(&mut fw, setpoint(1, [cart(-90.0, true); 2]), 0);
+    send(&mut fw, setpoint(1, [cart(-200.0, true); 2]), 0);
     let out = fw.cycle(MS, &still());
     assert_eq!(out.drivers[0][0], DriverCommand::Velocity(-TIC_MAX_SPEED));
 }
@@ -603,12 +603,12 @@ fn keeping_one_clamped_cart_inside_its_stroke_slows_the_other_alike() {
     let mut fw = armed(0);
     send(&mut fw, setpoint(1, [cart(10.0, true); 2]), 0);
     let mut r = still();
-    r[0][0].as_mut().unwrap().position = (8.73 * 3200.0) as i32;
+    r[0][0].as_mut().unwrap().position = (8.73 * 400.0) as i32;
     let out = fw.cycle(MS, &r);
     let DriverCommand::Velocity(a) = out.drivers[0][0] else {
         panic!("{:?}", out.drivers[0][0])
     };
-    assert!(a < 10 * 3200 * 10_000, "A not slowed: {a}");
+    assert!(a < 10 * 400 * 10_000, "A not slowed: {a}");
     assert_eq!(out.drivers[1][0], out.drivers[0][0], "B moves as A");
     // One of them released: each keeps its own.
     let mut fw = armed(0);
@@ -631,7 +631,7 @@ fn keeping_one_clamped_cart_inside_its_stroke_slows_the_other_alike() {
     assert_ne!(out.drivers[1][0], out.drivers[0][0]);
     assert_eq!(
         out.drivers[1][0],
-        DriverCommand::Velocity(10 * 3200 * 10_000)
+        DriverCommand::Velocity(10 * 400 * 10_000)
     );
 }
 
@@ -727,7 +727,7 @@ fn referencing_homes_each_axis_sets_its_count_and_centres() {
     assert_eq!(
         out.drivers[1],
         [
-            DriverCommand::SetPosition(-7.75f32.mul_add(3200.0, 0.0).round() as i32),
+            DriverCommand::SetPosition(-7.75f32.mul_add(400.0, 0.0).round() as i32),
             DriverCommand::SetPosition((-36.2f32 * 35.5556).round() as i32),
         ]
     );

@@ -38,14 +38,24 @@ cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, ref
 /// setpoint's own time-to-live when shorter) it brakes every axis.
 pub const WATCHDOG_S: f64 = 0.05;
 
-/// The longest firmware cycle a host accepts: telemetry up to one cycle old
-/// and a setpoint waiting up to one cycle make two, within `LATENCY_S`.
-pub const MAX_FIRMWARE_CYCLE_MS: u16 = 5;
+/// The longest firmware cycle a host accepts. Telemetry up to one cycle old
+/// and a setpoint waiting up to one cycle make two (`link_latency_s`); at
+/// 10 ms that is 20 ms, well inside the 100 ms after which a host takes
+/// telemetry for lost and the 50 ms watchdog.
+pub const MAX_FIRMWARE_CYCLE_MS: u16 = 10;
 
-/// Delay from a setpoint sent to it acting on the robot: telemetry is up to
-/// one firmware cycle old and a setpoint waits up to one cycle to be
-/// applied.
+/// Delay from a setpoint sent to it acting on the robot with a firmware
+/// cycle of 5 ms or less: telemetry is up to one firmware cycle old and a
+/// setpoint waits up to one cycle to be applied. (The USB transfer itself
+/// takes well under a millisecond and is in the slack of this figure.)
 pub const LATENCY_S: f64 = 0.010;
+
+/// The delay a host plans for with a firmware cycle of `cycle_ms`: two
+/// cycles, never less than `LATENCY_S` (a shorter cycle does not make the
+/// host's own period or the transfer any shorter).
+pub fn link_latency_s(cycle_ms: u16) -> f64 {
+    LATENCY_S.max(2.0 * f64::from(cycle_ms) / 1000.0)
+}
 
 /// How long a setpoint stays valid on the robot: two control periods (so one
 /// late period costs nothing), never longer than the watchdog. Past it the

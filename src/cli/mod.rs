@@ -283,7 +283,7 @@ pub struct FirmwareSimArgs {
     /// When --lie starts, seconds after the first hello
     #[arg(long, value_name = "S", value_parser = positive)]
     pub lie_after_s: Option<f64>,
-    /// Its cycle: telemetry every this many ms (the console takes 1 to 5)
+    /// Its cycle: telemetry every this many ms (the console takes 1 to 10)
     #[arg(long, value_name = "MS", default_value_t = 5, value_parser = clap::value_parser!(u16).range(1..=100))]
     pub cycle_ms: u16,
     /// Boot as if referenced, the carts at home (without it they boot

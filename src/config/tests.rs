@@ -254,6 +254,27 @@ fn bad_buttons_and_keys_are_named() {
     assert!(p[0].starts_with("keys.hold: unknown key \"Uup\""), "{p:?}");
 }
 
+/// A step resolution at which the drivers cannot step as fast as the axis
+/// must return is named, with what would do.
+#[test]
+fn a_step_resolution_the_drivers_cannot_step_at_speed_is_refused() {
+    let p = problems("[translation]\nmicrosteps_per_mm = 3200.0\n");
+    assert_eq!(
+        p,
+        vec![
+            "translation.return_speed_mm_s = 100 at translation.microsteps_per_mm = 3200 is 320000 microsteps/s, more than the 50000 a Tic 36v4 steps: the translation axis reaches at most 15.6 mm/s at this step resolution; use at most 500 microsteps/mm (a coarser step mode or a longer lead) or a lower speed"
+                .to_string()
+        ]
+    );
+    let p = problems("[rotation]\nmicrosteps_per_deg = 300.0\n");
+    assert!(
+        p[0].starts_with("rotation.return_speed_deg_s = 180 at rotation.microsteps_per_deg = 300 is 54000 microsteps/s"),
+        "{p:?}"
+    );
+    // The built-in resolutions step fast enough.
+    assert!(Config::from_toml("", "f.toml").is_ok());
+}
+
 #[test]
 fn a_velocity_limit_above_the_hardware_bound_is_refused() {
     // The bound depends on the strategy: whole stroke with the ends kept

@@ -5,6 +5,10 @@
 
 use super::*;
 
+/// The fastest a Tic 36v4 steps: its highest "max speed" setting,
+/// 500,000,000 microsteps per 10,000 s (Tic user's guide, "Set max speed").
+pub const DRIVER_MAX_STEPS_S: f64 = 50_000.0;
+
 impl Config {
     /// Checks every value against its allowed range.
     pub fn validate(&self, source: &str) -> Result<(), ConfigError> {
@@ -81,6 +85,46 @@ impl Config {
             100_000.0,
             "microsteps/deg",
         );
+        // The drivers must be able to step as fast as the axes are asked to
+        // go (the return speed is the fastest): a Tic asked for more runs at
+        // its own top speed, and the drive's timing would no longer hold.
+        for (axis, speed_key, speed, steps_key, steps, unit) in [
+            (
+                "translation",
+                if t.return_speed_mm_s >= t.velocity_limit_mm_s {
+                    "translation.return_speed_mm_s"
+                } else {
+                    "translation.velocity_limit_mm_s"
+                },
+                t.return_speed_mm_s.max(t.velocity_limit_mm_s),
+                "translation.microsteps_per_mm",
+                t.microsteps_per_mm,
+                "mm",
+            ),
+            (
+                "rotation",
+                if r.return_speed_deg_s >= r.velocity_limit_deg_s {
+                    "rotation.return_speed_deg_s"
+                } else {
+                    "rotation.velocity_limit_deg_s"
+                },
+                r.return_speed_deg_s.max(r.velocity_limit_deg_s),
+                "rotation.microsteps_per_deg",
+                r.microsteps_per_deg,
+                "deg",
+            ),
+        ] {
+            let rate = speed * steps;
+            if rate.is_finite() && rate > DRIVER_MAX_STEPS_S {
+                c.problems.push(format!(
+                    "{speed_key} = {} at {steps_key} = {} is {rate:.0} microsteps/s, more than the {DRIVER_MAX_STEPS_S:.0} a Tic 36v4 steps: the {axis} axis reaches at most {:.1} {unit}/s at this step resolution; use at most {:.0} microsteps/{unit} (a coarser step mode or a longer lead) or a lower speed",
+                    fmt_value(speed),
+                    fmt_value(steps),
+                    DRIVER_MAX_STEPS_S / steps,
+                    (DRIVER_MAX_STEPS_S / speed).floor(),
+                ));
+            }
+        }
         for (key, g) in [
             ("gripper.a", &self.gripper.a),
             ("gripper.b", &self.gripper.b),

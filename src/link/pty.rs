@@ -79,7 +79,6 @@ pub fn serve(
     // The slave stays open here too, so the device exists before and
     // between consoles.
     let _slave = slave;
-    let _ = master.set_timeout(Duration::from_millis(1));
     let clock = Clock::start();
     let started = Instant::now();
     let mut next = started;
@@ -110,6 +109,14 @@ pub fn serve(
             fw.lie = args.lie;
         }
         let stalled = after(args.stall_after_s);
+        // Wait for bytes no longer than until the next cycle is due (at
+        // most 1 ms): a read that blocks past it makes the cycle late, and
+        // at a 1 ms cycle a loop late once stays late, its robot's time
+        // falling ever further behind the host's.
+        let _ = master.set_timeout(
+            next.saturating_duration_since(Instant::now())
+                .min(Duration::from_millis(1)),
+        );
         match master.read(&mut buf) {
             Ok(n) if n > 0 && stalled => {
                 // Stalled: the bytes are read and ignored.

@@ -10,7 +10,7 @@ use crate::protocol::{
     Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
     WireCartTelemetry, fingerprint, state,
 };
-pub use crate::protocol::{LATENCY_S, MAX_FIRMWARE_CYCLE_MS};
+pub use crate::protocol::{LATENCY_S, MAX_FIRMWARE_CYCLE_MS, link_latency_s};
 use crate::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
     Reference, Setpoint, Telemetry,
@@ -97,6 +97,8 @@ pub struct SerialLink {
     exchange: bool,
     /// The firmware's count of refused setpoints when first seen.
     refused_seen: Option<u16>,
+    /// The delay the drive plans for, from the firmware's cycle.
+    latency_s: f64,
 }
 
 use crate::protocol::tic_error;
@@ -405,7 +407,7 @@ impl SerialLink {
         if cycle_ms == 0 || cycle_ms > MAX_FIRMWARE_CYCLE_MS {
             return Err(format!(
                 "refusing to arm: the firmware's cycle is {cycle_ms} ms; roboevi needs 1 to {MAX_FIRMWARE_CYCLE_MS} ms (telemetry every cycle, so that a setpoint acts within {:.0} ms of being sent)",
-                LATENCY_S * 1000.0
+                link_latency_s(MAX_FIRMWARE_CYCLE_MS) * 1000.0
             ));
         }
         let differ = parameters_differ(&p, config);
@@ -439,6 +441,7 @@ impl SerialLink {
             ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
             exchange: false,
             refused_seen: None,
+            latency_s: link_latency_s(cycle_ms),
         };
         {
             // Frames the firmware sent before anyone listened are not lost
@@ -685,7 +688,7 @@ impl Link for SerialLink {
     }
 
     fn latency_s(&self) -> f64 {
-        LATENCY_S
+        self.latency_s
     }
 
     fn set_enabled(&mut self, enabled: bool) {

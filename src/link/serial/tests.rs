@@ -16,7 +16,7 @@ fn every_parameter_that_differs_is_named_by_its_key() {
         parameters_differ(&p, &config),
         [
             "rotation.stroke_deg: firmware NaN, configuration 78.4",
-            "translation.microsteps_per_mm: firmware 800, configuration 3200",
+            "translation.microsteps_per_mm: firmware 800, configuration 400",
             "gripper.b.clamp_time_ms: firmware 70, configuration 50",
         ]
     );
