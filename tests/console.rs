@@ -179,6 +179,18 @@ fn ready_screen() {
     snapshot_both(&mut app, "ready");
 }
 
+/// Before the robot's first telemetry the console says it is waiting, not
+/// ready: nothing is known of the carts yet.
+#[test]
+fn before_the_first_telemetry_the_console_is_waiting_not_ready() {
+    let mut app = App::repeat_mode();
+    assert_eq!(app.model.mode(), Mode::Waiting);
+    let screen = text(app.render(80, 24).backend().buffer());
+    assert!(screen.starts_with(" WAITING "), "{screen}");
+    app.run_to(0.1);
+    assert_eq!(app.model.mode(), Mode::Ready);
+}
+
 #[test]
 fn running_with_a_leading_mid_stroke() {
     let mut app = App::repeat_mode();

@@ -11,6 +11,9 @@ pub enum Mode {
     /// A cart's positions are not known yet: nothing moves.
     Unreferenced,
     Referencing,
+    /// No telemetry yet: the robot has not answered, so nothing is known
+    /// and nothing moves.
+    Waiting,
 }
 
 impl Mode {
@@ -23,6 +26,7 @@ impl Mode {
             Mode::Exchange => "EXCHANGE",
             Mode::Unreferenced => "NOT REFERENCED",
             Mode::Referencing => "REFERENCING",
+            Mode::Waiting => "WAITING",
         }
     }
 }

@@ -38,7 +38,7 @@ impl Theme {
                     .add_modifier(Modifier::BOLD),
                 strong,
             ),
-            Mode::Hold | Mode::Unreferenced => self.pick(
+            Mode::Hold | Mode::Unreferenced | Mode::Waiting => self.pick(
                 Style::new()
                     .fg(Color::Black)
                     .bg(Color::Yellow)

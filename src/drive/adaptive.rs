@@ -323,6 +323,22 @@ impl Strategy for Adaptive {
         };
         let both_clamped =
             tel[f].grip == GripState::Clamped && tel[self.leader].grip == GripState::Clamped;
+        // A launched follower that has clamped takes over, unless the
+        // command has turned meanwhile and the leader now has more room
+        // ahead than it: then the leader keeps leading and the follower
+        // stands down (releases, moving with it) to home for the new
+        // direction, rather than leading from where it has no room.
+        let leader_roomier = both_clamped
+            && match (
+                steps_left(&tel[f], lead_v, d),
+                steps_left(&tel[self.leader], lead_v, d),
+            ) {
+                (Some(fl), Some(ll)) => ll > fl,
+                _ => false,
+            };
+        if self.launched.is_some() && leader_roomier {
+            self.launched = None;
+        }
         if tel[f].grip == GripState::Clamped
             && room
             && (self.launched.is_some() || (both_clamped && roomier))

@@ -382,4 +382,24 @@ mod tests {
         let behind = 19.0 * AFTER_S;
         assert!(c.shortfall_mm > 0.8 * behind, "{c:?}");
     }
+
+    /// Both axes reversed while the follower is clamping near its rear end
+    /// (phases 0.2 to 0.3 of the cycle at 75 % of both limits): the leader
+    /// has the room in the new direction and keeps leading; the follower
+    /// stands down. Taking over from where it stood cost 0.56 mm.
+    #[test]
+    fn a_reversal_during_a_handover_keeps_the_leader_with_the_room() {
+        let config = Config::default();
+        let change = changes()
+            .into_iter()
+            .find(|c| c.name == "reverse both at 75%")
+            .unwrap();
+        for i in 0..=10 {
+            let phase = 0.2 + 0.01 * f64::from(i);
+            let c = run_case(&config, StrategyName::Adaptive, &change, phase);
+            assert_eq!(c.faults, 0, "{c:?}");
+            assert!(c.shortfall_mm <= 0.2 && c.shortfall_deg <= 0.5, "{c:?}");
+            assert!(c.stall_ms <= 60.0, "{c:?}");
+        }
+    }
 }

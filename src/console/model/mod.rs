@@ -324,6 +324,8 @@ impl Model {
             Mode::Unreferenced
         } else if self.quitting.is_some() {
             Mode::Hold
+        } else if self.report.as_ref().is_none_or(|r| r.telemetry.is_none()) {
+            Mode::Waiting
         } else if self.moving() {
             Mode::Run
         } else {
