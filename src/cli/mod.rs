@@ -380,7 +380,7 @@ pub enum BenchCommand {
     /// through real handovers, with the link's own delays
     Serial {
         /// Firmware cycles to run at, comma-separated (ms)
-        #[arg(long, value_name = "MS,...", value_delimiter = ',', default_values_t = [1u16, 2, 5], value_parser = clap::value_parser!(u16).range(1..=100))]
+        #[arg(long, value_name = "MS,...", value_delimiter = ',', default_values_t = [1u16, 2, 5, 10], value_parser = clap::value_parser!(u16).range(1..=100))]
         cycles_ms: Vec<u16>,
         /// Translation velocity (mm/s; the configured limit applies)
         #[arg(long, value_name = "MM_S", default_value_t = 10.0)]
