@@ -774,6 +774,30 @@ mod gamepad {
         }
     }
 
+    /// A console with a connected pad, its stick centred, `tabs` presses of
+    /// Tab (the speed preset) and the enabling button held from 0.3 s;
+    /// heartbeats until `until_s`.
+    fn enabled_pad(tabs: usize, until_s: f64) -> App {
+        let mut app = App::repeat_mode();
+        heartbeats(&mut app, 0.0, until_s);
+        connect(&mut app, 0.1);
+        stick(&mut app, 0.1, 0.0, 0.0);
+        app.run_to(0.2);
+        for _ in 0..tabs {
+            app.key(KeyCode::Tab);
+        }
+        button(&mut app, 0.3, PadButton::LeftTrigger, true);
+        app
+    }
+
+    fn handovers(app: &App) -> usize {
+        app.model
+            .log
+            .iter()
+            .filter(|e| e.text.starts_with("handover"))
+            .count()
+    }
+
     fn slowed(app: &App) -> Vec<String> {
         app.model
             .log
@@ -802,15 +826,7 @@ mod gamepad {
         ];
         for preset in 0..presets {
             for (x, y) in holds {
-                let mut app = App::repeat_mode();
-                heartbeats(&mut app, 0.0, 14.5);
-                connect(&mut app, 0.1);
-                stick(&mut app, 0.1, 0.0, 0.0);
-                app.run_to(0.2);
-                for _ in 0..preset {
-                    app.key(KeyCode::Tab);
-                }
-                button(&mut app, 0.3, PadButton::LeftTrigger, true);
+                let mut app = enabled_pad(preset, 14.5);
                 let mut t = 0.4;
                 if y < 0.0 {
                     hold_stick(&mut app, t, 7.0, |_| (0.0, 1.0));
@@ -828,12 +844,7 @@ mod gamepad {
                     "preset {preset} ({x}, {y}): the stick commands {c:?}"
                 );
                 app.run_to(t + 6.5);
-                let handovers = app
-                    .model
-                    .log
-                    .iter()
-                    .filter(|e| e.text.starts_with("handover"))
-                    .count();
+                let handovers = handovers(&app);
                 assert!(
                     handovers >= 1,
                     "preset {preset} ({x}, {y}): {handovers} handovers"
@@ -847,15 +858,7 @@ mod gamepad {
         }
         // Reversing translation at the top preset every 1.3 s, through
         // the centre as a thumb does (a short ramp, not a jump).
-        let mut app = App::repeat_mode();
-        heartbeats(&mut app, 0.0, 9.5);
-        connect(&mut app, 0.1);
-        stick(&mut app, 0.1, 0.0, 0.0);
-        app.run_to(0.2);
-        for _ in 1..presets {
-            app.key(KeyCode::Tab);
-        }
-        button(&mut app, 0.3, PadButton::LeftTrigger, true);
+        let mut app = enabled_pad(presets - 1, 9.5);
         hold_stick(&mut app, 0.4, 8.0, |since| {
             let phase = since % 2.6;
             let y = if phase < 1.3 { 1.0 } else { -1.0 };
@@ -864,12 +867,7 @@ mod gamepad {
             (0.0, y * (edge / 0.05).min(1.0))
         });
         app.run_to(8.4);
-        let handovers = app
-            .model
-            .log
-            .iter()
-            .filter(|e| e.text.starts_with("handover"))
-            .count();
+        let handovers = handovers(&app);
         assert!(handovers >= 3, "{handovers} handovers");
         assert!(slowed(&app).is_empty(), "{:?}", slowed(&app));
     }
