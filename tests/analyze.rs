@@ -16,7 +16,7 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 mod common;
-use common::{run_recorded, scratch, translation_steps};
+use common::{run_recorded, run_recorded_with, scratch, translation_steps};
 
 /// Console time minus camera time of every camera below, unless changed.
 const OFFSET_S: f64 = -3.217;
@@ -45,7 +45,7 @@ fn fixture() -> &'static Fixture {
         };
         p.check(&config).unwrap();
         let dir = scratch("analyze");
-        let (run, rec) = run_recorded(&dir, &p);
+        let (run, rec) = run_recorded_with(&dir, &p, &config);
         let mut trans_steps = Vec::new();
         let mut open = None;
         let mut last = 0.0;
@@ -165,20 +165,21 @@ impl Camera {
 
 /// The truth's MAE per translation velocity (the simulator's instrument at
 /// every control tick).
-fn true_mae() -> Vec<(f64, f64)> {
+/// Against the acceleration-limited command and against the instant ideal.
+fn true_mae() -> Vec<(f64, f64, f64)> {
     report::table(&fixture().run.results)
         .cells
         .iter()
         .filter(|c| c.axis == "translation")
-        .map(|c| (c.velocity, c.mae))
+        .map(|c| (c.velocity, c.mae, c.ideal_mae))
         .collect()
 }
 
-fn mae(a: &Analysis) -> Vec<(f64, f64)> {
+fn mae(a: &Analysis) -> Vec<(f64, f64, f64)> {
     report::table(&a.results)
         .cells
         .iter()
-        .map(|c| (c.velocity, c.mae))
+        .map(|c| (c.velocity, c.mae, c.ideal_mae))
         .collect()
 }
 
@@ -250,11 +251,21 @@ fn a_nearly_noiseless_camera_gives_the_true_mae_at_every_velocity() {
         assert!(a.left_out.is_empty(), "{:?}", a.left_out);
         let got = mae(&a);
         assert_eq!(got.len(), truth.len());
-        for ((v, m), (_, t)) in got.iter().zip(&truth) {
-            eprintln!("{rate} Hz: {v:+} mm/s: MAE {m:.4} mm, truth {t:.4} mm");
+        // The simulator's drive leaves no error against the command at the
+        // axes' acceleration: the camera's is its noise's (0.001 mm of SD,
+        // about 0.001 mm of MAE). Against the instant ideal it trails by
+        // v^2/2a, which the camera must find too.
+        for ((v, m, mi), (_, t, ti)) in got.iter().zip(&truth) {
+            eprintln!(
+                "{rate} Hz: {v:+} mm/s: MAE {m:.4} mm, truth {t:.4} mm; instant ideal {mi:.4}, truth {ti:.4} mm"
+            );
             assert!(
-                (m - t).abs() <= 0.1 * t,
+                (m - t).abs() <= 0.1 * t + 0.002,
                 "{rate} Hz, {v} mm/s: {m} against {t}"
+            );
+            assert!(
+                *ti > 0.01 && (mi - ti).abs() <= 0.1 * ti,
+                "{rate} Hz, {v} mm/s: {mi} against {ti}"
             );
         }
     }
@@ -331,8 +342,16 @@ fn the_noise_is_estimated_and_an_unresolved_error_is_named() {
         md.contains("at +5 mm/s") && md.contains("not resolved"),
         "{md}"
     );
+    // The simulator's drive leaves no error against the command at the
+    // axes' acceleration, so even a clean camera cannot resolve one, and
+    // says so. An error three times what its noise gives is resolved.
     let (clean, _) = run(&Camera::new(30.0, 0.002, 5), "clean");
-    assert!(!clean.contains("warning:"), "{clean}");
+    assert!(
+        clean.contains("warning:") && clean.contains("not resolved"),
+        "{clean}"
+    );
+    let noise = Camera::new(30.0, 0.002, 5).analyze().unwrap().noise;
+    assert!(!noise.hides(3.1 * noise.implied_mae()) && noise.hides(2.9 * noise.implied_mae()));
     assert!(
         clean.contains("3 of 3 translation steps, time offset -3.21")
             && clean.contains("(console time minus camera time)"),

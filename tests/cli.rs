@@ -356,6 +356,40 @@ fn bad_arguments_are_one_line_and_never_run() {
         &roboevi(&["sim", "--rot-deg-s", "1", "--angle-deg", "1e9"]),
         "at most 3600 s",
     );
+    // The axis's limit raised but not the instrument's: the console would
+    // cap the command at the instrument's, so the run is refused, not run
+    // slower than asked.
+    let axis_only = temp_file(
+        "axis-only.toml",
+        "[translation]\nvelocity_limit_mm_s = 25\n",
+    );
+    let config = axis_only.to_str().unwrap();
+    assert_one_line_error(
+        &roboevi(&[
+            "--config",
+            config,
+            "sim",
+            "--trans-mm-s",
+            "22",
+            "--distance-mm",
+            "1",
+        ]),
+        "above the velocity limit of 19 mm/s of the instrument \"Guidewire 0.035 in stiff\"",
+    );
+    let o = roboevi(&[
+        "--config",
+        config,
+        "experiment",
+        "tracking",
+        "--trans-mm-s",
+        "22",
+        "--axes",
+        "translation",
+    ]);
+    assert_one_line_error(
+        &o,
+        "translation velocity 22 mm/s: above the limit of +-19 mm/s of the instrument",
+    );
 }
 
 #[test]

@@ -73,9 +73,23 @@ fn retractions_follow_insertions_and_impossible_protocols_are_named() {
     assert!(e.contains("rotation velocity 500 deg/s"), "{e}");
 }
 
+/// The reference, computed here another way: the commanded velocity
+/// followed at the axis's acceleration in 1000 small steps per period.
+fn substepped(v0: f64, commanded: f64, dt: f64, a: f64) -> (f64, f64) {
+    let (mut v, mut x) = (v0, 0.0);
+    let h = dt / 1000.0;
+    for _ in 0..1000 {
+        let next = v + (commanded - v).clamp(-a * h, a * h);
+        x += 0.5 * (v + next) * h;
+        v = next;
+    }
+    (v, x)
+}
+
 /// The table's figures, computed again here from the recording's raw
-/// control reports: each step's true displacement against its ideal, from
-/// the step's start event to its end event.
+/// control reports: each step's true displacement against the
+/// acceleration-limited command and against the instant ideal, from the
+/// step's start event to its end event.
 #[test]
 fn the_report_matches_values_computed_from_the_recording_and_the_headless_simulator() {
     let dir = scratch("report");
@@ -88,32 +102,59 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
         run.problems
     );
     assert_eq!(run.results.len(), 3);
+    let acceleration = |a: Axis| match a {
+        Axis::Translation => config.translation.acceleration_mm_s2,
+        Axis::Rotation => config.rotation.acceleration_deg_s2,
+    };
 
     // Independently: walk the recording.
-    let mut per_step: Vec<(f64, Axis, Vec<f64>)> = Vec::new();
-    // The step under way: velocity, axis, its errors, (ideal, truth) at its start.
-    type Open = (f64, Axis, Vec<f64>, Option<(f64, f64)>);
+    struct Open {
+        velocity: f64,
+        axis: Axis,
+        /// Against the reference, against the ideal.
+        errors: Vec<f64>,
+        ideal_errors: Vec<f64>,
+        /// Ideal and truth at the start.
+        base: (f64, f64),
+        /// The reference: velocity, displacement, and the last report's
+        /// time and command.
+        reference: (f64, f64),
+        last: (f64, f64),
+    }
+    let mut per_step: Vec<Open> = Vec::new();
     let mut open: Option<Open> = None;
-    let mut last_control = None;
+    let mut last_control: Option<roboevi::control::ControlReport> = None;
+    let commanded =
+        |r: &roboevi::control::ControlReport, a: Axis| r.drive.map_or(0.0, |d| d.commanded[a]);
     for e in &rec.entries {
         match &e.entry {
             Entry::Experiment(StepEvent::Start { step }) => {
-                let base = last_control
-                    .as_ref()
-                    .map(|r: &roboevi::control::ControlReport| {
-                        (r.ideal[step.axis], r.truth.unwrap()[step.axis])
-                    });
-                open = Some((step.velocity, step.axis, Vec::new(), base));
+                let r = last_control.as_ref().unwrap();
+                open = Some(Open {
+                    velocity: step.velocity,
+                    axis: step.axis,
+                    errors: Vec::new(),
+                    ideal_errors: Vec::new(),
+                    base: (r.ideal[step.axis], r.truth.unwrap()[step.axis]),
+                    reference: (0.0, 0.0),
+                    last: (r.time_s, commanded(r, step.axis)),
+                });
             }
-            Entry::Experiment(StepEvent::End { .. }) => {
-                let (v, a, errors, _) = open.take().unwrap();
-                per_step.push((v, a, errors));
-            }
+            Entry::Experiment(StepEvent::End { .. }) => per_step.push(open.take().unwrap()),
             Entry::Control(r) => {
-                if let Some((_, a, errors, Some((i0, t0)))) = &mut open {
-                    let ideal = r.ideal[*a] - *i0;
-                    let truth = r.truth.unwrap()[*a] - *t0;
-                    errors.push((truth - ideal).abs());
+                if let Some(o) = &mut open {
+                    let a = o.axis;
+                    let (v, dx) = substepped(
+                        o.reference.0,
+                        o.last.1,
+                        r.time_s - o.last.0,
+                        acceleration(a),
+                    );
+                    o.reference = (v, o.reference.1 + dx);
+                    o.last = (r.time_s, commanded(r, a));
+                    let truth = r.truth.unwrap()[a] - o.base.1;
+                    o.errors.push((truth - o.reference.1).abs());
+                    o.ideal_errors.push((truth - (r.ideal[a] - o.base.0)).abs());
                 }
                 last_control = Some((**r).clone());
             }
@@ -122,41 +163,53 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
     }
     assert_eq!(per_step.len(), 3);
     let table = report::table(&run.results);
-    for (v, axis, errors) in &per_step {
+    for o in &per_step {
         let cell = table
             .cells
             .iter()
-            .find(|c| c.velocity == *v && c.unit == axis.unit())
+            .find(|c| c.velocity == o.velocity && c.unit == o.axis.unit())
             .unwrap();
-        let (mae, sd) = mean_sd(errors);
-        assert_eq!(cell.samples, errors.len());
-        assert!((cell.mae - mae).abs() < 1e-9, "{v}: {} vs {mae}", cell.mae);
-        assert!((cell.sd - sd).abs() < 1e-9, "{v}: {} vs {sd}", cell.sd);
-        let distance = if *axis == Axis::Translation {
+        let v = o.velocity;
+        let (mae, sd) = mean_sd(&o.errors);
+        assert_eq!(cell.samples, o.errors.len());
+        assert!((cell.mae - mae).abs() < 1e-6, "{v}: {} vs {mae}", cell.mae);
+        assert!((cell.sd - sd).abs() < 1e-6, "{v}: {} vs {sd}", cell.sd);
+        let distance = if o.axis == Axis::Translation {
             20.0
         } else {
             45.0
         };
-        assert!((cell.relative_error_pct - 100.0 * mae / distance).abs() < 1e-9);
+        assert!((cell.relative_error_pct - 100.0 * mae / distance).abs() < 1e-6);
+        // The instant ideal: the axis trails it by v^2/2a while it moves.
+        let ideal = mean_sd(&o.ideal_errors).0;
+        assert!(
+            (cell.ideal_mae - ideal).abs() < 1e-9,
+            "{v}: {} vs {ideal}",
+            cell.ideal_mae
+        );
+        let lag = v * v / (2.0 * acceleration(o.axis));
+        assert!(
+            cell.ideal_mae > 0.5 * lag && cell.ideal_mae < lag,
+            "{v}: {}",
+            cell.ideal_mae
+        );
     }
-    // The overall translation MAE pools the samples of both runs.
-    let all: Vec<f64> = per_step
+    // The overall figure is the mean over the runs of each run's MAE.
+    let runs: Vec<f64> = per_step
         .iter()
-        .filter(|s| s.1 == Axis::Translation)
-        .flat_map(|s| s.2.clone())
+        .filter(|s| s.axis == Axis::Translation)
+        .map(|s| mean_sd(&s.errors).0)
         .collect();
     let o = table
         .overall
         .iter()
         .find(|o| o.axis == "translation")
         .unwrap();
-    assert!((o.mae - mean_sd(&all).0).abs() < 1e-9);
+    assert!((o.mae - runs.iter().sum::<f64>() / 2.0).abs() < 1e-6);
     assert_eq!(o.runs, 2);
 
-    // And against the headless protocol runner (drive and simulator stepped
-    // together, no control loop): the same physics gives the same error to
-    // within a tenth of a millimetre, and a moving instrument's error is not
-    // zero (the one-period lag).
+    // And against the headless protocol runner (`roboevi sim`): the same
+    // figures to within a hundredth of a millimetre.
     let spec = roboevi::experiment::tracking::TrackingSpec {
         trans: Some(roboevi::experiment::tracking::Move {
             velocity: 10.0,
@@ -167,12 +220,14 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
     let headless =
         roboevi::experiment::tracking::run(&config, config.drive.strategy, &spec, |_| {});
     let cell = table.cells.iter().find(|c| c.velocity == 10.0).unwrap();
-    assert!(cell.mae > 0.0);
     assert!(
-        (cell.mae - headless.mae_mm).abs() < 0.1,
-        "experiment {} mm, headless {} mm",
+        (cell.mae - headless.mae_mm).abs() < 0.01
+            && (cell.ideal_mae - headless.ideal_mae_mm).abs() < 0.01,
+        "experiment {} / {} mm, headless {} / {} mm",
         cell.mae,
-        headless.mae_mm
+        cell.ideal_mae,
+        headless.mae_mm,
+        headless.ideal_mae_mm
     );
 
     // The folder: table, samples, and a figure per axis as SVG and PNG with
@@ -183,7 +238,10 @@ fn the_report_matches_values_computed_from_the_recording_and_the_headless_simula
     }
     let md = std::fs::read_to_string(dir.join("table.md")).unwrap();
     assert!(
-        md.contains(&format!("| 10 | {:.2} +- {:.2} mm |", cell.mae, cell.sd)),
+        md.contains(&format!(
+            "| 10 | {:.2} +- {:.2} mm ({:.2}) |",
+            cell.mae, cell.sd, cell.ideal_mae
+        )),
         "{md}"
     );
     let csv = std::fs::read_to_string(dir.join("table.csv")).unwrap();

@@ -11,6 +11,7 @@
 //! by bisection: it never assumes that holding is monotone beyond that.
 
 use crate::config::{Config, StrategyName};
+use crate::experiment::Robot;
 use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
 use serde::Serialize;
 
@@ -75,13 +76,15 @@ pub fn spec(motion: Motion, scale: f64, reference: (f64, f64)) -> TrackingSpec {
 pub fn run_at(
     config: &Config,
     strategy: StrategyName,
+    robot: Robot,
     motion: Motion,
     scale: f64,
     reference: (f64, f64),
-) -> TrackingReport {
-    tracking::run(
+) -> Result<TrackingReport, String> {
+    tracking::run_on(
         &unlimited(config),
         strategy,
+        robot,
         &spec(motion, scale, reference),
         |_| {},
     )
@@ -94,16 +97,17 @@ pub fn run_at(
 pub fn max_held_scale(
     config: &Config,
     strategy: StrategyName,
+    robot: Robot,
     motion: Motion,
     reference: (f64, f64),
     step: f64,
     max_scale: f64,
-) -> Option<(f64, TrackingReport)> {
+) -> Result<Option<(f64, TrackingReport)>, String> {
     let mut best: Option<(f64, TrackingReport)> = None;
     let mut scale = step;
     let mut failed_at = None;
     while scale <= max_scale + 1e-12 {
-        let r = run_at(config, strategy, motion, scale, reference);
+        let r = run_at(config, strategy, robot, motion, scale, reference)?;
         if held(&r) {
             best = Some((scale, r));
         } else {
@@ -112,11 +116,13 @@ pub fn max_held_scale(
         }
         scale += step;
     }
-    let (mut lo, mut lo_report) = best?;
+    let Some((mut lo, mut lo_report)) = best else {
+        return Ok(None);
+    };
     if let Some(mut hi) = failed_at {
         while hi - lo > step / 16.0 {
             let mid = 0.5 * (lo + hi);
-            let r = run_at(config, strategy, motion, mid, reference);
+            let r = run_at(config, strategy, robot, motion, mid, reference)?;
             if held(&r) {
                 lo = mid;
                 lo_report = r;
@@ -125,7 +131,7 @@ pub fn max_held_scale(
             }
         }
     }
-    Some((lo, lo_report))
+    Ok(Some((lo, lo_report)))
 }
 
 /// The paper's protocol velocities, per axis.
@@ -192,6 +198,8 @@ pub struct ProtocolRow {
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct DriveBench {
+    /// What it drove.
+    pub robot: String,
     pub held: Vec<HeldRow>,
     /// adaptive / paper, per motion and period, from `held`.
     pub ratios: Vec<(Motion, f64, f64)>,
@@ -201,7 +209,7 @@ pub struct DriveBench {
 pub const BENCH_PERIODS_MS: [f64; 3] = [13.0, 5.0, 1.0];
 
 /// Runs the whole drive benchmark on `config`'s robot.
-pub fn drive(config: &Config) -> DriveBench {
+pub fn drive(config: &Config, robot: Robot) -> Result<DriveBench, String> {
     let mut held = Vec::new();
     let mut ratios = Vec::new();
     for motion in [Motion::Translation, Motion::Rotation, Motion::Combined] {
@@ -215,7 +223,7 @@ pub fn drive(config: &Config) -> DriveBench {
             {
                 let bound = strategy_bound(&c, strategy);
                 // Search in fractions of the strategy's own bound.
-                let found = max_held_scale(&c, strategy, motion, bound, 0.01, 1.2);
+                let found = max_held_scale(&c, strategy, robot, motion, bound, 0.01, 1.2)?;
                 let (scale, report) = match found {
                     Some((s, r)) => (s, Some(r)),
                     None => (0.0, None),
@@ -303,7 +311,7 @@ pub fn drive(config: &Config) -> DriveBench {
                     },
                 };
                 // With the configured limits: what the operator gets.
-                let r = tracking::run(config, strategy, &spec, |_| {});
+                let r = tracking::run_on(config, strategy, robot, &spec, |_| {})?;
                 protocol.push(ProtocolRow {
                     strategy,
                     axis,
@@ -319,11 +327,12 @@ pub fn drive(config: &Config) -> DriveBench {
             }
         }
     }
-    DriveBench {
+    Ok(DriveBench {
+        robot: robot.describe(),
         held,
         ratios,
         protocol,
-    }
+    })
 }
 
 fn motion_name(m: Motion) -> &'static str {
@@ -336,9 +345,10 @@ fn motion_name(m: Motion) -> &'static str {
 
 /// The benchmark as text tables.
 pub fn drive_text(b: &DriveBench) -> String {
-    let mut s = String::from(
+    let mut s = format!(
         "Highest velocity held (relative tracking error < 1 %, no fault event, a gripper clamped\n\
-         at every instant, the instrument never slowed), found by search on the simulator:\n\n",
+         at every instant, the instrument never slowed), found by search on {}:\n\n",
+        b.robot
     );
     s += &format!(
         "{:<19} {:>6}  {:<9} {:>24}  {:>24}  {:>7}  {:>10}  {:>6}\n",

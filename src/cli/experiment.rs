@@ -377,7 +377,8 @@ pub fn tracking(
 
 pub fn analyze(args: &AnalyzeArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let mut stream = record::Stream::open(&args.recording).map_err(CliError::Runtime)?;
-    let steps = analyze::Steps::of(stream.by_ref());
+    let acceleration = analyze::recorded_acceleration(&stream.session).map_err(CliError::Usage)?;
+    let steps = analyze::Steps::of(stream.by_ref(), acceleration);
     if let Some(d) = stream.damage() {
         eprintln!("roboevi: warning: {d}");
     }

@@ -7,6 +7,7 @@ pub mod serve;
 
 use crate::config::{Config, ConfigError, StrategyName};
 use crate::experiment::tracking::{self, Move, TrackingReport, TrackingSpec};
+use crate::robot::Axis;
 use clap::{Args, Parser, Subcommand};
 use std::fmt;
 use std::io::{BufWriter, Write};
@@ -323,6 +324,10 @@ fn hex_u32(s: &str) -> Result<u32, String> {
 pub enum BenchCommand {
     /// The highest velocity each strategy holds, per control period and motion
     Drive {
+        /// Drive the firmware core in process over the serial protocol, in
+        /// simulated time, its cycle this many ms (default: the simulator)
+        #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u16).range(1..=1000))]
+        firmware_cycle_ms: Option<u16>,
         /// Print one JSON object
         #[arg(long)]
         json: bool,
@@ -356,6 +361,11 @@ pub enum BenchCommand {
         /// Phase offsets per change over one handover cycle
         #[arg(long, value_name = "N", default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=10_000))]
         phases: u32,
+        /// Drive the firmware core in process over the serial protocol, in
+        /// simulated time, its cycle this many ms (default: the simulator)
+        #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u16).range(1..=1000))]
+        firmware_cycle_ms: Option<u16>,
+
         /// Print one JSON object (`summary`: one object per strategy; `cases`:
         /// every case)
         #[arg(long)]
@@ -421,6 +431,10 @@ pub struct SimArgs {
     /// Control period (default: the configuration's)
     #[arg(long, value_name = "MS", allow_negative_numbers = true, value_parser = finite)]
     pub control_period_ms: Option<f64>,
+    /// Drive the firmware core in process over the serial protocol, in
+    /// simulated time, its cycle this many ms (default: the simulator)
+    #[arg(long, value_name = "MS", value_parser = clap::value_parser!(u16).range(1..=1000))]
+    pub firmware_cycle_ms: Option<u16>,
     /// Write the time series as CSV to FILE
     #[arg(long, value_name = "FILE")]
     pub csv: Option<PathBuf>,
@@ -538,9 +552,13 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
             crate::link::pty::serve(&config, &args.options(), out).map_err(CliError::Runtime)
         }
         Some(Command::Bench {
-            which: BenchCommand::Drive { json },
+            which:
+                BenchCommand::Drive {
+                    firmware_cycle_ms,
+                    json,
+                },
         }) => {
-            let b = bench::drive(&config);
+            let b = bench::drive(&config, robot(*firmware_cycle_ms)).map_err(CliError::Runtime)?;
             let text = if *json {
                 serde_json::to_string_pretty(&b).unwrap_or_default()
             } else {
@@ -569,13 +587,20 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
             writeln!(out, "{text}").map_err(io)
         }
         Some(Command::Bench {
-            which: BenchCommand::Transients { phases, json },
+            which:
+                BenchCommand::Transients {
+                    phases,
+                    firmware_cycle_ms,
+                    json,
+                },
         }) => {
             let t = crate::experiment::transients::sweep(
                 &config,
                 *phases as usize,
+                robot(*firmware_cycle_ms),
                 experiment::fraction_progress("bench transients"),
-            );
+            )
+            .map_err(CliError::Runtime)?;
             let text = if *json {
                 serde_json::to_string(&t).unwrap_or_default()
             } else {
@@ -679,19 +704,22 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
         }
         Some(Command::Sim(args)) => {
             let (config, strategy, spec) = sim_setup(&config, args)?;
+            let robot = robot(args.firmware_cycle_ms);
             let report = match &args.csv {
-                None => tracking::run(&config, strategy, &spec, |_| {}),
+                None => tracking::run_on(&config, strategy, robot, &spec, |_| {})
+                    .map_err(CliError::Runtime)?,
                 Some(path) => {
                     let file = std::fs::File::create(path).map_err(|e| {
                         CliError::Runtime(format!("cannot create {}: {e}", path.display()))
                     })?;
                     let mut w = BufWriter::new(file);
                     let mut result = writeln!(w, "{}", tracking::CSV_HEADER);
-                    let report = tracking::run(&config, strategy, &spec, |s| {
+                    let report = tracking::run_on(&config, strategy, robot, &spec, |s| {
                         if result.is_ok() {
                             result = tracking::write_csv_row(&mut w, s);
                         }
-                    });
+                    })
+                    .map_err(CliError::Runtime)?;
                     result.and_then(|_| w.flush()).map_err(|e| {
                         CliError::Runtime(format!("cannot write {}: {e}", path.display()))
                     })?;
@@ -708,6 +736,14 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
     }
 }
 
+/// The robot a run in simulated time drives: the firmware core at this
+/// cycle, or the simulator.
+fn robot(firmware_cycle_ms: Option<u16>) -> crate::experiment::Robot {
+    firmware_cycle_ms.map_or(crate::experiment::Robot::Simulator, |cycle_ms| {
+        crate::experiment::Robot::Firmware { cycle_ms }
+    })
+}
+
 fn sim_setup(
     config: &Config,
     args: &SimArgs,
@@ -721,12 +757,36 @@ fn sim_setup(
     }
     let strategy = args.strategy.unwrap_or(config.drive.strategy);
     let axes = config.axes();
-    let check = |flag: &str, v: f64, limit: f64, unit: &str, key: &str| {
+    // The simulator's instrument is the first profile; the console caps a
+    // command at its limit as well as the axis's, so a faster one is
+    // refused here rather than run slower than asked.
+    let instrument = config.instruments.first();
+    let check = |flag: &str, v: f64, axis: Axis| {
+        let (limit, unit, key) = match axis {
+            Axis::Translation => (
+                axes.trans.velocity_limit,
+                "mm/s",
+                "translation.velocity_limit_mm_s",
+            ),
+            Axis::Rotation => (
+                axes.rot.velocity_limit,
+                "deg/s",
+                "rotation.velocity_limit_deg_s",
+            ),
+        };
+        let own = instrument.map(|p| match axis {
+            Axis::Translation => (p.velocity_limit_mm_s, "velocity_limit_mm_s", &p.name),
+            Axis::Rotation => (p.velocity_limit_deg_s, "velocity_limit_deg_s", &p.name),
+        });
         if v == 0.0 {
             Err(CliError::Usage(format!("--{flag} must not be 0")))
         } else if v.abs() > limit {
             Err(CliError::Usage(format!(
                 "--{flag} {v}: above the velocity limit of {limit} {unit} ({key}; raise it in a --config file)"
+            )))
+        } else if let Some((l, k, name)) = own.filter(|(l, _, _)| v.abs() > *l) {
+            Err(CliError::Usage(format!(
+                "--{flag} {v}: above the velocity limit of {l} {unit} of the instrument \"{name}\" (its {k} in [[instruments]]; raise it in a --config file)"
             )))
         } else {
             Ok(())
@@ -734,13 +794,7 @@ fn sim_setup(
     };
     let trans = match (args.trans_mm_s, args.distance_mm) {
         (Some(v), Some(d)) => {
-            check(
-                "trans-mm-s",
-                v,
-                axes.trans.velocity_limit,
-                "mm/s",
-                "translation.velocity_limit_mm_s",
-            )?;
+            check("trans-mm-s", v, Axis::Translation)?;
             Some(Move {
                 velocity: v,
                 distance: d,
@@ -750,13 +804,7 @@ fn sim_setup(
     };
     let rot = match (args.rot_deg_s, args.angle_deg) {
         (Some(v), Some(d)) => {
-            check(
-                "rot-deg-s",
-                v,
-                axes.rot.velocity_limit,
-                "deg/s",
-                "rotation.velocity_limit_deg_s",
-            )?;
+            check("rot-deg-s", v, Axis::Rotation)?;
             Some(Move {
                 velocity: v,
                 distance: d,
@@ -790,20 +838,23 @@ fn sim_summary(r: &TrackingReport) -> String {
         r.control_period_ms,
         motion.join(" and ")
     );
+    if r.robot != crate::experiment::Robot::Simulator.describe() {
+        s += &format!("  on {}\n", r.robot);
+    }
     s += &format!(
         "  {:.2} s of robot time, {} handovers, {} fault events, fewest clamped grippers {}\n",
         r.duration_s, r.handovers, r.fault_events, r.min_clamped_grippers
     );
     if r.distance_mm.is_some() {
         s += &format!(
-            "  translation: travelled {:.3} mm, MAE {:.4} mm, max error {:.4} mm\n",
-            r.travel_mm, r.mae_mm, r.max_error_mm
+            "  translation: travelled {:.3} mm, MAE {:.4} mm, max error {:.4} mm (instant ideal: MAE {:.4} mm)\n",
+            r.travel_mm, r.mae_mm, r.max_error_mm, r.ideal_mae_mm
         );
     }
     if r.angle_deg.is_some() {
         s += &format!(
-            "  rotation: turned {:.3} deg, MAE {:.4} deg, max error {:.4} deg\n",
-            r.travel_deg, r.mae_deg, r.max_error_deg
+            "  rotation: turned {:.3} deg, MAE {:.4} deg, max error {:.4} deg (instant ideal: MAE {:.4} deg)\n",
+            r.travel_deg, r.mae_deg, r.max_error_deg, r.ideal_mae_deg
         );
     }
     s += &format!("  relative tracking error {:.4} %", r.relative_error_pct);

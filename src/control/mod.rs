@@ -125,6 +125,11 @@ impl ControlLoop {
         (ideal, drive)
     }
 
+    /// Each axis's configured acceleration (axis units per second squared).
+    pub fn acceleration(&self) -> PerAxis<f64> {
+        self.drive.params().axes.map(|_, p| p.acceleration)
+    }
+
     pub fn period_s(&self) -> f64 {
         self.period_s
     }

@@ -134,7 +134,7 @@ fn cycle_fits(speeds: PerAxis<f64>, d: &DriveParams) -> bool {
         speeds,
         &d.axes,
         crate::config::limits::Homing::WholeStroke,
-        d.release_time_s,
+        release_seen_s(d),
         d.clamp_time_s,
         d.horizon_s(),
         CYCLE_SLACK_PERIODS * d.control_period_s + d.latency_s,
@@ -174,11 +174,27 @@ fn feasible_plan(speeds: PerAxis<f64>, d: &DriveParams) -> PerAxis<f64> {
     scaled(k)
 }
 
+/// From a release sent to it seen done: the gripper's release time and,
+/// over a link, the link's delay (the command's way out, the telemetry's
+/// way back) and the control step that reads it. The releasing cart coasts
+/// with the instrument until then; the cycle and the release point count
+/// it whole.
+pub(crate) fn release_seen_s(d: &DriveParams) -> f64 {
+    if d.latency_s > 0.0 {
+        d.release_time_s + d.latency_s + d.control_period_s
+    } else {
+        d.release_time_s
+    }
+}
+
 /// Distance from home, in the direction of motion, at which a leader at
 /// `speed` must begin to release (after the coasting release it must still
 /// be able to run on for the stall horizon and brake: the guard's envelope).
+/// Over a link the release is seen done a link delay later than it is
+/// (the release command's way out and the telemetry's way back), and the
+/// cart coasts until it is seen: that time counts as part of the release.
 pub(crate) fn release_point(p: &AxisParams, d: &DriveParams, speed: f64) -> f64 {
-    crate::config::limits::release_point(p, speed, d.release_time_s, d.horizon_s())
+    crate::config::limits::release_point(p, speed, release_seen_s(d), d.horizon_s())
 }
 
 /// Whole control steps before `cart`, moving at `v`, reaches its release
@@ -241,7 +257,7 @@ pub(crate) fn cycle_s(speeds: PerAxis<f64>, d: &DriveParams) -> f64 {
     crate::config::limits::shared_cycle_s(
         speeds,
         &d.axes,
-        d.release_time_s,
+        release_seen_s(d),
         d.clamp_time_s,
         CYCLE_SLACK_PERIODS * d.control_period_s + d.latency_s,
     )

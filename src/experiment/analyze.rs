@@ -12,7 +12,7 @@
 
 use super::{Step, StepEvent, StepResult, StepSample};
 use crate::record::{Entry, Recording};
-use crate::robot::Axis;
+use crate::robot::{Axis, PerAxis};
 use std::path::Path;
 
 /// A measurement: time (s, its own clock) and position (mm or deg).
@@ -136,48 +136,69 @@ const REST_UNTIL_S: f64 = 0.02;
 /// At least this many rest frames make a step's zero.
 const MIN_REST_FRAMES: usize = 3;
 
-/// A step of the recording: its times and, per control tick, the ideal and
-/// the console's estimate of the displacement.
+/// A control tick of a recorded step, absolute.
+#[derive(Clone, Copy, Debug)]
+struct Tick {
+    time_s: f64,
+    ideal: f64,
+    /// The acceleration-limited command (`super::Ramp`), from the step's
+    /// start.
+    reference: f64,
+    estimate: f64,
+    handover: bool,
+}
+
+/// A step of the recording: its times and, per control tick, the ideal, the
+/// reference and the console's estimate of the displacement.
 #[derive(Clone, Debug)]
 struct RecordedStep {
     step: Step,
     start_s: f64,
-    /// (console time, ideal, estimate, handover), absolute; the first is
-    /// the last tick before the step, at rest, from which its displacements
-    /// count, as in the run itself.
-    ticks: Vec<(f64, f64, f64, bool)>,
+    /// The first is the last tick before the step, at rest, from which its
+    /// displacements count, as in the run itself.
+    ticks: Vec<Tick>,
     handover_total: u64,
+    /// The reference as of the last tick, and the velocity that tick
+    /// commanded.
+    ramp: super::Ramp,
+    commanded: f64,
 }
 
 impl RecordedStep {
-    fn base(&self) -> (f64, f64, f64, bool) {
+    fn base(&self) -> Tick {
         self.ticks[0]
     }
 
     fn end_s(&self) -> f64 {
-        self.ticks.last().map_or(self.start_s, |t| t.0)
+        self.ticks.last().map_or(self.start_s, |t| t.time_s)
     }
 
     fn rest_s(&self) -> (f64, f64) {
         (self.start_s - REST_FROM_S, self.start_s - REST_UNTIL_S)
     }
 
-    /// Ideal and estimate at console time `t`, linearly between ticks (held
-    /// before the first and after the last), and whether the tick at or
-    /// before `t` was in a handover.
-    fn at(&self, t: f64) -> (f64, f64, bool) {
+    /// Ideal, reference and estimate at console time `t`, linearly between
+    /// ticks (held before the first and after the last), and whether the
+    /// tick at or before `t` was in a handover.
+    fn at(&self, t: f64) -> Tick {
         let ts = &self.ticks;
-        let i = ts.partition_point(|x| x.0 <= t);
+        let i = ts.partition_point(|x| x.time_s <= t);
         if i == 0 {
-            return (ts[0].1, ts[0].2, ts[0].3);
+            return ts[0];
         }
         if i == ts.len() {
-            let l = ts[i - 1];
-            return (l.1, l.2, l.3);
+            return ts[i - 1];
         }
         let (a, b) = (ts[i - 1], ts[i]);
-        let f = (t - a.0) / (b.0 - a.0);
-        (a.1 + (b.1 - a.1) * f, a.2 + (b.2 - a.2) * f, a.3)
+        let f = (t - a.time_s) / (b.time_s - a.time_s);
+        let lerp = |x: f64, y: f64| x + (y - x) * f;
+        Tick {
+            time_s: t,
+            ideal: lerp(a.ideal, b.ideal),
+            reference: lerp(a.reference, b.reference),
+            estimate: lerp(a.estimate, b.estimate),
+            handover: a.handover,
+        }
     }
 }
 
@@ -187,25 +208,52 @@ impl RecordedStep {
 pub struct Steps(Vec<RecordedStep>);
 
 impl Steps {
-    pub fn of(stamps: impl IntoIterator<Item = crate::record::Stamp>) -> Steps {
+    /// `acceleration`: each axis's, from the recording's configuration, for
+    /// the reference.
+    pub fn of(
+        stamps: impl IntoIterator<Item = crate::record::Stamp>,
+        acceleration: PerAxis<f64>,
+    ) -> Steps {
         let mut out: Vec<RecordedStep> = Vec::new();
         let mut current: Option<RecordedStep> = None;
         let mut last_handovers = 0;
         let mut base_handovers = 0;
-        let mut last_tick: Option<(f64, crate::robot::PerAxis<f64>, crate::robot::PerAxis<f64>)> =
-            None;
+        let mut last_report: Option<Box<crate::control::ControlReport>> = None;
         for e in stamps {
             match e.entry {
                 Entry::Experiment(StepEvent::Start { step }) => {
                     let a = step.axis;
-                    let base = last_tick.map_or((e.time_s, 0.0, 0.0, false), |(t, i, m)| {
-                        (t, i[a], m[a], false)
-                    });
+                    let (base, commanded) = last_report.as_ref().map_or(
+                        (
+                            Tick {
+                                time_s: e.time_s,
+                                ideal: 0.0,
+                                reference: 0.0,
+                                estimate: 0.0,
+                                handover: false,
+                            },
+                            0.0,
+                        ),
+                        |r| {
+                            (
+                                Tick {
+                                    time_s: r.time_s,
+                                    ideal: r.ideal[a],
+                                    reference: 0.0,
+                                    estimate: r.instrument[a],
+                                    handover: false,
+                                },
+                                super::commanded(r, a),
+                            )
+                        },
+                    );
                     current = Some(RecordedStep {
                         step,
                         start_s: e.time_s,
                         ticks: vec![base],
                         handover_total: 0,
+                        ramp: super::Ramp::default(),
+                        commanded,
                     });
                     base_handovers = last_handovers;
                 }
@@ -217,17 +265,22 @@ impl Steps {
                 Entry::Experiment(StepEvent::Interrupted { .. }) => current = None,
                 Entry::Control(r) => {
                     last_handovers = r.handovers;
-                    last_tick = Some((r.time_s, r.ideal, r.instrument));
                     if let Some(s) = &mut current {
                         let a = s.step.axis;
-                        s.ticks.push((
-                            r.time_s,
-                            r.ideal[a],
-                            r.instrument[a],
-                            r.drive.is_some_and(|d| d.handover),
-                        ));
+                        let before = s.end_s();
+                        s.ramp
+                            .advance(s.commanded, r.time_s - before, acceleration[a]);
+                        s.commanded = super::commanded(&r, a);
+                        s.ticks.push(Tick {
+                            time_s: r.time_s,
+                            ideal: r.ideal[a],
+                            reference: s.ramp.displacement,
+                            estimate: r.instrument[a],
+                            handover: r.drive.is_some_and(|d| d.handover),
+                        });
                         s.handover_total = r.handovers - base_handovers;
                     }
+                    last_report = Some(r);
                 }
                 _ => {}
             }
@@ -305,10 +358,10 @@ fn fit(m: &Measurement, steps: &[&RecordedStep], offset_s: f64, stride: usize) -
         if r.is_empty() {
             continue;
         }
-        let estimate = |j: usize| s.at(m.times_s[j] + offset_s).1;
+        let estimate = |j: usize| s.at(m.times_s[j] + offset_s).estimate;
         let (rest, n_rest, _) = m.rest(s, offset_s);
         let zero = if n_rest >= MIN_REST_FRAMES {
-            rest - s.base().2
+            rest - s.base().estimate
         } else {
             let n = r.clone().step_by(stride).count() as f64;
             r.clone()
@@ -486,7 +539,17 @@ fn coverage_problem(
 
 /// Aligns the measurement to a recording read whole.
 pub fn analyze(m: &Measurement, rec: &Recording) -> Result<Analysis, String> {
-    analyze_steps(m, &Steps::of(rec.entries.iter().cloned()))
+    let acceleration = recorded_acceleration(&rec.session).map_err(|e| e.to_string())?;
+    analyze_steps(m, &Steps::of(rec.entries.iter().cloned(), acceleration))
+}
+
+/// Each axis's acceleration in the recording's configuration.
+pub fn recorded_acceleration(session: &crate::record::SessionInfo) -> Result<PerAxis<f64>, String> {
+    crate::config::Config::from_toml(&session.config_toml, "the recording's configuration")
+        .map(|c| c.axes().map(|_, p| p.acceleration))
+        .map_err(|e| {
+            format!("cannot read the recording's configuration for the axes' accelerations: {e}")
+        })
 }
 
 /// Aligns the measurement to the recording's steps and computes each
@@ -557,17 +620,18 @@ pub fn analyze_steps(m: &Measurement, all: &Steps) -> Result<Analysis, String> {
         ss += dev;
         dof += n - 1;
         rest_frames += n;
-        let (_, i0, _, _) = s.base();
+        let i0 = s.base().ideal;
         let samples = m
             .frames(s.start_s - offset_s, s.end_s() - offset_s)
             .map(|j| {
                 let t = m.times_s[j] + offset_s;
-                let (ideal, _, handover) = s.at(t);
+                let at = s.at(t);
                 StepSample {
                     t_s: t - s.start_s,
-                    ideal: ideal - i0,
+                    ideal: at.ideal - i0,
+                    reference: at.reference,
                     measured: m.values[j] - zero,
-                    handover,
+                    handover: at.handover,
                 }
             })
             .collect();

@@ -101,6 +101,26 @@ impl Protocol {
                     problems.push(format!(
                         "{name} velocity {v} {unit}: must be non-zero and within the limit of +-{limit} {unit}"
                     ));
+                    continue;
+                }
+                // The console caps a command at the instrument's limit too:
+                // a step faster than it would run slower than its row says.
+                for p in self
+                    .instruments
+                    .iter()
+                    .filter_map(|&i| config.instruments.get(i))
+                {
+                    let (own, key) = if unit == "mm/s" {
+                        (p.velocity_limit_mm_s, "velocity_limit_mm_s")
+                    } else {
+                        (p.velocity_limit_deg_s, "velocity_limit_deg_s")
+                    };
+                    if v.abs() > own {
+                        problems.push(format!(
+                            "{name} velocity {v} {unit}: above the limit of +-{own} {unit} of the instrument \"{}\" (its {key})",
+                            p.name
+                        ));
+                    }
                 }
             }
         }
@@ -175,13 +195,107 @@ pub fn run_order(velocities: &[f64]) -> Vec<f64> {
     v
 }
 
+/// The robot a run in simulated time drives.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub enum Robot {
+    /// The in-process simulator, behind a link without delay.
+    #[default]
+    Simulator,
+    /// The firmware core in process, over the serial protocol in virtual
+    /// time (`link::serial::InProcess`): every frame encoded, delayed by
+    /// `WIRE_S` each way, decoded and checked as from a real port, the
+    /// firmware's cycle every `cycle_ms`.
+    Firmware { cycle_ms: u16 },
+}
+
+/// One way over the simulated wire: about half a USB full-speed frame.
+pub const WIRE_S: f64 = 0.0005;
+
+/// The in-process firmware's first cycle, in cycles: its phase to the
+/// host's control periods. At 0 each cycle runs at a control step, just
+/// before that step's setpoint arrives: every setpoint waits a whole cycle
+/// and every telemetry frame is a whole control period old when read, the
+/// worst phase there is.
+pub const FIRST_CYCLE: f64 = 0.0;
+
+impl Robot {
+    /// A control loop on this robot for `config`.
+    pub fn control(self, config: &Config) -> Result<ControlLoop, String> {
+        let link: Box<dyn crate::link::Link> = match self {
+            Robot::Simulator => Box::new(crate::link::SimLink::new(config)),
+            Robot::Firmware { cycle_ms } => {
+                let mut firmware = crate::link::firmware::FirmwareSim::new(config, 1);
+                firmware.cycle_ms = cycle_ms;
+                let first_cycle_s = FIRST_CYCLE * f64::from(cycle_ms) / 1000.0;
+                let wire = crate::link::serial::InProcess::new(firmware, WIRE_S, first_cycle_s);
+                Box::new(crate::link::serial::SerialLink::in_process(wire, config)?)
+            }
+        };
+        Ok(ControlLoop::new(config, link))
+    }
+
+    /// How a report names it.
+    pub fn describe(self) -> String {
+        match self {
+            Robot::Simulator => "the simulator".into(),
+            Robot::Firmware { cycle_ms } => format!(
+                "the firmware core over the serial protocol (cycle {cycle_ms} ms, wire {:.1} ms each way)",
+                WIRE_S * 1000.0
+            ),
+        }
+    }
+}
+
+/// The acceleration-limited command, the reference the tracking error is
+/// measured against: each control period's commanded instrument velocity,
+/// reached from the one before at the axis's configured acceleration. An
+/// axis that keeps its acceleration limit can follow this and nothing
+/// closer. The paper's ideal jumps to each velocity at once; every real axis
+/// then trails it by v^2/2a for the whole motion (1.35 deg at 52 deg/s and
+/// 1000 deg/s^2), a figure of the acceleration, not of the drive.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Ramp {
+    pub velocity: f64,
+    pub displacement: f64,
+}
+
+impl Ramp {
+    /// Moves on by `dt_s` commanded at `commanded` (axis units per second).
+    pub fn advance(&mut self, commanded: f64, dt_s: f64, acceleration: f64) {
+        let commanded = if commanded.is_finite() {
+            commanded
+        } else {
+            0.0
+        };
+        let dt = dt_s.max(0.0);
+        let (v0, dv) = (self.velocity, commanded - self.velocity);
+        let reach_s = if acceleration > 0.0 {
+            dv.abs() / acceleration
+        } else {
+            f64::INFINITY
+        };
+        if reach_s <= dt {
+            self.displacement += 0.5 * (v0 + commanded) * reach_s + commanded * (dt - reach_s);
+            self.velocity = commanded;
+        } else {
+            let v1 = v0 + dv.signum() * acceleration * dt;
+            self.displacement += 0.5 * (v0 + v1) * dt;
+            self.velocity = v1;
+        }
+    }
+}
+
 /// One control tick of a step, relative to the step's start.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct StepSample {
     /// Since the motion began.
     pub t_s: f64,
-    /// Displacement of the ideal profile (axis units).
+    /// Displacement of the paper's ideal profile, the commanded velocity
+    /// integrated at once (axis units).
     pub ideal: f64,
+    /// Displacement of the acceleration-limited command (`Ramp`): what the
+    /// tracking error is measured against.
+    pub reference: f64,
     /// Measured displacement: the simulator's truth, a camera's, or the
     /// console's estimate from the clamped carts.
     pub measured: f64,
@@ -196,7 +310,15 @@ pub struct StepResult {
 }
 
 impl StepResult {
+    /// The tracking error: against the acceleration-limited command.
     pub fn abs_errors(&self) -> impl Iterator<Item = f64> + '_ {
+        self.samples
+            .iter()
+            .map(|s| (s.measured - s.reference).abs())
+    }
+
+    /// Against the paper's instant ideal (its definition, for comparison).
+    pub fn ideal_abs_errors(&self) -> impl Iterator<Item = f64> + '_ {
         self.samples.iter().map(|s| (s.measured - s.ideal).abs())
     }
 }
@@ -327,6 +449,12 @@ pub struct Run {
 /// per instrument (as if it were exchanged); on a real robot the one link.
 pub type MakeControl<'a> = dyn FnMut(usize) -> Result<ControlLoop, String> + 'a;
 
+/// The instrument velocity a report's step commanded on `axis` (none: at
+/// rest).
+pub(crate) fn commanded(r: &ControlReport, axis: Axis) -> f64 {
+    r.drive.map_or(0.0, |d| d.commanded[axis])
+}
+
 /// One control tick at the pace's next time: the command re-issued, the
 /// report recorded.
 struct Ticker<'a> {
@@ -436,6 +564,13 @@ pub fn run(
             .as_ref()
             .map_or((0.0, 0.0), |r| (r.ideal[axis], measured_of(r)));
         let handovers0 = last.as_ref().map_or(0, |r| r.handovers);
+        // The reference from rest at the step's start; each report's
+        // command covers the time to the next report.
+        let acceleration = c.acceleration()[axis];
+        let mut ramp = Ramp::default();
+        let mut pending = last
+            .as_ref()
+            .map_or((start_s, 0.0), |r| (r.time_s, commanded(r, axis)));
         t.event(&StepEvent::Start { step: step.clone() });
         command.jog[axis] = AxisJog {
             velocity: step.velocity,
@@ -465,9 +600,12 @@ pub fn run(
             for f in &r.faults {
                 out.problems.push(format!("{:.2} s: {f}", r.time_s));
             }
+            ramp.advance(pending.1, r.time_s - pending.0, acceleration);
+            pending = (r.time_s, commanded(&r, axis));
             result.samples.push(StepSample {
                 t_s: t.now - start_s,
                 ideal: r.ideal[axis] - ideal0,
+                reference: ramp.displacement,
                 measured: measured_of(&r) - measured0,
                 handover: r.drive.is_some_and(|d| d.handover),
             });
@@ -492,4 +630,61 @@ pub fn run(
         t.halt(c, &mut command);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Ramp;
+
+    /// Stepped in `n` periods of `dt` at `v`.
+    fn ramped(steps: &[(f64, usize)], dt: f64, a: f64) -> Ramp {
+        let mut r = Ramp::default();
+        for &(v, n) in steps {
+            for _ in 0..n {
+                r.advance(v, dt, a);
+            }
+        }
+        r
+    }
+
+    #[test]
+    fn the_reference_trails_a_step_by_v2_over_2a_and_makes_it_up_at_the_stop() {
+        // 52 deg/s at 1000 deg/s^2 for 2 s: 104 deg commanded, 52^2/2000
+        // behind while moving; the stop gives it back.
+        let (v, a, dt) = (52.0, 1000.0, 0.005);
+        let moving = ramped(&[(v, 400)], dt, a);
+        assert!((moving.velocity - v).abs() < 1e-12);
+        assert!((moving.displacement - (104.0 - v * v / (2.0 * a))).abs() < 1e-9);
+        let stopped = ramped(&[(v, 400), (0.0, 100)], dt, a);
+        assert_eq!(stopped.velocity, 0.0);
+        assert!((stopped.displacement - 104.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_reversal_brakes_through_zero_at_the_acceleration() {
+        // From +20 to -20 at 1000: 40 ms to turn, 0 net travel in it.
+        let (a, dt) = (1000.0, 0.001);
+        let at_speed = ramped(&[(20.0, 100)], dt, a);
+        let turned = ramped(&[(20.0, 100), (-20.0, 40)], dt, a);
+        assert!((turned.velocity + 20.0).abs() < 1e-9);
+        assert!((turned.displacement - at_speed.displacement).abs() < 1e-9);
+        // Halfway through the turn it is at rest, 0.2 mm further on.
+        let half = ramped(&[(20.0, 100), (-20.0, 20)], dt, a);
+        assert!(half.velocity.abs() < 1e-9);
+        assert!((half.displacement - at_speed.displacement - 0.2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_period_that_reaches_the_command_inside_it_is_integrated_in_two_parts() {
+        // 0 -> 3 at 1000 in 3 ms of a 5 ms period: 4.5 um ramping, then 6 um.
+        let mut r = Ramp::default();
+        r.advance(3.0, 0.005, 1000.0);
+        assert_eq!(r.velocity, 3.0);
+        assert!((r.displacement - (0.0045 + 0.006)).abs() < 1e-12);
+        // Not a number commands rest; no time moves nothing.
+        r.advance(f64::NAN, 0.0, 1000.0);
+        assert!((r.displacement - 0.0105).abs() < 1e-12);
+        r.advance(f64::NAN, 0.003, 1000.0);
+        assert_eq!(r.velocity, 0.0);
+    }
 }

@@ -1,5 +1,6 @@
 //! Figures like the paper's Figures 4-7: per instrument and axis, the
-//! measured displacement (solid) and the ideal profile (dashed) of every
+//! measured displacement (solid) and the reference (dashed: the command
+//! reached at the axis's acceleration) of every
 //! velocity over time, handovers as red circles, and below them the
 //! absolute error (thin). Written as SVG by hand, rasterised to PNG with
 //! resvg and the bundled DejaVu Sans, so no system font is needed.
@@ -148,9 +149,9 @@ pub fn figure(instrument: &str, axis: Axis, runs: &[&StepResult], source: &str) 
     let mut err_max = 0.0_f64;
     for r in runs {
         for s in &r.samples {
-            lo = lo.min(s.measured.min(s.ideal));
-            hi = hi.max(s.measured.max(s.ideal));
-            err_max = err_max.max((s.measured - s.ideal).abs());
+            lo = lo.min(s.measured.min(s.reference));
+            hi = hi.max(s.measured.max(s.reference));
+            err_max = err_max.max((s.measured - s.reference).abs());
         }
     }
     let pad = (hi - lo).max(1.0) * 0.05;
@@ -182,12 +183,12 @@ pub fn figure(instrument: &str, axis: Axis, runs: &[&StepResult], source: &str) 
     };
     let _ = writeln!(
         s,
-        r#"<text x="{LEFT}" y="30" font-size="16" font-weight="bold">{} {what}: measured (solid), ideal (dashed), handovers (red circles)</text>"#,
+        r#"<text x="{LEFT}" y="30" font-size="16" font-weight="bold">{} {what}: measured (solid), reference (dashed), handovers (red circles)</text>"#,
         esc(instrument)
     );
     let _ = writeln!(
         s,
-        r##"<text x="{LEFT}" y="{:.1}" font-size="11" fill="#555">measured: {}</text>"##,
+        r##"<text x="{LEFT}" y="{:.1}" font-size="11" fill="#555">measured: {}; reference: the command, reached at the axis's acceleration</text>"##,
         H - 8.0,
         esc(source)
     );
@@ -207,7 +208,7 @@ pub fn figure(instrument: &str, axis: Axis, runs: &[&StepResult], source: &str) 
         let pick = || r.samples.iter().step_by(every).chain(r.samples.last());
         polyline(
             &mut s,
-            pick().map(|p| (top.x(p.t_s), top.y(p.ideal))),
+            pick().map(|p| (top.x(p.t_s), top.y(p.reference))),
             &format!(r#"stroke="{colour}" stroke-width="1.2" stroke-dasharray="6 4""#),
         );
         polyline(
@@ -217,7 +218,7 @@ pub fn figure(instrument: &str, axis: Axis, runs: &[&StepResult], source: &str) 
         );
         polyline(
             &mut s,
-            pick().map(|p| (err.x(p.t_s), err.y((p.measured - p.ideal).abs()))),
+            pick().map(|p| (err.x(p.t_s), err.y((p.measured - p.reference).abs()))),
             &format!(r#"stroke="{colour}" stroke-width="0.8""#),
         );
         for p in r.samples.iter().filter(|p| p.handover) {

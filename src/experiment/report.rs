@@ -19,13 +19,16 @@ pub struct Cell {
     pub instrument: String,
     pub runs: usize,
     pub samples: usize,
-    /// Mean of the absolute error over every sample of the runs.
+    /// Mean of the absolute error over every sample of the runs, against
+    /// the acceleration-limited command.
     pub mae: f64,
     /// Its (sample) standard deviation.
     pub sd: f64,
     pub max_error: f64,
     /// MAE over the distance, percent.
     pub relative_error_pct: f64,
+    /// The same mean against the paper's instant ideal.
+    pub ideal_mae: f64,
     pub handovers: u64,
 }
 
@@ -40,6 +43,9 @@ pub struct Overall {
     /// Mean and SD over the runs of each run's relative error.
     pub relative_error_pct: f64,
     pub relative_error_sd_pct: f64,
+    /// Mean over the runs of each run's MAE against the paper's instant
+    /// ideal.
+    pub ideal_mae: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -107,6 +113,12 @@ pub fn table(results: &[StepResult]) -> Table {
                     sd: sample_sd(&errors).unwrap_or(0.0),
                     max_error: errors.iter().copied().fold(0.0, f64::max),
                     relative_error_pct: 100.0 * mae / distance,
+                    ideal_mae: mean(
+                        &runs
+                            .iter()
+                            .flat_map(|r| r.ideal_abs_errors())
+                            .collect::<Vec<f64>>(),
+                    ),
                     handovers: runs.iter().map(|r| r.handovers).sum(),
                 });
             }
@@ -135,6 +147,12 @@ pub fn table(results: &[StepResult]) -> Table {
             sd: sample_sd(&maes).unwrap_or(0.0),
             relative_error_pct: mean(&relative),
             relative_error_sd_pct: sample_sd(&relative).unwrap_or(0.0),
+            ideal_mae: mean(
+                &runs
+                    .iter()
+                    .map(|r| mean(&r.ideal_abs_errors().collect::<Vec<f64>>()))
+                    .collect::<Vec<f64>>(),
+            ),
         });
     }
     Table {
@@ -148,7 +166,10 @@ impl Table {
     /// Table 1 as Markdown: a row per velocity, a column per instrument.
     pub fn markdown(&self, source: &str) -> String {
         let mut s = String::new();
-        let _ = writeln!(s, "Mean absolute tracking error +- SD ({source})\n");
+        let _ = writeln!(
+            s,
+            "Mean absolute tracking error +- SD against the command at each axis's acceleration ({source}); in brackets, against the paper's instant ideal\n"
+        );
         let mut head = "| Velocity |".to_string();
         let mut rule = "|---:|".to_string();
         for i in &self.instruments {
@@ -170,7 +191,11 @@ impl Table {
                 for i in &self.instruments {
                     match cells.iter().find(|c| c.velocity == v && &c.instrument == i) {
                         Some(c) => {
-                            let _ = write!(row, " {:.2} +- {:.2} {} |", c.mae, c.sd, c.unit);
+                            let _ = write!(
+                                row,
+                                " {:.2} +- {:.2} {} ({:.2}) |",
+                                c.mae, c.sd, c.unit, c.ideal_mae
+                            );
                         }
                         None => row.push_str(" - |"),
                     }
@@ -182,8 +207,16 @@ impl Table {
         for o in &self.overall {
             let _ = writeln!(
                 s,
-                "Overall {} (mean +- SD over {} runs of each run's figure): MAE {:.2} +- {:.2} {}; relative error {:.2} +- {:.2} %",
-                o.axis, o.runs, o.mae, o.sd, o.unit, o.relative_error_pct, o.relative_error_sd_pct
+                "Overall {} (mean +- SD over {} runs of each run's figure): MAE {:.2} +- {:.2} {}; relative error {:.2} +- {:.2} %; against the instant ideal (the paper's): MAE {:.2} {}",
+                o.axis,
+                o.runs,
+                o.mae,
+                o.sd,
+                o.unit,
+                o.relative_error_pct,
+                o.relative_error_sd_pct,
+                o.ideal_mae,
+                o.unit
             );
             s.push('\n');
         }
@@ -203,6 +236,7 @@ impl Table {
             "sd",
             "max_error",
             "relative_error_pct",
+            "ideal_mae",
             "handovers",
         ]);
         for c in &self.cells {
@@ -217,6 +251,7 @@ impl Table {
                 format!("{:.4}", c.sd),
                 format!("{:.4}", c.max_error),
                 format!("{:.4}", c.relative_error_pct),
+                format!("{:.4}", c.ideal_mae),
                 c.handovers.to_string(),
             ]);
         }
@@ -280,6 +315,7 @@ pub fn write(
         "repetition",
         "t_s",
         "ideal",
+        "reference",
         "measured",
         "abs_error",
         "handover",
@@ -294,8 +330,9 @@ pub fn write(
                 r.step.repetition.to_string(),
                 format!("{:.4}", s.t_s),
                 format!("{:.5}", s.ideal),
+                format!("{:.5}", s.reference),
                 format!("{:.5}", s.measured),
-                format!("{:.5}", (s.measured - s.ideal).abs()),
+                format!("{:.5}", (s.measured - s.reference).abs()),
                 u8::from(s.handover).to_string(),
             ]);
         }

@@ -5,10 +5,9 @@
 //! path as the console and `roboevi experiment tracking`) in simulated
 //! time, much faster than real time.
 
-use super::{Pace, Pacer};
+use super::{Pace, Pacer, Ramp};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
-use crate::link::SimLink;
 use crate::robot::{Axis, CartId, GripState, PerAxis};
 use crate::sim::{FaultEvent, SimRobot};
 use serde::Serialize;
@@ -43,7 +42,11 @@ pub struct TrackingSpec {
 pub struct Sample {
     pub time_s: f64,
     pub commanded: PerAxis<f64>,
+    /// The paper's instant ideal.
     pub ideal: PerAxis<f64>,
+    /// The acceleration-limited command (`super::Ramp`), the error's
+    /// reference.
+    pub reference: PerAxis<f64>,
     pub actual: PerAxis<f64>,
     pub carts: [CartSample; 2],
     pub leader: CartId,
@@ -62,15 +65,21 @@ pub struct CartSample {
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TrackingReport {
+    /// What it drove.
+    pub robot: String,
     pub strategy: StrategyName,
     pub control_period_ms: f64,
     pub trans_mm_s: Option<f64>,
     pub distance_mm: Option<f64>,
     pub rot_deg_s: Option<f64>,
     pub angle_deg: Option<f64>,
-    /// Mean absolute error between measured and ideal profile.
+    /// Mean absolute error between measured and the acceleration-limited
+    /// command (`super::Ramp`).
     pub mae_mm: f64,
     pub mae_deg: f64,
+    /// The same against the paper's instant ideal.
+    pub ideal_mae_mm: f64,
+    pub ideal_mae_deg: f64,
     pub max_error_mm: f64,
     pub max_error_deg: f64,
     /// MAE over the commanded travel, the largest of the moving axes.
@@ -102,10 +111,25 @@ pub fn run(
     spec: &TrackingSpec,
     on_sample: impl FnMut(&Sample),
 ) -> TrackingReport {
+    run_on(config, strategy, super::Robot::Simulator, spec, on_sample)
+        .unwrap_or_else(|e| unreachable!("the in-process simulator always connects: {e}"))
+}
+
+/// The same on `robot`, in simulated time; an error if its link cannot be
+/// made (a firmware that refuses the configuration).
+pub fn run_on(
+    config: &Config,
+    strategy: StrategyName,
+    robot: super::Robot,
+    spec: &TrackingSpec,
+    on_sample: impl FnMut(&Sample),
+) -> Result<TrackingReport, String> {
     let mut config = config.clone();
     config.drive.strategy = strategy;
-    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
-    run_with(&config, control, Pace::Virtual, spec, on_sample)
+    let control = robot.control(&config)?;
+    let mut report = run_with(&config, control, Pace::Virtual, spec, on_sample);
+    report.robot = robot.describe();
+    Ok(report)
 }
 
 /// The same on any control loop (its configuration `config`, its strategy
@@ -159,6 +183,20 @@ pub fn run_with(
     });
 
     let mut abs_err_sum = PerAxis::new(0.0, 0.0);
+    let mut ideal_err_sum = PerAxis::new(0.0, 0.0);
+    let acceleration = control.acceleration();
+    let mut ramp = PerAxis::new(Ramp::default(), Ramp::default());
+    let mut pending = last
+        .as_ref()
+        .map_or((start_s, PerAxis::new(0.0, 0.0)), |r| {
+            (
+                r.time_s,
+                PerAxis::new(
+                    super::commanded(r, Axis::Translation),
+                    super::commanded(r, Axis::Rotation),
+                ),
+            )
+        });
     let mut max_err = PerAxis::new(0.0_f64, 0.0_f64);
     let mut samples = 0u64;
     let mut guard_interventions = 0;
@@ -188,6 +226,11 @@ pub fn run_with(
                 .count(),
         );
         let ideal = r.ideal.map(|a, x| x - ideal0[a]);
+        for axis in Axis::ALL {
+            ramp[axis].advance(pending.1[axis], r.time_s - pending.0, acceleration[axis]);
+        }
+        pending = (r.time_s, out.commanded);
+        let reference = ramp.map(|_, r| r.displacement);
         actual = r.truth.unwrap_or(r.instrument).map(|a, x| x - truth0[a]);
         handovers = r.handovers - handovers_before;
         // Dips: once a command has been steady for longer than the axis takes
@@ -208,9 +251,10 @@ pub fn run_with(
             last_pos[axis] = actual[axis];
         }
         for axis in Axis::ALL {
-            let e = (actual[axis] - ideal[axis]).abs();
+            let e = (actual[axis] - reference[axis]).abs();
             abs_err_sum[axis] += e;
             max_err[axis] = max_err[axis].max(e);
+            ideal_err_sum[axis] += (actual[axis] - ideal[axis]).abs();
         }
         samples += 1;
         if out.guard.any() {
@@ -228,6 +272,7 @@ pub fn run_with(
             time_s: t - period,
             commanded: out.commanded,
             ideal,
+            reference,
             actual,
             carts: [cart(CartId::A), cart(CartId::B)],
             leader: out.leader,
@@ -252,6 +297,7 @@ pub fn run_with(
         reported_faults.len()
     };
     TrackingReport {
+        robot: control.link_name(),
         strategy,
         control_period_ms: config.control_period_ms,
         trans_mm_s: spec.trans.map(|m| m.velocity),
@@ -260,6 +306,8 @@ pub fn run_with(
         angle_deg: spec.rot.map(|m| m.distance),
         mae_mm: mae.trans,
         mae_deg: mae.rot,
+        ideal_mae_mm: ideal_err_sum.trans / n,
+        ideal_mae_deg: ideal_err_sum.rot / n,
         max_error_mm: max_err.trans,
         max_error_deg: max_err.rot,
         relative_error_pct: relative,
@@ -278,8 +326,8 @@ pub fn run_with(
 }
 
 /// Header of the CSV time series.
-pub const CSV_HEADER: &str = "time_s,cmd_trans_mm_s,cmd_rot_deg_s,ideal_mm,actual_mm,ideal_deg,actual_deg,\
-a_trans_mm,a_rot_deg,a_grip,a_role,b_trans_mm,b_rot_deg,b_grip,b_role,event";
+pub const CSV_HEADER: &str = "time_s,cmd_trans_mm_s,cmd_rot_deg_s,ideal_mm,reference_mm,actual_mm,\
+ideal_deg,reference_deg,actual_deg,a_trans_mm,a_rot_deg,a_grip,a_role,b_trans_mm,b_rot_deg,b_grip,b_role,event";
 
 pub fn write_csv_row(w: &mut impl Write, s: &Sample) -> io::Result<()> {
     let role = |c: CartId| if s.leader == c { "leader" } else { "follower" };
@@ -295,13 +343,15 @@ pub fn write_csv_row(w: &mut impl Write, s: &Sample) -> io::Result<()> {
     let [a, b] = s.carts;
     writeln!(
         w,
-        "{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{:.5},{:.5},{},{},{}",
+        "{:.4},{:.4},{:.4},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{},{},{:.5},{:.5},{},{},{}",
         s.time_s,
         s.commanded.trans,
         s.commanded.rot,
         s.ideal.trans,
+        s.reference.trans,
         s.actual.trans,
         s.ideal.rot,
+        s.reference.rot,
         s.actual.rot,
         a.trans_mm,
         a.rot_deg,

@@ -10,10 +10,9 @@
 //! reference by more than 0.1 mm or 0.3 deg; the **shortfall** is what it
 //! lags by at the end of the run, per axis.
 
-use super::{Pace, Pacer};
+use super::{Pace, Pacer, Robot};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
-use crate::link::SimLink;
 use crate::robot::{Axis, PerAxis};
 use serde::Serialize;
 
@@ -121,6 +120,8 @@ pub struct Summary {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Transients {
+    /// What it drove.
+    pub robot: String,
     pub summary: Vec<Summary>,
     pub cases: Vec<Case>,
 }
@@ -151,10 +152,30 @@ pub fn run_case_traced(
     phase: f64,
     trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
 ) -> Case {
+    run_case_on(config, strategy, Robot::Simulator, change, phase, trace)
+        .unwrap_or_else(|e| unreachable!("the in-process simulator always connects: {e}"))
+}
+
+/// `run_case_traced` on `robot`, in simulated time.
+pub fn run_case_on(
+    config: &Config,
+    strategy: StrategyName,
+    robot: Robot,
+    change: &Change,
+    phase: f64,
+    trace: impl FnMut(&crate::control::ControlReport, PerAxis<f64>),
+) -> Result<Case, String> {
     let mut config = config.clone();
     config.drive.strategy = strategy;
-    let control = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
-    run_case_with(&config, control, Pace::Virtual, change, phase, trace)
+    let control = robot.control(&config)?;
+    Ok(run_case_with(
+        &config,
+        control,
+        Pace::Virtual,
+        change,
+        phase,
+        trace,
+    ))
 }
 
 /// `run_case_traced` on any control loop (its configuration `config`, the
@@ -209,6 +230,13 @@ pub fn run_case_with(
         t += d;
     }
     let end_s = t + AFTER_S;
+    // Over a link the robot hears of the change up to its delay later: the
+    // reference starts when the instrument first answers the change, at
+    // the latest one link delay after it (a drive that does not answer is
+    // measured from there).
+    let link_delay_s = control.link().latency_s();
+    let mut last_truth: Option<PerAxis<f64>> = None;
+    let mut steady_velocity = PerAxis::new(0.0, 0.0);
     let mut now = t0;
     let mut reference: Option<(PerAxis<f64>, PerAxis<f64>)> = None;
     let mut segment = 0;
@@ -227,25 +255,57 @@ pub fn run_case_with(
         // In real time the periods vary: the reference moves on by each.
         let dt = next - now;
         let truth = report.truth.unwrap_or(report.instrument);
-        if segment > 0 {
-            let (x, v) = reference.get_or_insert((truth, report.instrument_velocity));
+        let truth_velocity = last_truth.map_or(report.instrument_velocity, |l| {
+            truth.map(|a, x| (x - l[a]) / period)
+        });
+        let before = last_truth.unwrap_or(truth);
+        last_truth = Some(truth);
+        if segment == 0 {
+            steady_velocity = truth_velocity;
+        }
+        let answered = Axis::ALL
+            .iter()
+            .any(|&a| (truth_velocity[a] - steady_velocity[a]).abs() > 0.5 * accel[a] * period);
+        // Only where the truth is known (in simulated time): the console's
+        // own estimate over a real-time link is itself late and uneven, and
+        // is measured from the change as it stands.
+        let wait_s = if report.truth.is_some() {
+            link_delay_s
+        } else {
+            0.0
+        };
+        if segment > 0 && (reference.is_some() || answered || now - change_at >= wait_s - 1e-9) {
+            let target = segments[segment - 1].1;
+            // The reference moves on at the acceleration-limited command.
+            let advance = |x: &mut PerAxis<f64>, v: &mut PerAxis<f64>, dt: f64| {
+                for a in Axis::ALL {
+                    let goal = target[a] * limits[a];
+                    let dv = (goal - v[a]).clamp(-accel[a] * dt, accel[a] * dt);
+                    let v0 = v[a];
+                    v[a] += dv;
+                    x[a] += 0.5 * (v0 + v[a]) * dt;
+                }
+            };
+            let (x, v) = reference.get_or_insert_with(|| {
+                if answered && wait_s > 0.0 {
+                    // From the tick before the answer: it began in that
+                    // period.
+                    let (mut x, mut v) = (before, steady_velocity);
+                    advance(&mut x, &mut v, period);
+                    (x, v)
+                } else {
+                    (truth, steady_velocity)
+                }
+            });
             lag = Axis::ALL.iter().fold(PerAxis::new(0.0, 0.0), |mut l, &a| {
-                l[a] = (x[a] - truth[a]) * x_sign(v[a], segments[segment - 1].1[a]);
+                l[a] = (x[a] - truth[a]) * x_sign(v[a], target[a]);
                 l
             });
             if Axis::ALL.iter().any(|&a| lag[a].abs() > STALL_LAG[a]) {
                 stalled_s += dt;
             }
             trace(&report, lag);
-            // The reference moves on at the acceleration-limited command.
-            let target = segments[segment - 1].1;
-            for a in Axis::ALL {
-                let goal = target[a] * limits[a];
-                let dv = (goal - v[a]).clamp(-accel[a] * dt, accel[a] * dt);
-                let v0 = v[a];
-                v[a] += dv;
-                x[a] += 0.5 * (v0 + v[a]) * dt;
-            }
+            advance(x, v, dt);
         }
         now = next;
     }
@@ -272,7 +332,12 @@ fn x_sign(v: f64, target: f64) -> f64 {
 }
 
 /// The sweep: every change, `phases` phase offsets, each strategy.
-pub fn sweep(config: &Config, phases: usize, mut progress: impl FnMut(f64)) -> Transients {
+pub fn sweep(
+    config: &Config,
+    phases: usize,
+    robot: Robot,
+    mut progress: impl FnMut(f64),
+) -> Result<Transients, String> {
     let changes = changes();
     let strategies = [StrategyName::Paper, StrategyName::Adaptive];
     let total = (changes.len() * phases * strategies.len()) as f64;
@@ -280,7 +345,8 @@ pub fn sweep(config: &Config, phases: usize, mut progress: impl FnMut(f64)) -> T
     for &s in &strategies {
         for c in &changes {
             for k in 0..phases {
-                cases.push(run_case(config, s, c, k as f64 / phases as f64));
+                let phase = k as f64 / phases as f64;
+                cases.push(run_case_on(config, s, robot, c, phase, |_, _| {})?);
                 progress(cases.len() as f64 / total);
             }
         }
@@ -300,13 +366,18 @@ pub fn sweep(config: &Config, phases: usize, mut progress: impl FnMut(f64)) -> T
             }
         })
         .collect();
-    Transients { summary, cases }
+    Ok(Transients {
+        robot: robot.describe(),
+        summary,
+        cases,
+    })
 }
 
 /// The table: per strategy and change, the worst case.
 pub fn text(t: &Transients) -> String {
-    let mut s = String::from(
-        "strategy  change                                   stall ms  shortfall mm  shortfall deg  faults\n",
+    let mut s = format!(
+        "On {}, in simulated time:\n\nstrategy  change                                   stall ms  shortfall mm  shortfall deg  faults\n",
+        t.robot
     );
     for sum in &t.summary {
         let mut names: Vec<&str> = Vec::new();

@@ -366,8 +366,26 @@ impl FirmwareSim {
     /// told, runs the firmware's cycle and returns its telemetry frame.
     pub fn tick(&mut self, now_s: f64) -> Vec<u8> {
         self.sync_identity();
+        self.advance(now_s);
+        let readings = self.readings();
+        let out = self.firmware.cycle(us(now_s), &readings);
+        self.drive_tics(&out.drivers);
+        self.valves = out.clamp;
+        match self.lie {
+            None => out.telemetry.to_vec(),
+            Some(lie) => lie_in(&out.telemetry, lie),
+        }
+    }
+
+    /// Advances the robot to `now_s` on what its drivers and valves were
+    /// told, without a firmware cycle (the robot between two cycles: its
+    /// true state at any time).
+    pub fn advance(&mut self, now_s: f64) {
         let dt = now_s - self.time_s;
-        if dt > 0.0 {
+        // Below a nanosecond is rounding (a cycle due at the time just
+        // reached), not time: a step that short would take the rounding
+        // of positions for velocities.
+        if dt > 1e-9 {
             // The instrument is free when the host says so (the exchange
             // bit of the setpoint in force), or after a boot with both
             // grippers open until one closes.
@@ -390,14 +408,6 @@ impl FirmwareSim {
                 self.sim.step(&self.tics_setpoint(), (dt - live).min(1.0));
             }
             self.time_s = now_s;
-        }
-        let readings = self.readings();
-        let out = self.firmware.cycle(us(now_s), &readings);
-        self.drive_tics(&out.drivers);
-        self.valves = out.clamp;
-        match self.lie {
-            None => out.telemetry.to_vec(),
-            Some(lie) => lie_in(&out.telemetry, lie),
         }
     }
 

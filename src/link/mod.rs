@@ -5,8 +5,10 @@
 
 mod clock;
 pub mod firmware;
+mod in_process;
 pub mod monitor;
 pub mod pty;
+mod received;
 pub mod serial;
 mod sim_link;
 

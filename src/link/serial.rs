@@ -4,11 +4,14 @@
 //! setpoints.
 
 use super::Clock;
+use super::firmware::FirmwareSim;
+pub use super::in_process::InProcess;
+use super::received::{Shared, WINDOW_ROOM, lock, take_bytes};
 use super::{Link, LinkError, LinkHealth};
 use crate::config::Config;
 use crate::protocol::{
-    Decoder, Frame, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
-    WireCartTelemetry, fingerprint, state,
+    Decoder, Frame, Message, PROTOCOL_VERSION, WireAxis, WireCart, WireCartTelemetry, fingerprint,
+    state,
 };
 pub use crate::protocol::{LATENCY_S, MAX_FIRMWARE_CYCLE_MS, link_latency_s};
 use crate::robot::{
@@ -19,13 +22,10 @@ use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// No valid telemetry for this long is a lost link.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.1;
-/// A firmware clock this far behind the last telemetry means a restart, not
-/// a late frame.
-const RESTART_JUMP_MS: u32 = 500;
 
 /// Frames that may wait for the serial thread: 64 control periods. More
 /// means the port takes no bytes, and the link is lost.
@@ -35,34 +35,11 @@ const OUTBOX: usize = 64;
 /// still wanted.
 const READ_WAIT: Duration = Duration::from_millis(100);
 
-/// Entries a one-second window of frames (arrivals, round trips) keeps at
-/// most, the oldest going first: a second's worth at the fastest cycle
-/// (1 ms), five at the roboEVI's 5 ms, more than any backlog brings.
-const WINDOW_ROOM: usize = 1024;
-
-#[derive(Default)]
-struct Shared {
-    telemetry: Option<(Message, f64)>,
-    hello_reply: Option<Message>,
-    lost: Option<String>,
-    /// Arrival times of telemetry over the last second.
-    arrivals: VecDeque<f64>,
-    last_firmware_ms: Option<u32>,
-    lost_frames: u64,
-    bad_frames: u64,
-    /// The firmware's clock went back: it restarted. Cleared by an arm.
-    restarted: bool,
-    /// Telemetry older than some already received, dropped.
-    out_of_order: u64,
-    /// The firmware's cycle, from its hello_reply: one telemetry frame each.
-    cycle_ms: f64,
-}
-
 pub struct SerialLink {
     path: String,
     /// Frames for the serial thread to write, bounded and on the stack:
     /// a setpoint costs the control loop no allocation.
-    to_port: SyncSender<Frame>,
+    port: Port,
     shared: Arc<Mutex<Shared>>,
     clock: Clock,
     seq: u32,
@@ -144,13 +121,6 @@ fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
     None
 }
 
-fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
-    match m.lock() {
-        Ok(g) => g,
-        Err(p) => p.into_inner(),
-    }
-}
-
 /// Writes the frames it is given, as they come: a setpoint leaves the
 /// moment the control loop hands it over.
 fn writer_thread(
@@ -191,49 +161,13 @@ fn reader_thread(
             }
             Ok(n) => {
                 let now = clock.now_s();
-                let mut s = lock(&shared);
-                decoder.feed(&buf[..n], |m| match m {
-                    Message::Telemetry {
-                        firmware_time_ms, ..
-                    } => {
-                        if let Some(last) = s.last_firmware_ms {
-                            if firmware_time_ms.saturating_add(RESTART_JUMP_MS) < last {
-                                // Its clock went back by far more than any
-                                // frame can be late: a restart.
-                                s.restarted = true;
-                            } else if firmware_time_ms <= last {
-                                // Late or repeated: never replaces newer
-                                // telemetry.
-                                s.out_of_order += 1;
-                                // Its gap was counted as a loss.
-                                s.lost_frames = s.lost_frames.saturating_sub(1);
-                                return;
-                            } else {
-                                // One frame per firmware cycle: a longer
-                                // gap is frames lost on the way.
-                                let gap = firmware_time_ms - last;
-                                let cycle = if s.cycle_ms > 0.0 { s.cycle_ms } else { 1.0 };
-                                let cycles = (gap as f64 / cycle).round() as u64;
-                                s.lost_frames += cycles.saturating_sub(1);
-                            }
-                        }
-                        s.last_firmware_ms = Some(firmware_time_ms);
-                        s.telemetry = Some((m, now));
-                        while s.arrivals.front().is_some_and(|&t| t < now - 1.0)
-                            || s.arrivals.len() >= WINDOW_ROOM
-                        {
-                            s.arrivals.pop_front();
-                        }
-                        s.arrivals.push_back(now);
-                    }
-                    Message::HelloReply { cycle_ms, .. } => {
-                        s.cycle_ms = f64::from(cycle_ms);
-                        s.hello_reply = Some(m);
-                    }
-                    _ => {}
-                });
-                s.bad_frames += decoder.bad_frames - counted_bad;
-                counted_bad = decoder.bad_frames;
+                take_bytes(
+                    &mut lock(&shared),
+                    &mut decoder,
+                    &mut counted_bad,
+                    &buf[..n],
+                    now,
+                );
             }
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
             Err(e) => {
@@ -306,6 +240,13 @@ pub fn wire_carts(setpoint: &Setpoint) -> [WireCart; 2] {
     })
 }
 
+/// Where the frames go: a port's writer thread, or a firmware in this
+/// process.
+enum Port {
+    Threads(SyncSender<Frame>),
+    InProcess(Box<InProcess>),
+}
+
 impl SerialLink {
     /// Opens `path` and shakes hands; refuses what it cannot drive safely.
     pub fn connect(
@@ -324,6 +265,45 @@ impl SerialLink {
         // Firmware may wait for DTR. A pseudo-terminal has no modem lines.
         let _ = port.write_data_terminal_ready(true);
         let (tx, rx) = mpsc::sync_channel(OUTBOX);
+        let link = SerialLink::new(path, Port::Threads(tx), config, clock);
+        let writer = port
+            .try_clone()
+            .map_err(|e| format!("cannot open {path} for writing: {e}"))?;
+        let _ = port.set_timeout(READ_WAIT);
+        let s = link.shared.clone();
+        std::thread::Builder::new()
+            .name("serial write".into())
+            .spawn(move || writer_thread(writer, rx, s))
+            .map_err(|e| format!("cannot start the serial thread: {e}"))?;
+        let s = link.shared.clone();
+        std::thread::Builder::new()
+            .name("serial read".into())
+            .spawn(move || reader_thread(port, s, clock))
+            .map_err(|e| format!("cannot start the serial thread: {e}"))?;
+        link.handshake(config)
+    }
+
+    /// The same handshake and link to a firmware in this process, in
+    /// virtual time from 0 (see `InProcess`).
+    pub fn in_process(wire: InProcess, config: &Config) -> Result<SerialLink, String> {
+        let link = SerialLink::new(
+            "firmware in process",
+            Port::InProcess(Box::new(wire)),
+            config,
+            Clock::start(),
+        );
+        link.handshake(config)
+    }
+
+    /// The firmware in this process, where it is.
+    pub fn in_process_firmware(&self) -> Option<&FirmwareSim> {
+        match &self.port {
+            Port::InProcess(w) => Some(&w.firmware),
+            Port::Threads(_) => None,
+        }
+    }
+
+    fn new(path: &str, port: Port, config: &Config, clock: Clock) -> SerialLink {
         // Room for the one-second windows however the frames bunch (a
         // stalled machine delivers a backlog at once): the steady state
         // never grows them, so it never allocates.
@@ -331,33 +311,85 @@ impl SerialLink {
             arrivals: VecDeque::with_capacity(WINDOW_ROOM),
             ..Shared::default()
         }));
-        let writer = port
-            .try_clone()
-            .map_err(|e| format!("cannot open {path} for writing: {e}"))?;
-        let _ = port.set_timeout(READ_WAIT);
-        let s = shared.clone();
-        std::thread::Builder::new()
-            .name("serial write".into())
-            .spawn(move || writer_thread(writer, rx, s))
-            .map_err(|e| format!("cannot start the serial thread: {e}"))?;
-        let s = shared.clone();
-        std::thread::Builder::new()
-            .name("serial read".into())
-            .spawn(move || reader_thread(port, s, clock))
-            .map_err(|e| format!("cannot start the serial thread: {e}"))?;
+        SerialLink {
+            path: path.to_string(),
+            port,
+            shared,
+            clock,
+            seq: 0,
+            armed_once: false,
+            armed_at_s: 0.0,
+            arm_seq: 0,
+            firmware: String::new(),
+            nonce: 0,
+            enabled: true,
+            boot_id: 0,
+            sent: VecDeque::with_capacity(WINDOW_ROOM),
+            rtts: VecDeque::with_capacity(WINDOW_ROOM),
+            last_applied: 0,
+            grips: [(GripState::Released, 0.0); 2],
+            monitor: super::monitor::TelemetryMonitor::new(config),
+            ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
+            exchange: false,
+            refused_seen: None,
+            latency_s: LATENCY_S,
+        }
+    }
+
+    /// The console's time: the wall clock's, or the virtual time last told.
+    fn now(&self) -> f64 {
+        match &self.port {
+            Port::Threads(_) => self.clock.now_s(),
+            Port::InProcess(w) => w.now_s,
+        }
+    }
+
+    /// Lets `dt` pass while waiting for the firmware.
+    fn wait(&mut self, dt: Duration) {
+        match &mut self.port {
+            Port::Threads(_) => std::thread::sleep(dt),
+            Port::InProcess(w) => {
+                let t = w.now_s + dt.as_secs_f64();
+                w.advance(&self.shared, t);
+            }
+        }
+    }
+
+    /// Hands a frame to the wire; an error if it takes none.
+    fn send(&mut self, frame: Frame) -> Result<(), LinkError> {
+        match &mut self.port {
+            Port::Threads(tx) => tx.try_send(frame).map_err(|e| {
+                LinkError::Lost(match e {
+                    TrySendError::Full(_) => {
+                        format!("the serial port took none of the last {OUTBOX} frames")
+                    }
+                    TrySendError::Disconnected(_) => "the serial thread ended".into(),
+                })
+            }),
+            Port::InProcess(w) => {
+                w.to_firmware.push_back((w.now_s + w.wire_s, frame));
+                Ok(())
+            }
+        }
+    }
+
+    /// Hello, the firmware's answer checked, telemetry flowing.
+    fn handshake(mut self, config: &Config) -> Result<SerialLink, String> {
+        let path = self.path.clone();
         // A reply is to this connection's hello only if it echoes this.
         let nonce =
             getrandom::u32().map_err(|e| format!("no random number for the handshake: {e}"))?;
+        self.nonce = nonce;
         let hello = Message::Hello {
             protocol_version: PROTOCOL_VERSION,
             fingerprint: fingerprint(),
             host_nonce: nonce,
         };
-        let start = Instant::now();
-        let mut sent = Instant::now() - Duration::from_secs(1);
+        let start = self.now();
+        let mut sent = f64::NEG_INFINITY;
         let reply = loop {
             {
-                let mut s = lock(&shared);
+                let mut s = lock(&self.shared);
                 match &s.hello_reply {
                     Some(Message::HelloReply { host_nonce, .. }) if *host_nonce == nonce => {
                         break s.hello_reply.clone().unwrap_or_else(|| unreachable!());
@@ -367,19 +399,19 @@ impl SerialLink {
                     None => {}
                 }
             }
-            if let Some(e) = lock(&shared).lost.clone() {
+            if let Some(e) = lock(&self.shared).lost.clone() {
                 return Err(format!("{path}: {e}"));
             }
-            if start.elapsed() > Duration::from_secs(2) {
+            if self.now() - start > 2.0 {
                 return Err(format!(
                     "no answer from a roboevi firmware on {path} within 2 s"
                 ));
             }
-            if sent.elapsed() >= Duration::from_millis(100) {
-                let _ = tx.try_send(hello.encode());
-                sent = Instant::now();
+            if self.now() - sent >= 0.1 {
+                let _ = self.send(hello.encode());
+                sent = self.now();
             }
-            std::thread::sleep(Duration::from_millis(5));
+            self.wait(Duration::from_millis(5));
         };
         let Message::HelloReply {
             protocol_version,
@@ -417,47 +449,26 @@ impl SerialLink {
                 differ.join("; ")
             ));
         }
-        let link = SerialLink {
-            path: path.to_string(),
-            to_port: tx,
-            shared,
-            clock,
-            seq: 0,
-            armed_once: false,
-            armed_at_s: 0.0,
-            arm_seq: 0,
-            firmware: format!(
-                "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms",
-                v[0], v[1], v[2]
-            ),
-            nonce,
-            enabled: true,
-            boot_id,
-            sent: VecDeque::with_capacity(WINDOW_ROOM),
-            rtts: VecDeque::with_capacity(WINDOW_ROOM),
-            last_applied: 0,
-            grips: [(GripState::Released, 0.0); 2],
-            monitor: super::monitor::TelemetryMonitor::new(config),
-            ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
-            exchange: false,
-            refused_seen: None,
-            latency_s: link_latency_s(cycle_ms),
-        };
+        self.firmware = format!(
+            "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms",
+            v[0], v[1], v[2]
+        );
+        self.boot_id = boot_id;
+        self.latency_s = link_latency_s(cycle_ms);
         {
             // Frames the firmware sent before anyone listened are not lost
             // from this session.
-            let mut s = lock(&link.shared);
+            let mut s = lock(&self.shared);
             s.lost_frames = 0;
             s.bad_frames = 0;
         }
         // Return once telemetry flows, so that the first control step has
         // positions to go by. Arming waits for the first setpoint: the
         // firmware's watchdog starts counting with it.
-        let start = Instant::now();
-        let mut link = link;
+        let start = self.now();
         loop {
             {
-                let s = lock(&link.shared);
+                let s = lock(&self.shared);
                 if let Some((Message::Telemetry { applied_seq, .. }, _)) = &s.telemetry {
                     // Go on from the firmware's count (a previous session's
                     // setpoints): the arm's seq is then above every seq the
@@ -465,22 +476,22 @@ impl SerialLink {
                     // at least that high was sent after the arm.
                     let applied = *applied_seq;
                     drop(s);
-                    link.seq = applied;
-                    link.last_applied = applied;
+                    self.seq = applied;
+                    self.last_applied = applied;
                     break;
                 }
                 if let Some(e) = &s.lost {
                     return Err(format!("{path}: {e}"));
                 }
             }
-            if start.elapsed() > Duration::from_secs(1) {
+            if self.now() - start > 1.0 {
                 return Err(format!(
                     "the firmware on {path} answered the handshake but sent no telemetry within 1 s"
                 ));
             }
-            std::thread::sleep(Duration::from_millis(2));
+            self.wait(Duration::from_millis(2));
         }
-        Ok(link)
+        Ok(self)
     }
 }
 
@@ -497,6 +508,9 @@ impl Link for SerialLink {
     }
 
     fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
+        if let Port::InProcess(w) = &mut self.port {
+            w.advance(&self.shared, now_s);
+        }
         let shared = self.shared.clone();
         let mut s = lock(&shared);
         if let Some(why) = &s.lost {
@@ -516,7 +530,7 @@ impl Link for SerialLink {
         if s.restarted {
             // Ask who it is now; the reply names the new boot id.
             s.hello_reply = None;
-            let _ = self.to_port.try_send(
+            let _ = self.send(
                 Message::Hello {
                     protocol_version: PROTOCOL_VERSION,
                     fingerprint: fingerprint(),
@@ -647,12 +661,15 @@ impl Link for SerialLink {
         }
     }
 
-    fn write(&mut self, setpoint: &Setpoint, _now_s: f64) -> Result<(), LinkError> {
+    fn write(&mut self, setpoint: &Setpoint, now_s: f64) -> Result<(), LinkError> {
+        if let Port::InProcess(w) = &mut self.port {
+            w.now_s = w.now_s.max(now_s);
+        }
         if !self.armed_once {
             self.arm();
         }
         self.seq = self.seq.wrapping_add(1);
-        self.sent.push_back((self.seq, self.clock.now_s()));
+        self.sent.push_back((self.seq, self.now()));
         if self.sent.len() > 256 {
             self.sent.pop_front();
         }
@@ -664,14 +681,7 @@ impl Link for SerialLink {
             carts: wire_carts(setpoint),
         }
         .encode();
-        self.to_port.try_send(frame).map_err(|e| {
-            LinkError::Lost(match e {
-                TrySendError::Full(_) => {
-                    format!("the serial port took none of the last {OUTBOX} frames")
-                }
-                TrySendError::Disconnected(_) => "the serial thread ended".into(),
-            })
-        })
+        self.send(frame)
     }
 
     fn setpoint_ttl_s(&self) -> f64 {
@@ -679,7 +689,7 @@ impl Link for SerialLink {
     }
 
     fn reference(&mut self, cart: CartId) {
-        let _ = self.to_port.try_send(
+        let _ = self.send(
             Message::Reference {
                 cart: cart.index() as u8,
             }
@@ -707,6 +717,19 @@ impl Link for SerialLink {
 
     fn take_faults(&mut self) -> Vec<String> {
         self.monitor.take()
+    }
+
+    /// In process, the firmware's simulated robot: its instrument as of the
+    /// firmware's last cycle, its record of faults and grippers.
+    fn simulator(&self) -> Option<&crate::sim::SimRobot> {
+        self.in_process_firmware().map(FirmwareSim::sim)
+    }
+
+    fn instrument_truth(&self) -> Option<PerAxis<f64>> {
+        self.simulator().map(|sim| {
+            let i = sim.instrument();
+            PerAxis::new(i.trans.position, i.rot.position)
+        })
     }
 
     fn health(&self, now_s: f64) -> Option<LinkHealth> {
@@ -738,112 +761,13 @@ impl Link for SerialLink {
             }
         }
         self.arm_seq = self.seq.wrapping_add(1);
-        let _ = self
-            .to_port
-            .try_send(Message::Arm { seq: self.arm_seq }.encode());
-        self.armed_at_s = self.clock.now_s();
+        let _ = self.send(Message::Arm { seq: self.arm_seq }.encode());
+        self.armed_at_s = self.now();
     }
 }
 
-/// Every robot parameter of a hello_reply that differs from the
-/// configuration, each as "key: firmware X, configuration Y" (PROTOCOL.md,
-/// hello_reply: "must match").
-pub(crate) fn parameters_differ(p: &RobotParameters, config: &Config) -> Vec<String> {
-    let mut differ = Vec::new();
-    let t = &config.translation;
-    let r = &config.rotation;
-    // f32 values agree to 0.1 % (the wire rounds them); times in whole
-    // milliseconds to the nearest millisecond.
-    enum Agree {
-        Relative,
-        WholeMs,
-    }
-    for (name, firmware, ours, kind) in [
-        (
-            "translation.stroke_mm",
-            p.stroke_mm as f64,
-            t.stroke_mm,
-            Agree::Relative,
-        ),
-        (
-            "rotation.stroke_deg",
-            p.stroke_deg as f64,
-            r.stroke_deg,
-            Agree::Relative,
-        ),
-        (
-            "translation.return_speed_mm_s",
-            p.return_speed_mm_s as f64,
-            t.return_speed_mm_s,
-            Agree::Relative,
-        ),
-        (
-            "rotation.return_speed_deg_s",
-            p.return_speed_deg_s as f64,
-            r.return_speed_deg_s,
-            Agree::Relative,
-        ),
-        (
-            "translation.acceleration_mm_s2",
-            p.acceleration_mm_s2 as f64,
-            t.acceleration_mm_s2,
-            Agree::Relative,
-        ),
-        (
-            "rotation.acceleration_deg_s2",
-            p.acceleration_deg_s2 as f64,
-            r.acceleration_deg_s2,
-            Agree::Relative,
-        ),
-        (
-            "translation.microsteps_per_mm",
-            p.microsteps_per_mm as f64,
-            t.microsteps_per_mm,
-            Agree::Relative,
-        ),
-        (
-            "rotation.microsteps_per_deg",
-            p.microsteps_per_deg as f64,
-            r.microsteps_per_deg,
-            Agree::Relative,
-        ),
-        (
-            "gripper.a.clamp_time_ms",
-            p.grippers[0].clamp_time_ms as f64,
-            config.gripper.a.clamp_time_ms,
-            Agree::WholeMs,
-        ),
-        (
-            "gripper.a.release_time_ms",
-            p.grippers[0].release_time_ms as f64,
-            config.gripper.a.release_time_ms,
-            Agree::WholeMs,
-        ),
-        (
-            "gripper.b.clamp_time_ms",
-            p.grippers[1].clamp_time_ms as f64,
-            config.gripper.b.clamp_time_ms,
-            Agree::WholeMs,
-        ),
-        (
-            "gripper.b.release_time_ms",
-            p.grippers[1].release_time_ms as f64,
-            config.gripper.b.release_time_ms,
-            Agree::WholeMs,
-        ),
-    ] {
-        // A value that is not a number never matches.
-        let diff = (firmware - ours).abs();
-        let tolerance = match kind {
-            Agree::Relative => 1e-3 * ours.abs().max(1.0),
-            Agree::WholeMs => 0.5,
-        };
-        if diff.is_nan() || diff > tolerance {
-            differ.push(format!("{name}: firmware {firmware}, configuration {ours}"));
-        }
-    }
-    differ
-}
+mod parameters;
+pub(crate) use parameters::parameters_differ;
 
 #[cfg(test)]
 mod tests;

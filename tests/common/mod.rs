@@ -42,7 +42,16 @@ pub fn scratch(what: &str) -> PathBuf {
 
 /// Runs the protocol on the simulator, recording into `dir`.
 pub fn run_recorded(dir: &Path, p: &Protocol) -> (experiment::Run, Recording) {
-    let config = Config::default();
+    run_recorded_with(dir, p, &Config::default())
+}
+
+/// The same on a simulator of `config`.
+pub fn run_recorded_with(
+    dir: &Path,
+    p: &Protocol,
+    config: &Config,
+) -> (experiment::Run, Recording) {
+    let config = config.clone();
     let path = dir.join("recording.mcap");
     let info = SessionInfo::new("experiment tracking", &config, "simulator");
     let mut recorder = Recorder::create(&path, &info).unwrap().lossless();

@@ -1,0 +1,118 @@
+//! The console over the serial protocol to the firmware core in this
+//! process, in simulated time (`experiment::Robot::Firmware`): the same
+//! frames, checks and firmware code as over a port, deterministic.
+
+use roboevi::config::{Config, StrategyName};
+use roboevi::experiment::tracking::{self, Move, TrackingSpec};
+use roboevi::experiment::{Robot, transients};
+use roboevi::link::Link;
+use roboevi::link::firmware::FirmwareSim;
+use roboevi::link::serial::{InProcess, SerialLink};
+
+fn translation(v: f64, distance: f64) -> TrackingSpec {
+    TrackingSpec {
+        trans: Some(Move {
+            velocity: v,
+            distance,
+        }),
+        rot: None,
+    }
+}
+
+#[test]
+fn steady_jogging_at_the_limit_never_slows_a_handover_at_any_firmware_cycle() {
+    // The release is seen done a link delay after it is: a leader that
+    // began to release where the in-process simulator lets it would reach
+    // its end first, and the instrument would be slowed at every handover
+    // (26 control periods in 100 mm at a 5 or 10 ms cycle).
+    let config = Config::default();
+    for cycle_ms in [1, 2, 5, 10] {
+        for v in [10.0, -19.0, 19.0] {
+            let spec = translation(v, 100.0);
+            let mut config = config.clone();
+            if v < 0.0 {
+                // A retraction needs room behind the loading point.
+                config.instruments[0].length_mm = None;
+            }
+            let r = tracking::run_on(
+                &config,
+                StrategyName::Adaptive,
+                Robot::Firmware { cycle_ms },
+                &spec,
+                |_| {},
+            )
+            .unwrap();
+            let at = format!("{v} mm/s, firmware cycle {cycle_ms} ms");
+            assert_eq!(r.shortfall_steps, 0, "{at}: {r:?}");
+            assert_eq!(r.fault_events, 0, "{at}: {:?}", r.faults);
+            assert!(r.min_clamped_grippers >= 1, "{at}");
+            // Handovers happened: one per 10 mm at least (the stroke is
+            // 17.5 mm).
+            assert!(r.handovers >= 10, "{at}: {} handovers", r.handovers);
+            // Within the last control periods the firmware's cycle skips.
+            assert!(
+                (r.travel_mm.abs() - 100.0).abs() < 0.15,
+                "{at}: {}",
+                r.travel_mm
+            );
+            // The error is the link's delay, at most a cycle and the wire.
+            let delay_mm = v.abs() * (f64::from(cycle_ms) / 1000.0 + 0.002);
+            assert!(r.mae_mm < delay_mm, "{at}: MAE {} mm", r.mae_mm);
+        }
+    }
+}
+
+#[test]
+fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
+    let config = Config::default();
+    let change = transients::changes()
+        .into_iter()
+        .find(|c| c.name == "reverse translation at 50%")
+        .unwrap();
+    for cycle_ms in [2, 5] {
+        for phase in [0.0, 0.3, 0.7] {
+            let c = transients::run_case_on(
+                &config,
+                StrategyName::Adaptive,
+                Robot::Firmware { cycle_ms },
+                &change,
+                phase,
+                |_, _| {},
+            )
+            .unwrap();
+            assert!(
+                c.stall_ms <= 60.0 && c.shortfall_mm <= 0.2 && c.faults == 0,
+                "cycle {cycle_ms} ms, phase {phase}: {c:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_in_process_link_shakes_hands_and_refuses_as_over_a_port() {
+    let config = Config::default();
+    let make = |edit: &dyn Fn(&mut FirmwareSim)| {
+        let mut fw = FirmwareSim::new(&config, 7);
+        fw.cycle_ms = 5;
+        edit(&mut fw);
+        SerialLink::in_process(InProcess::new(fw, 0.0005, 0.001), &config)
+    };
+    let link = make(&|_| {}).unwrap();
+    assert!(link.firmware.contains("cycle 5 ms"), "{}", link.firmware);
+    assert_eq!(link.latency_s(), roboevi::link::serial::link_latency_s(5));
+    let e = make(&|fw| fw.fingerprint ^= 1).err().unwrap();
+    assert!(e.contains("message definitions differ"), "{e}");
+    let e = make(&|fw| fw.cycle_ms = 20).err().unwrap();
+    assert!(e.contains("the firmware's cycle is 20 ms"), "{e}");
+    let mut other = config.clone();
+    other.translation.stroke_mm = 20.0;
+    let mut fw = FirmwareSim::new(&other, 7);
+    fw.cycle_ms = 5;
+    let e = SerialLink::in_process(InProcess::new(fw, 0.0005, 0.0), &config)
+        .err()
+        .unwrap();
+    assert!(
+        e.contains("the robot differs from the configuration"),
+        "{e}"
+    );
+}
