@@ -63,6 +63,30 @@ fn steady_jogging_at_the_limit_never_slows_a_handover_at_any_firmware_cycle() {
 }
 
 #[test]
+fn the_papers_algorithm_over_the_firmware_keeps_up_below_its_bound() {
+    // Its leader, too, must leave room for the clamp and the release being
+    // seen a link delay late: without that it was slowed even at 5 mm/s.
+    let config = Config::default();
+    for v in [5.0, 10.0, 15.0] {
+        let r = tracking::run_on(
+            &config,
+            StrategyName::Paper,
+            Robot::Firmware { cycle_ms: 5 },
+            &translation(v, 60.0),
+            |_| {},
+        )
+        .unwrap();
+        assert_eq!(r.shortfall_steps, 0, "{v} mm/s: {r:?}");
+        assert_eq!(r.fault_events, 0, "{v} mm/s: {:?}", r.faults);
+        assert!(
+            (r.travel_mm - 60.0).abs() < 0.05,
+            "{v} mm/s: {}",
+            r.travel_mm
+        );
+    }
+}
+
+#[test]
 fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
     let config = Config::default();
     let change = transients::changes()

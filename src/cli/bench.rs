@@ -380,7 +380,13 @@ pub fn drive_text(b: &DriveBench) -> String {
     }
     s += "\nadaptive / paper, held velocity, same run:\n";
     for (m, p, r) in &b.ratios {
-        s += &format!("  {:<19} {:>3} ms  {:.2}x\n", motion_name(*m), p, r);
+        // Where `paper` holds nothing there is no ratio to give.
+        let r = if r.is_finite() {
+            format!("{r:.2}x")
+        } else {
+            "- (paper holds none)".into()
+        };
+        s += &format!("  {:<19} {:>3} ms  {r}\n", motion_name(*m), p);
     }
     s += "\nAt the paper's protocol velocities (200 mm, 360 deg):\n";
     s += &format!(

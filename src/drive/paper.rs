@@ -55,8 +55,15 @@ impl Paper {
 /// `match_s` to reach the instrument's velocity.
 pub(crate) fn usable_end(p: &AxisParams, d: &DriveParams, speed: f64, match_s: f64) -> f64 {
     // The stall horizon: the guard's envelope keeps that much of the stroke.
-    let lookahead_s =
-        match_s + d.clamp_time_s + d.release_time_s + 4.0 * d.control_period_s + d.horizon_s();
+    // Over a link the follower's clamp and the leader's release are each
+    // seen done a link delay and a control step after they are.
+    let seen_late_s = 2.0 * (super::adaptive::release_seen_s(d) - d.release_time_s);
+    let lookahead_s = match_s
+        + d.clamp_time_s
+        + d.release_time_s
+        + seen_late_s
+        + 4.0 * d.control_period_s
+        + d.horizon_s();
     p.half_stroke() - p.end_margin - speed * lookahead_s - p.braking_distance(speed)
 }
 
