@@ -5,9 +5,10 @@
 
 use super::*;
 
-/// The fastest a Tic 36v4 steps: its highest "max speed" setting,
-/// 500,000,000 microsteps per 10,000 s (Tic user's guide, "Set max speed").
-pub const DRIVER_MAX_STEPS_S: f64 = 50_000.0;
+/// The fastest a Tic 36v4 steps, microsteps per second: its highest "max
+/// speed" setting, which the firmware clamps to (in microsteps per
+/// 10,000 s).
+pub const DRIVER_MAX_STEPS_S: f64 = roboevi_firmware::units::TIC_MAX_SPEED as f64 / 10_000.0;
 
 impl Config {
     /// Checks every value against its allowed range.
