@@ -158,10 +158,8 @@ struct RecordedStep {
     /// displacements count, as in the run itself.
     ticks: Vec<Tick>,
     handover_total: u64,
-    /// The reference as of the last tick, and the velocity that tick
-    /// commanded.
-    ramp: super::Ramp,
-    commanded: f64,
+    /// The reference as of the last tick.
+    reference: super::Reference,
 }
 
 impl RecordedStep {
@@ -247,13 +245,13 @@ impl Steps {
                             )
                         },
                     );
+                    let reference = super::Reference::new(base.time_s, commanded, acceleration[a]);
                     current = Some(RecordedStep {
                         step,
                         start_s: e.time_s,
                         ticks: vec![base],
                         handover_total: 0,
-                        ramp: super::Ramp::default(),
-                        commanded,
+                        reference,
                     });
                     base_handovers = last_handovers;
                 }
@@ -267,14 +265,11 @@ impl Steps {
                     last_handovers = r.handovers;
                     if let Some(s) = &mut current {
                         let a = s.step.axis;
-                        let before = s.end_s();
-                        s.ramp
-                            .advance(s.commanded, r.time_s - before, acceleration[a]);
-                        s.commanded = super::commanded(&r, a);
+                        let reference = s.reference.at(r.time_s, super::commanded(&r, a));
                         s.ticks.push(Tick {
                             time_s: r.time_s,
                             ideal: r.ideal[a],
-                            reference: s.ramp.displacement,
+                            reference,
                             estimate: r.instrument[a],
                             handover: r.drive.is_some_and(|d| d.handover),
                         });

@@ -285,6 +285,38 @@ impl Ramp {
     }
 }
 
+/// The reference as control reports come: each report's command holds
+/// from its time to the next report's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reference {
+    ramp: Ramp,
+    since_s: f64,
+    commanded: f64,
+    acceleration: f64,
+}
+
+impl Reference {
+    /// From rest at `since_s`, where a report commanded `commanded`.
+    pub fn new(since_s: f64, commanded: f64, acceleration: f64) -> Self {
+        Reference {
+            ramp: Ramp::default(),
+            since_s,
+            commanded,
+            acceleration,
+        }
+    }
+
+    /// The displacement at a report's `time_s`; that report commands
+    /// `commanded` from then on.
+    pub fn at(&mut self, time_s: f64, commanded: f64) -> f64 {
+        self.ramp
+            .advance(self.commanded, time_s - self.since_s, self.acceleration);
+        self.since_s = time_s;
+        self.commanded = commanded;
+        self.ramp.displacement
+    }
+}
+
 /// One control tick of a step, relative to the step's start.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct StepSample {
@@ -567,10 +599,11 @@ pub fn run(
         // The reference from rest at the step's start; each report's
         // command covers the time to the next report.
         let acceleration = c.acceleration()[axis];
-        let mut ramp = Ramp::default();
-        let mut pending = last
+        let mut reference = last
             .as_ref()
-            .map_or((start_s, 0.0), |r| (r.time_s, commanded(r, axis)));
+            .map_or(Reference::new(start_s, 0.0, acceleration), |r| {
+                Reference::new(r.time_s, commanded(r, axis), acceleration)
+            });
         t.event(&StepEvent::Start { step: step.clone() });
         command.jog[axis] = AxisJog {
             velocity: step.velocity,
@@ -600,12 +633,10 @@ pub fn run(
             for f in &r.faults {
                 out.problems.push(format!("{:.2} s: {f}", r.time_s));
             }
-            ramp.advance(pending.1, r.time_s - pending.0, acceleration);
-            pending = (r.time_s, commanded(&r, axis));
             result.samples.push(StepSample {
                 t_s: t.now - start_s,
                 ideal: r.ideal[axis] - ideal0,
-                reference: ramp.displacement,
+                reference: reference.at(r.time_s, commanded(&r, axis)),
                 measured: measured_of(&r) - measured0,
                 handover: r.drive.is_some_and(|d| d.handover),
             });

@@ -5,7 +5,7 @@
 //! path as the console and `roboevi experiment tracking`) in simulated
 //! time, much faster than real time.
 
-use super::{Pace, Pacer, Ramp};
+use super::{Pace, Pacer, Reference};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
 use crate::robot::{Axis, CartId, GripState, PerAxis};
@@ -185,18 +185,11 @@ pub fn run_with(
     let mut abs_err_sum = PerAxis::new(0.0, 0.0);
     let mut ideal_err_sum = PerAxis::new(0.0, 0.0);
     let acceleration = control.acceleration();
-    let mut ramp = PerAxis::new(Ramp::default(), Ramp::default());
-    let mut pending = last
-        .as_ref()
-        .map_or((start_s, PerAxis::new(0.0, 0.0)), |r| {
-            (
-                r.time_s,
-                PerAxis::new(
-                    super::commanded(r, Axis::Translation),
-                    super::commanded(r, Axis::Rotation),
-                ),
-            )
-        });
+    let mut references = acceleration.map(|axis, a| {
+        last.as_ref().map_or(Reference::new(start_s, 0.0, a), |r| {
+            Reference::new(r.time_s, super::commanded(r, axis), a)
+        })
+    });
     let mut max_err = PerAxis::new(0.0_f64, 0.0_f64);
     let mut samples = 0u64;
     let mut guard_interventions = 0;
@@ -226,11 +219,9 @@ pub fn run_with(
                 .count(),
         );
         let ideal = r.ideal.map(|a, x| x - ideal0[a]);
-        for axis in Axis::ALL {
-            ramp[axis].advance(pending.1[axis], r.time_s - pending.0, acceleration[axis]);
-        }
-        pending = (r.time_s, out.commanded);
-        let reference = ramp.map(|_, r| r.displacement);
+        let reference = out
+            .commanded
+            .map(|axis, c| references[axis].at(r.time_s, c));
         actual = r.truth.unwrap_or(r.instrument).map(|a, x| x - truth0[a]);
         handovers = r.handovers - handovers_before;
         // Dips: once a command has been steady for longer than the axis takes

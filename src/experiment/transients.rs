@@ -10,7 +10,7 @@
 //! reference by more than 0.1 mm or 0.3 deg; the **shortfall** is what it
 //! lags by at the end of the run, per axis.
 
-use super::{Pace, Pacer, Robot};
+use super::{Pace, Pacer, Ramp, Robot};
 use crate::config::{Config, StrategyName};
 use crate::control::{AxisJog, ControlLoop, OperatorCommand};
 use crate::robot::{Axis, PerAxis};
@@ -238,7 +238,7 @@ pub fn run_case_with(
     let mut last_truth: Option<PerAxis<f64>> = None;
     let mut steady_velocity = PerAxis::new(0.0, 0.0);
     let mut now = t0;
-    let mut reference: Option<(PerAxis<f64>, PerAxis<f64>)> = None;
+    let mut reference: Option<PerAxis<Ramp>> = None;
     let mut segment = 0;
     let mut stalled_s = 0.0;
     let mut lag = PerAxis::new(0.0, 0.0);
@@ -276,36 +276,38 @@ pub fn run_case_with(
         };
         if segment > 0 && (reference.is_some() || answered || now - change_at >= wait_s - 1e-9) {
             let target = segments[segment - 1].1;
+            let start = |x: PerAxis<f64>| {
+                x.map(|a, x| Ramp {
+                    velocity: steady_velocity[a],
+                    displacement: x,
+                })
+            };
             // The reference moves on at the acceleration-limited command.
-            let advance = |x: &mut PerAxis<f64>, v: &mut PerAxis<f64>, dt: f64| {
+            let advance = |r: &mut PerAxis<Ramp>, dt: f64| {
                 for a in Axis::ALL {
-                    let goal = target[a] * limits[a];
-                    let dv = (goal - v[a]).clamp(-accel[a] * dt, accel[a] * dt);
-                    let v0 = v[a];
-                    v[a] += dv;
-                    x[a] += 0.5 * (v0 + v[a]) * dt;
+                    r[a].advance(target[a] * limits[a], dt, accel[a]);
                 }
             };
-            let (x, v) = reference.get_or_insert_with(|| {
+            let r = reference.get_or_insert_with(|| {
                 if answered && wait_s > 0.0 {
                     // From the tick before the answer: it began in that
                     // period.
-                    let (mut x, mut v) = (before, steady_velocity);
-                    advance(&mut x, &mut v, period);
-                    (x, v)
+                    let mut r = start(before);
+                    advance(&mut r, period);
+                    r
                 } else {
-                    (truth, steady_velocity)
+                    start(truth)
                 }
             });
             lag = Axis::ALL.iter().fold(PerAxis::new(0.0, 0.0), |mut l, &a| {
-                l[a] = (x[a] - truth[a]) * x_sign(v[a], target[a]);
+                l[a] = (r[a].displacement - truth[a]) * x_sign(r[a].velocity, target[a]);
                 l
             });
             if Axis::ALL.iter().any(|&a| lag[a].abs() > STALL_LAG[a]) {
                 stalled_s += dt;
             }
             trace(&report, lag);
-            advance(x, v, dt);
+            advance(r, dt);
         }
         now = next;
     }
