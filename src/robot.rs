@@ -61,6 +61,14 @@ impl Axis {
         }
     }
 
+    /// The other axis of a cart.
+    pub fn other(self) -> Axis {
+        match self {
+            Axis::Translation => Axis::Rotation,
+            Axis::Rotation => Axis::Translation,
+        }
+    }
+
     /// Unit of a position on this axis.
     pub fn unit(self) -> &'static str {
         match self {

@@ -192,15 +192,17 @@ fn before_the_first_telemetry_the_console_is_waiting_not_ready() {
 }
 
 #[test]
-fn running_with_a_leading_mid_stroke() {
+fn running_with_the_leader_mid_stroke() {
     let mut app = App::repeat_mode();
     app.run_to(0.2).key(KeyCode::Tab);
     app.hold_key(KeyCode::Up, 0.4);
     let r = app.model.report.as_ref().unwrap();
     let tel = r.telemetry.unwrap();
-    assert_eq!(r.drive.unwrap().leader, CartId::A);
-    let a = tel.carts[CartId::A].axes.trans.position;
-    assert!(a > 2.0 && a < 6.0, "cart A at {a} mm");
+    // At rest B went home behind the centre and clamped: the start found
+    // it with more stroke than A (at the centre), so B leads.
+    assert_eq!(r.drive.unwrap().leader, CartId::B);
+    let b = tel.carts[CartId::B].axes.trans.position;
+    assert!(b > 2.0 && b < 6.0, "cart B at {b} mm");
     assert_eq!(app.model.mode(), Mode::Run);
     snapshot_both(&mut app, "running");
 }

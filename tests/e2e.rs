@@ -306,9 +306,13 @@ fn a_stalled_firmware_trips_its_watchdog_and_the_console_holds_with_grips_kept()
     let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
 
     c.wait_for_mode("READY", Duration::from_secs(20));
-    c.wait_for("RELEASED", Duration::from_secs(5));
+    // At rest the follower, once home, is held clamped as well.
+    let end = std::time::Instant::now() + Duration::from_secs(5);
+    while grips(&c.screen()) != ["CLAMPED", "CLAMPED"] {
+        assert!(std::time::Instant::now() < end, "{}", c.screen());
+        c.pump(Duration::from_millis(50));
+    }
     let before: Vec<String> = grips(&c.screen()).iter().map(|s| s.to_string()).collect();
-    assert_eq!(before, ["CLAMPED", "RELEASED"], "{}", c.screen());
     c.wait_for("watchdog", Duration::from_secs(10));
     // The status bar's mode, not text that is always somewhere on screen.
     assert_eq!(c.mode(), "HOLD", "{}", c.screen());

@@ -46,9 +46,9 @@ fn steady_jogging_at_the_limit_never_slows_a_handover_at_any_firmware_cycle() {
             assert_eq!(r.shortfall_steps, 0, "{at}: {r:?}");
             assert_eq!(r.fault_events, 0, "{at}: {:?}", r.faults);
             assert!(r.min_clamped_grippers >= 1, "{at}");
-            // Handovers happened: one per 10 mm at least (the stroke is
-            // 17.5 mm).
-            assert!(r.handovers >= 10, "{at}: {} handovers", r.handovers);
+            // Handovers happened: a lead spans less than the 17.5 mm
+            // stroke, so at least 6 in 100 mm.
+            assert!(r.handovers >= 6, "{at}: {} handovers", r.handovers);
             // Within the last control periods the firmware's cycle skips.
             assert!(
                 (r.travel_mm.abs() - 100.0).abs() < 0.15,
@@ -109,6 +109,66 @@ fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
                 "cycle {cycle_ms} ms, phase {phase}: {c:?}"
             );
         }
+    }
+}
+
+/// Over a link the reference starts at the control step after the
+/// instrument began to answer a change, up to a period late: reversing
+/// rotation at 39 deg/s the instrument is then up to 0.4 deg ahead of it.
+/// Ahead is no shortfall and no stall (it counted as one before).
+#[test]
+fn an_instrument_ahead_of_the_reference_is_not_a_shortfall() {
+    let config = Config::default();
+    let change = transients::changes()
+        .into_iter()
+        .find(|c| c.name == "reverse rotation at 75%")
+        .unwrap();
+    for phase in [0.3, 0.5, 0.7] {
+        let mut ahead = 0.0f64;
+        let c = transients::run_case_on(
+            &config,
+            StrategyName::Adaptive,
+            Robot::Firmware { cycle_ms: 5 },
+            &change,
+            phase,
+            |_, lag| ahead = ahead.max(-lag.rot),
+        )
+        .unwrap();
+        // The case this guards: the instrument is well ahead...
+        assert!(ahead > 0.3, "phase {phase}: ahead {ahead} deg");
+        // ...and that is not counted against it.
+        assert_eq!(c.stall_ms, 0.0, "phase {phase}: {c:?}");
+        assert!(c.shortfall_deg < 0.05, "phase {phase}: {c:?}");
+    }
+}
+
+/// At rest the follower goes home and clamps as well, so a start finds
+/// clamped the cart with the stroke for it. Over a 5 ms firmware a start
+/// at the limit after retracting, where the retraction left the leader at
+/// rest near its front end for insertion, slowed the instrument by up to
+/// 1.8 mm at these phases when the follower waited released instead (its
+/// release and launch seen a link delay late).
+#[test]
+fn a_start_towards_the_leaders_near_end_finds_the_other_cart_clamped() {
+    let config = Config::default();
+    let change = transients::changes()
+        .into_iter()
+        .find(|c| c.name == "start after retracting at 100%")
+        .unwrap();
+    for phase in [0.1, 0.12, 0.14, 0.16, 0.9, 0.92, 0.94, 0.96] {
+        let c = transients::run_case_on(
+            &config,
+            StrategyName::Adaptive,
+            Robot::Firmware { cycle_ms: 5 },
+            &change,
+            phase,
+            |_, _| {},
+        )
+        .unwrap();
+        assert!(
+            c.stall_ms <= 60.0 && c.shortfall_mm <= 0.2 && c.faults == 0,
+            "phase {phase}: {c:?}"
+        );
     }
 }
 

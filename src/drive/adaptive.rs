@@ -1,18 +1,26 @@
 //! A faster strategy on the same hardware: predictive handover and homing
 //! planned for the cycle the command needs.
 //!
-//! - **Homing**: a released follower returns to a home just behind the
-//!   centre for the direction of motion, as far back as one handover cycle
-//!   needs and no further (`home_offsets`): near the centre up to the
-//!   paper's velocities, the rear end of the stroke only where the speed
-//!   demands the whole stroke (`roboevi limits`, raised velocity limits).
-//!   A leader that took over there has stroke both ways, so a reversal, a
-//!   stop and go or a start the other way costs nothing. The cycle is
-//!   planned for the command scaled up to the velocity limits (the first
-//!   axis to reach its limit sets the scale), so a speed-up finds the
-//!   follower where it needs to be. At rest each axis waits behind the
-//!   centre for its last direction (insertion and positive rotation before
-//!   any motion), far enough back for a start at its limit either way.
+//! - **Homing**: a released follower returns to a home behind the centre
+//!   for the direction of motion, as far back as one handover cycle needs
+//!   and no further (`home_offsets`): near the centre at low speed, the
+//!   rear end of the stroke only where the speed demands the whole stroke.
+//!   The cycle is planned for the command scaled up to the velocity limits
+//!   (the first axis to reach its limit sets the scale), so a speed-up
+//!   finds the follower where it needs to be. With one axis moving, both
+//!   axes also wait where the other axis, added at the same fraction of its
+//!   limit, needs them (the shared cycle is longer).
+//! - **Waiting ahead**: after the handover the released follower comes to
+//!   rest near the end it released at and begins its return only when the
+//!   rest of the leader's lead, at the planned speed, is what the return,
+//!   the ramp and the clamp need. A reversal meanwhile finds it at the rear
+//!   end for the new direction.
+//! - **At rest** the follower goes home and clamps as well: a start either
+//!   way finds clamped the cart with more stroke for it (it leads at once,
+//!   the other releases moving with it). Its home at rest is behind the
+//!   centre for the last direction, or on the other side from a leader
+//!   that came to rest well off the centre, far enough back for a start at
+//!   its limit either way.
 //! - **Predictive handover**: each control step it counts the steps left
 //!   before the leader must begin to release (to stop clear of its end) and
 //!   the steps the follower needs to reach the instrument's velocity from
@@ -21,10 +29,13 @@
 //!   speed as well, whichever is due first. The follower, settled at its
 //!   home, launches when they meet, so it finishes clamping just before the
 //!   leader needs relief, even if the operator speeds up meanwhile; the
-//!   roles swap as soon as it is clamped.
-//! - A follower that is late (a second axis added at speed) finishes its
-//!   return first and the leader is slowed meanwhile, a reported shortfall:
-//!   launching it from mid-stroke would shorten every following cycle.
+//!   roles swap as soon as it is clamped. It ramps towards the leader's
+//!   velocity a step ahead and clamps as soon as it moves alike with the
+//!   leader, also while the leader is still ramping (a second axis added or
+//!   removed during a handover).
+//! - A follower that is late finishes its return first and the leader is
+//!   slowed meanwhile, a reported shortfall: launching it from mid-stroke
+//!   would shorten every following cycle.
 //! - Translation and rotation share one schedule (one gripper clamps both):
 //!   the cycle is the longest either axis needs, and the follower matches
 //!   both axes.
@@ -36,7 +47,7 @@
 
 use super::{
     DriveParams, Phase, Strategy, StrategyStep, follower_standing_down, instrument_velocity,
-    moves_with_leader, velocities,
+    moves_alike, velocities,
 };
 use crate::config::{AxisParams, StrategyName};
 use crate::robot::{
@@ -47,8 +58,10 @@ use crate::robot::{
 /// Below this an axis is not commanded to move (axis units per second).
 const MOVING: f64 = 1e-9;
 
-/// A follower within this of its target (axis units), at rest, has arrived.
-const SETTLED: f64 = 0.01;
+/// A follower within this of its target (mm, deg), at rest, has arrived:
+/// more than a microstep (the firmware holds a position to its nearest,
+/// 0.0025 mm and 0.028 deg on the default hardware).
+const SETTLED: PerAxis<f64> = PerAxis::new(0.01, 0.05);
 
 #[derive(Clone)]
 pub struct Adaptive {
@@ -61,6 +74,11 @@ pub struct Adaptive {
     /// parameters stay the same (they mostly do: a search per step is not
     /// needed).
     planned: Option<(PerAxis<f64>, DriveParams, Plan)>,
+    /// Directions (signs per axis) for which the follower has begun its
+    /// return home (it waits ahead until then: see `step`).
+    returning: Option<PerAxis<f64>>,
+    /// The follower is held clamped at rest (see `step`).
+    holds_at_rest: bool,
 }
 
 /// Where the follower waits and what the leader keeps stroke for.
@@ -83,6 +101,10 @@ const HOME_SLACK: f64 = 0.1;
 /// Control periods of slack in a planned cycle.
 const CYCLE_SLACK_PERIODS: f64 = 3.0;
 
+/// Control periods of slack, beyond the cycle's, on a follower's return
+/// begun from where it waits ahead.
+const RETURN_SLACK_PERIODS: f64 = 2.0;
+
 impl Adaptive {
     pub fn new() -> Self {
         Adaptive {
@@ -90,6 +112,8 @@ impl Adaptive {
             launched: None,
             last_dir: PerAxis::new(1.0, 1.0),
             planned: None,
+            returning: None,
+            holds_at_rest: false,
         }
     }
 
@@ -110,7 +134,29 @@ impl Adaptive {
             return plan;
         }
         let speeds = feasible_plan(v.map(|_, x| x.abs()), d);
-        let offsets = home_offsets(speeds, d);
+        let mut offsets = home_offsets(speeds, d);
+        // With one axis moving, each axis also waits where adding the other
+        // at the same fraction of its limit finds it: a second axis added at
+        // speed needs the shared cycle's longer leads at once, and a lead too
+        // short for it shortens every one after (the return is too slow to
+        // catch up). Only as far as the command's own speed demands: deeper
+        // homes leave a leader that just took over less room to reverse.
+        let moving = speeds.map(|_, x| x > MOVING);
+        if moving.trans != moving.rot {
+            let a = if moving.trans {
+                Axis::Translation
+            } else {
+                Axis::Rotation
+            };
+            let b = a.other();
+            let fraction = v[a].abs() / d.axes[a].velocity_limit;
+            let mut both = v.map(|_, x| x.abs());
+            both[b] = fraction * d.axes[b].velocity_limit;
+            if cycle_fits(both, d) {
+                let ready = home_offsets(both, d);
+                offsets = offsets.map(|b, o| o.max(ready[b]));
+            }
+        }
         let rest_offsets = offsets.map(|a, o| {
             let mut alone = PerAxis::new(0.0, 0.0);
             alone[a] = d.axes[a].velocity_limit;
@@ -361,6 +407,7 @@ impl Strategy for Adaptive {
         {
             self.leader = f;
             self.launched = None;
+            self.returning = None;
             swapped = true;
         }
         let (l, f) = (self.leader, self.leader.other());
@@ -377,11 +424,67 @@ impl Strategy for Adaptive {
             if va.abs() > MOVING {
                 -va.signum() * offsets[a]
             } else if any_moving {
-                stop
+                if offsets[a] > 0.0 {
+                    -self.last_dir[a] * offsets[a]
+                } else {
+                    stop
+                }
             } else {
-                -self.last_dir[a] * rest_offsets[a]
+                // Behind the centre for the last direction, or, where the
+                // leader came to rest well off the centre, on the other side
+                // from it: a start towards the leader's near end then finds
+                // the follower (held clamped at rest) with the stroke.
+                let lead_at = tel[l].axes[a].position;
+                let side = if lead_at.abs() > rest_offsets[a] {
+                    -lead_at.signum()
+                } else {
+                    -self.last_dir[a]
+                };
+                side * rest_offsets[a]
             }
         });
+        // The command at the planned speed (see `margin` below).
+        let v_plan = v.map(|a, va| {
+            if va.abs() > MOVING {
+                va.signum() * plan[a].max(va.abs())
+            } else {
+                0.0
+            }
+        });
+        // While the leader has time to spare, a released follower waits
+        // where it comes to rest on the moving axes, ahead by the stroke it
+        // just led over (the rear end for a reversal: a leader taking over
+        // there has the whole stroke), and begins its return only when the
+        // rest of the leader's lead at the planned speed is what the return,
+        // the ramp and the clamp need, with slack. Once begun, the return
+        // goes on to the end for the same directions (no stop half-way).
+        let lead_left_s = steps_left(&tel[l], v_plan, d).map(|n| n * d.control_period_s);
+        let return_s = Axis::ALL
+            .iter()
+            .filter(|&&a| v[a].abs() > MOVING)
+            .map(|&a| {
+                let (p, s) = (&d.axes[a], tel[f].axes[a]);
+                let stop = s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration);
+                p.time_to_change_s(s.velocity)
+                    + crate::config::limits::rest_to_rest_time_s(
+                        stop - home[a],
+                        p.acceleration,
+                        p.return_speed,
+                    )
+                    + p.time_to_change_s(plan[a].max(v[a].abs()))
+            })
+            .fold(0.0, f64::max)
+            + d.clamp_time_s
+            + (CYCLE_SLACK_PERIODS + RETURN_SLACK_PERIODS) * d.control_period_s
+            + d.latency_s;
+        let waits_ahead = any_moving
+            && self.launched.is_none()
+            && tel[f].grip == GripState::Released
+            && self.returning != Some(signs(v))
+            && lead_left_s.is_some_and(|left| left > return_s);
+        if any_moving && tel[f].grip == GripState::Released && !waits_ahead {
+            self.returning = Some(signs(v));
+        }
         // Where the follower will be once ramped up and clamped: it must have
         // room to lead from there, or it does not launch (and a launch that
         // a new command has made pointless is called off).
@@ -419,13 +522,6 @@ impl Strategy for Adaptive {
         // Timed both on the command and as if it were already at the
         // planned speed (a leader relieved in time for that is relieved in
         // time for a speed-up during the handover): whichever is due first.
-        let v_plan = v.map(|a, va| {
-            if va.abs() > MOVING {
-                va.signum() * plan[a].max(va.abs())
-            } else {
-                0.0
-            }
-        });
         let margin = |cart: &CartTelemetry, rest: bool| {
             let from = if rest { at_rest(cart) } else { *cart };
             [
@@ -447,7 +543,7 @@ impl Strategy for Adaptive {
             let settled = Axis::ALL.iter().all(|&a| {
                 let s = tel[f].axes[a];
                 s.velocity.abs() <= d.axes[a].match_tolerance
-                    && (s.position - home[a]).abs() <= SETTLED
+                    && (s.position - home[a]).abs() <= SETTLED[a]
             });
             // Counted on the command: a leader already slowed at its end has
             // no time left at all.
@@ -461,9 +557,36 @@ impl Strategy for Adaptive {
             }
         }
 
+        // At rest the follower, once home, clamps as well: a start either
+        // way then finds clamped the cart with more stroke in the new
+        // direction (the roomier one leads at once, the other releases
+        // moving with it), wherever the last motion left the leader. Both
+        // carts are at rest with the instrument, so they move alike. A
+        // follower clamped elsewhere at rest (after referencing, a stop
+        // during a handover) releases and goes home first: held at the
+        // centre, it would leave the next start half a stroke to lead.
+        let still = |c: &CartTelemetry| {
+            Axis::ALL
+                .iter()
+                .all(|&a| c.axes[a].velocity.abs() <= d.axes[a].match_tolerance)
+        };
+        let home_reached = Axis::ALL
+            .iter()
+            .all(|&a| (tel[f].axes[a].position - home[a]).abs() <= SETTLED[a]);
+        // Once decided it holds while both stay at rest (a clamp over a
+        // link waits until every setpoint still acting told both alike).
+        let hold_at_rest = !any_moving
+            && self.launched.is_none()
+            && still(&tel[l])
+            && still(&tel[f])
+            && (self.holds_at_rest || home_reached);
+        self.holds_at_rest = hold_at_rest;
+
         let mut carts = PerCart([velocities(lead_v, GripCommand::Clamp); 2]);
-        carts[f] = if self.launched.is_some() {
-            let grip = if moves_with_leader(tel, l, lead_v, d) {
+        carts[f] = if hold_at_rest {
+            velocities(PerAxis::new(0.0, 0.0), GripCommand::Clamp)
+        } else if self.launched.is_some() {
+            let grip = if moves_alike(tel, l, d) {
                 GripCommand::Clamp
             } else {
                 GripCommand::Release
@@ -472,18 +595,26 @@ impl Strategy for Adaptive {
             let target = if grip == GripCommand::Clamp || tel[f].grip.is_engaged() {
                 lead_v
             } else {
-                // The ramp, kept clear of the follower's own hard ends.
-                ramp(current, lead_v, d).map(|a, vr| {
+                // The ramp towards the leader's velocity a step from now (it
+                // may itself still be ramping: a second axis added or
+                // removed), kept clear of the follower's own hard ends.
+                let leader_next = ramp(tel[l].axes.map(|_, s| s.velocity), lead_v, d);
+                ramp(current, leader_next, d).map(|a, vr| {
                     super::guard::envelope(vr, tel[f].axes[a].position, &d.axes[a], d.horizon_s())
                 })
             };
             velocities(target, grip)
         } else if tel[f].grip == GripState::Released {
+            let target = home.map(|a, h| {
+                if waits_ahead && v[a].abs() > MOVING {
+                    let (p, s) = (&d.axes[a], tel[f].axes[a]);
+                    s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration)
+                } else {
+                    h
+                }
+            });
             CartSetpoint {
-                axes: PerAxis::new(
-                    AxisCommand::Position(home.trans),
-                    AxisCommand::Position(home.rot),
-                ),
+                axes: target.map(|_, x| AxisCommand::Position(x)),
                 grip: GripCommand::Release,
             }
         } else {

@@ -586,6 +586,21 @@ pub(crate) fn moves_with_leader(
     })
 }
 
+/// Whether `follower` moves with the leader now on every axis, also while
+/// the leader is still ramping to its command: a follower told to clamp is
+/// told the leader's command from then on, as the leader is, so from the
+/// same velocity the two move alike (a second axis added during a handover
+/// need not wait for the leader's ramp). Over a link the clamp also waits
+/// until every setpoint still acting told the two alike
+/// (`Drive::clamp_only_when_matched_as_measured`). `paper` keeps
+/// `moves_with_leader`: Algorithm 1 matches the commanded velocity.
+pub(crate) fn moves_alike(tel: &PerCart<CartTelemetry>, leader: CartId, d: &DriveParams) -> bool {
+    let f = leader.other();
+    Axis::ALL.iter().all(|&a| {
+        (tel[f].axes[a].velocity - tel[leader].axes[a].velocity).abs() <= d.axes[a].match_tolerance
+    })
+}
+
 /// The follower's setpoint outside a handover while its gripper is not
 /// open: it coasts with the instrument and opens, except that a clamp under
 /// way (a handover called off by a new command) is finished while the carts

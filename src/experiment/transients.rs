@@ -8,7 +8,7 @@
 //! is, at its velocity, and ramps to each new command at the axis's
 //! acceleration. The **stall** is the time the instrument lags that
 //! reference by more than 0.1 mm or 0.3 deg; the **shortfall** is what it
-//! lags by at the end of the run, per axis.
+//! lags by at the end of the run, per axis (0 where it is ahead).
 
 use super::{Pace, Pacer, Ramp, Robot};
 use crate::config::{Config, StrategyName};
@@ -303,7 +303,11 @@ pub fn run_case_with(
                 l[a] = (r[a].displacement - truth[a]) * x_sign(r[a].velocity, target[a]);
                 l
             });
-            if Axis::ALL.iter().any(|&a| lag[a].abs() > STALL_LAG[a]) {
+            // Only a lag counts: over a link the reference starts at the
+            // control step after the instrument began to answer, up to a
+            // period late, and the instrument is then ahead of it by up to
+            // that period's ramp (0.4 deg reversing 39 deg/s at 5 ms).
+            if Axis::ALL.iter().any(|&a| lag[a] > STALL_LAG[a]) {
                 stalled_s += dt;
             }
             trace(&report, lag);
@@ -316,8 +320,8 @@ pub fn run_case_with(
         change: change.name.clone(),
         phase,
         stall_ms: (stalled_s * 1e6).round() / 1e3,
-        shortfall_mm: lag.trans.abs(),
-        shortfall_deg: lag.rot.abs(),
+        shortfall_mm: lag.trans.max(0.0),
+        shortfall_deg: lag.rot.max(0.0),
         faults,
     }
 }
