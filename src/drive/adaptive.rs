@@ -414,7 +414,9 @@ impl Strategy for Adaptive {
         let lead_v = instrument_velocity(v, tel, l, d);
         // Home: behind the centre by the planned offset, for the direction
         // of motion (at rest: the last one). An axis that is not commanded
-        // while another moves stays where it comes to rest.
+        // while another moves waits behind the centre for its last
+        // direction, where the plan makes it ready to be added, or else
+        // stays where it comes to rest.
         let any_moving = Axis::ALL.iter().any(|&a| v[a].abs() > MOVING);
         let home = v.map(|a, va| {
             let p = &d.axes[a];
