@@ -86,28 +86,40 @@ fn the_papers_algorithm_over_the_firmware_keeps_up_below_its_bound() {
     }
 }
 
-#[test]
-fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
-    let config = Config::default();
+/// One case of `bench transients` for `adaptive` over the firmware core,
+/// its cycle `cycle_ms`, with every control step's lag passed to `trace`.
+fn firmware_case(
+    name: &str,
+    cycle_ms: u16,
+    phase: f64,
+    trace: impl FnMut(&roboevi::control::ControlReport, roboevi::robot::PerAxis<f64>),
+) -> transients::Case {
     let change = transients::changes()
         .into_iter()
-        .find(|c| c.name == "reverse translation at 50%")
+        .find(|c| c.name == name)
         .unwrap();
+    transients::run_case_on(
+        &Config::default(),
+        StrategyName::Adaptive,
+        Robot::Firmware { cycle_ms },
+        &change,
+        phase,
+        trace,
+    )
+    .unwrap()
+}
+
+/// Within the goal of `bench transients`: stall and shortfall, no fault.
+fn within_goal(c: &transients::Case) -> bool {
+    c.stall_ms <= 60.0 && c.shortfall_mm <= 0.2 && c.faults == 0
+}
+
+#[test]
+fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
     for cycle_ms in [2, 5] {
         for phase in [0.0, 0.3, 0.7] {
-            let c = transients::run_case_on(
-                &config,
-                StrategyName::Adaptive,
-                Robot::Firmware { cycle_ms },
-                &change,
-                phase,
-                |_, _| {},
-            )
-            .unwrap();
-            assert!(
-                c.stall_ms <= 60.0 && c.shortfall_mm <= 0.2 && c.faults == 0,
-                "cycle {cycle_ms} ms, phase {phase}: {c:?}"
-            );
+            let c = firmware_case("reverse translation at 50%", cycle_ms, phase, |_, _| {});
+            assert!(within_goal(&c), "cycle {cycle_ms} ms, phase {phase}: {c:?}");
         }
     }
 }
@@ -118,22 +130,11 @@ fn a_reversal_over_the_firmware_costs_what_it_costs_on_the_simulator() {
 /// Ahead is no shortfall and no stall (it counted as one before).
 #[test]
 fn an_instrument_ahead_of_the_reference_is_not_a_shortfall() {
-    let config = Config::default();
-    let change = transients::changes()
-        .into_iter()
-        .find(|c| c.name == "reverse rotation at 75%")
-        .unwrap();
     for phase in [0.3, 0.5, 0.7] {
         let mut ahead = 0.0f64;
-        let c = transients::run_case_on(
-            &config,
-            StrategyName::Adaptive,
-            Robot::Firmware { cycle_ms: 5 },
-            &change,
-            phase,
-            |_, lag| ahead = ahead.max(-lag.rot),
-        )
-        .unwrap();
+        let c = firmware_case("reverse rotation at 75%", 5, phase, |_, lag| {
+            ahead = ahead.max(-lag.rot)
+        });
         // The case this guards: the instrument is well ahead...
         assert!(ahead > 0.3, "phase {phase}: ahead {ahead} deg");
         // ...and that is not counted against it.
@@ -150,25 +151,9 @@ fn an_instrument_ahead_of_the_reference_is_not_a_shortfall() {
 /// release and launch seen a link delay late).
 #[test]
 fn a_start_towards_the_leaders_near_end_finds_the_other_cart_clamped() {
-    let config = Config::default();
-    let change = transients::changes()
-        .into_iter()
-        .find(|c| c.name == "start after retracting at 100%")
-        .unwrap();
     for phase in [0.1, 0.12, 0.14, 0.16, 0.9, 0.92, 0.94, 0.96] {
-        let c = transients::run_case_on(
-            &config,
-            StrategyName::Adaptive,
-            Robot::Firmware { cycle_ms: 5 },
-            &change,
-            phase,
-            |_, _| {},
-        )
-        .unwrap();
-        assert!(
-            c.stall_ms <= 60.0 && c.shortfall_mm <= 0.2 && c.faults == 0,
-            "phase {phase}: {c:?}"
-        );
+        let c = firmware_case("start after retracting at 100%", 5, phase, |_, _| {});
+        assert!(within_goal(&c), "phase {phase}: {c:?}");
     }
 }
 
