@@ -51,8 +51,8 @@ use super::{
 };
 use crate::config::{AxisParams, StrategyName};
 use crate::robot::{
-    Axis, AxisCommand, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState, PerAxis,
-    PerCart, Setpoint, Telemetry,
+    Axis, AxisCommand, AxisTelemetry, CartId, CartSetpoint, CartTelemetry, GripCommand, GripState,
+    PerAxis, PerCart, Setpoint, Telemetry,
 };
 
 /// Below this an axis is not commanded to move (axis units per second).
@@ -286,6 +286,11 @@ fn steps_needed(follower: &CartTelemetry, v: PerAxis<f64>, d: &DriveParams) -> f
     ramp + clamp + latency
 }
 
+/// Where an axis comes to rest if it brakes now at its acceleration.
+fn rest_position(s: AxisTelemetry, p: &AxisParams) -> f64 {
+    s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration)
+}
+
 /// The same cart at rest where it is.
 fn at_rest(cart: &CartTelemetry) -> CartTelemetry {
     let mut c = *cart;
@@ -422,7 +427,7 @@ impl Strategy for Adaptive {
             let p = &d.axes[a];
             let s = tel[f].axes[a];
             // Where the follower comes to rest if it stops now.
-            let stop = s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration);
+            let stop = rest_position(s, p);
             if va.abs() > MOVING {
                 -va.signum() * offsets[a]
             } else if any_moving {
@@ -466,7 +471,7 @@ impl Strategy for Adaptive {
             .filter(|&&a| v[a].abs() > MOVING)
             .map(|&a| {
                 let (p, s) = (&d.axes[a], tel[f].axes[a]);
-                let stop = s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration);
+                let stop = rest_position(s, p);
                 p.time_to_change_s(s.velocity)
                     + crate::config::limits::rest_to_rest_time_s(
                         stop - home[a],
@@ -609,8 +614,7 @@ impl Strategy for Adaptive {
         } else if tel[f].grip == GripState::Released {
             let target = home.map(|a, h| {
                 if waits_ahead && v[a].abs() > MOVING {
-                    let (p, s) = (&d.axes[a], tel[f].axes[a]);
-                    s.position + s.velocity * s.velocity.abs() / (2.0 * p.acceleration)
+                    rest_position(tel[f].axes[a], &d.axes[a])
                 } else {
                     h
                 }

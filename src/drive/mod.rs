@@ -575,15 +575,13 @@ pub(crate) fn moves_with_leader(
     // leader more than one period's change to make does not reopen it (a
     // clamp command undone one step after it was given, which the guard
     // then has to stop from releasing the other gripper).
-    let f = leader.other();
-    let closing = tel[f].grip.is_engaged();
-    Axis::ALL.iter().all(|&a| {
-        let vf = tel[f].axes[a].velocity;
-        let vl = tel[leader].axes[a].velocity;
-        let p = &d.axes[a];
-        (vf - vl).abs() <= p.match_tolerance
-            && (closing || (lead_v[a] - vl).abs() <= p.acceleration * d.control_period_s)
-    })
+    let closing = tel[leader.other()].grip.is_engaged();
+    moves_alike(tel, leader, d)
+        && (closing
+            || Axis::ALL.iter().all(|&a| {
+                let vl = tel[leader].axes[a].velocity;
+                (lead_v[a] - vl).abs() <= d.axes[a].acceleration * d.control_period_s
+            }))
 }
 
 /// Whether `follower` moves with the leader now on every axis, also while
