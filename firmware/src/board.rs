@@ -11,6 +11,11 @@ use pololu_tic::{HandlerError, TicBase};
 use roboevi_protocol::Frame;
 
 /// Four Tics `[cart][axis]`, two valve outputs (high clamps), the machine.
+///
+/// The board never waits on its USB port: a frame the port cannot take at
+/// once is dropped and told to [`Firmware::frame_unsent`] (telemetry counts
+/// it), since a cycle that waits on a write stops the watchdog and the
+/// braking with it.
 pub struct Board<T, P> {
     pub tics: [[Tic<T>; 2]; 2],
     pub valves: [P; 2],
@@ -18,16 +23,20 @@ pub struct Board<T, P> {
 }
 
 impl<T: TicBase, P: OutputPin> Board<T, P> {
-    /// At power-up: the valves as the machine has them (both clamped), then
-    /// each Tic's limits. A Tic that does not answer is reported by the
-    /// first cycle (as a serial error) rather than stopping the boot.
+    /// At power-up: the valves as the machine has them (both clamped after
+    /// [`Firmware::boot`]; as they were kept after
+    /// [`Firmware::boot_with_valves`], so that a restart never closes a
+    /// gripper on a cart that may still move), then each Tic's limits. The
+    /// first cycle tells every Tic to rest. A Tic that does not answer is
+    /// reported by the first cycle (as a serial error) rather than stopping
+    /// the boot.
     pub fn new(machine: Firmware, tics: [[Tic<T>; 2]; 2], valves: [P; 2]) -> Self {
         let mut board = Board {
             tics,
             valves,
             machine,
         };
-        board.drive_valves([true, true]);
+        board.drive_valves(board.machine.valves());
         let units = [
             board.machine.identity().units(0),
             board.machine.identity().units(1),

@@ -1,8 +1,14 @@
-//! The firmware side of protocol 3 (`assets/PROTOCOL.md`) as a pure state
+//! The firmware side of protocol 4 (`assets/PROTOCOL.md`) as a pure state
 //! machine: bytes in, bytes out, driver commands out, time passed in. A
 //! board build calls [`Firmware::receive`] with what the USB port read and
 //! [`Firmware::cycle`] once every `cycle_ms` with what the drivers report;
 //! it sends the driver commands and the telemetry frame the cycle returns.
+//!
+//! The machine is the last line of defence: whatever a host sends, it
+//! judges every setpoint on what each cart would actually do this cycle
+//! (PROTOCOL.md, "Refusals") and keeps every axis inside its stroke by
+//! itself, so that no host, buggy or hostile, can strain, drop or rush the
+//! instrument.
 
 // Carts and axes index parallel arrays (`[cart][axis]`, the wire's order):
 // the indices are the clearer loop.
@@ -34,11 +40,24 @@ pub const ALIKE: [f32; 2] = [0.5, 1.5];
 /// A position target this close to where an engaged cart stands moves
 /// nothing (mm, deg).
 pub const AT_TARGET: [f32; 2] = [0.01, 0.1];
+/// A driver whose measured velocity is this small or less is at rest
+/// (mm/s, deg/s): a Tic at rest reports exactly 0.
+pub const AT_REST: [f32; 2] = [0.05, 0.2];
 /// The roboEVI's limit switches, this far inside each axis's rear hard end
 /// (mm, deg): where referencing counts from.
 pub const SWITCH_INSET: [f32; 2] = [1.0, 3.0];
-/// The firmware keeps each axis this far inside its hard ends (mm, deg).
-pub const END_MARGIN: [f32; 2] = [0.0005, 0.005];
+/// The firmware keeps each axis this far inside its hard ends (mm, deg):
+/// at least a microstep (0.0025 mm, 0.028 deg on the roboEVI), and no more
+/// than the least end margin a host may configure, so that a correct host
+/// never meets it.
+pub const END_MARGIN: [f32; 2] = [0.01, 0.05];
+/// An engaged cart's velocity may exceed the instrument's limit told at
+/// the arm by this fraction of it (the f32 rounding of the host's value).
+pub const LIMIT_SLACK: f32 = 1e-3;
+/// Referencing stops with [`reference::FAILED`] when an axis's homing
+/// travels farther than its stroke from where it began (a limit switch
+/// that never opens), or takes longer than this, ms.
+pub const HOMING_TIME_LIMIT_MS: [u32; 2] = [8_000, 16_000];
 
 /// The roboEVI robot's parameters, as its hello_reply reports them
 /// (`assets/PROTOCOL.md`, the hello_reply's table).
@@ -81,7 +100,7 @@ impl Identity {
         Identity {
             parameters,
             cycle_ms: 5,
-            firmware_version: [0, 3, 0, 0],
+            firmware_version: [0, 4, 0, 0],
             protocol_version: PROTOCOL_VERSION,
             fingerprint: fingerprint(),
             switch_inset: SWITCH_INSET,
@@ -106,6 +125,16 @@ impl Identity {
                 p.acceleration_deg_s2,
             )
         }
+    }
+
+    /// Axis `a`'s Tic count at home, the centre of the stroke. A Tic's own
+    /// homing ends with its count 0 at the limit switch (user's guide,
+    /// section 5.6), so the firmware counts from there as it is, and never
+    /// rewrites a count: a count the Tic says is certain is always from the
+    /// switch, across any restart of the firmware.
+    pub fn home_steps(&self, a: usize) -> i32 {
+        let u = self.units(a);
+        u.steps(0.5 * u.stroke - self.switch_inset[a])
     }
 }
 
@@ -143,9 +172,9 @@ pub enum DriverCommand {
     GoHomeReverse,
     /// The Tic is homing: nothing is sent that would end it.
     Homing,
-    /// "Halt and set position" (the axis is at rest): its count becomes
-    /// this, and "position uncertain" clears.
-    SetPosition(i32),
+    /// "Halt and hold": ends a homing at once (a stop or a limit during
+    /// referencing). The cart is released and its position uncertain then.
+    Halt,
 }
 
 /// What a cycle asks of the hardware.
@@ -176,11 +205,9 @@ enum Homing {
     Told,
     /// The Tic reports homing.
     Running,
-    /// The Tic is done (switch found, position certain): its count is to
-    /// be set to the switch's place.
+    /// The Tic is done (switch found, position certain): its count is the
+    /// switch's frame; at rest until the other axis is too.
     Homed,
-    /// Counted from the switch; at rest until the other axis is too.
-    Counted,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -192,6 +219,23 @@ enum Referencing {
     /// Both switches found: to home, the centre.
     Centring,
     Yes,
+    /// Stopped at a travel or time limit: the axes hold, not referenced.
+    Failed,
+}
+
+impl Referencing {
+    /// The firmware drives the cart itself (its gripper kept released).
+    fn busy(self) -> bool {
+        matches!(self, Referencing::Homing(_) | Referencing::Centring)
+    }
+}
+
+/// Where a referencing began: to hold its travel and time to their limits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct HomingStart {
+    at_us: u64,
+    /// Each axis's count when it began.
+    counts: [i32; 2],
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -220,10 +264,16 @@ pub struct Firmware {
     watchdog_trips: u16,
     refused: u16,
     refusal: u8,
+    unsent_frames: u16,
     decoder: Decoder,
     commanded: [CartCommand; 2],
     valves: [Valve; 2],
     referencing: [Referencing; 2],
+    homing_start: [HomingStart; 2],
+    /// The instrument's speed limits told at the last arm (mm/s, deg/s):
+    /// the fastest an engaged cart may move. 0 until told: an engaged cart
+    /// may then only rest.
+    limits: [f32; 2],
     /// The last readings that arrived, per driver.
     last: [[TicReading; 2]; 2],
     /// Per driver: unreadable this cycle.
@@ -231,6 +281,9 @@ pub struct Firmware {
     arm_pending: bool,
     /// The first cycle has run (the boot's referencing decided).
     started: bool,
+    /// Every driver has been measured at rest since boot: until then no
+    /// gripper changes (a restart may find a released cart still moving).
+    rested: bool,
     /// The setpoint in force came with the exchange bit.
     exchange: bool,
 }
@@ -254,6 +307,7 @@ impl Firmware {
             watchdog_trips: 0,
             refused: 0,
             refusal: refusal::NONE,
+            unsent_frames: 0,
             decoder: Decoder::new(),
             commanded: [CartCommand {
                 axes: [REST; 2],
@@ -261,10 +315,16 @@ impl Firmware {
             }; 2],
             valves: [clamped; 2],
             referencing: [Referencing::No; 2],
+            homing_start: [HomingStart {
+                at_us: now_us,
+                counts: [0; 2],
+            }; 2],
+            limits: [0.0; 2],
             last: [[TicReading::default(); 2]; 2],
             lost: [[false; 2]; 2],
             arm_pending: false,
             started: false,
+            rested: false,
             exchange: false,
         }
     }
@@ -325,12 +385,25 @@ impl Firmware {
         self.decoder.bad_frames
     }
 
+    /// The instrument's speed limits in force (mm/s, deg/s).
+    pub fn instrument_limits(&self) -> [f32; 2] {
+        self.limits
+    }
+
+    /// The board could not write a frame at once and dropped it: a board
+    /// never waits on its port (a cycle that waits stops the watchdog and
+    /// the braking). Telemetry's `unsent_frames` counts it.
+    pub fn frame_unsent(&mut self) {
+        self.unsent_frames = self.unsent_frames.saturating_add(1);
+    }
+
     /// Cart `c`'s referencing as telemetry reports it (`protocol::reference`).
     pub fn reference(&self, c: usize) -> u8 {
         match self.referencing[c] {
             Referencing::No => reference::UNREFERENCED,
             Referencing::Homing(_) | Referencing::Centring => reference::REFERENCING,
             Referencing::Yes => reference::REFERENCED,
+            Referencing::Failed => reference::FAILED,
         }
     }
 
@@ -380,11 +453,19 @@ impl Firmware {
                 }
                 .encode(),
             ),
-            Message::Arm { seq } => {
+            Message::Arm {
+                seq,
+                instrument_mm_s,
+                instrument_deg_s,
+            } => {
                 self.state = state::ARMED;
                 self.applied_seq = seq.wrapping_sub(1);
                 self.valid_until_us = now_us;
                 self.watchdog_at_us = now_us + WATCHDOG_US;
+                self.limits = [
+                    self.limit(0, instrument_mm_s),
+                    self.limit(1, instrument_deg_s),
+                ];
                 self.hold();
                 self.arm_pending = true;
             }
@@ -395,6 +476,9 @@ impl Firmware {
                 exchange,
                 carts,
             } => {
+                // Time is checked on receipt too: a setpoint that comes
+                // after the watchdog's time does not feed it again.
+                self.expire(now_us);
                 if self.state != state::ARMED || seq <= self.applied_seq {
                     return;
                 }
@@ -421,13 +505,12 @@ impl Firmware {
                 self.valid_until_us = now_us + ttl_us;
                 self.watchdog_at_us = now_us + WATCHDOG_US;
                 for (c, w) in carts.iter().enumerate() {
-                    let axes = [finite(w.trans), finite(w.rot)];
-                    if let Referencing::Homing(_) | Referencing::Centring = self.referencing[c] {
+                    if self.referencing[c].busy() {
                         // Its own procedure drives it, released.
                         continue;
                     }
                     self.commanded[c] = CartCommand {
-                        axes,
+                        axes: [finite(w.trans), finite(w.rot)],
                         clamp: w.clamp,
                     };
                 }
@@ -438,12 +521,15 @@ impl Firmware {
                     return;
                 }
                 let released = self.grip(c, now_us) == 0 && !self.commanded[c].clamp;
-                let busy = self
-                    .referencing
-                    .iter()
-                    .any(|r| matches!(r, Referencing::Homing(_) | Referencing::Centring));
+                let busy = self.referencing.iter().any(|r| r.busy());
                 if released && !busy {
                     self.referencing[c] = Referencing::Homing([Homing::Tell; 2]);
+                    self.homing_start[c] = HomingStart {
+                        at_us: now_us,
+                        counts: [self.last[c][0].position, self.last[c][1].position],
+                    };
+                    // What it was told before is not what it does after.
+                    self.commanded[c].axes = [REST; 2];
                 }
             }
             // A firmware ignores what only it sends.
@@ -451,55 +537,140 @@ impl Firmware {
         }
     }
 
-    /// The firmware's own check of a setpoint against the rules the host's
-    /// drive keeps (`assets/PROTOCOL.md`, "Refusals"): the refusal, if any.
+    /// An instrument limit as told: a number above 0, at most the axis's
+    /// top speed; anything else is 0 (an engaged cart may only rest).
+    fn limit(&self, a: usize, told: f32) -> f32 {
+        let top = self.id.units(a).top_speed;
+        if told.is_finite() && told > 0.0 {
+            told.min(top)
+        } else {
+            0.0
+        }
+    }
+
+    /// The watchdog and the setpoint's lifetime, at `now_us`.
+    fn expire(&mut self, now_us: u64) {
+        if self.state == state::ARMED && now_us > self.watchdog_at_us {
+            self.state = state::WATCHDOG;
+            self.watchdog_trips = self.watchdog_trips.saturating_add(1);
+        }
+        if self.state != state::ARMED || now_us > self.valid_until_us {
+            self.hold();
+        }
+    }
+
+    /// Where cart `c`'s axis `a` stands, from home (meaningful once the cart
+    /// is referenced).
+    fn at(&self, c: usize, a: usize) -> f32 {
+        self.id
+            .units(a)
+            .position(self.last[c][a].position.saturating_sub(self.id.home_steps(a)))
+    }
+
+    /// The velocity cart `c`'s axis `a` would move at under `w` this cycle:
+    /// 0 for a cart not referenced (it holds whatever it is told) and for a
+    /// value that is not a number; the top speed towards a position target
+    /// that is not where it stands.
+    fn acts(&self, c: usize, a: usize, w: WireAxis) -> f32 {
+        if self.referencing[c] != Referencing::Yes {
+            return 0.0;
+        }
+        let w = finite(w);
+        if !w.position_mode {
+            return w.value;
+        }
+        let to = w.value - self.at(c, a);
+        if libm::fabsf(to) <= AT_TARGET[a] {
+            0.0
+        } else {
+            libm::copysignf(self.id.units(a).top_speed, to)
+        }
+    }
+
+    /// The firmware's own check of a setpoint (`assets/PROTOCOL.md`,
+    /// "Refusals"): the refusal, if any. Every rule is judged on what each
+    /// cart will do: its velocity as [`Firmware::acts`] says, and a cart
+    /// that is engaged now or that this setpoint clamps as engaged.
     fn judge(&self, carts: &[WireCart; 2], exchange: bool, now_us: u64) -> Option<u8> {
         let grip = [self.grip(0, now_us), self.grip(1, now_us)];
-        let engaged = [grip[0] != 0, grip[1] != 0];
+        // A referencing cart keeps its gripper released whatever it is told.
+        let clamps = |c: usize| carts[c].clamp && !self.referencing[c].busy();
+        let engaged = [grip[0] != 0 || clamps(0), grip[1] != 0 || clamps(1)];
+        let v = |c: usize, a: usize| self.acts(c, a, axis(&carts[c], a));
+        let still = |c: usize| (0..2).all(|a| v(c, a) == 0.0 && self.measured_at_rest(c, a));
+        let changes = [
+            self.commanded[0].clamp != clamps(0),
+            self.commanded[1].clamp != clamps(1),
+        ];
+        // 1 and 5: the last clamped gripper opens only in an exchange, at rest.
         for c in 0..2 {
             let o = 1 - c;
-            let releases = self.commanded[c].clamp && !carts[c].clamp;
-            let other_holds = grip[o] == 2 && carts[o].clamp && self.commanded[o].clamp;
-            if releases && !other_holds && !exchange {
-                return Some(refusal::LAST_GRIP);
+            let releases = self.commanded[c].clamp && !clamps(c);
+            let other_holds = grip[o] == 2 && clamps(o) && self.commanded[o].clamp;
+            if releases && !other_holds {
+                if !exchange {
+                    return Some(refusal::LAST_GRIP);
+                }
+                if !(still(0) && still(1)) {
+                    return Some(refusal::EXCHANGE_AT_SPEED);
+                }
             }
         }
+        // 6: outside an exchange a gripper holds, or this setpoint clamps one.
+        if !exchange && grip[0] != 2 && grip[1] != 2 && !clamps(0) && !clamps(1) {
+            return Some(refusal::NO_GRIP);
+        }
+        // 7: a grip changes only on drivers that answered.
+        let any_lost = self.lost.iter().flatten().any(|&l| l);
+        if (changes[0] || changes[1]) && any_lost {
+            return Some(refusal::DRIVER_UNKNOWN);
+        }
+        // 2: a grip changes with the cart moving as the instrument does: as
+        // the other engaged cart, or at rest where no other cart holds it.
         for c in 0..2 {
             let o = 1 - c;
-            let changes = self.commanded[c].clamp != carts[c].clamp;
-            if changes && engaged[o] && !self.measured_alike() {
+            if !changes[c] {
+                continue;
+            }
+            let moves_as_instrument = if grip[o] != 0 {
+                self.measured_alike()
+            } else {
+                still(c)
+            };
+            if !moves_as_instrument || !self.rested {
                 return Some(refusal::GRIP_AT_SPEED);
             }
         }
+        // 3: two engaged carts move alike.
         if engaged[0] && engaged[1] {
-            // What each cart would do: one not referenced holds still,
-            // whatever its fields say.
-            let acts = |c: usize, a: usize| {
-                if self.referencing[c] == Referencing::Yes {
-                    axis(&carts[c], a)
-                } else {
-                    REST
-                }
-            };
             for a in 0..2 {
-                let cmd = [acts(0, a), acts(1, a)];
-                let moves = |c: usize| {
-                    let p = self.id.units(a).position(self.last[c][a].position);
-                    cmd[c].position_mode && libm::fabsf(finite(cmd[c]).value - p) > AT_TARGET[a]
-                };
-                let apart = match (cmd[0].position_mode, cmd[1].position_mode) {
-                    (false, false) => {
-                        let d = libm::fabsf(finite(cmd[0]).value - finite(cmd[1]).value);
-                        d > ALIKE[a] || d.is_nan()
-                    }
-                    _ => moves(0) || moves(1),
-                };
-                if apart {
+                let d = libm::fabsf(v(0, a) - v(1, a));
+                if d > ALIKE[a] {
                     return Some(refusal::CARTS_APART);
                 }
             }
         }
+        // 4: an engaged cart moves the instrument, within its limits and
+        // never in position mode (which runs at the axis's top speed).
+        for c in 0..2 {
+            if !engaged[c] {
+                continue;
+            }
+            for a in 0..2 {
+                let w = finite(axis(&carts[c], a));
+                let fast = libm::fabsf(v(c, a)) > self.limits[a] * (1.0 + LIMIT_SLACK);
+                if fast || (w.position_mode && v(c, a) != 0.0) {
+                    return Some(refusal::INSTRUMENT_LIMIT);
+                }
+            }
+        }
         None
+    }
+
+    /// Cart `c`'s axis `a` measured at rest, by a driver that answered.
+    fn measured_at_rest(&self, c: usize, a: usize) -> bool {
+        let u = self.id.units(a);
+        !self.lost[c][a] && libm::fabsf(u.velocity(self.last[c][a].velocity)) <= AT_REST[a]
     }
 
     /// Both carts' measured velocities alike on both axes.
@@ -529,33 +700,36 @@ impl Firmware {
                 }
             }
         }
+        let uncertain =
+            |r: &Option<TicReading>| r.is_some_and(|r| r.misc_flags & FLAG_POSITION_UNCERTAIN != 0);
         if !self.started {
             self.started = true;
-            // Drivers that kept power know where they are.
+            // Drivers that kept power know where they are: a count that is
+            // certain is from the switch (`Identity::home_steps`).
             for c in 0..2 {
-                let certain = (0..2).all(|a| {
-                    readings[c][a].is_some_and(|r| r.misc_flags & FLAG_POSITION_UNCERTAIN == 0)
-                });
-                if certain {
+                if readings[c].iter().all(|r| r.is_some() && !uncertain(r)) {
                     self.referencing[c] = Referencing::Yes;
                 }
             }
         }
-        if self.state == state::ARMED && now_us > self.watchdog_at_us {
-            self.state = state::WATCHDOG;
-            self.watchdog_trips = self.watchdog_trips.saturating_add(1);
-        }
-        // A stop ends a referencing unfinished.
-        if self.state != state::ARMED {
-            for r in &mut self.referencing {
-                if !matches!(r, Referencing::No | Referencing::Yes) {
-                    *r = Referencing::No;
-                }
+        // A driver that lost its count (a reset, a brown-out) loses the
+        // cart's reference, outside its homing.
+        for c in 0..2 {
+            let lost_count = readings[c].iter().any(uncertain);
+            if lost_count && matches!(self.referencing[c], Referencing::Yes | Referencing::Centring)
+            {
+                self.referencing[c] = Referencing::No;
             }
         }
+        if !self.rested {
+            self.rested = (0..2).all(|c| (0..2).all(|a| self.measured_at_rest(c, a)));
+        }
+        self.expire(now_us);
+        // A stop ends a referencing unfinished.
+        let stopped = self.state != state::ARMED;
         let any_lost = self.lost.iter().flatten().any(|&l| l);
-        let expired = self.state != state::ARMED || now_us > self.valid_until_us || any_lost;
-        if expired {
+        let expired = stopped || now_us > self.valid_until_us || any_lost;
+        if any_lost {
             self.hold();
         }
         // A valve switches with the cycle: from here its gripper takes its
@@ -570,28 +744,41 @@ impl Firmware {
         }
         let mut drivers = [[DriverCommand::Velocity(0); 2]; 2];
         for (c, cart) in drivers.iter_mut().enumerate() {
-            self.advance_referencing(c);
+            let homing = matches!(self.referencing[c], Referencing::Homing(_));
+            if stopped && self.referencing[c].busy() {
+                self.referencing[c] = Referencing::No;
+            }
+            self.advance_referencing(c, now_us);
             for (a, d) in cart.iter_mut().enumerate() {
                 *d = self.axis_command(c, a, expired);
+                let ended = matches!(self.referencing[c], Referencing::No | Referencing::Failed);
+                if homing && ended {
+                    // Ended in mid-homing: a Tic's homing is ended this way.
+                    *d = DriverCommand::Halt;
+                }
             }
         }
         // Two engaged carts move alike: where keeping one inside its stroke
-        // slows it, the other slows with it (the slower of the two).
+        // slows it, the other slows with it (the slower of the two, rest
+        // where they differ in sign or either is in position mode).
         let engaged =
             (0..2).all(|c| self.grip(c, now_us) != 0 && self.referencing[c] == Referencing::Yes);
         if engaged {
             for a in 0..2 {
-                if let (DriverCommand::Velocity(x), DriverCommand::Velocity(y)) =
-                    (drivers[0][a], drivers[1][a])
-                {
-                    let v = if x.unsigned_abs() <= y.unsigned_abs() {
-                        x
-                    } else {
-                        y
-                    };
-                    drivers[0][a] = DriverCommand::Velocity(v);
-                    drivers[1][a] = DriverCommand::Velocity(v);
-                }
+                let v = match (drivers[0][a], drivers[1][a]) {
+                    (DriverCommand::Velocity(x), DriverCommand::Velocity(y)) => {
+                        if (x > 0) != (y > 0) || (x < 0) != (y < 0) {
+                            0
+                        } else if x.unsigned_abs() <= y.unsigned_abs() {
+                            x
+                        } else {
+                            y
+                        }
+                    }
+                    _ => 0,
+                };
+                drivers[0][a] = DriverCommand::Velocity(v);
+                drivers[1][a] = DriverCommand::Velocity(v);
             }
         }
         CycleOutput {
@@ -603,16 +790,18 @@ impl Firmware {
 
     fn axis_command(&mut self, c: usize, a: usize, expired: bool) -> DriverCommand {
         let u = self.id.units(a);
-        let r = self.last[c][a];
-        let switch = self.switch_steps(a);
+        let home = self.id.home_steps(a);
+        let at = self.at(c, a);
+        let v_now = u.velocity(self.last[c][a].velocity);
+        let cycle_s = f32::from(self.id.cycle_ms) / 1000.0;
         match &mut self.referencing[c] {
-            Referencing::No => DriverCommand::Velocity(0),
+            Referencing::No | Referencing::Failed => DriverCommand::Velocity(0),
             Referencing::Homing(axes) => {
                 match axes[a] {
                     // Paused: the next setpoint starts the Tic's homing again.
                     Homing::Told | Homing::Running if expired => {
                         axes[a] = Homing::Tell;
-                        DriverCommand::Velocity(0)
+                        DriverCommand::Halt
                     }
                     Homing::Tell if expired => DriverCommand::Velocity(0),
                     Homing::Tell => {
@@ -620,32 +809,29 @@ impl Firmware {
                         DriverCommand::GoHomeReverse
                     }
                     Homing::Told | Homing::Running => DriverCommand::Homing,
-                    Homing::Homed => {
-                        axes[a] = Homing::Counted;
-                        DriverCommand::SetPosition(switch)
-                    }
-                    Homing::Counted => DriverCommand::Velocity(0),
+                    Homing::Homed => DriverCommand::Velocity(0),
                 }
             }
             Referencing::Centring if expired => DriverCommand::Velocity(0),
-            Referencing::Centring => DriverCommand::Position(0),
+            Referencing::Centring => DriverCommand::Position(home),
             Referencing::Yes => {
-                let cmd = self.commanded[c].axes[a];
+                let cmd = if expired {
+                    REST
+                } else {
+                    self.commanded[c].axes[a]
+                };
                 let end = 0.5 * u.stroke - END_MARGIN[a];
                 if cmd.position_mode {
                     // Clamped in whole steps inside the margin: a target
                     // rounded to the nearest step could lie past it (by up
-                    // to half a step, more than the margin itself).
+                    // to half a step).
                     let end_steps = libm::floorf(end * u.microsteps) as i32;
-                    DriverCommand::Position(u.steps(cmd.value).clamp(-end_steps, end_steps))
+                    let to = u.steps(cmd.value).clamp(-end_steps, end_steps);
+                    DriverCommand::Position(to.saturating_add(home))
                 } else {
-                    // Never past a hard end: no faster than it can brake
-                    // from, a cycle's travel allowed for.
-                    let at = u.position(r.position);
-                    let v_now = libm::fabsf(u.velocity(r.velocity));
                     let room = if cmd.value > 0.0 { end - at } else { end + at };
-                    let room = room - v_now * f32::from(self.id.cycle_ms) / 1000.0;
-                    let most = libm::sqrtf(2.0 * u.acceleration * room.max(0.0));
+                    let towards = if cmd.value > 0.0 { v_now } else { -v_now };
+                    let most = keep_inside(room, towards, u.acceleration, cycle_s);
                     let v = cmd.value.clamp(-most, most);
                     DriverCommand::Velocity(u.speed(v).clamp(-TIC_MAX_SPEED, TIC_MAX_SPEED))
                 }
@@ -653,9 +839,12 @@ impl Firmware {
         }
     }
 
-    /// Referencing moves on as the Tics report.
-    fn advance_referencing(&mut self, c: usize) {
+    /// Referencing moves on as the Tics report, within its limits.
+    fn advance_referencing(&mut self, c: usize, now_us: u64) {
         let last = self.last[c];
+        let start = self.homing_start[c];
+        let home = [self.id.home_steps(0), self.id.home_steps(1)];
+        let strokes = [self.id.units(0), self.id.units(1)].map(|u| u.stroke * u.microsteps);
         match &mut self.referencing[c] {
             Referencing::Homing(axes) => {
                 for a in 0..2 {
@@ -668,27 +857,29 @@ impl Firmware {
                         h => h,
                     };
                 }
-                // Counted from the switch last cycle, both: the count this
-                // cycle's readings show is the switch's.
-                if axes.iter().all(|&h| h == Homing::Counted)
+                let took_ms = now_us.saturating_sub(start.at_us) / 1000;
+                let over = (0..2).any(|a| {
+                    let travel = last[a].position.saturating_sub(start.counts[a]);
+                    let running = matches!(axes[a], Homing::Told | Homing::Running);
+                    running
+                        && (travel.unsigned_abs() as f32 > strokes[a]
+                            || took_ms > u64::from(HOMING_TIME_LIMIT_MS[a]))
+                });
+                if over {
+                    self.referencing[c] = Referencing::Failed;
+                } else if axes.iter().all(|&h| h == Homing::Homed)
                     && (0..2).all(|a| last[a].velocity == 0)
                 {
                     self.referencing[c] = Referencing::Centring;
                 }
             }
             Referencing::Centring => {
-                if (0..2).all(|a| last[a].position == 0 && last[a].velocity == 0) {
+                if (0..2).all(|a| last[a].position == home[a] && last[a].velocity == 0) {
                     self.referencing[c] = Referencing::Yes;
                 }
             }
-            Referencing::No | Referencing::Yes => {}
+            Referencing::No | Referencing::Yes | Referencing::Failed => {}
         }
-    }
-
-    /// The count a Tic is given where its homing ended: the switch's place.
-    pub fn switch_steps(&self, a: usize) -> i32 {
-        let u = self.id.units(a);
-        u.steps(-(0.5 * u.stroke - self.id.switch_inset[a]))
     }
 
     fn telemetry(&self, now_us: u64) -> Frame {
@@ -699,10 +890,19 @@ impl Firmware {
             if self.lost[c][0] || self.lost[c][1] {
                 errors |= TIC_SERIAL_ERROR;
             }
+            // From home once referenced; the drivers' counts before.
+            let from_home = matches!(self.referencing[c], Referencing::Yes | Referencing::Centring);
+            let position = |a: usize| {
+                if from_home {
+                    self.at(c, a)
+                } else {
+                    u[a].position(r[a].position)
+                }
+            };
             WireCartTelemetry {
-                trans_mm: u[0].position(r[0].position),
+                trans_mm: position(0),
                 trans_mm_s: u[0].velocity(r[0].velocity),
-                rot_deg: u[1].position(r[1].position),
+                rot_deg: position(1),
                 rot_deg_s: u[1].velocity(r[1].velocity),
                 grip: self.grip(c, now_us),
                 driver_errors: errors,
@@ -718,8 +918,29 @@ impl Firmware {
             bad_frames: self.decoder.bad_frames.min(u64::from(u16::MAX)) as u16,
             refused: self.refused,
             refusal: self.refusal,
+            unsent_frames: self.unsent_frames,
         }
         .encode()
+    }
+}
+
+/// The fastest an axis may be told to move towards an end `room` away
+/// while it moves towards it at `v_now` (negative: away), on a driver that
+/// accelerates at `accel` and is told again after `cycle_s`: it must be able
+/// to brake clear of the end after that cycle. Told `v` at or above
+/// `v_now`, it travels at most `v * cycle_s` and then needs `v^2 / 2a`; so
+/// `v * cycle_s + v^2 / 2a <= room`. Where that is below `v_now` it is told
+/// to brake at full deceleration for the whole cycle (it then stops within
+/// `v_now^2 / 2a`, which the last cycle kept inside the room).
+pub fn keep_inside(room: f32, v_now: f32, accel: f32, cycle_s: f32) -> f32 {
+    let room = room.max(0.0);
+    let at = accel * cycle_s;
+    let most = libm::sqrtf(at * at + 2.0 * accel * room) - at;
+    if most >= v_now {
+        most
+    } else {
+        // Braking: any target at or below this keeps the full deceleration.
+        (v_now - at).max(0.0).min(most)
     }
 }
 

@@ -67,7 +67,7 @@ impl<T: TicBase> Tic<T> {
             DriverCommand::Position(x) => self.tic.set_target_position(x)?,
             DriverCommand::GoHomeReverse => self.tic.go_home_reverse()?,
             DriverCommand::Homing => {}
-            DriverCommand::SetPosition(x) => self.tic.halt_and_set_position(x)?,
+            DriverCommand::Halt => self.tic.halt_and_hold()?,
         }
         self.tic.reset_command_timeout()
     }

@@ -3,7 +3,8 @@
 //! referencing, drivers that do not answer.
 
 use roboevi_firmware::machine::{
-    FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION, TIC_SERIAL_ERROR,
+    END_MARGIN, FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, TIC_SAFE_START_VIOLATION,
+    TIC_SERIAL_ERROR,
 };
 use roboevi_firmware::units::TIC_MAX_SPEED;
 use roboevi_firmware::{DriverCommand, Firmware, Identity, ROBOEVI, Readings, TicReading};
@@ -21,9 +22,29 @@ const MS: u64 = 1000;
 /// 10,000 s at 400 microsteps per mm (`ROBOEVI`).
 const FIVE_MM_S: DriverCommand = DriverCommand::Velocity(5 * 400 * 10_000);
 
-/// Four Tics at rest at their counts' zero, started, certain.
+/// The arm, with the roboEVI instrument's limits (19 mm/s, 52 deg/s).
+fn arm(seq: u32) -> Message {
+    Message::Arm {
+        seq,
+        instrument_mm_s: 19.0,
+        instrument_deg_s: 52.0,
+    }
+}
+
+/// Axis `a`'s Tic count where it stands `x` from home (mm, deg).
+fn count_at(a: usize, x: f32) -> i32 {
+    id().units(a).steps(x) + id().home_steps(a)
+}
+
+/// Four Tics at rest at home, started, certain.
 fn still() -> Readings {
-    [[Some(TicReading::default()); 2]; 2]
+    let at_home = |a| {
+        Some(TicReading {
+            position: id().home_steps(a),
+            ..TicReading::default()
+        })
+    };
+    [[at_home(0), at_home(1)]; 2]
 }
 
 /// Every cart at `v_mm_s` (translation), as the Tic reports it.
@@ -78,7 +99,7 @@ fn telemetry(out: &roboevi_firmware::CycleOutput) -> Message {
 fn armed(now_us: u64) -> Firmware {
     let mut fw = Firmware::boot(id(), 0xB007, 0);
     fw.cycle(0, &still());
-    assert!(fw.receive(&Message::Arm { seq: 1 }.encode(), now_us, |_| {}));
+    assert!(fw.receive(&arm(1).encode(), now_us, |_| {}));
     fw
 }
 
@@ -105,9 +126,11 @@ fn at_boot_it_is_disarmed_both_grippers_clamped_every_axis_still_and_telemetry_f
             bad_frames,
             refused,
             refusal: why,
+            unsent_frames,
         } => {
             assert_eq!((applied_seq, firmware_time_ms, s), (0, 0, state::DISARMED));
             assert_eq!((watchdog_trips, bad_frames, refused, why), (0, 0, 0, 0));
+            assert_eq!(unsent_frames, 0);
             for c in carts {
                 assert_eq!(c.grip, 2, "clamped");
                 assert_eq!(c.driver_errors, TIC_SAFE_START_VIOLATION, "as read");
@@ -159,7 +182,7 @@ fn every_hello_is_answered_with_its_nonce_the_boot_id_and_the_parameters() {
                 protocol_version: PROTOCOL_VERSION,
                 fingerprint: fingerprint(),
                 host_nonce: nonce,
-                firmware_version: [0, 3, 0, 0],
+                firmware_version: [0, 4, 0, 0],
                 boot_id: 0xB0071D00,
                 cycle_ms: 5,
                 parameters: ROBOEVI,
@@ -183,7 +206,7 @@ fn an_arm_names_the_next_seq_and_older_or_repeated_setpoints_are_dropped() {
     let mut fw = Firmware::boot(id(), 1, 0);
     fw.cycle(0, &still());
     send(&mut fw, setpoint(9, [cart(5.0, true); 2]), 0);
-    assert!(fw.receive(&Message::Arm { seq: 10 }.encode(), MS, |_| {}));
+    assert!(fw.receive(&arm(10).encode(), MS, |_| {}));
     assert_eq!(fw.state(), state::ARMED);
     assert_eq!(fw.applied_seq(), 9);
     // Until a setpoint comes, the axes hold.
@@ -242,7 +265,7 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
         }
     ));
     assert!(fw.receive(
-        &Message::Arm { seq: seq + 1 }.encode(),
+        &arm(seq + 1).encode(),
         last + 56 * MS,
         |_| {}
     ));
@@ -323,10 +346,10 @@ fn a_restart_comes_back_disarmed_with_its_valves_as_they_were() {
 #[test]
 fn bad_frames_are_counted_and_the_next_good_one_is_read() {
     let mut fw = Firmware::boot(id(), 1, 0);
-    let mut bytes = Message::Arm { seq: 1 }.encode().to_vec();
+    let mut bytes = arm(1).encode().to_vec();
     bytes[3] ^= 0x40;
     bytes.extend_from_slice(&[0x13, 0x37, 0x00]);
-    bytes.extend_from_slice(&Message::Arm { seq: 1 }.encode());
+    bytes.extend_from_slice(&arm(1).encode());
     assert!(fw.receive(&bytes, 0, |_| {}));
     assert_eq!(fw.bad_frames(), 2);
     assert_eq!(fw.state(), state::ARMED);
@@ -509,7 +532,7 @@ mod refusals {
         let mut r = still();
         r[1][0].as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN;
         fw.cycle(0, &r);
-        fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+        fw.receive(&arm(1).encode(), 0, |_| {});
         send(&mut fw, setpoint(1, [cart(5.0, true); 2]), 0);
         assert_eq!(
             refused(&fw),
@@ -519,7 +542,7 @@ mod refusals {
         let mut fw = Firmware::boot(id(), 1, 0);
         r[0][0].as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN;
         fw.cycle(0, &r);
-        fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+        fw.receive(&arm(1).encode(), 0, |_| {});
         send(&mut fw, setpoint(1, [cart(5.0, true), cart(-5.0, true)]), 0);
         assert_eq!(refused(&fw), (0, refusal::NONE));
     }
@@ -544,55 +567,60 @@ mod refusals {
     }
 }
 
-/// Whatever the host asks, no axis is told to pass its hard end: near it
-/// the velocity is no more than the axis can brake from.
-#[test]
-fn the_firmware_keeps_every_axis_inside_its_stroke() {
+/// A clamped, B released, both at rest, armed: the seq and time next.
+fn b_released() -> (Firmware, u32, u64) {
     let mut fw = armed(0);
-    send(&mut fw, setpoint(1, [cart(50.0, true); 2]), 0);
-    for (at_mm, most_mm_s) in [(0.0, 50.0), (8.0, 40.0), (8.7, 10.0), (8.75, 0.0)] {
-        let mut r = still();
-        for c in &mut r {
-            c[0].as_mut().unwrap().position = (at_mm * 400.0) as i32;
-        }
-        let out = fw.cycle(MS, &r);
-        let DriverCommand::Velocity(v) = out.drivers[0][0] else {
-            panic!("{:?}", out.drivers[0][0])
-        };
-        let v_mm_s = v as f32 / 400.0 / 10_000.0;
-        assert!(v_mm_s <= most_mm_s + 1e-3, "at {at_mm} mm: {v_mm_s} mm/s");
-        let stop_at = at_mm + v_mm_s * v_mm_s / 2000.0;
-        assert!(stop_at <= 8.75, "at {at_mm} mm: stops at {stop_at} mm");
-    }
-    // A position past the end is the end; a speed beyond a Tic is a Tic's.
-    let mut carts = [cart(0.0, false), cart(0.0, true)];
-    carts[0].trans = WireAxis {
-        position_mode: true,
-        value: 30.0,
-    };
-    let mut fw = armed(0);
-    // A released first (a position move of an engaged cart is refused).
     let mut t = 0;
     for seq in 1..=12 {
         send(
             &mut fw,
-            setpoint(seq, [cart(0.0, false), cart(0.0, true)]),
+            setpoint(seq, [cart(0.0, true), cart(0.0, false)]),
             t,
         );
         fw.cycle(t, &still());
         t += 5 * MS;
     }
-    send(&mut fw, setpoint(13, carts), t);
+    (fw, 13, t)
+}
+
+/// Whatever the host asks, no axis is told to pass its hard end: near it
+/// the velocity is no more than the axis can brake from after a cycle.
+#[test]
+fn the_firmware_keeps_every_axis_inside_its_stroke() {
+    let (mut fw, seq, t) = b_released();
+    send(&mut fw, setpoint(seq, [cart(0.0, true), cart(50.0, false)]), t);
+    let end = 8.75 - END_MARGIN[0];
+    for (at_mm, most_mm_s) in [(0.0, 50.0), (8.0, 40.0), (8.7, 10.0), (end, 0.0)] {
+        let mut r = still();
+        r[1][0].as_mut().unwrap().position = count_at(0, at_mm);
+        let out = fw.cycle(t + MS, &r);
+        let DriverCommand::Velocity(v) = out.drivers[1][0] else {
+            panic!("{:?}", out.drivers[1][0])
+        };
+        let v_mm_s = v as f32 / 400.0 / 10_000.0;
+        assert!(v_mm_s <= most_mm_s + 1e-3, "at {at_mm} mm: {v_mm_s} mm/s");
+        // A cycle at that speed, then braking at 1000 mm/s^2.
+        let stop_at = at_mm + v_mm_s * 0.005 + v_mm_s * v_mm_s / 2000.0;
+        assert!(stop_at <= end + 1e-4, "at {at_mm} mm: stops at {stop_at} mm");
+    }
+    // A position past the end is the end; a speed beyond a Tic is a Tic's.
+    let mut carts = [cart(0.0, true), cart(0.0, false)];
+    carts[1].trans = WireAxis {
+        position_mode: true,
+        value: 30.0,
+    };
+    let (mut fw, seq, t) = b_released();
+    send(&mut fw, setpoint(seq, carts), t);
     let out = fw.cycle(t + MS, &still());
     assert_eq!(fw.refused().0, 0);
     assert_eq!(
-        out.drivers[0][0],
-        DriverCommand::Position((8.7495f32 * 400.0).floor() as i32)
+        out.drivers[1][0],
+        DriverCommand::Position((end * 400.0).floor() as i32 + id().home_steps(0))
     );
-    let mut fw = armed(0);
-    send(&mut fw, setpoint(1, [cart(-200.0, true); 2]), 0);
-    let out = fw.cycle(MS, &still());
-    assert_eq!(out.drivers[0][0], DriverCommand::Velocity(-TIC_MAX_SPEED));
+    let (mut fw, seq, t) = b_released();
+    send(&mut fw, setpoint(seq, [cart(0.0, true), cart(-200.0, false)]), t);
+    let out = fw.cycle(t + MS, &still());
+    assert_eq!(out.drivers[1][0], DriverCommand::Velocity(-TIC_MAX_SPEED));
 }
 
 /// Both carts clamped, told 10 mm/s, cart A 0.02 mm from where the
@@ -603,7 +631,7 @@ fn keeping_one_clamped_cart_inside_its_stroke_slows_the_other_alike() {
     let mut fw = armed(0);
     send(&mut fw, setpoint(1, [cart(10.0, true); 2]), 0);
     let mut r = still();
-    r[0][0].as_mut().unwrap().position = (8.73 * 400.0) as i32;
+    r[0][0].as_mut().unwrap().position = count_at(0, 8.73);
     let out = fw.cycle(MS, &r);
     let DriverCommand::Velocity(a) = out.drivers[0][0] else {
         panic!("{:?}", out.drivers[0][0])
@@ -669,11 +697,11 @@ fn a_driver_that_does_not_answer_is_reported_and_stops_the_axes() {
     assert_ne!(out.drivers[0][0], DriverCommand::Velocity(0));
 }
 
-/// Referencing cart B (released): each Tic homes by itself, is given the
-/// switch's count, then the cart goes to the centre; referenced there.
+/// Referencing cart B (released): each Tic homes by itself and counts from
+/// its switch, then the cart goes to the centre; referenced there.
 /// Cart A, unreferenced too, holds still meanwhile.
 #[test]
-fn referencing_homes_each_axis_sets_its_count_and_centres() {
+fn referencing_homes_each_axis_and_centres() {
     let mut fw = Firmware::boot(id(), 1, 0);
     let mut r = still();
     for cart in &mut r {
@@ -682,7 +710,7 @@ fn referencing_homes_each_axis_sets_its_count_and_centres() {
         }
     }
     fw.cycle(0, &r);
-    fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+    fw.receive(&arm(1).encode(), 0, |_| {});
     let mut seq = 1;
     let clock = std::cell::Cell::new(0u64);
     let mut step = |fw: &mut Firmware, r: &Readings, carts: [WireCart; 2]| {
@@ -719,29 +747,25 @@ fn referencing_homes_each_axis_sets_its_count_and_centres() {
         [DriverCommand::Homing; 2],
         "nothing ends its homing"
     );
-    // The Tics are done: each is given the switch's count.
+    // The Tics are done: each counts 0 at its switch, certain; the firmware
+    // takes that count as it is and brings the cart home.
     for cart in &mut r[1] {
-        cart.as_mut().unwrap().misc_flags = 0;
+        let reading = cart.as_mut().unwrap();
+        reading.misc_flags = 0;
+        reading.position = 0;
     }
-    let out = step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
-    assert_eq!(
-        out.drivers[1],
-        [
-            DriverCommand::SetPosition(-7.75f32.mul_add(400.0, 0.0).round() as i32),
-            DriverCommand::SetPosition((-36.2f32 * 35.5556).round() as i32),
-        ]
-    );
-    r[1][0].as_mut().unwrap().position = fw.switch_steps(0);
-    r[1][1].as_mut().unwrap().position = fw.switch_steps(1);
     step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     let out = step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     assert_eq!(
         out.drivers[1],
-        [DriverCommand::Position(0); 2],
-        "to the centre"
+        [
+            DriverCommand::Position(7.75f32.mul_add(400.0, 0.0).round() as i32),
+            DriverCommand::Position((36.2f32 * 35.5556).round() as i32),
+        ],
+        "to the centre, 7.75 mm and 36.2 deg from the switches"
     );
     assert_eq!(fw.reference(1), reference::REFERENCING);
-    r[1] = [Some(TicReading::default()); 2];
+    r[1] = still()[1];
     step(&mut fw, &r, [cart(0.0, true), cart(0.0, false)]);
     assert_eq!(fw.reference(1), reference::REFERENCED);
     assert_eq!(fw.reference(0), reference::UNREFERENCED);
@@ -754,7 +778,7 @@ fn enable_0_during_referencing_leaves_the_cart_unreferenced() {
     let mut r = still();
     r[1][0].as_mut().unwrap().misc_flags = FLAG_POSITION_UNCERTAIN;
     fw.cycle(0, &r);
-    fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+    fw.receive(&arm(1).encode(), 0, |_| {});
     send(&mut fw, setpoint(1, [cart(0.0, true), cart(0.0, false)]), 0);
     fw.receive(&Message::Reference { cart: 1 }.encode(), 0, |_| {});
     assert_eq!(fw.reference(1), reference::REFERENCING);
@@ -772,5 +796,9 @@ fn enable_0_during_referencing_leaves_the_cart_unreferenced() {
     );
     let out = fw.cycle(10 * MS, &r);
     assert_eq!(fw.reference(1), reference::UNREFERENCED);
-    assert_eq!(out.drivers[1], [DriverCommand::Velocity(0); 2]);
+    assert_eq!(
+        out.drivers[1],
+        [DriverCommand::Halt; 2],
+        "a homing Tic is halted"
+    );
 }

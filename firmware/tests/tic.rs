@@ -65,11 +65,9 @@ fn each_cycle_command_then_reset_command_timeout() {
         (DriverCommand::Position(-24_800), Some(w32(0xE0, -24_800))),
         // Go home 0x97, a 7-bit write: 0 reverse.
         (DriverCommand::GoHomeReverse, Some(vec![0x97, 0x00])),
-        // Halt and set position 0xEC.
-        (
-            DriverCommand::SetPosition(-24_800),
-            Some(w32(0xEC, -24_800)),
-        ),
+        // Halt and hold 0x89, a quick command (it sets "position
+        // uncertain": a homing ended this way is not taken as done).
+        (DriverCommand::Halt, Some(vec![0x89])),
         // Homing: nothing that would end it.
         (DriverCommand::Homing, None),
     ] {

@@ -14,7 +14,7 @@ use alloc::{vec, vec::Vec};
 use core::fmt;
 
 /// Version of the protocol; both ends must agree.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Every message's layout, in the order of its fields. The fingerprint is
 /// the CRC-32 of this text: a build whose layouts differ in any way has
@@ -27,11 +27,11 @@ acceleration_deg_s2 f32, microsteps_per_mm f32, microsteps_per_deg f32, \
 cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same
 setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable, bit 1 exchange), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
-arm 0x03: seq u32
+arm 0x03: seq u32, instrument_mm_s f32, instrument_deg_s f32
 reference 0x04: cart u8
 telemetry 0x82: applied_seq u32, firmware_time_ms u32, \
 cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8, driver_errors u16, reference u8; \
-cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, refusal u8
+cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, refusal u8, unsent_frames u16
 ";
 
 /// The firmware's watchdog: without a valid setpoint for this long (or the
@@ -139,7 +139,8 @@ pub struct WireCartTelemetry {
     /// 0 released, 1 clamping, 2 clamped, 3 releasing.
     pub grip: u8,
     pub driver_errors: u16,
-    /// 0 not referenced, 1 referencing, 2 referenced (see `reference`).
+    /// 0 not referenced, 1 referencing, 2 referenced, 3 referencing
+    /// failed (see `reference`).
     pub reference: u8,
 }
 
@@ -151,6 +152,10 @@ pub mod reference {
     pub const REFERENCING: u8 = 1;
     /// Positions are from home, as the wire defines them.
     pub const REFERENCED: u8 = 2;
+    /// The last referencing stopped at its travel or time limit (a limit
+    /// switch that never opened): not referenced, until the next
+    /// `reference` starts again.
+    pub const FAILED: u8 = 3;
 }
 
 /// The robot's parameters, as the firmware reports them.
@@ -212,16 +217,30 @@ pub mod refusal {
     /// It would move two engaged (clamped, clamping or releasing) carts
     /// differently.
     pub const CARTS_APART: u8 = 3;
+    /// It would move an engaged cart faster than the instrument's limits
+    /// told at the arm, or in position mode.
+    pub const INSTRUMENT_LIMIT: u8 = 4;
+    /// Its exchange bit would open the last clamped gripper while a cart
+    /// moves or is told to.
+    pub const EXCHANGE_AT_SPEED: u8 = 5;
+    /// No gripper would be clamped and its exchange bit is clear.
+    pub const NO_GRIP: u8 = 6;
+    /// It would clamp or release while a driver did not answer.
+    pub const DRIVER_UNKNOWN: u8 = 7;
 
     /// The refusal's name, as the host shows it.
     pub fn name(code: u8) -> Option<&'static str> {
         Some(match code {
             NONE => "none",
             LAST_GRIP => "it would open the last clamped gripper outside an exchange",
-            GRIP_AT_SPEED => {
-                "it would clamp or release a cart moving unlike the other engaged cart"
-            }
+            GRIP_AT_SPEED => "it would clamp or release a cart moving unlike the instrument",
             CARTS_APART => "it would move two engaged carts differently",
+            INSTRUMENT_LIMIT => {
+                "it would move an engaged cart faster than the instrument's limits, or in position mode"
+            }
+            EXCHANGE_AT_SPEED => "it would open the last clamped gripper while a cart moves",
+            NO_GRIP => "no gripper would hold the instrument outside an exchange",
+            DRIVER_UNKNOWN => "it would clamp or release while a driver does not answer",
             _ => return None,
         })
     }
@@ -264,8 +283,12 @@ pub enum Message {
         exchange: bool,
         carts: [WireCart; 2],
     },
+    /// Arms the firmware; carries the instrument's speed limits, the
+    /// fastest an engaged cart may move (mm/s, deg/s).
     Arm {
         seq: u32,
+        instrument_mm_s: f32,
+        instrument_deg_s: f32,
     },
     /// Asks the firmware to reference a cart (0 A, 1 B).
     Reference {
@@ -282,6 +305,9 @@ pub enum Message {
         refused: u16,
         /// Why it refused the last one (`refusal::*`; 0 before any).
         refusal: u8,
+        /// Frames the firmware dropped since boot because its port could
+        /// not take them at once (it never waits on a write).
+        unsent_frames: u16,
     },
 }
 
@@ -397,9 +423,9 @@ fn body_len(kind: u8) -> Option<usize> {
         0x01 => 10,
         0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 * 4 + 2 * (2 + 2),
         0x02 => 4 + 2 + 1 + 2 * 11,
-        0x03 => 4,
+        0x03 => 4 + 4 + 4,
         0x04 => 1,
-        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2 + 2 + 1,
+        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2 + 2 + 1 + 2,
         _ => return None,
     })
 }
@@ -488,7 +514,15 @@ impl Message {
                     w.u8(u8::from(c.clamp));
                 }
             }
-            Message::Arm { seq } => w.u32(*seq),
+            Message::Arm {
+                seq,
+                instrument_mm_s,
+                instrument_deg_s,
+            } => {
+                w.u32(*seq);
+                w.f32(*instrument_mm_s);
+                w.f32(*instrument_deg_s);
+            }
             Message::Reference { cart } => w.u8(*cart),
             Message::Telemetry {
                 applied_seq,
@@ -499,6 +533,7 @@ impl Message {
                 bad_frames,
                 refused,
                 refusal,
+                unsent_frames,
             } => {
                 w.u32(*applied_seq);
                 w.u32(*firmware_time_ms);
@@ -515,6 +550,7 @@ impl Message {
                 w.u16(*bad_frames);
                 w.u16(*refused);
                 w.u8(*refusal);
+                w.u16(*unsent_frames);
             }
         }
     }
@@ -631,7 +667,11 @@ impl Message {
                     carts: [a, b],
                 }
             }
-            0x03 => Message::Arm { seq: r.u32() },
+            0x03 => Message::Arm {
+                seq: r.u32(),
+                instrument_mm_s: r.f32(),
+                instrument_deg_s: r.f32(),
+            },
             0x04 => Message::Reference { cart: r.u8() },
             _ => {
                 let applied_seq = r.u32();
@@ -656,6 +696,7 @@ impl Message {
                     bad_frames: r.u16(),
                     refused: r.u16(),
                     refusal: r.u8(),
+                    unsent_frames: r.u16(),
                 }
             }
         })
