@@ -597,7 +597,12 @@ impl Firmware {
         let clamps = |c: usize| carts[c].clamp && !self.referencing[c].busy();
         let engaged = [grip[0] != 0 || clamps(0), grip[1] != 0 || clamps(1)];
         let v = |c: usize, a: usize| self.acts(c, a, axis(&carts[c], a));
-        let still = |c: usize| (0..2).all(|a| v(c, a) == 0.0 && self.measured_at_rest(c, a));
+        // At rest, and told to stay so (a cart the firmware references moves
+        // by itself with its gripper released, and counts as still).
+        let still = |c: usize| {
+            (self.referencing[c].busy() && grip[c] == 0)
+                || (0..2).all(|a| v(c, a) == 0.0 && self.measured_at_rest(c, a))
+        };
         let changes = [
             self.commanded[0].clamp != clamps(0),
             self.commanded[1].clamp != clamps(1),
@@ -615,6 +620,10 @@ impl Firmware {
                     return Some(refusal::EXCHANGE_AT_SPEED);
                 }
             }
+        }
+        // 5: with both grippers told open, the carts rest.
+        if exchange && !clamps(0) && !clamps(1) && !(still(0) && still(1)) {
+            return Some(refusal::EXCHANGE_AT_SPEED);
         }
         // 6: outside an exchange a gripper holds, or this setpoint clamps one.
         if !exchange && grip[0] != 2 && grip[1] != 2 && !clamps(0) && !clamps(1) {
@@ -733,9 +742,21 @@ impl Firmware {
             self.hold();
         }
         // A valve switches with the cycle: from here its gripper takes its
-        // clamp or release time.
-        for (c, cmd) in self.commanded.iter().enumerate() {
-            if self.valves[c].clamp != cmd.clamp {
+        // clamp or release time. Judged again on this cycle's readings: a
+        // cart that no longer moves as the instrument (the other engaged
+        // cart, or within the instrument's limits) waits a cycle.
+        let alike = !any_lost && self.measured_alike();
+        for c in 0..2 {
+            let cmd = self.commanded[c];
+            let o = 1 - c;
+            let within = (0..2).all(|a| {
+                let u = self.id.units(a);
+                libm::fabsf(u.velocity(self.last[c][a].velocity))
+                    <= self.limits[a] * (1.0 + LIMIT_SLACK)
+            });
+            let other_engaged = self.grip(o, now_us) != 0;
+            let may_switch = !other_engaged || (alike && (within || !cmd.clamp));
+            if self.valves[c].clamp != cmd.clamp && may_switch {
                 self.valves[c] = Valve {
                     clamp: cmd.clamp,
                     since_us: Some(now_us),
@@ -829,7 +850,9 @@ impl Firmware {
                     let to = u.steps(cmd.value).clamp(-end_steps, end_steps);
                     DriverCommand::Position(to.saturating_add(home))
                 } else {
+                    // A microstep less: the count is whole steps.
                     let room = if cmd.value > 0.0 { end - at } else { end + at };
+                    let room = room - 1.0 / u.microsteps;
                     let towards = if cmd.value > 0.0 { v_now } else { -v_now };
                     let most = keep_inside(room, towards, u.acceleration, cycle_s);
                     let v = cmd.value.clamp(-most, most);
