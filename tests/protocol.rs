@@ -112,7 +112,13 @@ fn message() -> impl Strategy<Value = Message> {
                     carts: [a, b]
                 }
             ),
-        any::<u32>().prop_map(|seq| Message::Arm { seq }),
+        (any::<u32>(), finite(), finite()).prop_map(|(seq, instrument_mm_s, instrument_deg_s)| {
+            Message::Arm {
+                seq,
+                instrument_mm_s,
+                instrument_deg_s,
+            }
+        }),
         any::<u8>().prop_map(|cart| Message::Reference { cart }),
         (
             any::<u32>(),
@@ -121,7 +127,7 @@ fn message() -> impl Strategy<Value = Message> {
             cart_telemetry(),
             0u8..3,
             (any::<u16>(), any::<u16>()),
-            (any::<u16>(), 0u8..4)
+            (any::<u16>(), 0u8..8, any::<u16>())
         )
             .prop_map(
                 |(
@@ -131,7 +137,7 @@ fn message() -> impl Strategy<Value = Message> {
                     b,
                     state,
                     (watchdog_trips, bad_frames),
-                    (refused, refusal),
+                    (refused, refusal, unsent_frames),
                 )| {
                     Message::Telemetry {
                         applied_seq,
@@ -142,6 +148,7 @@ fn message() -> impl Strategy<Value = Message> {
                         bad_frames,
                         refused,
                         refusal,
+                        unsent_frames,
                     }
                 }
             ),
@@ -237,7 +244,11 @@ fn the_fingerprint_covers_the_layouts() {
 /// The worked example in assets/PROTOCOL.md is what this code sends.
 #[test]
 fn the_specifications_worked_example_is_the_codes() {
-    let m = Message::Arm { seq: 1 };
+    let m = Message::Arm {
+        seq: 1,
+        instrument_mm_s: 19.0,
+        instrument_deg_s: 52.0,
+    };
     let hex: Vec<String> = m.frame().iter().map(|b| format!("{b:02x}")).collect();
     let frame = hex.join(" ");
     let crc = crc32(&m.payload());
@@ -295,6 +306,8 @@ fn the_specifications_sizes_and_offsets_are_the_codes() {
             .unwrap_or_else(|_| panic!("a field of type {other}")),
     };
     for section in spec.split("\n### ").skip(1) {
+        // A message's section ends at the next heading, of any level.
+        let section = section.split("\n## ").next().unwrap();
         let heading = section.lines().next().unwrap();
         let Some((_, rest)) = heading.split_once(", type 0x") else {
             continue;
@@ -378,7 +391,12 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
         "firmware: telemetry at boot: disarmed, both grippers clamped, safe start (0x0080) on both carts, neither cart referenced, both counting from 0".into(),
         boot,
     ));
-    let arm = Message::Arm { seq: 1 }.frame();
+    let arm = Message::Arm {
+        seq: 1,
+        instrument_mm_s: 19.0,
+        instrument_deg_s: 52.0,
+    }
+    .frame();
     out.push(("host: arm, seq 1".into(), arm.clone()));
     fw.receive(&arm, 0.001);
     let mut drive = Drive::with_strategy(&config, StrategyName::Adaptive);

@@ -71,7 +71,15 @@ impl Host {
         };
         let o = self.drive.step(intent, &tel);
         if self.seq == 0 {
-            fw.receive(&Message::Arm { seq: 1 }.frame(), t);
+            fw.receive(
+                &Message::Arm {
+                    seq: 1,
+                    instrument_mm_s: 19.0,
+                    instrument_deg_s: 52.0,
+                }
+                .frame(),
+                t,
+            );
         }
         self.seq += 1;
         let sp = Message::Setpoint {
@@ -257,7 +265,15 @@ fn the_firmware_moves_no_unreferenced_cart() {
     let config = Config::default();
     let mut fw = FirmwareSim::new(&config, 5);
     fw.boot_unreferenced(&config, 11);
-    fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+    fw.receive(
+        &Message::Arm {
+            seq: 1,
+            instrument_mm_s: 19.0,
+            instrument_deg_s: 52.0,
+        }
+        .frame(),
+        0.0,
+    );
     let before = fw.sim().telemetry();
     let cart = |clamp| WireCart {
         trans: WireAxis {

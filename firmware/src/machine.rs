@@ -562,9 +562,11 @@ impl Firmware {
     /// Where cart `c`'s axis `a` stands, from home (meaningful once the cart
     /// is referenced).
     fn at(&self, c: usize, a: usize) -> f32 {
-        self.id
-            .units(a)
-            .position(self.last[c][a].position.saturating_sub(self.id.home_steps(a)))
+        self.id.units(a).position(
+            self.last[c][a]
+                .position
+                .saturating_sub(self.id.home_steps(a)),
+        )
     }
 
     /// The velocity cart `c`'s axis `a` would move at under `w` this cycle:
@@ -725,7 +727,11 @@ impl Firmware {
         // cart's reference, outside its homing.
         for c in 0..2 {
             let lost_count = readings[c].iter().any(uncertain);
-            if lost_count && matches!(self.referencing[c], Referencing::Yes | Referencing::Centring)
+            if lost_count
+                && matches!(
+                    self.referencing[c],
+                    Referencing::Yes | Referencing::Centring
+                )
             {
                 self.referencing[c] = Referencing::No;
             }
@@ -914,7 +920,10 @@ impl Firmware {
                 errors |= TIC_SERIAL_ERROR;
             }
             // From home once referenced; the drivers' counts before.
-            let from_home = matches!(self.referencing[c], Referencing::Yes | Referencing::Centring);
+            let from_home = matches!(
+                self.referencing[c],
+                Referencing::Yes | Referencing::Centring
+            );
             let position = |a: usize| {
                 if from_home {
                     self.at(c, a)

@@ -264,11 +264,7 @@ fn without_setpoints_the_watchdog_trips_at_50_ms_brakes_keeps_the_valves_and_lat
             ..
         }
     ));
-    assert!(fw.receive(
-        &arm(seq + 1).encode(),
-        last + 56 * MS,
-        |_| {}
-    ));
+    assert!(fw.receive(&arm(seq + 1).encode(), last + 56 * MS, |_| {}));
     send(
         &mut fw,
         setpoint(seq + 1, [cart(5.0, true); 2]),
@@ -588,7 +584,11 @@ fn b_released() -> (Firmware, u32, u64) {
 #[test]
 fn the_firmware_keeps_every_axis_inside_its_stroke() {
     let (mut fw, seq, t) = b_released();
-    send(&mut fw, setpoint(seq, [cart(0.0, true), cart(50.0, false)]), t);
+    send(
+        &mut fw,
+        setpoint(seq, [cart(0.0, true), cart(50.0, false)]),
+        t,
+    );
     let end = 8.75 - END_MARGIN[0];
     for (at_mm, most_mm_s) in [(0.0, 50.0), (8.0, 40.0), (8.7, 10.0), (end, 0.0)] {
         let mut r = still();
@@ -601,7 +601,10 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
         assert!(v_mm_s <= most_mm_s + 1e-3, "at {at_mm} mm: {v_mm_s} mm/s");
         // A cycle at that speed, then braking at 1000 mm/s^2.
         let stop_at = at_mm + v_mm_s * 0.005 + v_mm_s * v_mm_s / 2000.0;
-        assert!(stop_at <= end + 1e-4, "at {at_mm} mm: stops at {stop_at} mm");
+        assert!(
+            stop_at <= end + 1e-4,
+            "at {at_mm} mm: stops at {stop_at} mm"
+        );
     }
     // A position past the end is the end; a speed beyond a Tic is a Tic's.
     let mut carts = [cart(0.0, true), cart(0.0, false)];
@@ -618,7 +621,11 @@ fn the_firmware_keeps_every_axis_inside_its_stroke() {
         DriverCommand::Position((end * 400.0).floor() as i32 + id().home_steps(0))
     );
     let (mut fw, seq, t) = b_released();
-    send(&mut fw, setpoint(seq, [cart(0.0, true), cart(-200.0, false)]), t);
+    send(
+        &mut fw,
+        setpoint(seq, [cart(0.0, true), cart(-200.0, false)]),
+        t,
+    );
     let out = fw.cycle(t + MS, &still());
     assert_eq!(out.drivers[1][0], DriverCommand::Velocity(-TIC_MAX_SPEED));
 }

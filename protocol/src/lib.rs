@@ -291,9 +291,7 @@ pub enum Message {
         instrument_deg_s: f32,
     },
     /// Asks the firmware to reference a cart (0 A, 1 B).
-    Reference {
-        cart: u8,
-    },
+    Reference { cart: u8 },
     Telemetry {
         applied_seq: u32,
         firmware_time_ms: u32,

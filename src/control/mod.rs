@@ -343,11 +343,7 @@ impl ControlLoop {
     }
 
     fn tell_exchange(&mut self) {
-        let free = self
-            .drive
-            .exchange_phase()
-            .is_some_and(|p| p.instrument_free());
-        self.link.set_exchange(free);
+        self.link.set_exchange(self.drive.instrument_free());
     }
 
     /// This period's telemetry and what went wrong on the link. A halted

@@ -329,6 +329,15 @@ impl Drive {
         self.exchange.map(|e| e.phase)
     }
 
+    /// The operator has confirmed that no gripper holds the instrument: an
+    /// exchange has it free, or referencing runs with no instrument loaded.
+    /// The robot is told so (the exchange bit), and only then lets both
+    /// grippers be open.
+    pub fn instrument_free(&self) -> bool {
+        self.exchange.is_some_and(|e| e.phase.instrument_free())
+            || self.referencing.is_some_and(|r| r.instrument_free())
+    }
+
     /// One control step at robot time `now_s` (the time of `telemetry`).
     pub fn step(&mut self, intent: &Intent, measured: &Telemetry) -> DriveOutput {
         // Every decision below is taken on the robot as it will be when

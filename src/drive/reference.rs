@@ -80,6 +80,12 @@ impl Referencing {
         r
     }
 
+    /// No instrument is held: the operator confirmed referencing with both
+    /// grippers open, so the robot is told that none holds on purpose.
+    pub fn instrument_free(&self) -> bool {
+        !self.held
+    }
+
     /// The first step for the next cart that is not referenced.
     fn next(&self, tel: &Telemetry) -> ReferencePhase {
         let Some(&c) = CartId::ALL.iter().find(|&&c| !referenced(tel, c)) else {

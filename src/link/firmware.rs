@@ -128,6 +128,14 @@ impl FirmwareSim {
             }),
         };
         let id = Identity::roboevi(parameters);
+        // Drivers that kept power since they last homed: each counts from
+        // its switch, 0 there, as a Tic's homing leaves it.
+        let mut tics = [[SimTic::new(); 2]; 2];
+        for cart in &mut tics {
+            for (a, tic) in Axis::ALL.iter().zip(cart.iter_mut()) {
+                tic.offset = -(config.axes()[*a].half_stroke() - SWITCH_INSET[*a]);
+            }
+        }
         FirmwareSim {
             lie: None,
             faults_seen: 0,
@@ -138,7 +146,7 @@ impl FirmwareSim {
             fingerprint: id.fingerprint,
             protocol_version: id.protocol_version,
             cycle_ms: id.cycle_ms,
-            tics: [[SimTic::new(); 2]; 2],
+            tics,
             valves: [true; 2],
             booted_open: false,
             time_s: 0.0,
@@ -329,9 +337,9 @@ impl FirmwareSim {
                     DriverCommand::Position(x) => {
                         AxisCommand::Position(f64::from(x) / k + tic.offset)
                     }
-                    DriverCommand::SetPosition(x) => {
-                        tic.offset = at.position - f64::from(x) / k;
-                        tic.uncertain = false;
+                    DriverCommand::Halt => {
+                        // "Halt and hold": stops, and the count is uncertain.
+                        tic.uncertain = true;
                         AxisCommand::Velocity(0.0)
                     }
                     DriverCommand::GoHomeReverse => {
@@ -518,7 +526,15 @@ mod tests {
     #[test]
     fn without_setpoints_its_watchdog_stops_the_axes_keeps_the_grips_and_latches() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        fw.receive(
+            &Message::Arm {
+                seq: 1,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            0.0,
+        );
         let mut t = 0.0;
         let mut seq = 1;
         while t < 0.3 {
@@ -564,7 +580,15 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        fw.receive(&Message::Arm { seq: seq + 1 }.frame(), t + 0.03);
+        fw.receive(
+            &Message::Arm {
+                seq: seq + 1,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            t + 0.03,
+        );
         fw.receive(&setpoint(seq + 1, 10.0), t + 0.03);
         // Applied at the next cycle, moving from there on.
         fw.tick(t + 0.035);
@@ -578,7 +602,15 @@ mod tests {
     #[test]
     fn a_disabled_setpoint_brakes_and_keeps_the_grips() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        fw.receive(
+            &Message::Arm {
+                seq: 1,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            0.0,
+        );
         let mut t = 0.0;
         for seq in 1..=40 {
             fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
@@ -612,7 +644,15 @@ mod tests {
             fw.sim().telemetry().carts[CartId::A].axes.trans.velocity,
             0.0
         );
-        fw.receive(&Message::Arm { seq: 101 }.frame(), t);
+        fw.receive(
+            &Message::Arm {
+                seq: 101,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            t,
+        );
         for seq in 101..=140 {
             fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
             fw.tick(t);
@@ -627,7 +667,15 @@ mod tests {
     #[test]
     fn a_firmware_that_hangs_is_stopped_by_the_tics_command_timeout() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        fw.receive(
+            &Message::Arm {
+                seq: 1,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            0.0,
+        );
         let mut t = 0.0;
         for seq in 1..=60 {
             fw.receive(&setpoint_grips(seq, 10.0, [true, false]), t);
@@ -675,7 +723,15 @@ mod tests {
     #[test]
     fn both_grippers_open_is_an_exchange_only_when_the_host_says_so() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(&Message::Arm { seq: 1 }.frame(), 0.0);
+        fw.receive(
+            &Message::Arm {
+                seq: 1,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            0.0,
+        );
         // (next seq, time)
         let mut at = (1u32, 0.0f64);
         let run = |fw: &mut FirmwareSim, at: &mut (u32, f64), clamp, exchange, cycles| {
@@ -698,7 +754,15 @@ mod tests {
             fw.sim().telemetry().carts[CartId::A].grip,
             GripState::Clamped
         );
-        fw.receive(&Message::Arm { seq: at.0 }.frame(), at.1);
+        fw.receive(
+            &Message::Arm {
+                seq: at.0,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            at.1,
+        );
         run(&mut fw, &mut at, [false, false], true, 20);
         assert_eq!(
             fw.sim().telemetry().carts[CartId::A].grip,
@@ -715,7 +779,15 @@ mod tests {
     #[test]
     fn old_and_repeated_setpoints_are_dropped() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(&Message::Arm { seq: 5 }.frame(), 0.0);
+        fw.receive(
+            &Message::Arm {
+                seq: 5,
+                instrument_mm_s: 19.0,
+                instrument_deg_s: 52.0,
+            }
+            .frame(),
+            0.0,
+        );
         fw.receive(&setpoint(5, 10.0), 0.0);
         fw.receive(&setpoint(4, -10.0), 0.001);
         fw.receive(&setpoint(5, -10.0), 0.002);

@@ -76,6 +76,11 @@ pub struct SerialLink {
     refused_seen: Option<u16>,
     /// The delay the drive plans for, from the firmware's cycle.
     latency_s: f64,
+    /// The instrument's speed limits (mm/s, deg/s), told to the firmware
+    /// at every arm: it refuses to move an engaged cart faster.
+    instrument_limits: [f32; 2],
+    /// Each cart's reference code as last reported.
+    references: [u8; 2],
 }
 
 use crate::protocol::tic_error;
@@ -333,6 +338,11 @@ impl SerialLink {
             exchange: false,
             refused_seen: None,
             latency_s: LATENCY_S,
+            instrument_limits: [
+                config.translation.velocity_limit_mm_s as f32,
+                config.rotation.velocity_limit_deg_s as f32,
+            ],
+            references: [crate::protocol::reference::UNREFERENCED; 2],
         }
     }
 
@@ -650,6 +660,26 @@ impl Link for SerialLink {
                 crate::protocol::refusal::name(*why_refused).unwrap_or("an unknown reason")
             ));
         }
+        // A cart that stops being referenced outside a referencing lost its
+        // count (a driver reset); one whose referencing failed hit its
+        // travel or time limit. Either is a fault, once, as it happens.
+        let was = std::mem::replace(
+            &mut self.references,
+            [carts[0].reference, carts[1].reference],
+        );
+        for (c, (&before, w)) in CartId::ALL.iter().zip(was.iter().zip(carts)) {
+            use crate::protocol::reference::{FAILED, REFERENCED, UNREFERENCED};
+            if before == REFERENCED && w.reference == UNREFERENCED && !settling {
+                return halted(&format!(
+                    "cart {c} lost its reference: a driver's position is uncertain (a driver reset?); reference the carts again"
+                ));
+            }
+            if before != FAILED && w.reference == FAILED {
+                return halted(&format!(
+                    "cart {c}'s referencing failed: a limit switch was not found within the axis's travel or time limit (a switch broken or unplugged?)"
+                ));
+            }
+        }
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
             // Disarmed by our own enable = 0 is no fault.
@@ -761,7 +791,14 @@ impl Link for SerialLink {
             }
         }
         self.arm_seq = self.seq.wrapping_add(1);
-        let _ = self.send(Message::Arm { seq: self.arm_seq }.encode());
+        let _ = self.send(
+            Message::Arm {
+                seq: self.arm_seq,
+                instrument_mm_s: self.instrument_limits[0],
+                instrument_deg_s: self.instrument_limits[1],
+            }
+            .encode(),
+        );
         self.armed_at_s = self.now();
     }
 }

@@ -60,6 +60,7 @@ fn firmware(
                         bad_frames,
                         refused,
                         refusal,
+                        unsent_frames,
                         ..
                     } = m
                         && trip.is_some_and(|t| applied_seq >= t)
@@ -74,6 +75,7 @@ fn firmware(
                             bad_frames,
                             refused,
                             refusal,
+                            unsent_frames,
                         }
                         .frame();
                     }
