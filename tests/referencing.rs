@@ -86,7 +86,9 @@ impl Host {
             seq: self.seq,
             ttl_ms: 10,
             enable: true,
-            exchange: false,
+            // As the control loop tells the link: the operator's
+            // confirmation that no gripper holds the instrument.
+            exchange: self.drive.instrument_free(),
             carts: roboevi::link::serial::wire_carts(&o.setpoint),
         };
         fw.receive(&sp.frame(), t);

@@ -769,11 +769,11 @@ mod tests {
             GripState::Released
         );
         assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
+        // Without the bit, both open is refused: the instrument is free only
+        // as long as the host says so.
         run(&mut fw, &mut at, [false, false], false, 2);
-        assert!(
-            !fw.sim().faults().is_empty(),
-            "both open, no exchange: no fault"
-        );
+        assert_eq!(fw.refused(), (13, crate::protocol::refusal::NO_GRIP));
+        assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
     }
 
     #[test]
