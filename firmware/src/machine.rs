@@ -787,12 +787,14 @@ impl Firmware {
         }
         // Two engaged carts move alike: where keeping one inside its stroke
         // slows it, the other slows with it (the slower of the two, rest
-        // where they differ in sign or either is in position mode).
-        let engaged =
-            (0..2).all(|c| self.grip(c, now_us) != 0 && self.referencing[c] == Referencing::Yes);
+        // where they differ in sign, either is in position mode, or either
+        // is not referenced and so holds).
+        let engaged = (0..2).all(|c| self.grip(c, now_us) != 0);
+        let referenced = (0..2).all(|c| self.referencing[c] == Referencing::Yes);
         if engaged {
             for a in 0..2 {
                 let v = match (drivers[0][a], drivers[1][a]) {
+                    _ if !referenced => 0,
                     (DriverCommand::Velocity(x), DriverCommand::Velocity(y)) => {
                         if (x > 0) != (y > 0) || (x < 0) != (y < 0) {
                             0

@@ -197,3 +197,54 @@ fn a_board_cycle_reads_commands_and_drives_the_valves() {
         v.done();
     }
 }
+
+/// A restart of a board whose valves kept their state (cart B released):
+/// `Board::new` drives each valve as the machine has it, B's pin low,
+/// never through a clamp; the first cycle tells every Tic to rest.
+#[test]
+fn a_board_restarted_with_its_valves_kept_drives_them_as_they_were() {
+    let id = Identity::roboevi(ROBOEVI);
+    let mut tics = Vec::new();
+    let mut buses = Vec::new();
+    for cart in ADDRESSES.iter() {
+        for (a, &addr) in cart.iter().enumerate() {
+            let u = id.units(a);
+            let e = vec![
+                I2c::write(addr, w32(0xE6, u.max_speed() as i32)),
+                I2c::write(addr, w32(0xEA, u.max_acceleration() as i32)),
+                I2c::write(addr, w32(0xE9, u.max_acceleration() as i32)),
+                I2c::write_read(addr, vec![0xA1, 0x00], vec![0; 4]),
+                I2c::write_read(addr, vec![0xA1, 0x22], vec![0; 8]),
+                I2c::write(addr, w32(0xE3, 0)),
+                I2c::write(addr, vec![RESET_TIMEOUT]),
+            ];
+            let (t, bus) = tic(addr, &e);
+            tics.push(t);
+            buses.push(bus);
+        }
+    }
+    let mut tics = tics.into_iter();
+    let mut next = || tics.next().unwrap();
+    let tics = [[next(), next()], [next(), next()]];
+    // A clamps (high), B released (low): at power-up and at the first cycle.
+    let mut pins = [
+        PinMock::new(&[
+            PinTransaction::set(PinState::High),
+            PinTransaction::set(PinState::High),
+        ]),
+        PinMock::new(&[
+            PinTransaction::set(PinState::Low),
+            PinTransaction::set(PinState::Low),
+        ]),
+    ];
+    let machine = Firmware::boot_with_valves(id, 2, 0, [true, false]);
+    let mut board = Board::new(machine, tics, pins.clone());
+    board.cycle(0);
+    drop(board);
+    for mut bus in buses {
+        bus.done();
+    }
+    for v in &mut pins {
+        v.done();
+    }
+}
