@@ -786,15 +786,13 @@ impl Firmware {
             }
         }
         // Two engaged carts move alike: where keeping one inside its stroke
-        // slows it, the other slows with it (the slower of the two, rest
-        // where they differ in sign, either is in position mode, or either
-        // is not referenced and so holds).
+        // slows it, the other slows with it (the slower of the two; rest
+        // where they differ in sign, as beside a cart that is not
+        // referenced and so holds, or where either is in position mode).
         let engaged = (0..2).all(|c| self.grip(c, now_us) != 0);
-        let referenced = (0..2).all(|c| self.referencing[c] == Referencing::Yes);
         if engaged {
             for a in 0..2 {
                 let v = match (drivers[0][a], drivers[1][a]) {
-                    _ if !referenced => 0,
                     (DriverCommand::Velocity(x), DriverCommand::Velocity(y)) => {
                         if (x > 0) != (y > 0) || (x < 0) != (y < 0) {
                             0

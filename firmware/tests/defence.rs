@@ -598,6 +598,46 @@ fn a_restart_never_clamps_a_cart_that_moves() {
     rig.step([at(0.0, true), at(0.0, true)]);
     assert_eq!(rig.fw.refused().0, 1, "at rest: the clamp is taken");
     assert_eq!(rig.fw.valves(), [true, true]);
+    // Even carts that move alike (a handover under way when it restarted):
+    // nothing clamps before every driver was seen at rest.
+    let mut tics = [[TicModel::at_home(0), TicModel::at_home(1)]; 2];
+    for cart in &mut tics {
+        cart[0].v = 10.0 * 400.0;
+        cart[0].command = DriverCommand::Velocity(10 * 400 * 10_000);
+    }
+    let fw = Firmware::boot_with_valves(id(), 10, 0, [true, false]);
+    let mut rig = Rig::with(fw, tics, 5);
+    rig.step([at(10.0, true), at(10.0, true)]);
+    assert_eq!(rig.fw.refused(), (1, refusal::GRIP_AT_SPEED));
+    assert_eq!(rig.fw.valves(), [true, false]);
+}
+
+/// A clamp judged on the last cycle's readings is judged again on the
+/// cycle's own before its valve switches: the follower, alike at the last
+/// reading, has been braking since (told to return), so it clamps only
+/// once it moves with the leader again.
+#[test]
+fn a_valve_switches_only_on_the_cycles_own_readings() {
+    let mut rig = Rig::b_released(5);
+    for _ in 0..20 {
+        rig.step([at(10.0, true), at(10.0, false)]);
+    }
+    // Told to return, then, before the next cycle, to clamp at 10 mm/s.
+    rig.send([at(10.0, true), at(-100.0, false)]);
+    rig.cycle();
+    rig.send([at(10.0, true), at(10.0, true)]);
+    assert_eq!(rig.fw.refused().0, 0, "alike at the last reading");
+    let out = rig.cycle();
+    assert_eq!(out.clamp, [true, false], "5 mm/s behind now: it waits");
+    for _ in 0..5 {
+        rig.step([at(10.0, true), at(10.0, true)]);
+    }
+    assert_eq!(rig.fw.valves(), [true, true], "clamped once alike");
+    assert!(
+        rig.seen.engaged_apart_v[0] <= f64::from(ALIKE[0]),
+        "{:?}",
+        rig.seen
+    );
 }
 
 /// Drives cart B's referencing to its end, setpoints resting throughout;
