@@ -48,12 +48,21 @@ fn main() {
     let mut near_end: Readings = [[Some(TicReading::default()); 2]; 2];
     for cart in &mut near_end {
         let r = cart[0].as_mut().unwrap();
-        r.position = (8.6 * 400.0) as i32;
+        r.position = (8.6 * 400.0) as i32 + Identity::roboevi(ROBOEVI).home_steps(0);
         r.velocity = 10 * 400 * 10_000;
         cart[1].as_mut().unwrap().velocity = (20.0 * 35.5556 * 10_000.0) as i32;
     }
     fw.cycle(0, &near_end);
-    fw.receive(&Message::Arm { seq: 1 }.encode(), 0, |_| {});
+    fw.receive(
+        &Message::Arm {
+            seq: 1,
+            instrument_mm_s: 19.0,
+            instrument_deg_s: 52.0,
+        }
+        .encode(),
+        0,
+        |_| {},
+    );
     let frames: Vec<_> = (1..=200_000u32).map(|s| setpoint(s).encode()).collect();
     let mut t_us = 0u64;
     let worst = time(5, frames.len(), |i| {
@@ -61,6 +70,8 @@ fn main() {
         fw.receive(black_box(&frames[i]), t_us, |_| {});
         black_box(fw.cycle(t_us, black_box(&near_end)));
     });
+    // Every setpoint judged and applied, none refused: the worst path.
+    assert_eq!(fw.refused().0, 0, "the bench's setpoints are refused");
     let mut quiet = Firmware::boot(Identity::roboevi(ROBOEVI), 1, 0);
     let still: Readings = [[Some(TicReading::default()); 2]; 2];
     let mut q_us = 0u64;
