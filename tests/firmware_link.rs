@@ -185,3 +185,104 @@ fn the_in_process_link_shakes_hands_and_refuses_as_over_a_port() {
         "{e}"
     );
 }
+
+/// A link to the firmware core at 5 ms, both carts referenced and clamped,
+/// and a step of the console's control period: write `setpoint`, read.
+fn armed_link(edit: impl FnOnce(&mut FirmwareSim)) -> SerialLink {
+    let config = Config::default();
+    let mut fw = FirmwareSim::new(&config, 11);
+    fw.cycle_ms = 5;
+    edit(&mut fw);
+    SerialLink::in_process(InProcess::new(fw, 0.0005, 0.001), &config).unwrap()
+}
+
+fn cart(v_mm_s: f64, grip: roboevi::robot::GripCommand) -> roboevi::robot::CartSetpoint {
+    use roboevi::robot::{AxisCommand, CartSetpoint, PerAxis};
+    CartSetpoint {
+        axes: PerAxis::new(AxisCommand::Velocity(v_mm_s), AxisCommand::Velocity(0.0)),
+        grip,
+    }
+}
+
+/// Runs the link at 5 ms periods from `t` for `seconds` on `setpoint`;
+/// returns the first link error and when it came.
+fn run_until_error(
+    link: &mut SerialLink,
+    t: &mut f64,
+    seconds: f64,
+    setpoint: roboevi::robot::Setpoint,
+) -> Option<(f64, roboevi::link::LinkError)> {
+    let end = *t + seconds;
+    while *t < end {
+        let read = link.read(*t);
+        link.write(&setpoint, *t).unwrap();
+        *t += 0.005;
+        if let Err(e) = read {
+            return Some((*t, e));
+        }
+    }
+    None
+}
+
+/// A driver that resets in mid-jog (its count from 0, uncertain): the
+/// firmware takes the cart for not referenced and stops it, both clamped
+/// carts with it; the console holds and says why, once.
+#[test]
+fn a_driver_reset_in_mid_jog_stops_the_carts_and_holds_naming_it() {
+    use roboevi::robot::{Axis, CartId, GripCommand::Clamp, PerCart, Setpoint};
+    let mut link = armed_link(|_| {});
+    let jog = Setpoint {
+        carts: PerCart([cart(5.0, Clamp), cart(5.0, Clamp)]),
+    };
+    let mut t = 0.0;
+    assert!(run_until_error(&mut link, &mut t, 0.5, jog).is_none());
+    let fw = link.in_process_firmware().unwrap();
+    assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 4.9);
+    link.in_process_firmware_mut()
+        .unwrap()
+        .reset_driver(CartId::A, Axis::Translation);
+    let (at, e) = run_until_error(&mut link, &mut t, 0.2, jog).expect("a hold");
+    assert!(
+        e.to_string().contains("cart A lost its reference"),
+        "{e} at {at}"
+    );
+    // What reached the robot: the firmware holds both carts still.
+    run_until_error(&mut link, &mut t, 0.1, jog);
+    let fw = link.in_process_firmware().unwrap();
+    assert_eq!(
+        fw.reference(CartId::A),
+        roboevi::protocol::reference::UNREFERENCED
+    );
+    for c in CartId::ALL {
+        let v = fw.sim().telemetry().carts[c].axes.trans.velocity;
+        assert!(v.abs() < 1e-9, "cart {c} at {v} mm/s");
+    }
+    assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
+}
+
+/// A limit switch that never closes: the firmware's homing stops at its
+/// time limit, the cart halted where its end stopped it; the console holds
+/// naming the failed referencing.
+#[test]
+fn a_referencing_whose_switch_never_closes_stops_at_its_limit_and_holds() {
+    use roboevi::robot::{CartId, GripCommand::*, PerCart, Setpoint};
+    let mut link = armed_link(|fw| fw.break_switches(CartId::B));
+    let b_released = Setpoint {
+        carts: PerCart([cart(0.0, Clamp), cart(0.0, Release)]),
+    };
+    let mut t = 0.0;
+    assert!(run_until_error(&mut link, &mut t, 0.1, b_released).is_none());
+    link.reference(CartId::B);
+    let started = t;
+    let (at, e) = run_until_error(&mut link, &mut t, 20.0, b_released).expect("a hold");
+    assert!(e.to_string().contains("cart B's referencing failed"), "{e}");
+    let limit = f64::from(roboevi_firmware::machine::HOMING_TIME_LIMIT_MS[0]) / 1000.0;
+    assert!(at - started <= limit + 0.05, "after {} s", at - started);
+    let fw = link.in_process_firmware().unwrap();
+    assert_eq!(
+        fw.reference(CartId::B),
+        roboevi::protocol::reference::FAILED
+    );
+    let b = fw.sim().telemetry().carts[CartId::B];
+    assert!(b.axes.trans.velocity.abs() < 1e-9 && b.axes.rot.velocity.abs() < 1e-9);
+}

@@ -20,6 +20,8 @@ struct Host {
     seq: u32,
     since: [f64; 2],
     last_grip: [u8; 2],
+    /// `reference` messages reach the firmware (false: every one is lost).
+    references_arrive: bool,
 }
 
 impl Host {
@@ -29,6 +31,7 @@ impl Host {
             seq: 0,
             since: [0.0; 2],
             last_grip: [2; 2],
+            references_arrive: true,
         }
     }
 
@@ -92,7 +95,7 @@ impl Host {
             carts: roboevi::link::serial::wire_carts(&o.setpoint),
         };
         fw.receive(&sp.frame(), t);
-        if let Some(c) = o.reference_request {
+        if let Some(c) = o.reference_request.filter(|_| self.references_arrive) {
             fw.receive(
                 &Message::Reference {
                     cart: c.index() as u8,
@@ -356,4 +359,54 @@ fn with_no_instrument_both_carts_reference_with_their_grippers_open() {
         ]
     );
     assert!(fw.sim().faults().is_empty(), "{:?}", fw.sim().faults());
+}
+
+/// A firmware that never starts referencing (every `reference` lost, or a
+/// firmware that ignores it): the host asks every 0.2 s for 2 s, then stops
+/// asking and says so; nothing moves meanwhile.
+#[test]
+fn the_host_gives_up_on_a_firmware_that_never_starts_referencing() {
+    use roboevi::drive::REFERENCE_START_TIMEOUT_S as START_TIMEOUT_S;
+    use roboevi::drive::ReferencePhase;
+    let config = Config::default();
+    let mut fw = FirmwareSim::new(&config, 5);
+    fw.boot_unreferenced(&config, 9);
+    let mut host = Host::new(&config);
+    host.references_arrive = false;
+    let confirmed = Intent {
+        reference: true,
+        ..Intent::velocity(0.0, 0.0)
+    };
+    let mut asked = Vec::new();
+    let mut t = 0.0;
+    let mut last = None;
+    while t < 4.0 {
+        let (_, o) = host.cycle(&mut fw, t, &confirmed);
+        if o.reference_request.is_some() {
+            asked.push(t);
+        }
+        last = o.reference;
+        t += 0.005;
+    }
+    assert!(
+        matches!(last, Some(ReferencePhase::Unanswered(_))),
+        "{last:?}"
+    );
+    let first = asked[0];
+    assert!(
+        asked.iter().all(|&a| a - first <= START_TIMEOUT_S),
+        "asked at {asked:?}"
+    );
+    assert!(asked.len() >= 9, "asked {} times", asked.len());
+    assert!(
+        last.unwrap()
+            .describe()
+            .contains("did not start referencing within 2 s"),
+        "{}",
+        last.unwrap().describe()
+    );
+    for c in CartId::ALL {
+        let v = fw.sim().telemetry().carts[c].axes.trans.velocity;
+        assert_eq!(v, 0.0, "cart {c} moves");
+    }
 }

@@ -14,7 +14,7 @@ mod reference;
 
 pub use exchange::{ExchangePhase, ExchangeRequest};
 pub use guard::GuardReport;
-pub use reference::ReferencePhase;
+pub use reference::{ReferencePhase, START_TIMEOUT_S as REFERENCE_START_TIMEOUT_S};
 
 use crate::config::{AxisParams, Config, StrategyName};
 use crate::robot::{

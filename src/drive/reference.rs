@@ -26,6 +26,10 @@ pub enum ReferencePhase {
     Requested(CartId),
     /// The firmware finds this cart's limit switches and brings it home.
     Homing(CartId),
+    /// The firmware did not start referencing this cart within
+    /// `START_TIMEOUT_S`: the host stopped asking; every axis holds until
+    /// the operator confirms referencing again.
+    Unanswered(CartId),
     /// Referenced, at home: this cart clamps again.
     Clamps(CartId),
     /// Both carts referenced.
@@ -39,6 +43,9 @@ impl ReferencePhase {
             ReferencePhase::Releases(c) => format!("cart {c} releases"),
             ReferencePhase::Requested(c) => format!("cart {c}: asking the firmware"),
             ReferencePhase::Homing(c) => format!("cart {c} finds its limit switches"),
+            ReferencePhase::Unanswered(c) => format!(
+                "cart {c}: the firmware did not start referencing within {START_TIMEOUT_S:.0} s; confirm referencing again to retry"
+            ),
             ReferencePhase::Clamps(c) => format!("cart {c} clamps at home"),
             ReferencePhase::Done => "done".into(),
         }
@@ -54,11 +61,18 @@ pub struct Referencing {
     held: bool,
     /// Robot time the last `reference` message was asked for.
     asked_s: f64,
+    /// Robot time the present `Requested` phase began.
+    requested_s: f64,
 }
 
 /// The `reference` message is repeated this often while the firmware has
 /// not started (a frame lost on the line).
 const ASK_AGAIN_S: f64 = 0.2;
+
+/// How long the firmware may take to start referencing a cart once asked
+/// (it starts at the next message it reads): past this the host gives up
+/// and says so, instead of asking for ever.
+pub const START_TIMEOUT_S: f64 = 2.0;
 
 fn referenced(tel: &Telemetry, c: CartId) -> bool {
     tel.carts[c].reference == Reference::Referenced
@@ -75,6 +89,7 @@ impl Referencing {
             phase: ReferencePhase::Done,
             held,
             asked_s: f64::NEG_INFINITY,
+            requested_s: tel.time_s,
         };
         r.phase = r.next(tel);
         r
@@ -106,6 +121,7 @@ impl Referencing {
     pub fn step(&mut self, tel: &Telemetry, last: &Setpoint) -> (Setpoint, Option<CartId>) {
         use ReferencePhase::*;
         let grip = |c: CartId| tel.carts[c].grip;
+        let before = self.phase;
         self.phase = match self.phase {
             HolderClamps(h) if grip(h) == GripState::Clamped => self.next(tel),
             Releases(c) if grip(c) == GripState::Released => Requested(c),
@@ -120,8 +136,12 @@ impl Referencing {
             // Ended unfinished by the firmware (a stop): ask again.
             Homing(c) if tel.carts[c].reference == Reference::Unreferenced => Requested(c),
             Clamps(c) if grip(c) == GripState::Clamped => self.next(tel),
+            Requested(c) if tel.time_s - self.requested_s >= START_TIMEOUT_S => Unanswered(c),
             p => p,
         };
+        if matches!(self.phase, Requested(_)) && !matches!(before, Requested(_)) {
+            self.requested_s = tel.time_s;
+        }
         // Grips: as they were, except what the phase changes; with no
         // instrument, both open throughout.
         let mut grips = PerCart(CartId::ALL.map(|c| {
@@ -133,7 +153,7 @@ impl Referencing {
         }));
         match self.phase {
             HolderClamps(h) => grips[h] = GripCommand::Clamp,
-            Releases(c) | Requested(c) | Homing(c) => {
+            Releases(c) | Requested(c) | Homing(c) | Unanswered(c) => {
                 grips[c] = GripCommand::Release;
                 if self.held {
                     grips[c.other()] = GripCommand::Clamp;

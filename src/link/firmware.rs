@@ -99,6 +99,8 @@ pub struct FirmwareSim {
     booted_at_s: f64,
     /// Untrue telemetry it sends (fault injection).
     pub lie: Option<Lie>,
+    /// Per cart: its limit switches never close (fault injection).
+    broken_switches: [bool; 2],
     faults_seen: usize,
 }
 
@@ -138,6 +140,7 @@ impl FirmwareSim {
         }
         FirmwareSim {
             lie: None,
+            broken_switches: [false; 2],
             faults_seen: 0,
             sim: SimRobot::from_config(config),
             firmware: Firmware::boot(id, boot_id, 0),
@@ -264,6 +267,22 @@ impl FirmwareSim {
         out
     }
 
+    /// Cart `c`'s driver of axis `a` resets (a brown-out of its logic
+    /// supply, an ESD reset): its count starts from 0 where the axis
+    /// stands, its position uncertain (fault injection).
+    pub fn reset_driver(&mut self, c: CartId, a: Axis) {
+        let at = self.sim.telemetry().carts[c].axes[a].position;
+        let tic = &mut self.tics[c.index()][a.index()];
+        tic.offset = at;
+        tic.uncertain = true;
+    }
+
+    /// Cart `c`'s limit switches never close (broken, unplugged): its
+    /// homing runs until the firmware's limits stop it (fault injection).
+    pub fn break_switches(&mut self, c: CartId) {
+        self.broken_switches[c.index()] = true;
+    }
+
     /// Its motors accelerate and brake only at `fraction` of what it reports
     /// (a heavier load, a tired motor: fault injection). The console plans
     /// its braking for the reported figure, so carts overshoot.
@@ -324,7 +343,11 @@ impl FirmwareSim {
                 let u = id.units(a.index());
                 let k = f64::from(u.microsteps);
                 let at = t.carts[c].axes[a];
-                let switch = -(self.sim.params().axes[a].half_stroke() - SWITCH_INSET[a]);
+                let switch = if self.broken_switches[c.index()] {
+                    f64::NEG_INFINITY
+                } else {
+                    -(self.sim.params().axes[a].half_stroke() - SWITCH_INSET[a])
+                };
                 let tic = &mut self.tics[c.index()][a.index()];
                 let cmd = drivers[c.index()][a.index()];
                 // Every cycle ends with "Reset command timeout".

@@ -308,6 +308,14 @@ impl SerialLink {
         }
     }
 
+    /// The same, to change (fault injection in tests).
+    pub fn in_process_firmware_mut(&mut self) -> Option<&mut FirmwareSim> {
+        match &mut self.port {
+            Port::InProcess(w) => Some(&mut w.firmware),
+            _ => None,
+        }
+    }
+
     fn new(path: &str, port: Port, config: &Config, clock: Clock) -> SerialLink {
         // Room for the one-second windows however the frames bunch (a
         // stalled machine delivers a backlog at once): the steady state

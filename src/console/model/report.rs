@@ -99,7 +99,11 @@ impl Model {
         if let (Some(shown), Some(d)) = (self.referencing, &r.drive) {
             if d.reference != shown && d.reference.is_some() {
                 let phase = d.reference.map(|p| p.describe()).unwrap_or_default();
-                self.log(t, Severity::Info, format!("referencing: {phase}"));
+                let severity = match d.reference {
+                    Some(crate::drive::ReferencePhase::Unanswered(_)) => Severity::Warning,
+                    _ => Severity::Info,
+                };
+                self.log(t, severity, format!("referencing: {phase}"));
                 self.referencing = Some(d.reference);
             } else if d.reference.is_none() && shown.is_some() {
                 // The drive ended it: done, or a stop.
