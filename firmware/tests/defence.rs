@@ -872,3 +872,50 @@ proptest! {
         prop_assert_eq!(s.open_without_exchange, 0, "{:?}", s);
     }
 }
+
+/// During referencing the firmware drives the homing cart itself: a host
+/// that tells it to clamp (the instrument would be dragged the length of
+/// the stroke) or to move is not heard for that cart.
+#[test]
+fn a_referencing_cart_ignores_its_grip_and_axis_fields() {
+    let mut rig = Rig::b_released(5);
+    rig.fw
+        .receive(&Message::Reference { cart: 1 }.encode(), rig.t_us, |_| {});
+    for _ in 0..100 {
+        let out = rig.step([at(0.0, true), cart(vel(10.0), vel(30.0), true)]);
+        assert_eq!(out.clamp, [true, false], "B's gripper stays released");
+    }
+    assert_eq!(rig.fw.reference(1), reference::REFERENCING);
+    assert!(rig.speed(1, 0) < 0.0, "homing towards its switch");
+    assert_eq!(rig.fw.refused().0, 0);
+}
+
+/// A Tic whose homing ends with its position still uncertain (a homing
+/// that stopped short: "Halt and hold", an error) has not found its
+/// switch: the axis is not taken as homed, and the cart is not referenced.
+#[test]
+fn a_homing_that_ends_uncertain_is_not_a_reference() {
+    let mut rig = Rig::b_released(5);
+    rig.fw
+        .receive(&Message::Reference { cart: 1 }.encode(), rig.t_us, |_| {});
+    for _ in 0..20 {
+        rig.step([at(0.0, true), at(0.0, false)]);
+    }
+    // Both Tics stop homing on their own, uncertain, where they are.
+    for tic in &mut rig.tics[1] {
+        tic.homing = false;
+        tic.uncertain = true;
+        tic.v = 0.0;
+        tic.command = DriverCommand::Velocity(0);
+    }
+    for _ in 0..200 {
+        let out = rig.step([at(0.0, true), at(0.0, false)]);
+        assert!(
+            !out.drivers[1]
+                .iter()
+                .any(|d| matches!(d, DriverCommand::Position(_))),
+            "centring on an uncertain count"
+        );
+    }
+    assert_ne!(rig.fw.reference(1), reference::REFERENCED);
+}

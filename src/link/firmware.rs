@@ -267,6 +267,12 @@ impl FirmwareSim {
         out
     }
 
+    /// A frame its port could not take at once was dropped: telemetry
+    /// counts it (`unsent_frames`).
+    pub fn frame_unsent(&mut self) {
+        self.firmware.frame_unsent();
+    }
+
     /// Cart `c`'s driver of axis `a` resets (a brown-out of its logic
     /// supply, an ESD reset): its count starts from 0 where the axis
     /// stands, its position uncertain (fault injection).

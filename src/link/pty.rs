@@ -143,8 +143,8 @@ pub fn serve(
                 if !reply.is_empty() && session_start_s.is_none() {
                     session_start_s = Some(now);
                 }
-                if !reply.is_empty() {
-                    let _ = master.write_all(&reply);
+                if !reply.is_empty() && master.write_all(&reply).is_err() {
+                    fw.frame_unsent();
                 }
             }
             _ => {}
@@ -185,8 +185,12 @@ pub fn serve(
         }
         while delayed.front().is_some_and(|(at, _)| *at <= Instant::now()) {
             if let Some((_, t)) = delayed.pop_front() {
-                // Nobody listening fills the buffer; the write then times out.
-                let _ = master.write_all(&t);
+                // Nobody listening fills the buffer; the write then times
+                // out (within the 1 ms the read set): the frame is dropped
+                // and counted, as a firmware never waits on its port.
+                if master.write_all(&t).is_err() {
+                    fw.frame_unsent();
+                }
             }
         }
     }

@@ -117,6 +117,12 @@ fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
                 w.grip
             ));
         }
+        if w.reference > crate::protocol::reference::FAILED {
+            return Some(format!(
+                "telemetry: cart {c} reference code {} is not defined",
+                w.reference
+            ));
+        }
     }
     if fw_state > state::WATCHDOG {
         return Some(format!(
