@@ -609,6 +609,7 @@ impl Firmware {
             self.commanded[0].clamp != clamps(0),
             self.commanded[1].clamp != clamps(1),
         ];
+        let both_still = still(0) && still(1);
         // 1 and 5: the last clamped gripper opens only in an exchange, at rest.
         for c in 0..2 {
             let o = 1 - c;
@@ -618,13 +619,14 @@ impl Firmware {
                 if !exchange {
                     return Some(refusal::LAST_GRIP);
                 }
-                if !(still(0) && still(1)) {
+                if !both_still {
                     return Some(refusal::EXCHANGE_AT_SPEED);
                 }
             }
         }
         // 5: with both grippers told open, the carts rest.
-        if exchange && !clamps(0) && !clamps(1) && !(still(0) && still(1)) {
+        let both_open = !clamps(0) && !clamps(1);
+        if exchange && both_open && !both_still {
             return Some(refusal::EXCHANGE_AT_SPEED);
         }
         // 6: outside an exchange a gripper holds, or this setpoint clamps one.

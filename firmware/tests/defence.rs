@@ -4,6 +4,9 @@
 //! carts. Every test watches what the robot does (the drivers' commands,
 //! the valves, the carts the model moves), never what a host is told.
 
+// Carts and axes index parallel arrays (`[cart][axis]`, the wire's order).
+#![allow(clippy::needless_range_loop)]
+
 use proptest::prelude::*;
 use roboevi_firmware::machine::{
     ALIKE, END_MARGIN, FLAG_HOMING_ACTIVE, FLAG_POSITION_UNCERTAIN, HOMING_TIME_LIMIT_MS,
