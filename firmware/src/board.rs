@@ -10,7 +10,43 @@ use embedded_hal::digital::OutputPin;
 use pololu_tic::{HandlerError, TicBase};
 use roboevi_protocol::Frame;
 
-/// Four Tics `[cart][axis]`, two valve outputs (high clamps), the machine.
+/// Which pin level a board's valves clamp at. Said once, per board: the
+/// valve's own code tells which (Festo's "3/2O" is normally open, "3/2G"
+/// normally closed), and the wrong setting releases where it should clamp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ValvePolarity {
+    /// The paper's Festo MHA2-M1H-3/2O-2-K: with its coil unpowered the
+    /// supply reaches the membrane and the gripper clamps. Pin low (or an
+    /// unpowered, booting board) clamps; high releases.
+    #[default]
+    NormallyOpen,
+    /// A normally-closed valve ("3/2G"): pin high clamps, low releases.
+    NormallyClosed,
+}
+
+impl ValvePolarity {
+    /// The pin level that clamps (true: high).
+    pub fn clamps_high(self) -> bool {
+        self == ValvePolarity::NormallyClosed
+    }
+}
+
+impl core::str::FromStr for ValvePolarity {
+    type Err = &'static str;
+
+    /// `normally-open` or `normally-closed`, as a board's setting says.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "normally-open" => Ok(ValvePolarity::NormallyOpen),
+            "normally-closed" => Ok(ValvePolarity::NormallyClosed),
+            _ => Err(
+                "valve polarity: not a polarity this board knows (normally-open or normally-closed)",
+            ),
+        }
+    }
+}
+
+/// Four Tics `[cart][axis]`, two valve outputs, the machine.
 ///
 /// The board never waits on its USB port: a frame the port cannot take at
 /// once is dropped and told to [`Firmware::frame_unsent`] (telemetry counts
@@ -20,6 +56,7 @@ pub struct Board<T, P> {
     pub tics: [[Tic<T>; 2]; 2],
     pub valves: [P; 2],
     pub machine: Firmware,
+    pub polarity: ValvePolarity,
 }
 
 impl<T: TicBase, P: OutputPin> Board<T, P> {
@@ -30,11 +67,17 @@ impl<T: TicBase, P: OutputPin> Board<T, P> {
     /// first cycle tells every Tic to rest. A Tic that does not answer is
     /// reported by the first cycle (as a serial error) rather than stopping
     /// the boot.
-    pub fn new(machine: Firmware, tics: [[Tic<T>; 2]; 2], valves: [P; 2]) -> Self {
+    pub fn new(
+        machine: Firmware,
+        tics: [[Tic<T>; 2]; 2],
+        valves: [P; 2],
+        polarity: ValvePolarity,
+    ) -> Self {
         let mut board = Board {
             tics,
             valves,
             machine,
+            polarity,
         };
         board.drive_valves(board.machine.valves());
         let units = [
@@ -49,10 +92,17 @@ impl<T: TicBase, P: OutputPin> Board<T, P> {
         board
     }
 
+    /// Each valve straight to its level: a pin is set once, so a valve
+    /// never passes through the other state on the way.
     fn drive_valves(&mut self, clamp: [bool; 2]) {
+        let high = self.polarity.clamps_high();
         for (pin, clamp) in self.valves.iter_mut().zip(clamp) {
             // A pin that fails leaves its valve as it was: grips kept.
-            let _ = if clamp { pin.set_high() } else { pin.set_low() };
+            let _ = if clamp == high {
+                pin.set_high()
+            } else {
+                pin.set_low()
+            };
         }
     }
 

@@ -17,7 +17,7 @@
 use crate::units::{AxisUnits, TIC_MAX_SPEED};
 use roboevi_protocol::{
     Decoder, Frame, GripperTimes, Message, PROTOCOL_VERSION, RobotParameters, WireAxis, WireCart,
-    WireCartTelemetry, fingerprint, reference, refusal, state, tic_error,
+    WireCartTelemetry, air, fingerprint, reference, refusal, state, tic_error,
 };
 
 /// The firmware's watchdog, µs: no applied setpoint for this long stops it.
@@ -92,6 +92,9 @@ pub struct Identity {
     /// Referencing: each axis's limit switch this far inside its rear hard
     /// end (mm, deg). (The homing speed is the Tics' own setting.)
     pub switch_inset: [f32; 2],
+    /// The board has a pressure sensor on the grippers' air supply (the
+    /// board tells its reading with [`Firmware::air_supply`]).
+    pub air_sensor: bool,
 }
 
 impl Identity {
@@ -104,6 +107,7 @@ impl Identity {
             protocol_version: PROTOCOL_VERSION,
             fingerprint: fingerprint(),
             switch_inset: SWITCH_INSET,
+            air_sensor: false,
         }
     }
 
@@ -286,6 +290,8 @@ pub struct Firmware {
     rested: bool,
     /// The setpoint in force came with the exchange bit.
     exchange: bool,
+    /// The air supply as the board last read it (true where no sensor).
+    air_ok: bool,
 }
 
 impl Firmware {
@@ -326,6 +332,7 @@ impl Firmware {
             started: false,
             rested: false,
             exchange: false,
+            air_ok: true,
         }
     }
 
@@ -390,6 +397,15 @@ impl Firmware {
         self.limits
     }
 
+    /// The grippers' air supply as the board's sensor reads it now (a
+    /// pressure switch on a pin, or a sensor against a threshold): told
+    /// before each cycle. Lost while armed, every axis brakes and the
+    /// firmware latches state 3 until an arm finds it back. Without a
+    /// sensor ([`Identity::air_sensor`] false) it is not called.
+    pub fn air_supply(&mut self, ok: bool) {
+        self.air_ok = ok;
+    }
+
     /// The board could not write a frame at once and dropped it: a board
     /// never waits on its port (a cycle that waits stops the watchdog and
     /// the braking). Telemetry's `unsent_frames` counts it.
@@ -450,6 +466,7 @@ impl Firmware {
                     boot_id: self.boot_id,
                     cycle_ms: self.id.cycle_ms,
                     parameters: self.id.parameters,
+                    air_sensor: self.id.air_sensor,
                 }
                 .encode(),
             ),
@@ -548,11 +565,16 @@ impl Firmware {
         }
     }
 
-    /// The watchdog and the setpoint's lifetime, at `now_us`.
+    /// The watchdog, the air supply and the setpoint's lifetime, at
+    /// `now_us`.
     fn expire(&mut self, now_us: u64) {
         if self.state == state::ARMED && now_us > self.watchdog_at_us {
             self.state = state::WATCHDOG;
             self.watchdog_trips = self.watchdog_trips.saturating_add(1);
+        }
+        if self.state == state::ARMED && self.id.air_sensor && !self.air_ok {
+            // No membrane holds the instrument: nothing may move it.
+            self.state = state::AIR_LOST;
         }
         if self.state != state::ARMED || now_us > self.valid_until_us {
             self.hold();
@@ -953,6 +975,11 @@ impl Firmware {
             refused: self.refused,
             refusal: self.refusal,
             unsent_frames: self.unsent_frames,
+            air: match (self.id.air_sensor, self.air_ok) {
+                (false, _) => air::NOT_MONITORED,
+                (true, true) => air::OK,
+                (true, false) => air::LOST,
+            },
         }
         .encode()
     }

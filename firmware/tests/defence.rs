@@ -922,3 +922,58 @@ fn a_homing_that_ends_uncertain_is_not_a_reference() {
     }
     assert_ne!(rig.fw.reference(1), reference::REFERENCED);
 }
+
+/// The air supply of a board with a sensor: lost while armed, every axis
+/// brakes, the valves stay, and the firmware latches state 3; an arm while
+/// it is still lost finds it so again; with the air back an arm resumes.
+/// Without a sensor the telemetry says it is not monitored.
+#[test]
+fn a_lost_air_supply_stops_everything_until_an_arm_finds_it_back() {
+    use roboevi_protocol::air;
+    let mut identity = id();
+    identity.air_sensor = true;
+    let fw = Firmware::boot(identity, 4, 0);
+    let mut rig = Rig::with(fw, [[TicModel::at_home(0), TicModel::at_home(1)]; 2], 5);
+    for _ in 0..20 {
+        rig.step([at(10.0, true), at(10.0, true)]);
+    }
+    rig.fw.air_supply(false);
+    let out = rig.step([at(10.0, true), at(10.0, true)]);
+    assert_eq!(rig.fw.state(), state::AIR_LOST);
+    assert_eq!(out.drivers, [[DriverCommand::Velocity(0); 2]; 2]);
+    assert_eq!(out.clamp, [true, true], "valves kept");
+    let Message::Telemetry {
+        air: a, state: s, ..
+    } = telemetry(&out)
+    else {
+        unreachable!()
+    };
+    assert_eq!((a, s), (air::LOST, state::AIR_LOST));
+    for _ in 0..20 {
+        rig.step([at(10.0, true), at(10.0, true)]);
+    }
+    assert!(rig.speed(0, 0).abs() < 1e-9 && rig.speed(1, 0).abs() < 1e-9);
+    rig.arm(LIMITS);
+    rig.step([at(10.0, true), at(10.0, true)]);
+    assert_eq!(rig.fw.state(), state::AIR_LOST, "still lost");
+    assert!(rig.speed(0, 0).abs() < 1e-9);
+    rig.fw.air_supply(true);
+    rig.step([at(10.0, true), at(10.0, true)]);
+    assert_eq!(rig.fw.state(), state::AIR_LOST, "latched until an arm");
+    rig.arm(LIMITS);
+    for _ in 0..20 {
+        rig.step([at(10.0, true), at(10.0, true)]);
+    }
+    assert_eq!(rig.fw.state(), state::ARMED);
+    assert!((rig.speed(0, 0) - 10.0).abs() < 0.01);
+
+    let mut rig = Rig::new(5);
+    rig.fw.air_supply(false);
+    let Message::Telemetry {
+        air: a, state: s, ..
+    } = telemetry(&rig.cycle())
+    else {
+        unreachable!()
+    };
+    assert_eq!((a, s), (air::NOT_MONITORED, state::ARMED), "no sensor");
+}

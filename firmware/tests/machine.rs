@@ -127,10 +127,12 @@ fn at_boot_it_is_disarmed_both_grippers_clamped_every_axis_still_and_telemetry_f
             refused,
             refusal: why,
             unsent_frames,
+            air,
         } => {
             assert_eq!((applied_seq, firmware_time_ms, s), (0, 0, state::DISARMED));
             assert_eq!((watchdog_trips, bad_frames, refused, why), (0, 0, 0, 0));
             assert_eq!(unsent_frames, 0);
+            assert_eq!(air, roboevi_protocol::air::NOT_MONITORED, "no sensor");
             for c in carts {
                 assert_eq!(c.grip, 2, "clamped");
                 assert_eq!(c.driver_errors, TIC_SAFE_START_VIOLATION, "as read");
@@ -186,6 +188,7 @@ fn every_hello_is_answered_with_its_nonce_the_boot_id_and_the_parameters() {
                 boot_id: 0xB0071D00,
                 cycle_ms: 5,
                 parameters: ROBOEVI,
+                air_sensor: false,
             }]
         );
     }

@@ -8,12 +8,12 @@ use embedded_hal_mock::eh1::digital::{
 };
 use embedded_hal_mock::eh1::i2c::{Mock as I2cMock, Transaction as I2c};
 use pololu_tic::Product;
-use roboevi_firmware::board::Board;
+use roboevi_firmware::board::{Board, ValvePolarity};
 use roboevi_firmware::machine::TIC_SERIAL_ERROR;
 use roboevi_firmware::tic::{ADDRESSES, Tic};
 use roboevi_firmware::units::AxisUnits;
 use roboevi_firmware::{DriverCommand, Firmware, Identity, ROBOEVI};
-use roboevi_protocol::{Decoder, Message};
+use roboevi_protocol::{Decoder, Message, WireAxis, WireCart};
 
 type MockTic = pololu_tic::I2c<I2cMock, NoopDelay>;
 
@@ -172,7 +172,7 @@ fn a_board_cycle_reads_commands_and_drives_the_valves() {
     let mut tics = tics.into_iter();
     let mut next = || tics.next().unwrap();
     let tics = [[next(), next()], [next(), next()]];
-    // High clamps: at power-up, then as the cycle says.
+    // Normally closed: high clamps, at power-up, then as the cycle says.
     let valve = || {
         PinMock::new(&[
             PinTransaction::set(PinState::High),
@@ -180,7 +180,12 @@ fn a_board_cycle_reads_commands_and_drives_the_valves() {
         ])
     };
     let mut pins = [valve(), valve()];
-    let mut board = Board::new(Firmware::boot(id, 1, 0), tics, pins.clone());
+    let mut board = Board::new(
+        Firmware::boot(id, 1, 0),
+        tics,
+        pins.clone(),
+        ValvePolarity::NormallyClosed,
+    );
     let frame = board.cycle(0);
     let mut telemetry = None;
     Decoder::new().feed(&frame, |m| telemetry = Some(m));
@@ -198,26 +203,27 @@ fn a_board_cycle_reads_commands_and_drives_the_valves() {
     }
 }
 
-/// A restart of a board whose valves kept their state (cart B released):
-/// `Board::new` drives each valve as the machine has it, B's pin low,
-/// never through a clamp; the first cycle tells every Tic to rest.
-#[test]
-fn a_board_restarted_with_its_valves_kept_drives_them_as_they_were() {
-    let id = Identity::roboevi(ROBOEVI);
+/// Four Tics on mock buses that answer `cycles` board cycles at rest, each
+/// told to stand still: the board's I2C traffic when nothing moves.
+fn quiet_tics(id: &Identity, cycles: usize) -> ([[Tic<MockTic>; 2]; 2], Vec<I2cMock>) {
     let mut tics = Vec::new();
     let mut buses = Vec::new();
     for cart in ADDRESSES.iter() {
         for (a, &addr) in cart.iter().enumerate() {
             let u = id.units(a);
-            let e = vec![
+            let mut e = vec![
                 I2c::write(addr, w32(0xE6, u.max_speed() as i32)),
                 I2c::write(addr, w32(0xEA, u.max_acceleration() as i32)),
                 I2c::write(addr, w32(0xE9, u.max_acceleration() as i32)),
-                I2c::write_read(addr, vec![0xA1, 0x00], vec![0; 4]),
-                I2c::write_read(addr, vec![0xA1, 0x22], vec![0; 8]),
-                I2c::write(addr, w32(0xE3, 0)),
-                I2c::write(addr, vec![RESET_TIMEOUT]),
             ];
+            for _ in 0..cycles {
+                e.extend([
+                    I2c::write_read(addr, vec![0xA1, 0x00], vec![0; 4]),
+                    I2c::write_read(addr, vec![0xA1, 0x22], vec![0; 8]),
+                    I2c::write(addr, w32(0xE3, 0)),
+                    I2c::write(addr, vec![RESET_TIMEOUT]),
+                ]);
+            }
             let (t, bus) = tic(addr, &e);
             tics.push(t);
             buses.push(bus);
@@ -225,26 +231,111 @@ fn a_board_restarted_with_its_valves_kept_drives_them_as_they_were() {
     }
     let mut tics = tics.into_iter();
     let mut next = || tics.next().unwrap();
-    let tics = [[next(), next()], [next(), next()]];
-    // A clamps (high), B released (low): at power-up and at the first cycle.
-    let mut pins = [
-        PinMock::new(&[
-            PinTransaction::set(PinState::High),
-            PinTransaction::set(PinState::High),
-        ]),
-        PinMock::new(&[
-            PinTransaction::set(PinState::Low),
-            PinTransaction::set(PinState::Low),
-        ]),
-    ];
-    let machine = Firmware::boot_with_valves(id, 2, 0, [true, false]);
-    let mut board = Board::new(machine, tics, pins.clone());
-    board.cycle(0);
-    drop(board);
-    for mut bus in buses {
-        bus.done();
+    ([[next(), next()], [next(), next()]], buses)
+}
+
+/// The pin levels a valve of `polarity` is set to, in order, for a run of
+/// clamp (true) and release.
+fn levels(polarity: ValvePolarity, clamps: &[bool]) -> PinMock {
+    let level = |clamp: bool| {
+        if clamp == polarity.clamps_high() {
+            PinState::High
+        } else {
+            PinState::Low
+        }
+    };
+    let t: Vec<_> = clamps
+        .iter()
+        .map(|&c| PinTransaction::set(level(c)))
+        .collect();
+    PinMock::new(&t)
+}
+
+/// Every valve transition on both polarities, boot included: the pin goes
+/// straight to the level of its state (normally open: low clamps), never
+/// through the other. Boot clamps both; B releases; B clamps again.
+#[test]
+fn the_valves_clamp_and_release_at_their_polaritys_levels() {
+    let id = Identity::roboevi(ROBOEVI);
+    for polarity in [ValvePolarity::NormallyOpen, ValvePolarity::NormallyClosed] {
+        let (tics, buses) = quiet_tics(&id, 3);
+        let mut pins = [
+            levels(polarity, &[true, true, true, true]),
+            levels(polarity, &[true, true, false, true]),
+        ];
+        let mut board = Board::new(Firmware::boot(id, 1, 0), tics, pins.clone(), polarity);
+        board.cycle(0);
+        let arm = Message::Arm {
+            seq: 1,
+            instrument_mm_s: 19.0,
+            instrument_deg_s: 52.0,
+        };
+        board.machine.receive(&arm.encode(), 1_000, |_| {});
+        let setpoint = |seq: u32, clamp_b: bool| {
+            let cart = |clamp| WireCart {
+                trans: WireAxis {
+                    position_mode: false,
+                    value: 0.0,
+                },
+                rot: WireAxis {
+                    position_mode: false,
+                    value: 0.0,
+                },
+                clamp,
+            };
+            Message::Setpoint {
+                seq,
+                ttl_ms: 10,
+                enable: true,
+                exchange: false,
+                carts: [cart(true), cart(clamp_b)],
+            }
+            .encode()
+        };
+        board.machine.receive(&setpoint(1, false), 2_000, |_| {});
+        board.cycle(5_000);
+        board.machine.receive(&setpoint(2, true), 6_000, |_| {});
+        board.cycle(10_000);
+        assert_eq!(board.machine.refused().0, 0, "{polarity:?}");
+        drop(board);
+        for mut bus in buses {
+            bus.done();
+        }
+        for v in &mut pins {
+            v.done();
+        }
     }
-    for v in &mut pins {
-        v.done();
+}
+
+/// A restart of a board whose valves kept their state (cart B released):
+/// `Board::new` drives each valve as the machine has it, B at its release
+/// level, never through a clamp; the first cycle tells every Tic to rest.
+#[test]
+fn a_board_restarted_with_its_valves_kept_drives_them_as_they_were() {
+    let id = Identity::roboevi(ROBOEVI);
+    for polarity in [ValvePolarity::NormallyOpen, ValvePolarity::NormallyClosed] {
+        let (tics, buses) = quiet_tics(&id, 1);
+        let mut pins = [
+            levels(polarity, &[true, true]),
+            levels(polarity, &[false, false]),
+        ];
+        let machine = Firmware::boot_with_valves(id, 2, 0, [true, false]);
+        let mut board = Board::new(machine, tics, pins.clone(), polarity);
+        board.cycle(0);
+        drop(board);
+        for mut bus in buses {
+            bus.done();
+        }
+        for v in &mut pins {
+            v.done();
+        }
     }
+}
+
+#[test]
+fn a_polarity_the_board_does_not_know_is_named() {
+    assert_eq!("normally-open".parse(), Ok(ValvePolarity::NormallyOpen));
+    assert_eq!("normally-closed".parse(), Ok(ValvePolarity::NormallyClosed));
+    let e = "high".parse::<ValvePolarity>().unwrap_err();
+    assert!(e.contains("normally-open or normally-closed"), "{e}");
 }

@@ -24,14 +24,14 @@ hello 0x01: protocol_version u16, fingerprint u32, host_nonce u32
 hello_reply 0x81: protocol_version u16, fingerprint u32, host_nonce u32, firmware_version u8 u8 u8 u8, \
 boot_id u32, cycle_ms u16, stroke_mm f32, stroke_deg f32, return_speed_mm_s f32, return_speed_deg_s f32, acceleration_mm_s2 f32, \
 acceleration_deg_s2 f32, microsteps_per_mm f32, microsteps_per_deg f32, \
-cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same
+cart a: clamp_time_ms u16 release_time_ms u16; cart b: the same; air_sensor u8
 setpoint 0x02: seq u32, ttl_ms u16, flags u8 (bit 0 enable, bit 1 exchange), \
 cart a: trans mode u8 value f32, rot mode u8 value f32, grip u8; cart b: the same
 arm 0x03: seq u32, instrument_mm_s f32, instrument_deg_s f32
 reference 0x04: cart u8
 telemetry 0x82: applied_seq u32, firmware_time_ms u32, \
 cart a: trans position f32 velocity f32, rot position f32 velocity f32, grip u8, driver_errors u16, reference u8; \
-cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, refusal u8, unsent_frames u16
+cart b: the same; state u8, watchdog_trips u16, bad_frames u16, refused u16, refusal u8, unsent_frames u16, air u8
 ";
 
 /// The firmware's watchdog: without a valid setpoint for this long (or the
@@ -255,6 +255,21 @@ pub mod state {
     /// No valid setpoint within its time-to-live: axes decelerated to hold,
     /// grippers kept; latched until an Arm.
     pub const WATCHDOG: u8 = 2;
+    /// The air supply was lost: no membrane can hold the instrument. Axes
+    /// decelerated to rest, valves kept; latched until an Arm with the air
+    /// back.
+    pub const AIR_LOST: u8 = 3;
+}
+
+/// The compressed-air supply of the grippers, as telemetry's `air` reports
+/// it.
+pub mod air {
+    /// The robot has no pressure sensor (hello_reply's `air_sensor` 0).
+    pub const NOT_MONITORED: u8 = 0;
+    /// The supply is up.
+    pub const OK: u8 = 1;
+    /// The supply is down: no gripper holds, whatever its valve.
+    pub const LOST: u8 = 2;
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -274,6 +289,8 @@ pub enum Message {
         /// The firmware's cycle: one telemetry frame every this many ms.
         cycle_ms: u16,
         parameters: RobotParameters,
+        /// The robot watches its grippers' air supply (telemetry's `air`).
+        air_sensor: bool,
     },
     Setpoint {
         seq: u32,
@@ -306,6 +323,8 @@ pub enum Message {
         /// Frames the firmware dropped since boot because its port could
         /// not take them at once (it never waits on a write).
         unsent_frames: u16,
+        /// The grippers' air supply (`air::*`).
+        air: u8,
     },
 }
 
@@ -419,11 +438,11 @@ impl Reader<'_> {
 fn body_len(kind: u8) -> Option<usize> {
     Some(match kind {
         0x01 => 10,
-        0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 * 4 + 2 * (2 + 2),
+        0x81 => 2 + 4 + 4 + 4 + 4 + 2 + 6 * 4 + 2 * 4 + 2 * (2 + 2) + 1,
         0x02 => 4 + 2 + 1 + 2 * 11,
         0x03 => 4 + 4 + 4,
         0x04 => 1,
-        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2 + 2 + 1 + 2,
+        0x82 => 4 + 4 + 2 * 20 + 1 + 2 + 2 + 2 + 1 + 2 + 1,
         _ => return None,
     })
 }
@@ -468,6 +487,7 @@ impl Message {
                 boot_id,
                 cycle_ms,
                 parameters: p,
+                air_sensor,
             } => {
                 w.u16(*protocol_version);
                 w.u32(*fingerprint);
@@ -493,6 +513,7 @@ impl Message {
                     w.u16(g.clamp_time_ms);
                     w.u16(g.release_time_ms);
                 }
+                w.u8(u8::from(*air_sensor));
             }
             Message::Setpoint {
                 seq,
@@ -532,6 +553,7 @@ impl Message {
                 refused,
                 refusal,
                 unsent_frames,
+                air,
             } => {
                 w.u32(*applied_seq);
                 w.u32(*firmware_time_ms);
@@ -549,6 +571,7 @@ impl Message {
                 w.u16(*refused);
                 w.u8(*refusal);
                 w.u16(*unsent_frames);
+                w.u8(*air);
             }
         }
     }
@@ -634,6 +657,7 @@ impl Message {
                     boot_id,
                     cycle_ms,
                     parameters,
+                    air_sensor: r.u8() != 0,
                 }
             }
             0x02 => {
@@ -695,6 +719,7 @@ impl Message {
                     refused: r.u16(),
                     refusal: r.u8(),
                     unsent_frames: r.u16(),
+                    air: r.u8(),
                 }
             }
         })
