@@ -286,3 +286,72 @@ fn a_referencing_whose_switch_never_closes_stops_at_its_limit_and_holds() {
     let b = fw.sim().telemetry().carts[CartId::B];
     assert!(b.axes.trans.velocity.abs() < 1e-9 && b.axes.rot.velocity.abs() < 1e-9);
 }
+
+/// The grippers' air supply lost in mid-jog: the firmware brakes every
+/// axis and latches "air lost", the console holds naming it, and the
+/// simulated membranes let the instrument go (a fault the simulator
+/// counts); a re-arm while the air is still down holds again; with the air
+/// back a re-arm drives again.
+#[test]
+fn a_lost_air_supply_stops_the_carts_and_holds_until_it_is_back() {
+    use roboevi::protocol::state;
+    use roboevi::robot::{CartId, GripCommand::Clamp, PerCart, Setpoint};
+    let mut link = armed_link(|_| {});
+    assert!(!link.name().contains("not monitored"), "{}", link.name());
+    let jog = Setpoint {
+        carts: PerCart([cart(5.0, Clamp), cart(5.0, Clamp)]),
+    };
+    let mut t = 0.0;
+    assert!(run_until_error(&mut link, &mut t, 0.3, jog).is_none());
+    link.in_process_firmware_mut()
+        .unwrap()
+        .set_air_supply(false);
+    let (_, e) = run_until_error(&mut link, &mut t, 0.1, jog).expect("a hold");
+    assert_eq!(
+        e.to_string(),
+        "air supply lost: no gripper can hold the instrument"
+    );
+    run_until_error(&mut link, &mut t, 0.2, jog);
+    let fw = link.in_process_firmware().unwrap();
+    assert_eq!(fw.state(), state::AIR_LOST);
+    for c in CartId::ALL {
+        let v = fw.sim().telemetry().carts[c].axes.trans.velocity;
+        assert!(v.abs() < 1e-9, "cart {c} at {v} mm/s");
+    }
+    assert!(
+        fw.sim()
+            .faults()
+            .iter()
+            .any(|f| format!("{f:?}").contains("InstrumentUnheld")),
+        "{:?}",
+        fw.sim().faults()
+    );
+    link.arm();
+    let (_, e) = run_until_error(&mut link, &mut t, 0.3, jog).expect("held again");
+    assert!(e.to_string().starts_with("air supply lost"), "{e}");
+    link.in_process_firmware_mut().unwrap().set_air_supply(true);
+    link.arm();
+    // Once the membranes hold again, the jog goes on.
+    run_until_error(&mut link, &mut t, 0.2, jog);
+    assert!(run_until_error(&mut link, &mut t, 0.3, jog).is_none());
+    let fw = link.in_process_firmware().unwrap();
+    assert_eq!(fw.state(), state::ARMED);
+    assert!(fw.sim().telemetry().carts[CartId::A].axes.trans.velocity > 4.9);
+}
+
+/// A robot whose handshake says it has no sensor on its air supply: the
+/// console names the link with it.
+#[test]
+fn a_robot_without_an_air_sensor_says_so_where_its_link_is_named() {
+    let link = armed_link(|fw| fw.air_sensor = false);
+    assert!(
+        link.name().ends_with("(air supply not monitored)"),
+        "{}",
+        link.name()
+    );
+    assert!(
+        link.firmware.contains("air supply not monitored"),
+        "{}",
+        link.firmware
+    );
+}

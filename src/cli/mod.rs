@@ -263,6 +263,14 @@ pub struct FirmwareSimArgs {
     /// (fault injection)
     #[arg(long, value_name = "S", value_parser = positive)]
     pub reboot_after_s: Option<f64>,
+    /// Lose the grippers' air supply after this many seconds: every
+    /// membrane deflates, no gripper holds (fault injection)
+    #[arg(long, value_name = "S", value_parser = positive)]
+    pub air_loss_after_s: Option<f64>,
+    /// With --air-loss-after-s: the air supply comes back after this many
+    /// seconds (counted from the start)
+    #[arg(long, value_name = "S", value_parser = positive, requires = "air_loss_after_s")]
+    pub air_restore_after_s: Option<f64>,
     /// Flip one bit in every Nth telemetry frame (fault injection)
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub corrupt_every: Option<u32>,
@@ -303,6 +311,8 @@ impl FirmwareSimArgs {
             vanish_after_s: self.vanish_after_s,
             stall_after_s: self.stall_after_s,
             reboot_after_s: self.reboot_after_s,
+            air_loss_after_s: self.air_loss_after_s,
+            air_restore_after_s: self.air_restore_after_s,
             corrupt_every: self.corrupt_every,
             reorder_every: self.reorder_every,
             delay_ms: self.delay_ms,

@@ -101,6 +101,11 @@ pub struct FirmwareSim {
     pub lie: Option<Lie>,
     /// Per cart: its limit switches never close (fault injection).
     broken_switches: [bool; 2],
+    /// It has a pressure sensor on the grippers' air supply (said in the
+    /// handshake).
+    pub air_sensor: bool,
+    /// The air supply is up (fault injection takes it down).
+    air: bool,
     faults_seen: usize,
 }
 
@@ -141,6 +146,8 @@ impl FirmwareSim {
         FirmwareSim {
             lie: None,
             broken_switches: [false; 2],
+            air_sensor: true,
+            air: true,
             faults_seen: 0,
             sim: SimRobot::from_config(config),
             firmware: Firmware::boot(id, boot_id, 0),
@@ -164,6 +171,7 @@ impl FirmwareSim {
         id.fingerprint = self.fingerprint;
         id.protocol_version = self.protocol_version;
         id.cycle_ms = self.cycle_ms;
+        id.air_sensor = self.air_sensor;
         if *self.firmware.identity() != id {
             self.firmware.set_identity(id);
         }
@@ -265,6 +273,14 @@ impl FirmwareSim {
             }
         }
         out
+    }
+
+    /// The grippers' air supply goes down or comes back (fault injection: a
+    /// hose off, the compressor stopped): the membranes follow it, and the
+    /// firmware's sensor reads it.
+    pub fn set_air_supply(&mut self, on: bool) {
+        self.air = on;
+        self.sim.set_air_supply(on);
     }
 
     /// A frame its port could not take at once was dropped: telemetry
@@ -405,6 +421,9 @@ impl FirmwareSim {
         self.sync_identity();
         self.advance(now_s);
         let readings = self.readings();
+        if self.air_sensor {
+            self.firmware.air_supply(self.air);
+        }
         let out = self.firmware.cycle(us(now_s), &readings);
         self.drive_tics(&out.drivers);
         self.valves = out.clamp;

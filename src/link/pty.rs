@@ -23,6 +23,10 @@ pub struct FirmwareSimOptions {
     pub stall_after_s: Option<f64>,
     /// Restart after this long: new boot id, disarmed.
     pub reboot_after_s: Option<f64>,
+    /// The air supply goes down then (fault injection) ...
+    pub air_loss_after_s: Option<f64>,
+    /// ... and comes back then.
+    pub air_restore_after_s: Option<f64>,
     /// Flip one bit in every Nth telemetry frame.
     pub corrupt_every: Option<u32>,
     /// Send every Nth telemetry frame after the one that follows it.
@@ -86,6 +90,7 @@ pub fn serve(
     let mut frames_in = 0u32;
     let mut frames_out = 0u32;
     let mut rebooted = false;
+    let (mut air_lost, mut air_back) = (false, false);
     let mut held_back: Option<Vec<u8>> = None;
     let mut delayed: std::collections::VecDeque<(Instant, Vec<u8>)> = Default::default();
     // Injected faults count from the first hello, so that they hit a
@@ -99,6 +104,16 @@ pub fn serve(
         if after(args.vanish_after_s) {
             // Unplugged: the device goes away with the process.
             return Ok(());
+        }
+        if !air_lost && after(args.air_loss_after_s) {
+            air_lost = true;
+            fw.set_air_supply(false);
+            let _ = writeln!(out, "air supply lost (fault injection)");
+        }
+        if air_lost && !air_back && after(args.air_restore_after_s) {
+            air_back = true;
+            fw.set_air_supply(true);
+            let _ = writeln!(out, "air supply back (fault injection)");
         }
         if !rebooted && after(args.reboot_after_s) {
             rebooted = true;

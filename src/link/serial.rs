@@ -81,6 +81,8 @@ pub struct SerialLink {
     instrument_limits: [f32; 2],
     /// Each cart's reference code as last reported.
     references: [u8; 2],
+    /// The robot watches its grippers' air supply (its handshake said so).
+    air_sensor: bool,
 }
 
 use crate::protocol::tic_error;
@@ -124,7 +126,7 @@ fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
             ));
         }
     }
-    if fw_state > state::WATCHDOG {
+    if fw_state > state::AIR_LOST {
         return Some(format!(
             "telemetry: firmware state {fw_state} is not defined"
         ));
@@ -357,6 +359,7 @@ impl SerialLink {
                 config.rotation.velocity_limit_deg_s as f32,
             ],
             references: [crate::protocol::reference::UNREFERENCED; 2],
+            air_sensor: false,
         }
     }
 
@@ -444,6 +447,7 @@ impl SerialLink {
             boot_id,
             cycle_ms,
             parameters: p,
+            air_sensor,
             ..
         } = reply
         else {
@@ -473,11 +477,21 @@ impl SerialLink {
                 differ.join("; ")
             ));
         }
+        // A robot that cannot see its air supply says so, once, here: its
+        // grippers may lose their hold with no warning from it.
         self.firmware = format!(
-            "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms",
-            v[0], v[1], v[2]
+            "firmware {}.{}.{}, boot {boot_id:08x}, cycle {cycle_ms} ms{}",
+            v[0],
+            v[1],
+            v[2],
+            if air_sensor {
+                ", air supply monitored"
+            } else {
+                ", air supply not monitored"
+            }
         );
         self.boot_id = boot_id;
+        self.air_sensor = air_sensor;
         self.latency_s = link_latency_s(cycle_ms);
         {
             // Frames the firmware sent before anyone listened are not lost
@@ -528,7 +542,13 @@ impl SerialLink {
 
 impl Link for SerialLink {
     fn name(&self) -> String {
-        self.path.clone()
+        // A robot that cannot see its air supply says so wherever its link
+        // is named (the status bar, the recording).
+        if self.air_sensor {
+            self.path.clone()
+        } else {
+            format!("{} (air supply not monitored)", self.path)
+        }
     }
 
     fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
@@ -696,6 +716,9 @@ impl Link for SerialLink {
         }
         match *fw_state {
             state::WATCHDOG if !settling => halted("firmware watchdog: axes stopped, grips kept"),
+            state::AIR_LOST if !settling => {
+                halted("air supply lost: no gripper can hold the instrument")
+            }
             // Disarmed by our own enable = 0 is no fault.
             state::DISARMED if self.armed_once && self.enabled && !settling => {
                 halted("firmware disarmed itself (restarted?)")

@@ -227,6 +227,10 @@ pub struct SimRobot {
     /// True while no instrument is loaded or an exchange is under way: an
     /// unheld instrument is then expected, not a fault.
     exchange: bool,
+    /// The grippers' compressed-air supply is up. Down, every membrane
+    /// loses its pressure over its release time, whatever its valve, and
+    /// regains it over its clamp time once the supply is back.
+    air: bool,
     faults: Vec<FaultEvent>,
     /// Index into `faults` of each open episode, by `slot()`.
     open: [Option<usize>; 20],
@@ -257,6 +261,7 @@ impl SimRobot {
             carts: PerCart([cart, cart]),
             instrument: PerAxis::default(),
             exchange: false,
+            air: true,
             faults: Vec::new(),
             open: [None; 20],
             min_clamped: 2,
@@ -299,6 +304,13 @@ impl SimRobot {
     /// Fewest fully clamped grippers seen at any substep so far.
     pub fn min_clamped(&self) -> usize {
         self.min_clamped
+    }
+
+    /// The grippers' air supply goes down (false) or comes back (fault
+    /// injection). With it down no gripper holds the instrument, and an
+    /// instrument no gripper holds is a fault outside an exchange.
+    pub fn set_air_supply(&mut self, on: bool) {
+        self.air = on;
     }
 
     /// Allows (or forbids again) an instrument that no gripper holds.
@@ -356,8 +368,13 @@ impl SimRobot {
         for id in CartId::ALL {
             let (params, cart) = (&self.params.grippers[id], &mut self.carts[id]);
             cart.command = setpoint.carts[id];
-            cart.gripper
-                .command(setpoint.carts[id].grip, self.time_s, params);
+            // A membrane holds only with the supply's pressure behind it.
+            let grip = if self.air {
+                setpoint.carts[id].grip
+            } else {
+                GripCommand::Release
+            };
+            cart.gripper.command(grip, self.time_s, params);
         }
         let n = (duration_s / self.params.substep_s).ceil().max(1.0) as usize;
         let h = duration_s / n as f64;
