@@ -346,6 +346,39 @@ fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
     c.wait_for("roboevi exited", Duration::from_secs(10));
 }
 
+/// The grippers' air supply lost (a hose off): the console holds naming
+/// it; a re-arm while it is still down holds again; once it is back the
+/// operator's re-arm drives again.
+#[test]
+fn a_lost_air_supply_holds_until_it_is_back_and_the_operator_re_arms() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start(&["--air-loss-after-s", "8", "--air-restore-after-s", "14"]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for_mode("READY", Duration::from_secs(20));
+    let screen = c.wait_for("air supply lost", Duration::from_secs(10));
+    assert_eq!(c.mode(), "HOLD", "{screen}");
+    // The screen tells the truth: no gripper holds, whatever the valves.
+    let end = std::time::Instant::now() + Duration::from_secs(2);
+    while grips(&c.screen()) != ["RELEASED", "RELEASED"] {
+        assert!(std::time::Instant::now() < end, "{}", c.screen());
+        c.pump(Duration::from_millis(50));
+    }
+    c.send(b"h");
+    c.wait_for("re-armed", Duration::from_secs(2));
+    c.pump(Duration::from_millis(500));
+    assert_eq!(c.mode(), "HOLD", "still lost: {}", c.screen());
+    // Back at 14 s from the firmware's start: the operator re-arms until
+    // it takes (each try before then holds again, as above).
+    let end = std::time::Instant::now() + Duration::from_secs(20);
+    while c.mode() != "READY" {
+        assert!(std::time::Instant::now() < end, "{}", c.screen());
+        c.send(b"h");
+        c.pump(Duration::from_millis(700));
+    }
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}
+
 /// The README's figure: telemetry more than 100 ms old holds the robot.
 /// Frames held back 60 ms (round trip about 65 ms) leave the console
 /// READY and jogging; held back 150 ms, it holds and says why.

@@ -292,6 +292,8 @@ pub struct Firmware {
     exchange: bool,
     /// The air supply as the board last read it (true where no sensor).
     air_ok: bool,
+    /// Since when the air supply is down, as the cycles saw it.
+    air_lost_at_us: Option<u64>,
 }
 
 impl Firmware {
@@ -333,6 +335,7 @@ impl Firmware {
             rested: false,
             exchange: false,
             air_ok: true,
+            air_lost_at_us: None,
         }
     }
 
@@ -426,6 +429,17 @@ impl Firmware {
     /// Cart `c`'s gripper as telemetry reports it (0 released, 1 clamping,
     /// 2 clamped, 3 releasing): from its valve and the gripper's time.
     pub fn grip(&self, c: usize, now_us: u64) -> u8 {
+        if let Some(lost) = self.air_lost_at_us {
+            // No pressure: every membrane lets go over its release time,
+            // whatever its valve says.
+            let takes = ms_to_us(self.id.parameters.grippers[c].release_time_ms);
+            let there = now_us.saturating_sub(lost) >= takes;
+            let was_engaged = self.valves[c].clamp;
+            return match (was_engaged, there) {
+                (true, false) => 3,
+                _ => 0,
+            };
+        }
         let v = self.valves[c];
         let g = self.id.parameters.grippers[c];
         let takes = ms_to_us(if v.clamp {
@@ -762,6 +776,21 @@ impl Firmware {
         }
         if !self.rested {
             self.rested = (0..2).all(|c| (0..2).all(|a| self.measured_at_rest(c, a)));
+        }
+        let air_down = self.id.air_sensor && !self.air_ok;
+        match (air_down, self.air_lost_at_us) {
+            (true, None) => self.air_lost_at_us = Some(now_us),
+            (false, Some(_)) => {
+                // The membranes fill again: a clamped valve's gripper takes
+                // its clamp time from now.
+                self.air_lost_at_us = None;
+                for v in &mut self.valves {
+                    if v.clamp {
+                        v.since_us = Some(now_us);
+                    }
+                }
+            }
+            _ => {}
         }
         self.expire(now_us);
         // A stop ends a referencing unfinished.

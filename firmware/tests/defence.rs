@@ -943,16 +943,22 @@ fn a_lost_air_supply_stops_everything_until_an_arm_finds_it_back() {
     assert_eq!(out.drivers, [[DriverCommand::Velocity(0); 2]; 2]);
     assert_eq!(out.clamp, [true, true], "valves kept");
     let Message::Telemetry {
-        air: a, state: s, ..
+        air: a,
+        state: s,
+        carts,
+        ..
     } = telemetry(&out)
     else {
         unreachable!()
     };
     assert_eq!((a, s), (air::LOST, state::AIR_LOST));
+    // The membranes let go, whatever the valves: telemetry says so.
+    assert_eq!((carts[0].grip, carts[1].grip), (3, 3), "releasing");
     for _ in 0..20 {
         rig.step([at(10.0, true), at(10.0, true)]);
     }
     assert!(rig.speed(0, 0).abs() < 1e-9 && rig.speed(1, 0).abs() < 1e-9);
+    assert_eq!((rig.fw.grip(0, rig.t_us), rig.fw.grip(1, rig.t_us)), (0, 0));
     rig.arm(LIMITS);
     rig.step([at(10.0, true), at(10.0, true)]);
     assert_eq!(rig.fw.state(), state::AIR_LOST, "still lost");
@@ -960,11 +966,13 @@ fn a_lost_air_supply_stops_everything_until_an_arm_finds_it_back() {
     rig.fw.air_supply(true);
     rig.step([at(10.0, true), at(10.0, true)]);
     assert_eq!(rig.fw.state(), state::AIR_LOST, "latched until an arm");
+    assert_eq!(rig.fw.grip(0, rig.t_us), 1, "clamping again");
     rig.arm(LIMITS);
     for _ in 0..20 {
         rig.step([at(10.0, true), at(10.0, true)]);
     }
     assert_eq!(rig.fw.state(), state::ARMED);
+    assert_eq!((rig.fw.grip(0, rig.t_us), rig.fw.grip(1, rig.t_us)), (2, 2));
     assert!((rig.speed(0, 0) - 10.0).abs() < 0.01);
 
     let mut rig = Rig::new(5);
