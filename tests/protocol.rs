@@ -83,9 +83,9 @@ fn message() -> impl Strategy<Value = Message> {
             any::<[u8; 4]>(),
             any::<u32>(),
             any::<u16>(),
-            parameters()
+            (parameters(), any::<bool>())
         )
-            .prop_map(|((v, f, n), fw, b, c, p)| {
+            .prop_map(|((v, f, n), fw, b, c, (p, air_sensor))| {
                 Message::HelloReply {
                     protocol_version: v,
                     fingerprint: f,
@@ -94,6 +94,7 @@ fn message() -> impl Strategy<Value = Message> {
                     boot_id: b,
                     cycle_ms: c,
                     parameters: p,
+                    air_sensor,
                 }
             }),
         (
@@ -125,7 +126,7 @@ fn message() -> impl Strategy<Value = Message> {
             any::<u32>(),
             cart_telemetry(),
             cart_telemetry(),
-            0u8..3,
+            (0u8..4, 0u8..3),
             (any::<u16>(), any::<u16>()),
             (any::<u16>(), 0u8..8, any::<u16>())
         )
@@ -135,7 +136,7 @@ fn message() -> impl Strategy<Value = Message> {
                     firmware_time_ms,
                     a,
                     b,
-                    state,
+                    (state, air),
                     (watchdog_trips, bad_frames),
                     (refused, refusal, unsent_frames),
                 )| {
@@ -149,6 +150,7 @@ fn message() -> impl Strategy<Value = Message> {
                         refused,
                         refusal,
                         unsent_frames,
+                        air,
                     }
                 }
             ),
