@@ -61,6 +61,7 @@ fn firmware(
                         refused,
                         refusal,
                         unsent_frames,
+                        air,
                         ..
                     } = m
                         && trip.is_some_and(|t| applied_seq >= t)
@@ -76,6 +77,7 @@ fn firmware(
                             refused,
                             refusal,
                             unsent_frames,
+                            air,
                         }
                         .frame();
                     }
