@@ -5,6 +5,7 @@
 
 use proptest::prelude::*;
 use roboevi::link::protocol::*;
+use roboevi::link::serial::arm_message;
 
 fn finite() -> impl Strategy<Value = f32> {
     -1.0e4f32..1.0e4f32
@@ -246,11 +247,7 @@ fn the_fingerprint_covers_the_layouts() {
 /// The worked example in assets/PROTOCOL.md is what this code sends.
 #[test]
 fn the_specifications_worked_example_is_the_codes() {
-    let m = Message::Arm {
-        seq: 1,
-        instrument_mm_s: 19.0,
-        instrument_deg_s: 52.0,
-    };
+    let m = arm_message(1, [19.0, 52.0]);
     let hex: Vec<String> = m.frame().iter().map(|b| format!("{b:02x}")).collect();
     let frame = hex.join(" ");
     let crc = crc32(&m.payload());
@@ -393,12 +390,7 @@ fn worked_session() -> Vec<(String, Vec<u8>)> {
         "firmware: telemetry at boot: disarmed, both grippers clamped, safe start (0x0080) on both carts, neither cart referenced, both counting from 0".into(),
         boot,
     ));
-    let arm = Message::Arm {
-        seq: 1,
-        instrument_mm_s: 19.0,
-        instrument_deg_s: 52.0,
-    }
-    .frame();
+    let arm = arm_message(1, [19.0, 52.0]).frame();
     out.push(("host: arm, seq 1".into(), arm.clone()));
     fw.receive(&arm, 0.001);
     let mut drive = Drive::with_strategy(&config, StrategyName::Adaptive);

@@ -8,6 +8,7 @@ use roboevi::config::Config;
 use roboevi::drive::{Drive, DriveOutput, Intent};
 use roboevi::link::firmware::FirmwareSim;
 use roboevi::link::protocol::*;
+use roboevi::link::serial::{arm_message, instrument_limits};
 use roboevi::robot::{
     AxisCommand, AxisTelemetry, CartId, CartTelemetry, GripCommand, GripState, PerAxis, PerCart,
     Telemetry,
@@ -75,12 +76,7 @@ impl Host {
         let o = self.drive.step(intent, &tel);
         if self.seq == 0 {
             fw.receive(
-                &Message::Arm {
-                    seq: 1,
-                    instrument_mm_s: 19.0,
-                    instrument_deg_s: 52.0,
-                }
-                .frame(),
+                &arm_message(1, instrument_limits(&Config::default())).frame(),
                 t,
             );
         }
@@ -271,12 +267,7 @@ fn the_firmware_moves_no_unreferenced_cart() {
     let mut fw = FirmwareSim::new(&config, 5);
     fw.boot_unreferenced(&config, 11);
     fw.receive(
-        &Message::Arm {
-            seq: 1,
-            instrument_mm_s: 19.0,
-            instrument_deg_s: 52.0,
-        }
-        .frame(),
+        &arm_message(1, instrument_limits(&Config::default())).frame(),
         0.0,
     );
     let before = fw.sim().telemetry();

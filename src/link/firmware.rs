@@ -515,6 +515,9 @@ mod tests {
     use crate::protocol::{WireAxis, WireCart, state};
     use crate::robot::GripState;
 
+    /// The built-in configuration's instrument limits, told at each arm.
+    const LIMITS: [f32; 2] = [19.0, 52.0];
+
     fn setpoint(seq: u32, v_mm_s: f32) -> Vec<u8> {
         setpoint_grips(seq, v_mm_s, [true, true])
     }
@@ -574,15 +577,7 @@ mod tests {
     #[test]
     fn without_setpoints_its_watchdog_stops_the_axes_keeps_the_grips_and_latches() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(
-            &Message::Arm {
-                seq: 1,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            0.0,
-        );
+        fw.receive(&crate::link::serial::arm_message(1, LIMITS).frame(), 0.0);
         let mut t = 0.0;
         let mut seq = 1;
         while t < 0.3 {
@@ -629,12 +624,7 @@ mod tests {
             other => panic!("{other:?}"),
         }
         fw.receive(
-            &Message::Arm {
-                seq: seq + 1,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
+            &crate::link::serial::arm_message(seq + 1, LIMITS).frame(),
             t + 0.03,
         );
         fw.receive(&setpoint(seq + 1, 10.0), t + 0.03);
@@ -650,15 +640,7 @@ mod tests {
     #[test]
     fn a_disabled_setpoint_brakes_and_keeps_the_grips() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(
-            &Message::Arm {
-                seq: 1,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            0.0,
-        );
+        fw.receive(&crate::link::serial::arm_message(1, LIMITS).frame(), 0.0);
         let mut t = 0.0;
         for seq in 1..=40 {
             fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
@@ -692,15 +674,7 @@ mod tests {
             fw.sim().telemetry().carts[CartId::A].axes.trans.velocity,
             0.0
         );
-        fw.receive(
-            &Message::Arm {
-                seq: 101,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            t,
-        );
+        fw.receive(&crate::link::serial::arm_message(101, LIMITS).frame(), t);
         for seq in 101..=140 {
             fw.receive(&setpoint_grips(seq, 5.0, [true, false]), t);
             fw.tick(t);
@@ -715,15 +689,7 @@ mod tests {
     #[test]
     fn a_firmware_that_hangs_is_stopped_by_the_tics_command_timeout() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(
-            &Message::Arm {
-                seq: 1,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            0.0,
-        );
+        fw.receive(&crate::link::serial::arm_message(1, LIMITS).frame(), 0.0);
         let mut t = 0.0;
         for seq in 1..=60 {
             fw.receive(&setpoint_grips(seq, 10.0, [true, false]), t);
@@ -771,15 +737,7 @@ mod tests {
     #[test]
     fn both_grippers_open_is_an_exchange_only_when_the_host_says_so() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(
-            &Message::Arm {
-                seq: 1,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            0.0,
-        );
+        fw.receive(&crate::link::serial::arm_message(1, LIMITS).frame(), 0.0);
         // (next seq, time)
         let mut at = (1u32, 0.0f64);
         let run = |fw: &mut FirmwareSim, at: &mut (u32, f64), clamp, exchange, cycles| {
@@ -803,12 +761,7 @@ mod tests {
             GripState::Clamped
         );
         fw.receive(
-            &Message::Arm {
-                seq: at.0,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
+            &crate::link::serial::arm_message(at.0, LIMITS).frame(),
             at.1,
         );
         run(&mut fw, &mut at, [false, false], true, 20);
@@ -827,15 +780,7 @@ mod tests {
     #[test]
     fn old_and_repeated_setpoints_are_dropped() {
         let mut fw = FirmwareSim::new(&Config::default(), 7);
-        fw.receive(
-            &Message::Arm {
-                seq: 5,
-                instrument_mm_s: 19.0,
-                instrument_deg_s: 52.0,
-            }
-            .frame(),
-            0.0,
-        );
+        fw.receive(&crate::link::serial::arm_message(5, LIMITS).frame(), 0.0);
         fw.receive(&setpoint(5, 10.0), 0.0);
         fw.receive(&setpoint(4, -10.0), 0.001);
         fw.receive(&setpoint(5, -10.0), 0.002);

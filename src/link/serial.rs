@@ -87,6 +87,25 @@ pub struct SerialLink {
 
 use crate::protocol::tic_error;
 
+/// The instrument's speed limits the firmware is told at every arm (mm/s,
+/// deg/s): the configuration's, the fastest any profile may go.
+pub fn instrument_limits(config: &Config) -> [f32; 2] {
+    [
+        config.translation.velocity_limit_mm_s as f32,
+        config.rotation.velocity_limit_deg_s as f32,
+    ]
+}
+
+/// The arm the console sends: the seq of its next setpoint and the
+/// instrument's limits.
+pub fn arm_message(seq: u32, limits: [f32; 2]) -> Message {
+    Message::Arm {
+        seq,
+        instrument_mm_s: limits[0],
+        instrument_deg_s: limits[1],
+    }
+}
+
 /// The Tic error bits in `bits`, named.
 pub fn driver_errors(bits: u16) -> String {
     let named: Vec<String> = (0..16)
@@ -354,10 +373,7 @@ impl SerialLink {
             exchange: false,
             refused_seen: None,
             latency_s: LATENCY_S,
-            instrument_limits: [
-                config.translation.velocity_limit_mm_s as f32,
-                config.rotation.velocity_limit_deg_s as f32,
-            ],
+            instrument_limits: instrument_limits(config),
             references: [crate::protocol::reference::UNREFERENCED; 2],
             air_sensor: false,
         }
@@ -828,14 +844,7 @@ impl Link for SerialLink {
             }
         }
         self.arm_seq = self.seq.wrapping_add(1);
-        let _ = self.send(
-            Message::Arm {
-                seq: self.arm_seq,
-                instrument_mm_s: self.instrument_limits[0],
-                instrument_deg_s: self.instrument_limits[1],
-            }
-            .encode(),
-        );
+        let _ = self.send(arm_message(self.arm_seq, self.instrument_limits).encode());
         self.armed_at_s = self.now();
     }
 }
