@@ -234,6 +234,16 @@ fn quiet_tics(id: &Identity, cycles: usize) -> ([[Tic<MockTic>; 2]; 2], Vec<I2cM
     ([[next(), next()], [next(), next()]], buses)
 }
 
+/// Every bus and pin had exactly the transactions it expected.
+fn all_done(buses: Vec<I2cMock>, pins: &mut [PinMock; 2]) {
+    for mut bus in buses {
+        bus.done();
+    }
+    for v in pins {
+        v.done();
+    }
+}
+
 /// The pin levels a valve of `polarity` is set to, in order, for a run of
 /// clamp (true) and release.
 fn levels(polarity: ValvePolarity, clamps: &[bool]) -> PinMock {
@@ -298,12 +308,7 @@ fn the_valves_clamp_and_release_at_their_polaritys_levels() {
         board.cycle(10_000);
         assert_eq!(board.machine.refused().0, 0, "{polarity:?}");
         drop(board);
-        for mut bus in buses {
-            bus.done();
-        }
-        for v in &mut pins {
-            v.done();
-        }
+        all_done(buses, &mut pins);
     }
 }
 
@@ -323,12 +328,7 @@ fn a_board_restarted_with_its_valves_kept_drives_them_as_they_were() {
         let mut board = Board::new(machine, tics, pins.clone(), polarity);
         board.cycle(0);
         drop(board);
-        for mut bus in buses {
-            bus.done();
-        }
-        for v in &mut pins {
-            v.done();
-        }
+        all_done(buses, &mut pins);
     }
 }
 
