@@ -46,6 +46,39 @@ impl core::str::FromStr for ValvePolarity {
     }
 }
 
+/// A board's analog air-pressure sensor read against a threshold: the
+/// supply is up while the pressure is at or above it. The paper's grippers
+/// clamp at 1 bar; the threshold must lie within the range a membrane can
+/// still hold at, `MIN_BAR` to `MAX_BAR`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AirThreshold {
+    bar: f32,
+}
+
+impl AirThreshold {
+    /// Below this a membrane holds nothing worth the name.
+    pub const MIN_BAR: f32 = 0.2;
+    /// Above the supply's own pressure the supply would never read as up.
+    pub const MAX_BAR: f32 = 1.0;
+
+    /// The threshold, or the one line that names what is wrong with it.
+    pub fn new(bar: f32) -> Result<Self, &'static str> {
+        if (Self::MIN_BAR..=Self::MAX_BAR).contains(&bar) {
+            Ok(AirThreshold { bar })
+        } else {
+            Err(
+                "air threshold: must be a pressure from 0.2 to 1.0 bar (the grippers clamp at 1 bar)",
+            )
+        }
+    }
+
+    /// The supply is up at this reading (bar); a reading that is not a
+    /// number (a broken sensor) is not.
+    pub fn up(&self, reading_bar: f32) -> bool {
+        reading_bar >= self.bar
+    }
+}
+
 /// Four Tics `[cart][axis]`, two valve outputs, the machine.
 ///
 /// The board never waits on its USB port: a frame the port cannot take at

@@ -8,7 +8,7 @@ use embedded_hal_mock::eh1::digital::{
 };
 use embedded_hal_mock::eh1::i2c::{Mock as I2cMock, Transaction as I2c};
 use pololu_tic::Product;
-use roboevi_firmware::board::{Board, ValvePolarity};
+use roboevi_firmware::board::{AirThreshold, Board, ValvePolarity};
 use roboevi_firmware::machine::TIC_SERIAL_ERROR;
 use roboevi_firmware::tic::{ADDRESSES, Tic};
 use roboevi_firmware::units::AxisUnits;
@@ -338,4 +338,18 @@ fn a_polarity_the_board_does_not_know_is_named() {
     assert_eq!("normally-closed".parse(), Ok(ValvePolarity::NormallyClosed));
     let e = "high".parse::<ValvePolarity>().unwrap_err();
     assert!(e.contains("normally-open or normally-closed"), "{e}");
+}
+
+/// An air-pressure threshold the grippers cannot hold at (or that the
+/// supply never reaches) is refused, naming it; a reading below it, or one
+/// that is not a number, is the supply down.
+#[test]
+fn an_air_threshold_out_of_range_is_named_and_a_broken_reading_is_down() {
+    for bad in [0.0, 0.1, 1.5, -1.0, f32::NAN] {
+        let e = AirThreshold::new(bad).unwrap_err();
+        assert!(e.starts_with("air threshold: "), "{bad}: {e}");
+    }
+    let t = AirThreshold::new(0.6).unwrap();
+    assert!(t.up(1.0) && t.up(0.6));
+    assert!(!t.up(0.59) && !t.up(0.0) && !t.up(f32::NAN));
 }
