@@ -261,6 +261,35 @@ fn a_robot_that_boots_unreferenced_moves_only_after_the_operator_references_it()
     assert!(after.contains("roboevi exited 0"), "{after}");
 }
 
+/// An E-STOP in mid-referencing ends it (the firmware ends it too); after
+/// the reset, `e` and `Enter` start it again and it finishes: the firmware
+/// reports both carts referenced (READY), and a jog moves.
+#[test]
+fn referencing_stopped_by_an_e_stop_starts_again_after_the_reset() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let fw = FirmwareSim::start_as_booted(&[]);
+    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    c.wait_for("NOT REFERENCED", Duration::from_secs(20));
+    c.send(b"e");
+    c.wait_for("Reference the carts?", Duration::from_secs(5));
+    c.send(b"\r");
+    c.wait_for("position unknown: referencing", Duration::from_secs(5));
+    c.send(b"\x1b");
+    c.wait_for_mode("E-STOP", Duration::from_secs(2));
+    c.send(b"r");
+    c.wait_for(" NOT REFERENCED ", Duration::from_secs(2));
+    c.send(b"e");
+    c.wait_for("Reference the carts?", Duration::from_secs(5));
+    c.send(b"\r");
+    c.wait_for_mode("READY", Duration::from_secs(40));
+    c.hold_key(b"w", Duration::from_secs(2));
+    c.pump(Duration::from_millis(400));
+    let depth = c.number_after("depth");
+    assert!(depth > 5.0, "moved {depth} mm:\n{}", c.screen());
+    c.send(b"q");
+    c.wait_for("roboevi exited", Duration::from_secs(10));
+}
+
 #[test]
 fn a_firmware_with_other_message_definitions_is_refused() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());

@@ -326,6 +326,10 @@ impl Model {
                 }
                 self.stop_motion(now_s, "referencing");
                 self.referencing = Some(None);
+                // The confirmation is the operator's action that ends a plain
+                // stop (the one an E-STOP reset leaves): otherwise the drive
+                // is told to halt and the referencing never starts.
+                self.stops.stopped = false;
                 self.log(
                     now_s,
                     Severity::Warning,
