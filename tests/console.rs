@@ -1471,6 +1471,9 @@ fn hold_after_link_loss_on_a_serial_screen() {
     let screen = text(app.render(80, 24).backend().buffer());
     assert!(screen.contains("/dev/ttyACM0"), "{screen}");
     assert!(screen.contains("HOLD"), "{screen}");
+    // Counted once, however long the link stays lost.
+    assert_eq!(app.model.fault_count, 1, "{screen}");
+    assert!(screen.contains("faults 1"), "{screen}");
     snapshot_styled(&mut app, "hold_link_lost");
 }
 

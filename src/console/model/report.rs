@@ -257,6 +257,8 @@ impl Model {
                 // itself; and a fault still there after a re-arm holds again.
                 self.stops.hold = true;
                 self.stops.link_fault = true;
+                // A link fault is a fault like the robot's own: counted.
+                self.fault_count += 1;
                 self.stop_motion(now_s, "link fault");
                 let key = self.keymap.label(Action::Hold);
                 self.log(
@@ -266,6 +268,7 @@ impl Model {
                 );
             }
             Some(e) if self.seen.link_error.is_some() && error_key != self.seen.link_error => {
+                self.fault_count += 1;
                 self.log(t, Severity::Fault, format!("{e}"));
             }
             None if self.seen.link_error.is_some() => {
