@@ -28,7 +28,7 @@ pub enum ReferencePhase {
     Homing(CartId),
     /// The firmware did not start referencing this cart within
     /// `START_TIMEOUT_S`: the host stopped asking; every axis holds until
-    /// the operator confirms referencing again.
+    /// the operator stops (which ends the referencing) and starts it again.
     Unanswered(CartId),
     /// Referenced, at home: this cart clamps again.
     Clamps(CartId),
@@ -44,7 +44,7 @@ impl ReferencePhase {
             ReferencePhase::Requested(c) => format!("cart {c}: asking the firmware"),
             ReferencePhase::Homing(c) => format!("cart {c} finds its limit switches"),
             ReferencePhase::Unanswered(c) => format!(
-                "cart {c}: the firmware did not start referencing within {START_TIMEOUT_S:.0} s; confirm referencing again to retry"
+                "cart {c}: the firmware did not start referencing within {START_TIMEOUT_S:.0} s; stop, then start referencing again to retry"
             ),
             ReferencePhase::Clamps(c) => format!("cart {c} clamps at home"),
             ReferencePhase::Done => "done".into(),
