@@ -1,6 +1,7 @@
 //! Command line: what each subcommand takes and does.
 
 pub mod bench;
+mod check;
 mod experiment;
 mod limits;
 pub mod serve;
@@ -104,6 +105,10 @@ pub enum Command {
     Ports,
     /// Simulate the robot's firmware on a pseudo-terminal, for --port
     FirmwareSim(FirmwareSimArgs),
+    /// Check that the firmware on a port keeps the protocol
+    /// (assets/PROTOCOL.md), clause by clause: PASS or FAIL each, exit 1 on
+    /// any FAIL. It moves the robot: no instrument may be loaded
+    FirmwareCheck(check::FirmwareCheckArgs),
     /// Benchmarks on the simulator
     Bench {
         #[command(subcommand)]
@@ -558,6 +563,7 @@ pub fn run(cli: &Cli, out: &mut dyn Write) -> Result<(), CliError> {
             ExperimentCommand::Analyze(args) => experiment::analyze(args, out),
             ExperimentCommand::Trials(args) => experiment::trials(args, out),
         },
+        Some(Command::FirmwareCheck(args)) => check::run(&config, args, out),
         Some(Command::FirmwareSim(args)) => {
             crate::link::pty::serve(&config, &args.options(), out).map_err(CliError::Runtime)
         }

@@ -3,6 +3,7 @@
 //! writes them. The robot behind the link is the in-process simulator or,
 //! later, the firmware over serial.
 
+pub mod check;
 mod clock;
 pub mod firmware;
 mod in_process;

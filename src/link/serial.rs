@@ -120,7 +120,7 @@ pub fn driver_errors(bits: u16) -> String {
 
 /// Telemetry that cannot be true: not a number, codes the protocol does not
 /// define. The robot is then halted as on a lost link.
-fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
+pub(crate) fn implausible(carts: &[WireCartTelemetry; 2], fw_state: u8) -> Option<String> {
     for (c, w) in CartId::ALL.iter().zip(carts) {
         for (name, v) in [
             ("translation position", w.trans_mm),
