@@ -655,20 +655,18 @@ impl<'w> Check<'w> {
     }
 
     fn watchdog_trip(&mut self) -> Verdict {
-        let Some(s) = self.applied_next(0.05) else {
-            return Err("no setpoint applied before the silence".into());
-        };
-        let last = s.applied_seq;
-        self.probe.armed_from = None;
+        // The last setpoint before the silence, and the frame that first
+        // shows it applied: the watchdog's 50 ms run from its arrival.
         self.probe.feeding = false;
+        let last = self.probe.send_setpoint();
+        let Some(s) = self.probe.until(0.2, |f| f.applied_seq >= last) else {
+            return Err(format!(
+                "seq {last}, the last before the silence, not applied"
+            ));
+        };
+        self.probe.armed_from = None;
         let trips = s.watchdog_trips;
-        // The frame that first showed the last setpoint applied.
-        let shown = self
-            .probe
-            .seen
-            .iter()
-            .find(|f| f.applied_seq == last)
-            .map_or(s.time_ms, |f| f.time_ms);
+        let shown = s.time_ms;
         let Some(t) = self.probe.until(0.3, |f| f.state != state::ARMED) else {
             return Err("no setpoint for 300 ms and the firmware stayed armed".into());
         };

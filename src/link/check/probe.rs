@@ -90,6 +90,9 @@ pub(super) struct Watch {
     pub longest_silence_s: f64,
     pub frames: u64,
     pub lost_frames: u64,
+    /// The largest gap in the firmware's clock: frames lost, and after
+    /// which firmware time.
+    pub largest_gap: (u32, u32),
     /// The firmware left state 1 while the check fed it.
     pub left_armed: Option<String>,
     pub air: Option<String>,
@@ -313,7 +316,8 @@ impl<'w> Probe<'w> {
     fn watched(&mut self, s: Seen) {
         let w = &mut self.watch;
         w.frames += 1;
-        if let Some(prev) = self.seen.last() {
+        // The clock is judged against the cycle the hello_reply states.
+        if let Some(prev) = self.seen.last().filter(|_| self.identified) {
             w.longest_silence_s = w.longest_silence_s.max(s.at_s - prev.at_s);
             let cycle = u32::from(self.cycle_ms.max(1));
             if s.time_ms < prev.time_ms {
@@ -337,7 +341,11 @@ impl<'w> Probe<'w> {
                         prev.time_ms, s.time_ms
                     ));
                 } else {
-                    w.lost_frames += u64::from(step / cycle - 1);
+                    let lost = step / cycle - 1;
+                    w.lost_frames += u64::from(lost);
+                    if lost > w.largest_gap.0 {
+                        w.largest_gap = (lost, prev.time_ms);
+                    }
                 }
             }
         }
@@ -378,9 +386,8 @@ impl<'w> Probe<'w> {
             for (c, cart) in s.carts.iter().enumerate() {
                 if cart.driver_errors != 0 {
                     w.driver_errors.get_or_insert(format!(
-                        "cart {} driver_errors 0x{:04X} ({}) while armed",
+                        "cart {} driver_errors {} while armed",
                         cart_name(c),
-                        cart.driver_errors,
                         super::super::serial::driver_errors(cart.driver_errors)
                     ));
                 }

@@ -13,6 +13,8 @@ struct InProcess {
     wire_s: f64,
     to_fw: VecDeque<(f64, Vec<u8>)>,
     to_host: VecDeque<(f64, Vec<u8>)>,
+    /// Telemetry reports a referenced cart A this far from where it is.
+    shift_mm: f32,
 }
 
 impl InProcess {
@@ -24,6 +26,7 @@ impl InProcess {
             wire_s: 0.0005,
             to_fw: VecDeque::new(),
             to_host: VecDeque::new(),
+            shift_mm: 0.0,
         }
     }
 }
@@ -54,7 +57,7 @@ impl Wire for InProcess {
                 }
                 _ if self.next_cycle_s <= end => {
                     let t = self.next_cycle_s;
-                    let telemetry = self.fw.tick(t);
+                    let telemetry = shifted(self.fw.tick(t), self.shift_mm);
                     self.to_host.push_back((t + self.wire_s, telemetry));
                     self.next_cycle_s += cycle_s;
                 }
@@ -68,6 +71,52 @@ impl Wire for InProcess {
         }
         Ok(out)
     }
+}
+
+/// A telemetry frame with a referenced, moving cart A's position moved by
+/// `shift_mm` (a cart that ran away while it moved).
+fn shifted(frame: Vec<u8>, shift_mm: f32) -> Vec<u8> {
+    use crate::protocol::{Decoder, Message, reference};
+    let mut out = frame.clone();
+    Decoder::new().feed(&frame, |m| {
+        if let Message::Telemetry { mut carts, .. } = m.clone()
+            && carts[0].reference == reference::REFERENCED
+            && carts[0].trans_mm_s.abs() > 1.0
+            && shift_mm != 0.0
+        {
+            carts[0].trans_mm += shift_mm;
+            let Message::Telemetry {
+                applied_seq,
+                firmware_time_ms,
+                state,
+                watchdog_trips,
+                bad_frames,
+                refused,
+                refusal,
+                unsent_frames,
+                air,
+                ..
+            } = m
+            else {
+                return;
+            };
+            out = Message::Telemetry {
+                applied_seq,
+                firmware_time_ms,
+                carts,
+                state,
+                watchdog_trips,
+                bad_frames,
+                refused,
+                refusal,
+                unsent_frames,
+                air,
+            }
+            .encode()
+            .to_vec();
+        }
+    });
+    out
 }
 
 fn booted(config: &Config) -> FirmwareSim {
@@ -103,4 +152,39 @@ fn every_clause_passes_on_the_firmware_core() {
         assert_eq!(cart.grip, crate::robot::GripState::Clamped, "{text}");
     }
     assert_eq!(wire.fw.state(), crate::protocol::state::DISARMED);
+}
+
+#[test]
+fn a_cart_outside_the_checks_limits_stops_everything() {
+    let config = Config::default();
+    let mut wire = InProcess::new(booted(&config));
+    // Cart A reported 4 mm out once it moves: past the check's 3 mm.
+    wire.shift_mm = 4.0;
+    let report = run(&mut wire, "in process", &config, Options::default());
+    let text = report.text();
+    let stopped = report.stopped.clone().unwrap_or_default();
+    assert!(stopped.contains("outside the check's limits"), "{text}");
+    let fail = |name: &str| {
+        report
+            .clauses
+            .iter()
+            .any(|o| o.clause == name && o.status == Status::Fail)
+    };
+    assert!(fail("safety.limits"), "{text}");
+    // Nothing after it ran, and the firmware was stopped: disarmed by
+    // enable = 0, every axis at rest, both grippers as they were.
+    assert!(
+        report
+            .clauses
+            .iter()
+            .filter(|o| o.clause.starts_with("refusal.1"))
+            .all(|o| o.status == Status::Skip),
+        "{text}"
+    );
+    assert_eq!(wire.fw.state(), crate::protocol::state::DISARMED, "{text}");
+    let t = wire.fw.sim().telemetry();
+    for c in crate::robot::CartId::ALL {
+        assert!(t.carts[c].axes.trans.velocity.abs() < 1e-6, "{text}");
+    }
+    assert!(!report.passed());
 }

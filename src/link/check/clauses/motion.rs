@@ -457,9 +457,13 @@ impl Check<'_> {
             match w.clock_back.as_ref().or(w.clock_odd.as_ref()) {
                 Some(e) => Err(e.clone()),
                 None => Ok(format!(
-                    "the clock stepped by whole cycles and never back; {} frames lost of {}",
+                    "the clock stepped by whole cycles and never back; {} frames lost of {}{}",
                     w.lost_frames,
-                    frames + w.lost_frames
+                    frames + w.lost_frames,
+                    match w.largest_gap {
+                        (0, _) => String::new(),
+                        (n, at) => format!(" (the most at once: {n}, after {at} ms)"),
+                    }
                 )),
             },
         );
