@@ -575,3 +575,240 @@ fn bench_serial_runs_the_protocol_over_the_firmware_simulator() {
         "{err}"
     );
 }
+
+/// `roboevi firmware-sim` in the background, killed when dropped.
+#[cfg(unix)]
+struct FirmwareSim {
+    child: std::process::Child,
+    port: String,
+    _stdout: std::io::BufReader<std::process::ChildStdout>,
+}
+
+#[cfg(unix)]
+impl FirmwareSim {
+    fn start(args: &[&str]) -> FirmwareSim {
+        use std::io::BufRead;
+        let mut child = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+            .arg("firmware-sim")
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("the firmware simulator starts");
+        let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        let port = line.trim().rsplit(' ').next().unwrap().to_string();
+        assert!(port.starts_with("/dev/"), "{line}");
+        FirmwareSim {
+            child,
+            port,
+            _stdout: stdout,
+        }
+    }
+}
+
+#[cfg(unix)]
+impl Drop for FirmwareSim {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `roboevi firmware-check --yes --json` on the simulator's port: its exit
+/// code and report.
+#[cfg(unix)]
+fn firmware_check(sim: &FirmwareSim, extra: &[&str]) -> (Option<i32>, serde_json::Value) {
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["firmware-check", "--port", &sim.port, "--yes", "--json"])
+        .args(extra)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("the binary runs");
+    let report = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {} / {}", stdout(&o), stderr(&o)));
+    (o.status.code(), report)
+}
+
+/// Each clause's status in a report: (clause, status).
+fn statuses(report: &serde_json::Value) -> Vec<(String, String)> {
+    report["clauses"]
+        .as_array()
+        .expect("clauses")
+        .iter()
+        .map(|c| {
+            (
+                c["clause"].as_str().unwrap().to_string(),
+                c["status"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect()
+}
+
+/// Against the firmware simulator as a robot powers up (carts not
+/// referenced), every clause a host can check passes, the carts are
+/// referenced on the way, and it exits 0.
+#[cfg(unix)]
+#[test]
+fn firmware_check_passes_every_clause_on_the_firmware_simulator() {
+    let sim = FirmwareSim::start(&[]);
+    let (code, report) = firmware_check(&sim, &[]);
+    let all = statuses(&report);
+    let not_passed: Vec<_> = all.iter().filter(|(_, s)| s != "PASS").collect();
+    assert_eq!(
+        not_passed,
+        [&("refusal.7-driver-unknown".to_string(), "SKIP".to_string())],
+        "{report:#}"
+    );
+    assert_eq!(code, Some(0), "{report:#}");
+    assert!(report["stopped"].is_null(), "{report:#}");
+    // Every part of the protocol a host can see, referencing included.
+    for clause in [
+        "handshake.parameters",
+        "frames.bad",
+        "setpoint.each",
+        "watchdog.trip",
+        "enable.zero",
+        "reference.cart-a",
+        "reference.cart-b",
+        "setpoint.lifetime",
+        "refusal.1-last-gripper",
+        "refusal.5-exchange-at-speed",
+        "telemetry.order",
+    ] {
+        assert!(all.iter().any(|(c, _)| c == clause), "{clause}: {report:#}");
+    }
+}
+
+/// Each fault the firmware simulator can inject fails the clause that
+/// checks what it breaks, by name, and the check exits 1.
+#[cfg(unix)]
+#[test]
+fn firmware_check_fails_the_clause_each_fault_breaks() {
+    // (simulator flags, check flags, the clause that must fail). The timed
+    // faults come 4 s after the hello, while the carts are referenced
+    // (the check feeds setpoints all through); the others on carts that
+    // boot referenced, kept, for speed.
+    let keep = &["--keep-reference"][..];
+    let cases: &[(&[&str], &[&str], &str)] = &[
+        (
+            &["--referenced", "--fingerprint", "1234"],
+            keep,
+            "handshake.fingerprint",
+        ),
+        (
+            &["--referenced", "--protocol-version", "3"],
+            keep,
+            "handshake.version",
+        ),
+        (
+            &["--referenced", "--cycle-ms", "20"],
+            keep,
+            "handshake.cycle",
+        ),
+        (
+            &["--referenced", "--lie", "parameters"],
+            keep,
+            "handshake.parameters",
+        ),
+        (
+            &["--referenced", "--drop-every", "10"],
+            keep,
+            "setpoint.each",
+        ),
+        (&["--referenced", "--delay-ms", "30"], keep, "link.delay"),
+        (
+            &["--referenced", "--corrupt-every", "50"],
+            keep,
+            "telemetry.frames",
+        ),
+        (
+            &["--referenced", "--reorder-every", "50"],
+            keep,
+            "telemetry.order",
+        ),
+        (
+            &["--referenced", "--lie", "nan", "--lie-after-s", "1"],
+            keep,
+            "telemetry.sound",
+        ),
+        (
+            &["--referenced", "--lie", "state", "--lie-after-s", "1"],
+            keep,
+            "telemetry.sound",
+        ),
+        (
+            &["--referenced", "--lie", "grip", "--lie-after-s", "1"],
+            keep,
+            "telemetry.sound",
+        ),
+        (
+            &[
+                "--referenced",
+                "--lie",
+                "driver-error",
+                "--lie-after-s",
+                "1",
+            ],
+            keep,
+            "drivers.quiet",
+        ),
+        (
+            &["--referenced", "--weak-acceleration", "0.1"],
+            keep,
+            "motion.velocity",
+        ),
+        (&["--vanish-after-s", "4"], &[], "telemetry.flow"),
+        (&["--stall-after-s", "4"], &[], "watchdog.fed"),
+        (&["--reboot-after-s", "4"], &[], "boot.same"),
+        (&["--air-loss-after-s", "4"], &[], "air.supply"),
+    ];
+    let mut wrong = Vec::new();
+    // A few at a time: the check's own timing clauses want a machine that
+    // is not flooded by the test itself.
+    for batch in cases.chunks(5) {
+        let results: Vec<_> = std::thread::scope(|s| {
+            let handles: Vec<_> = batch
+                .iter()
+                .map(|(sim_args, check_args, clause)| {
+                    s.spawn(move || {
+                        let sim = FirmwareSim::start(sim_args);
+                        let (code, report) = firmware_check(&sim, check_args);
+                        (sim_args, clause, code, report)
+                    })
+                })
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (sim_args, clause, code, report) in results {
+            let failed = statuses(&report)
+                .iter()
+                .any(|(c, s)| c == clause && s == "FAIL");
+            if !failed || code != Some(1) {
+                wrong.push(format!(
+                    "{sim_args:?}: {clause} not FAIL (exit {code:?}): {report:#}"
+                ));
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n\n"));
+}
+
+/// Without --yes and without a terminal to confirm at, nothing is sent.
+#[cfg(unix)]
+#[test]
+fn firmware_check_moves_nothing_unconfirmed() {
+    let o = Command::new(env!("CARGO_BIN_EXE_roboevi"))
+        .args(["firmware-check", "--port", "/dev/null"])
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    assert_one_line_error(&o, "pass --yes");
+    assert!(
+        stderr(&o).contains("no instrument is loaded"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(stdout(&o).is_empty());
+}
