@@ -834,6 +834,11 @@ impl Link for SerialLink {
     }
 
     fn arm(&mut self) {
+        // One arm per seq: a resume that re-arms and the operator's re-arm
+        // in the same period are one arm, not two with the same seq.
+        if self.armed_once && self.arm_seq == self.seq.wrapping_add(1) {
+            return;
+        }
         self.armed_once = true;
         {
             // Re-arming accepts a restarted firmware, once it said who it is.
