@@ -570,3 +570,58 @@ fn the_specifications_worked_session_is_the_codes() {
         );
     }
 }
+
+/// A setpoint whose flags, modes or grips hold a code the protocol does not
+/// define (a host's bug, or bits flipped with the CRC made to match) is a
+/// bad frame, not a guess: neither "release" nor "velocity" is read into it.
+#[test]
+fn a_setpoint_with_an_undefined_code_is_a_bad_frame() {
+    let cart = WireCart {
+        trans: WireAxis {
+            position_mode: false,
+            value: 1.0,
+        },
+        rot: WireAxis {
+            position_mode: true,
+            value: 2.0,
+        },
+        clamp: true,
+    };
+    let good = Message::Setpoint {
+        seq: 7,
+        ttl_ms: 10,
+        enable: true,
+        exchange: false,
+        carts: [cart; 2],
+    };
+    let frame = good.encode();
+    let payload = cobs_decode(&frame[1..frame.len() - 1]).unwrap();
+    let (type_and_body, _) = payload.split_at(payload.len() - 4);
+    assert_eq!(decode_all(&frame).0, [good]);
+    // Body offsets: flags, then each cart's modes and grip.
+    for (offset, code) in [
+        (6, 0b111),
+        (6, 0x80),
+        (7, 2),
+        (12, 2),
+        (17, 2),
+        (18, 7),
+        (23, 2),
+        (28, 0xFF),
+    ] {
+        let mut p = type_and_body.to_vec();
+        p[1 + offset] = code;
+        p.extend_from_slice(&crc32(&p).to_le_bytes());
+        let mut bytes = vec![0];
+        cobs_encode(&p, &mut bytes);
+        bytes.push(0);
+        let (messages, d) = decode_all(&bytes);
+        assert!(messages.is_empty(), "byte {offset} = {code}: {messages:?}");
+        assert_eq!(d.bad_frames, 1);
+        assert_eq!(
+            d.last_error,
+            Some(FrameError::Undefined { kind: 0x02, offset }),
+            "byte {offset} = {code}"
+        );
+    }
+}

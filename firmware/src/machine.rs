@@ -339,6 +339,19 @@ impl Firmware {
         }
     }
 
+    /// Power-up of a board whose valves release unpowered (normally
+    /// closed): the boot switches both to clamp, so each gripper is
+    /// reported clamping (1) for its clamp time from `now_us`, then clamped
+    /// (2). A board whose valves clamp unpowered (normally open, as the
+    /// paper's) uses [`Firmware::boot`]: its grippers were clamped already.
+    pub fn boot_switching_valves(id: Identity, boot_id: u32, now_us: u64) -> Self {
+        let mut f = Self::boot(id, boot_id, now_us);
+        for v in &mut f.valves {
+            v.since_us = Some(now_us);
+        }
+        f
+    }
+
     /// A restart of the firmware whose valves kept their state (a valve
     /// stays as its pin was until the board drives the pin again): as
     /// [`Firmware::boot`], but each gripper as `clamp` says, fully.

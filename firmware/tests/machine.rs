@@ -812,3 +812,20 @@ fn enable_0_during_referencing_leaves_the_cart_unreferenced() {
         "a homing Tic is halted"
     );
 }
+
+/// A board whose valves release unpowered switches them at boot: its
+/// grippers are reported clamping for their clamp time, then clamped; one
+/// whose valves clamp unpowered reports them clamped from the first frame.
+#[test]
+fn a_boot_that_switches_the_valves_reports_the_grippers_clamping_first() {
+    let grips = |fw: &mut Firmware, at_ms: u64| match telemetry(&fw.cycle(at_ms * MS, &still())) {
+        Message::Telemetry { carts, .. } => [carts[0].grip, carts[1].grip],
+        other => panic!("{other:?}"),
+    };
+    let mut switching = Firmware::boot_switching_valves(id(), 1, 0);
+    assert_eq!(grips(&mut switching, 0), [1, 1]);
+    assert_eq!(grips(&mut switching, 45), [1, 1]);
+    assert_eq!(grips(&mut switching, 50), [2, 2]);
+    let mut clamped = Firmware::boot(id(), 1, 0);
+    assert_eq!(grips(&mut clamped, 0), [2, 2]);
+}

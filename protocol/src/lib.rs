@@ -336,7 +336,16 @@ pub enum FrameError {
     TooLong,
     Crc,
     UnknownType(u8),
-    Length { kind: u8, len: usize },
+    Length {
+        kind: u8,
+        len: usize,
+    },
+    /// A field the protocol gives a few codes holds another (a setpoint's
+    /// mode or grip above 1, a flag bit above 1): at this body offset.
+    Undefined {
+        kind: u8,
+        offset: usize,
+    },
 }
 
 impl fmt::Display for FrameError {
@@ -348,6 +357,12 @@ impl fmt::Display for FrameError {
             FrameError::Crc => f.write_str("CRC mismatch"),
             FrameError::UnknownType(t) => write!(f, "unknown message type 0x{t:02x}"),
             FrameError::Length { kind, len } => write!(f, "message 0x{kind:02x} with {len} bytes"),
+            FrameError::Undefined { kind, offset } => {
+                write!(
+                    f,
+                    "message 0x{kind:02x} with an undefined code at byte {offset}"
+                )
+            }
         }
     }
 }
@@ -620,6 +635,16 @@ impl Message {
                 kind,
                 len: body.len(),
             });
+        }
+        // A setpoint whose codes are not the protocol's is not guessed at:
+        // it is a bad frame (flags bits 2 to 7, modes and grips above 1).
+        if kind == 0x02 {
+            if body[6] & !0b11 != 0 {
+                return Err(FrameError::Undefined { kind, offset: 6 });
+            }
+            if let Some(&offset) = [7, 12, 17, 18, 23, 28].iter().find(|&&o| body[o] > 1) {
+                return Err(FrameError::Undefined { kind, offset });
+            }
         }
         let mut r = Reader(body);
         Ok(match kind {

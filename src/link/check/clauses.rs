@@ -496,6 +496,23 @@ impl<'w> Check<'w> {
         // 4. 200 bytes without a zero: longer than any frame
         bytes.extend(std::iter::repeat_n(0x55u8, 200));
         bytes.push(0);
+        // 5. a setpoint with a grip code the protocol does not define
+        let mut odd = Message::Setpoint {
+            seq: before.applied_seq.wrapping_add(1000),
+            ttl_ms: 10,
+            enable: true,
+            exchange: false,
+            carts: [rest(true); 2],
+        }
+        .encode()
+        .to_vec();
+        let mut p = crate::protocol::cobs_decode(&odd[1..odd.len() - 1]).unwrap_or_default();
+        if p.len() > 22 {
+            p.truncate(p.len() - 4);
+            p[18] = 2; // cart A's grip (body offset 17)
+            odd = frame(&with_crc(p, 0));
+        }
+        bytes.extend(odd);
         // and a firmware's own message, which a firmware ignores
         bytes.extend_from_slice(
             &Message::Telemetry {
@@ -513,15 +530,15 @@ impl<'w> Check<'w> {
             .encode(),
         );
         self.probe.send_bytes(&bytes);
-        let want = before.bad_frames.wrapping_add(4);
+        let want = before.bad_frames.wrapping_add(5);
         let reached = self.probe.until(0.1, |s| s.bad_frames >= want);
         self.probe.run_for(self.cycles(3.0));
         let after = self.latest().unwrap_or(before);
         let rose = after.bad_frames.wrapping_sub(before.bad_frames);
         let saw = format!(
-            "4 bad frames (CRC, type 0x7F, wrong length, 200 bytes) and a telemetry frame: bad_frames rose by {rose}"
+            "5 bad frames (CRC, type 0x7F, wrong length, 200 bytes, grip code 2) and a telemetry frame: bad_frames rose by {rose}"
         );
-        if reached.is_some() && rose == 4 && after.state == before.state {
+        if reached.is_some() && rose == 5 && after.state == before.state {
             Ok(saw)
         } else if after.state != before.state {
             Err(format!("{saw}, and the state changed to {}", after.state))
