@@ -754,3 +754,37 @@ fn adaptive_no_clamp_while_a_setpoint_in_flight_ramps_the_follower() {
         panic!("{e}");
     }
 }
+
+/// A console that starts while a gripper is still on its way (a session
+/// before it had just told it to release) counts that change as the last:
+/// the drive does not tell it to clamp again within a release time of when
+/// it was first seen releasing, whichever cart leads, at rest or jogging.
+#[test]
+fn a_gripper_releasing_at_start_is_not_clamped_again_within_its_release_time() {
+    let config = config();
+    let period = config.control_period_s();
+    let dwell_s = config.gripper_clamp_time_s().min(config.gripper_release_time_s());
+    for strategy in [StrategyName::Adaptive, StrategyName::Paper] {
+        for releasing in CartId::ALL {
+            for intent in [Intent::velocity(0.0, 0.0), Intent::velocity(8.0, 0.0)] {
+                let mut robot = SimRobot::from_config(&config);
+                robot.set_gripper(releasing, GripCommand::Release, 0.6);
+                let mut drive = Drive::with_strategy(&config, strategy);
+                let mut t = 0.0;
+                while t < 2.0 * dwell_s {
+                    let o = drive.step(&intent, &robot.telemetry());
+                    if o.setpoint.carts[releasing].grip == GripCommand::Clamp {
+                        assert!(
+                            t >= dwell_s - 1e-9,
+                            "{strategy:?}, cart {releasing} releasing at start, {intent:?}: told to clamp after {:.0} ms",
+                            t * 1e3
+                        );
+                        break;
+                    }
+                    robot.step(&o.setpoint, period);
+                    t += period;
+                }
+            }
+        }
+    }
+}

@@ -451,17 +451,29 @@ impl Drive {
     /// so that no valve chatters: a change the strategy wants sooner waits
     /// where waiting is safe (the guard, after this, may still force one). At the
     /// first step the commands start from the grippers as the robot reports
-    /// them (clamping or clamped: clamp), not from an assumption.
+    /// them (clamping or clamped: clamp), not from an assumption, and a
+    /// gripper reported on its way counts as changed when first seen so.
     fn dwell(&mut self, setpoint: &mut Setpoint, measured: &Telemetry) {
-        let Some(changed) = self.grip_changed_s else {
-            for c in CartId::ALL {
-                self.last.carts[c].grip = match measured.carts[c].grip {
-                    GripState::Clamped | GripState::Clamping => GripCommand::Clamp,
-                    GripState::Released | GripState::Releasing => GripCommand::Release,
-                };
+        let changed = match self.grip_changed_s {
+            Some(changed) => changed,
+            None => {
+                let mut since = PerCart([f64::NEG_INFINITY; 2]);
+                for c in CartId::ALL {
+                    let m = &measured.carts[c];
+                    self.last.carts[c].grip = match m.grip {
+                        GripState::Clamped | GripState::Clamping => GripCommand::Clamp,
+                        GripState::Released | GripState::Releasing => GripCommand::Release,
+                    };
+                    // A gripper on its way was switched moments ago (by a
+                    // session before this one): that change counts as the
+                    // last, from when it was first seen so.
+                    if matches!(m.grip, GripState::Clamping | GripState::Releasing) {
+                        since[c] = m.grip_since_s.min(measured.time_s);
+                    }
+                }
+                self.grip_changed_s = Some(since);
+                since
             }
-            self.grip_changed_s = Some(PerCart([f64::NEG_INFINITY; 2]));
-            return;
         };
         let dwell_s = self.params.clamp_time_s.min(self.params.release_time_s);
         for c in CartId::ALL {
