@@ -179,7 +179,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
     // The robot goes away: HOLD with the reason, fast.
     let _ = fw.child.kill();
     let t0 = Instant::now();
-    let screen = c.wait_for("link lost", Duration::from_secs(2));
+    let screen = c.wait_for("link lost: the port closed", Duration::from_secs(2));
     assert!(
         t0.elapsed() < Duration::from_millis(600),
         "{:?}",

@@ -163,10 +163,21 @@ fn writer_thread(
     // Ends when the link is dropped (the sender with it).
     for frame in rx {
         if let Err(e) = port.write_all(&frame) {
-            lock(&shared).lost = Some(format!("cannot write to the port: {e}"));
+            lock(&shared).lost = Some(if e.kind() == std::io::ErrorKind::TimedOut {
+                format!("the port took no bytes: {e}")
+            } else {
+                closed(&e)
+            });
             return;
         }
     }
+}
+
+/// A port that failed other than by a time-out is gone (unplugged, the
+/// device removed): one wording whichever side saw it first, with the
+/// system's reason.
+fn closed(e: &std::io::Error) -> String {
+    format!("the port closed ({e})")
 }
 
 /// Reads and decodes telemetry as it arrives. The read waits for bytes up
@@ -203,7 +214,7 @@ fn reader_thread(
             }
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
             Err(e) => {
-                lock(&shared).lost = Some(format!("the port failed: {e}"));
+                lock(&shared).lost = Some(closed(&e));
                 return;
             }
         }
