@@ -763,7 +763,9 @@ fn adaptive_no_clamp_while_a_setpoint_in_flight_ramps_the_follower() {
 fn a_gripper_releasing_at_start_is_not_clamped_again_within_its_release_time() {
     let config = config();
     let period = config.control_period_s();
-    let dwell_s = config.gripper_clamp_time_s().min(config.gripper_release_time_s());
+    let dwell_s = config
+        .gripper_clamp_time_s()
+        .min(config.gripper_release_time_s());
     for strategy in [StrategyName::Adaptive, StrategyName::Paper] {
         for releasing in CartId::ALL {
             for intent in [Intent::velocity(0.0, 0.0), Intent::velocity(8.0, 0.0)] {

@@ -179,30 +179,32 @@ impl Check<'_> {
         self.reach(A, v, 0.0)?;
         self.probe.run_for(0.05);
         let last = self.probe.seq;
-        self.probe.feeding = false;
-        let rest_cmd = self.with_cart(A, rest(true));
-        self.probe.command = rest_cmd;
+        let from = self.probe.seen.len();
         // Silent for less than the watchdog's 50 ms: the setpoint's own
-        // lifetime must stop the axis.
-        let stopped = self
-            .probe
-            .until(0.035, |s| s.carts[A].trans_mm_s.abs() <= 0.05);
-        self.probe.feeding = true;
-        self.probe.run_for(0.0);
-        let shown = self
-            .probe
-            .seen
+        // lifetime must stop the axis. The firmware sees the silence as
+        // the host made it, whatever the link's delay; its frames tell the
+        // rest, by its own clock.
+        self.probe.feeding = false;
+        self.probe.run_for(0.03);
+        let rest_cmd = self.with_cart(A, rest(true));
+        self.set(rest_cmd);
+        let back = self.applied_next(0.3);
+        let frames = &self.probe.seen[from..];
+        let shown = frames
             .iter()
             .find(|s| s.applied_seq >= last)
             .map(|s| s.time_ms);
+        let stopped = frames
+            .iter()
+            .find(|s| s.applied_seq == last && s.carts[A].trans_mm_s.abs() <= 0.05)
+            .copied();
         let ttl = f64::from(self.probe.ttl_ms);
         let allowed = ttl + self.ramp_ms(v, 0.0);
-        let back = self.applied_next(0.05);
         let v = match (stopped, shown) {
             (Some(s), Some(t)) => {
                 let after = f64::from(s.time_ms.wrapping_sub(t));
                 let saw = format!(
-                    "no setpoint after seq {last} (ttl {ttl:.0} ms): cart A at rest {after:.0} ms after it showed applied (firmware clock; {allowed:.0} ms allowed), still armed"
+                    "no setpoint for 30 ms after seq {last} (ttl {ttl:.0} ms): cart A at rest {after:.0} ms after it showed applied (firmware clock; {allowed:.0} ms allowed), still armed"
                 );
                 if after > allowed || s.state != state::ARMED {
                     Err(saw)
@@ -211,7 +213,7 @@ impl Check<'_> {
                 }
             }
             _ => Err(format!(
-                "no setpoint for 35 ms after seq {last} (ttl {ttl:.0} ms): cart A still moving"
+                "no setpoint for 30 ms after seq {last} (ttl {ttl:.0} ms): cart A did not come to rest before the next setpoint"
             )),
         };
         if back.is_none() {
@@ -221,9 +223,10 @@ impl Check<'_> {
         v
     }
 
-    /// Sends `bad` for 30 ms, then the command it replaced: Ok when every
-    /// one was refused with `code`, none applied, the axes came to rest,
-    /// and the next good setpoint applied.
+    /// Sends `bad` for 20 ms, then the command it replaced, and reads the
+    /// firmware's frames of that time (by its clock, whatever the link's
+    /// delay): Ok when the first was refused with `code`, none applied,
+    /// the axes came to rest, and the next good setpoint applied.
     fn refuse(&mut self, bad: Command, code: u8, what: &str) -> Verdict {
         let Some(before) = self.latest() else {
             return Err("no telemetry".into());
@@ -231,47 +234,54 @@ impl Check<'_> {
         let good = self.probe.command;
         let last_good = self.probe.seq;
         let moving_before = !before.at_rest();
-        let start = self.probe.now_s();
+        let from = self.probe.seen.len();
         self.set(bad);
-        let got = self.probe.until(0.03, |s| s.refused > before.refused);
-        let at_rest = got.and_then(|g| {
-            let left = 0.03 - (self.probe.now_s() - start);
-            if g.at_rest() {
-                Some(g)
-            } else {
-                self.probe.until(left.max(0.0) + 0.005, |s| s.at_rest())
-            }
-        });
-        let left = 0.03 - (self.probe.now_s() - start);
-        self.probe.run_for(left.max(0.0));
-        let during = self.latest().unwrap_or(before);
+        self.probe.run_for(0.02);
+        let last_bad = self.probe.seq;
         self.set(good);
-        let back = self.applied_next(0.05);
+        let back = self.probe.until(0.3, |s| s.applied_seq > last_bad);
+        let frames = &self.probe.seen[from..];
         let name = refusal::name(code).unwrap_or("?");
-        let Some(g) = got else {
+        let applied = frames
+            .iter()
+            .find(|s| s.applied_seq > last_good && s.applied_seq <= last_bad);
+        if let Some(a) = applied {
             return Err(format!(
-                "{what}: not refused within 30 ms (refused {}, applied_seq {} for seq {last_good} + 1 on)",
-                during.refused, during.applied_seq
-            ));
-        };
-        if during.applied_seq > last_good {
-            return Err(format!(
-                "{what}: applied (applied_seq {})",
-                during.applied_seq
+                "{what}: applied (applied_seq {}, sent as {}..={last_bad})",
+                a.applied_seq,
+                last_good + 1
             ));
         }
-        if g.refusal != code {
+        let Some(g) = frames.iter().position(|s| s.refused > before.refused) else {
+            return Err(format!(
+                "{what}: not refused (refused stayed {}; seq {} to {last_bad} not applied either)",
+                before.refused,
+                last_good + 1
+            ));
+        };
+        let first = frames[g];
+        if first.refusal != code {
             return Err(format!(
                 "{what}: refused with code {}, {code} due ({name})",
-                g.refusal
+                first.refusal
             ));
         }
-        let Some(r) = at_rest else {
+        let rest_ms = frames[g..]
+            .iter()
+            .take_while(|s| s.applied_seq <= last_bad)
+            .find(|s| s.at_rest())
+            .map(|s| s.time_ms.wrapping_sub(first.time_ms));
+        let Some(rest_ms) = rest_ms else {
             return Err(format!(
-                "{what}: refused {code}, but the axes did not come to rest"
+                "{what}: refused {code}, but the axes did not come to rest before the next good setpoint"
             ));
         };
-        let rest_ms = r.time_ms.wrapping_sub(g.time_ms);
+        let allowed = self.ramp_ms(3.0, 0.0);
+        if f64::from(rest_ms) > allowed {
+            return Err(format!(
+                "{what}: refused {code}, at rest only {rest_ms} ms later ({allowed:.0} ms allowed)"
+            ));
+        }
         if back.is_none() {
             return Err(format!(
                 "{what}: refused {code}; the next good setpoint was not applied"
