@@ -62,6 +62,33 @@ pub fn run(config: &Config, args: &FirmwareCheckArgs, out: &mut dyn Write) -> Re
         confirm(&args.port)?;
     }
     let mut wire = check::port::PortWire::open(&args.port, args.baud).map_err(CliError::Runtime)?;
+    // The lines as each clause ends (a run takes seconds); JSON at the end.
+    let mut printed = 0;
+    let mut header = false;
+    let mut identified = false;
+    let mut failed_write = None;
+    let mut progress = |r: &check::Report| {
+        if args.json {
+            return;
+        }
+        let mut text = String::new();
+        if !header {
+            header = true;
+            text.push_str(&format!("firmware-check on {}\n", r.port));
+        }
+        if !identified && !r.firmware.is_empty() {
+            identified = true;
+            text.push_str(&format!("{}\n", r.firmware));
+        }
+        for o in &r.clauses[printed..] {
+            text.push_str(&o.line());
+            text.push('\n');
+        }
+        printed = r.clauses.len();
+        if let Err(e) = out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+            failed_write.get_or_insert(e);
+        }
+    };
     let report = check::run(
         &mut wire,
         &args.port,
@@ -69,14 +96,18 @@ pub fn run(config: &Config, args: &FirmwareCheckArgs, out: &mut dyn Write) -> Re
         Options {
             keep_reference: args.keep_reference,
         },
+        &mut progress,
     );
+    let io = |e: std::io::Error| CliError::Runtime(format!("cannot write the output: {e}"));
+    if let Some(e) = failed_write {
+        return Err(io(e));
+    }
     let text = if args.json {
         serde_json::to_string_pretty(&report).unwrap_or_default()
     } else {
-        report.text()
+        report.summary()
     };
-    writeln!(out, "{text}")
-        .map_err(|e| CliError::Runtime(format!("cannot write the output: {e}")))?;
+    writeln!(out, "{text}").map_err(io)?;
     if report.passed() {
         Ok(())
     } else {

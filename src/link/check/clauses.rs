@@ -30,6 +30,7 @@ pub(super) struct Check<'w> {
     boot_id: Option<u32>,
     /// The round trips of `setpoint.each`, s.
     rtts: Vec<f64>,
+    progress: &'w mut dyn FnMut(&Report),
 }
 
 /// Sections of PROTOCOL.md.
@@ -47,7 +48,13 @@ const REFUSALS: &str = "Refusals";
 const AIR: &str = "The air supply";
 
 impl<'w> Check<'w> {
-    pub fn new(wire: &'w mut dyn Wire, port: &str, config: &Config, options: Options) -> Self {
+    pub fn new(
+        wire: &'w mut dyn Wire,
+        port: &str,
+        config: &Config,
+        options: Options,
+        progress: &'w mut dyn FnMut(&Report),
+    ) -> Self {
         let ttl_ms =
             (crate::link::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16;
         Check {
@@ -60,6 +67,7 @@ impl<'w> Check<'w> {
             },
             boot_id: None,
             rtts: Vec::new(),
+            progress,
         }
     }
 
@@ -74,6 +82,7 @@ impl<'w> Check<'w> {
             status,
             saw,
         });
+        (self.progress)(&self.report);
         status == Status::Pass
     }
 
@@ -84,6 +93,7 @@ impl<'w> Check<'w> {
             status: Status::Skip,
             saw: why,
         });
+        (self.progress)(&self.report);
     }
 
     pub fn run(mut self) -> Report {
@@ -184,8 +194,9 @@ impl<'w> Check<'w> {
         }
         if stopped.is_none() {
             self.finish();
-        } else {
+        } else if self.probe.armed_ever {
             self.stop_everything();
+            stopped = stopped.map(|why| format!("{why}; every axis stopped (enable = 0)"));
         }
         self.report.stopped = stopped;
         self.throughout();
@@ -244,10 +255,8 @@ impl<'w> Check<'w> {
         self.probe.armed_from = Some(seq);
         self.probe.command.enable = true;
         self.probe.feeding = true;
-        let s = self
-            .probe
-            .until(0.2, |s| s.applied_seq >= seq && s.state == state::ARMED);
-        s
+        self.probe
+            .until(0.2, |s| s.applied_seq >= seq && s.state == state::ARMED)
     }
 
     // ---- handshake and telemetry -------------------------------------
@@ -291,6 +300,7 @@ impl<'w> Check<'w> {
                 self.probe
                     .replies
                     .retain(|(_, m)| matches!(m, Message::HelloReply { host_nonce, .. } if *host_nonce == nonce));
+                self.identify();
                 Ok(format!(
                     "hello answered in {:.0} ms, echoing host_nonce 0x{nonce:08X}",
                     after * 1000.0
@@ -303,7 +313,9 @@ impl<'w> Check<'w> {
         }
     }
 
-    fn handshake_version(&mut self) -> Verdict {
+    /// What the hello_reply says of the firmware, for the report and the
+    /// watches.
+    fn identify(&mut self) {
         let Some(Message::HelloReply {
             protocol_version,
             firmware_version: v,
@@ -313,7 +325,7 @@ impl<'w> Check<'w> {
             ..
         }) = self.reply().cloned()
         else {
-            return Err("no hello_reply".into());
+            return;
         };
         self.report.firmware = format!(
             "firmware {}.{}.{}, protocol {protocol_version}, boot 0x{boot_id:08X}, cycle {cycle_ms} ms, air supply {}",
@@ -330,6 +342,16 @@ impl<'w> Check<'w> {
         self.probe.cycle_ms = cycle_ms;
         self.probe.air_sensor = air_sensor;
         self.probe.identified = true;
+    }
+
+    fn handshake_version(&mut self) -> Verdict {
+        let Some(Message::HelloReply {
+            protocol_version, ..
+        }) = self.reply()
+        else {
+            return Err("no hello_reply".into());
+        };
+        let protocol_version = *protocol_version;
         if protocol_version == PROTOCOL_VERSION {
             Ok(format!("protocol_version {protocol_version}"))
         } else {

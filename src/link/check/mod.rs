@@ -59,8 +59,8 @@ pub struct Report {
     /// The firmware as its hello_reply describes it.
     pub firmware: String,
     pub clauses: Vec<Outcome>,
-    /// Why the check stopped early, if it did (every axis was then
-    /// stopped with enable = 0).
+    /// Why the check stopped early, if it did (and, once it had armed the
+    /// firmware, that every axis was then stopped with enable = 0).
     pub stopped: Option<String>,
 }
 
@@ -80,26 +80,18 @@ impl Report {
         if !self.firmware.is_empty() {
             let _ = writeln!(out, "{}", self.firmware);
         }
-        let width = self
-            .clauses
-            .iter()
-            .map(|o| o.clause.len())
-            .max()
-            .unwrap_or(0);
         for o in &self.clauses {
-            let status = match o.status {
-                Status::Pass => "PASS",
-                Status::Fail => "FAIL",
-                Status::Skip => "SKIP",
-            };
-            let _ = writeln!(
-                out,
-                "{status}  {:width$}  {} [{}]",
-                o.clause, o.saw, o.section
-            );
+            let _ = writeln!(out, "{}", o.line());
         }
+        let _ = write!(out, "{}", self.summary());
+        out
+    }
+
+    /// Why it stopped, if it did, and the counts.
+    pub fn summary(&self) -> String {
+        let mut out = String::new();
         if let Some(why) = &self.stopped {
-            let _ = writeln!(out, "stopped: {why}; every axis stopped (enable = 0)");
+            let _ = writeln!(out, "stopped: {why}");
         }
         let _ = write!(
             out,
@@ -110,6 +102,24 @@ impl Report {
             self.count(Status::Skip)
         );
         out
+    }
+}
+
+/// The widest clause name: the lines' columns.
+const CLAUSE_WIDTH: usize = 27;
+
+impl Outcome {
+    /// `PASS  clause  what it saw [section]`.
+    pub fn line(&self) -> String {
+        let status = match self.status {
+            Status::Pass => "PASS",
+            Status::Fail => "FAIL",
+            Status::Skip => "SKIP",
+        };
+        format!(
+            "{status}  {:CLAUSE_WIDTH$}  {} [{}]",
+            self.clause, self.saw, self.section
+        )
     }
 }
 
@@ -128,7 +138,15 @@ pub struct Options {
     pub keep_reference: bool,
 }
 
-/// Runs every clause against the firmware on `wire`, named `port`.
-pub fn run(wire: &mut dyn Wire, port: &str, config: &Config, options: Options) -> Report {
-    clauses::Check::new(wire, port, config, options).run()
+/// Runs every clause against the firmware on `wire`, named `port`;
+/// `progress` sees the report after each clause (a terminal prints the
+/// lines as they come).
+pub fn run(
+    wire: &mut dyn Wire,
+    port: &str,
+    config: &Config,
+    options: Options,
+    progress: &mut dyn FnMut(&Report),
+) -> Report {
+    clauses::Check::new(wire, port, config, options, progress).run()
 }

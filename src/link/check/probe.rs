@@ -125,6 +125,8 @@ pub(super) struct Probe<'w> {
     pub sent: Vec<(u32, f64)>,
     /// The firmware must stay armed from this arm seq on, while fed.
     pub armed_from: Option<u32>,
+    /// An arm went out: a stop must disarm.
+    pub armed_ever: bool,
     pub envelope: Option<Envelope>,
 }
 
@@ -151,6 +153,7 @@ impl<'w> Probe<'w> {
             last_sent_s: f64::NEG_INFINITY,
             sent: Vec::new(),
             armed_from: None,
+            armed_ever: false,
             envelope: None,
         }
     }
@@ -187,6 +190,7 @@ impl<'w> Probe<'w> {
     }
 
     pub fn send(&mut self, m: &Message) {
+        self.armed_ever |= matches!(m, Message::Arm { .. });
         self.send_bytes(&m.encode());
     }
 

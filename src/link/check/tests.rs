@@ -129,7 +129,13 @@ fn booted(config: &Config) -> FirmwareSim {
 fn every_clause_passes_on_the_firmware_core() {
     let config = Config::default();
     let mut wire = InProcess::new(booted(&config));
-    let report = run(&mut wire, "in process", &config, Options::default());
+    let report = run(
+        &mut wire,
+        "in process",
+        &config,
+        Options::default(),
+        &mut |_| {},
+    );
     let text = report.text();
     if std::env::var_os("ROBOEVI_PRINT_CHECK").is_some() {
         println!("{text}");
@@ -160,7 +166,13 @@ fn a_cart_outside_the_checks_limits_stops_everything() {
     let mut wire = InProcess::new(booted(&config));
     // Cart A reported 4 mm out once it moves: past the check's 3 mm.
     wire.shift_mm = 4.0;
-    let report = run(&mut wire, "in process", &config, Options::default());
+    let report = run(
+        &mut wire,
+        "in process",
+        &config,
+        Options::default(),
+        &mut |_| {},
+    );
     let text = report.text();
     let stopped = report.stopped.clone().unwrap_or_default();
     assert!(stopped.contains("outside the check's limits"), "{text}");

@@ -442,6 +442,33 @@ impl Check<'_> {
 
     /// The clauses watched on every frame of the whole check.
     pub(super) fn throughout(&mut self) {
+        const WATCHED: [(&str, &str); 9] = [
+            ("telemetry.frames", super::FRAMING),
+            ("telemetry.order", TELEMETRY),
+            ("telemetry.sound", TELEMETRY),
+            ("telemetry.flow", TIMING),
+            ("boot.same", HELLO),
+            ("watchdog.fed", TIMING),
+            ("air.supply", AIR),
+            ("drivers.quiet", TELEMETRY),
+            ("safety.limits", STATES),
+        ];
+        // What was never seen was not kept either.
+        if !self.probe.identified || self.probe.watch.frames == 0 {
+            let why = if self.probe.identified {
+                "not run: no telemetry frame at all"
+            } else {
+                "not run: the handshake did not complete"
+            };
+            for (clause, section) in WATCHED {
+                if clause == "telemetry.flow" && self.probe.identified {
+                    self.record(clause, section, Err("no telemetry frame at all".into()));
+                } else {
+                    self.skip(clause, section, why.into());
+                }
+            }
+            return;
+        }
         let again = if self.probe.watch.port.is_none() {
             let nonce = self.boot_id.unwrap_or(0) ^ 0x0BAD_CAFE;
             self.hello(nonce, 0.5)
