@@ -863,3 +863,184 @@ fn the_inserted_length_prompt_lets_the_operator_quit_and_read_the_keys() {
     app.key(KeyCode::Char('q')).wait(2.5);
     assert!(app.model.quit_done, "could not quit while asked the length");
 }
+
+/// The console on `link`, with what reaches the link recorded.
+fn tapped(link: Box<dyn roboevi::link::Link>) -> (App, TapLog) {
+    let (tap, sent) = common::Tap::new(link);
+    (App::with_link(Config::default(), Box::new(tap)), sent)
+}
+
+type TapLog = std::sync::Arc<std::sync::Mutex<Vec<common::Sent>>>;
+
+fn setpoints_between(sent: &TapLog, from_s: f64, to_s: f64) -> Vec<common::Sent> {
+    sent.lock()
+        .unwrap()
+        .iter()
+        .filter(|s| matches!(s, common::Sent::Setpoint { .. }))
+        .filter(|s| s.at_s() > from_s && s.at_s() < to_s)
+        .cloned()
+        .collect()
+}
+
+fn enabled(s: &common::Sent) -> bool {
+    matches!(s, common::Sent::Setpoint { enabled: true, .. })
+}
+
+/// The simulator, halted (as a firmware's driver error or watchdog halts a
+/// serial link) from `from_s` to `to_s`: telemetry still comes with the
+/// error, as it does from a firmware.
+struct Halting {
+    sim: SimLink,
+    from_s: f64,
+    to_s: f64,
+}
+
+impl roboevi::link::Link for Halting {
+    fn name(&self) -> String {
+        "/dev/ttyACM0".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<roboevi::robot::Telemetry, roboevi::link::LinkError> {
+        let t = self.sim.read(now_s)?;
+        if now_s >= self.from_s && now_s < self.to_s {
+            return Err(roboevi::link::LinkError::Halted {
+                why: "driver error: cart A 0x0004 (low VIN)".into(),
+                telemetry: Some(Box::new(t)),
+            });
+        }
+        Ok(t)
+    }
+    fn write(
+        &mut self,
+        sp: &roboevi::robot::Setpoint,
+        now_s: f64,
+    ) -> Result<(), roboevi::link::LinkError> {
+        self.sim.write(sp, now_s)
+    }
+}
+
+/// A link error halts the drive in the very period it is read, before the
+/// console's HOLD comes back to the control loop: every setpoint written
+/// in a period whose read failed tells every axis to rest, whether the
+/// link brought telemetry with its error (a firmware's driver error) or
+/// none (a drop-out).
+#[test]
+fn every_setpoint_written_while_the_link_fails_tells_every_axis_to_rest() {
+    let config = Config::default();
+    let links: [(&str, Box<dyn roboevi::link::Link>); 2] = [
+        (
+            "drop-out",
+            Box::new(Wire::dropout(SimLink::new(&config), vec![(1.5, 1.8)])),
+        ),
+        (
+            "halted",
+            Box::new(Halting {
+                sim: SimLink::new(&config),
+                from_s: 1.5,
+                to_s: 1.8,
+            }),
+        ),
+    ];
+    for (what, link) in links {
+        let (mut app, sent) = tapped(link);
+        app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+        app.hold_key(KeyCode::Up, 2.0);
+        let all = setpoints_between(&sent, 0.0, f64::INFINITY);
+        let failed: Vec<_> = all
+            .iter()
+            .filter(|s| {
+                matches!(
+                    s,
+                    common::Sent::Setpoint {
+                        read_failed: true,
+                        ..
+                    }
+                )
+            })
+            .collect();
+        assert!(
+            failed.len() >= 20,
+            "{what}: {} periods failed",
+            failed.len()
+        );
+        for s in &failed {
+            assert!(s.rests(), "{what}: written while the link failed: {s:?}");
+        }
+        // The operator was jogging: the setpoints moved the carts before.
+        assert!(
+            setpoints_between(&sent, 1.0, 1.5)
+                .iter()
+                .any(|s| !s.rests()),
+            "{what}: nothing moved before the link failed"
+        );
+    }
+}
+
+/// An E-STOP disarms the robot (enable = 0 on every setpoint, every axis
+/// to rest) until the reset enables it again, once (a serial link arms the
+/// firmware on that change); a HOLD the same way.
+#[test]
+fn an_e_stop_or_a_hold_disarms_the_robot_until_its_end_arms_it_once() {
+    for (stop, end) in [(KeyCode::Esc, 'r'), (KeyCode::Char('h'), 'h')] {
+        let (mut app, sent) = tapped(Box::new(SimLink::new(&Config::default())));
+        app.run_to(0.2).key(KeyCode::Tab).key(KeyCode::Tab);
+        app.hold_key(KeyCode::Up, 1.0);
+        let stopped_at = app.now;
+        app.key(stop).wait(1.0);
+        let ended_at = app.now;
+        app.key(KeyCode::Char(end)).wait(0.5);
+        assert!(
+            setpoints_between(&sent, 0.0, stopped_at)
+                .iter()
+                .all(enabled)
+        );
+        // From the period after the key was taken in, to the end.
+        let during = setpoints_between(&sent, stopped_at + 0.011, ended_at);
+        assert!(during.len() > 150, "{stop:?}: {}", during.len());
+        for s in &during {
+            assert!(!enabled(s) && s.rests(), "{stop:?}: under the stop: {s:?}");
+        }
+        // One way back to enabled (the link arms the robot on it), at the
+        // operator's end of the stop.
+        let since = setpoints_between(&sent, stopped_at, f64::INFINITY);
+        let resumes: Vec<f64> = since
+            .windows(2)
+            .filter(|w| !enabled(&w[0]) && enabled(&w[1]))
+            .map(|w| w[1].at_s())
+            .collect();
+        assert_eq!(resumes.len(), 1, "{stop:?}: {resumes:?}");
+        assert!(resumes[0] >= ended_at, "{stop:?}: enabled under the stop");
+        let after = setpoints_between(&sent, ended_at + 0.011, f64::INFINITY);
+        assert!(!after.is_empty() && after.iter().all(enabled), "{stop:?}");
+    }
+}
+
+/// After an E-STOP reset nothing moves until the operator acts again: the
+/// follower a jog left on its way home stays where the stop left it.
+#[test]
+fn after_an_e_stop_reset_every_axis_rests_until_the_operator_acts() {
+    let (mut app, sent) = tapped(Box::new(SimLink::new(&Config::default())));
+    app.run_to(0.2)
+        .key(KeyCode::Tab)
+        .key(KeyCode::Tab)
+        .key(KeyCode::Tab);
+    app.hold_key(KeyCode::Up, 1.3);
+    app.key(KeyCode::Esc).wait(0.5);
+    let reset_at = app.now;
+    app.key(KeyCode::Char('r')).wait(1.0);
+    let quiet = setpoints_between(&sent, reset_at, app.now);
+    assert!(quiet.len() > 150);
+    for s in &quiet {
+        assert!(
+            s.rests(),
+            "moved after the reset with no operator action: {s:?}"
+        );
+    }
+    let acted_at = app.now;
+    app.hold_key(KeyCode::Up, 0.5);
+    assert!(
+        setpoints_between(&sent, acted_at, app.now)
+            .iter()
+            .any(|s| !s.rests()),
+        "the operator's jog did not move anything"
+    );
+}

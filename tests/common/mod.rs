@@ -158,3 +158,116 @@ impl Link for Wire {
         })
     }
 }
+
+/// What a console handed its link, as the robot would get it.
+#[derive(Clone, Debug)]
+pub enum Sent {
+    /// A setpoint written at `at_s`; `enabled` as the link would send it;
+    /// `read_failed`: the same period's read returned an error.
+    Setpoint {
+        at_s: f64,
+        setpoint: Setpoint,
+        enabled: bool,
+        read_failed: bool,
+    },
+    Arm {
+        at_s: f64,
+    },
+}
+
+impl Sent {
+    /// Every axis of both carts told velocity 0.
+    pub fn rests(&self) -> bool {
+        use roboevi::robot::{AxisCommand, CartId};
+        match self {
+            Sent::Setpoint { setpoint, .. } => CartId::ALL.iter().all(|&c| {
+                let a = setpoint.carts[c].axes;
+                a.trans == AxisCommand::Velocity(0.0) && a.rot == AxisCommand::Velocity(0.0)
+            }),
+            Sent::Arm { .. } => true,
+        }
+    }
+
+    pub fn at_s(&self) -> f64 {
+        match self {
+            Sent::Setpoint { at_s, .. } | Sent::Arm { at_s } => *at_s,
+        }
+    }
+}
+
+/// A link that records what reaches it, for tests that watch the robot's
+/// side rather than the screen; everything is passed on to `inner`.
+pub struct Tap {
+    pub inner: Box<dyn Link>,
+    pub sent: std::sync::Arc<std::sync::Mutex<Vec<Sent>>>,
+    enabled: bool,
+    read_failed: bool,
+}
+
+impl Tap {
+    pub fn new(inner: Box<dyn Link>) -> (Tap, std::sync::Arc<std::sync::Mutex<Vec<Sent>>>) {
+        let sent = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        (
+            Tap {
+                inner,
+                sent: sent.clone(),
+                enabled: true,
+                read_failed: false,
+            },
+            sent,
+        )
+    }
+}
+
+impl Link for Tap {
+    fn name(&self) -> String {
+        self.inner.name()
+    }
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, LinkError> {
+        let r = self.inner.read(now_s);
+        self.read_failed = r.is_err();
+        r
+    }
+    fn write(&mut self, setpoint: &Setpoint, now_s: f64) -> Result<(), LinkError> {
+        self.sent.lock().unwrap().push(Sent::Setpoint {
+            at_s: now_s,
+            setpoint: *setpoint,
+            enabled: self.enabled,
+            read_failed: self.read_failed,
+        });
+        self.inner.write(setpoint, now_s)
+    }
+    fn instrument_truth(&self) -> Option<roboevi::robot::PerAxis<f64>> {
+        self.inner.instrument_truth()
+    }
+    fn latency_s(&self) -> f64 {
+        self.inner.latency_s()
+    }
+    fn setpoint_ttl_s(&self) -> f64 {
+        self.inner.setpoint_ttl_s()
+    }
+    fn arm(&mut self) {
+        let at_s = self.sent.lock().unwrap().last().map_or(0.0, Sent::at_s);
+        self.sent.lock().unwrap().push(Sent::Arm { at_s });
+        self.inner.arm()
+    }
+    fn reference(&mut self, cart: roboevi::robot::CartId) {
+        self.inner.reference(cart)
+    }
+    fn set_exchange(&mut self, free: bool) {
+        self.inner.set_exchange(free)
+    }
+    fn set_enabled(&mut self, enabled: bool) {
+        self.enabled = enabled;
+        self.inner.set_enabled(enabled)
+    }
+    fn take_faults(&mut self) -> Vec<String> {
+        self.inner.take_faults()
+    }
+    fn simulator(&self) -> Option<&roboevi::sim::SimRobot> {
+        self.inner.simulator()
+    }
+    fn health(&self, now_s: f64) -> Option<LinkHealth> {
+        self.inner.health(now_s)
+    }
+}
