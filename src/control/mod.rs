@@ -53,9 +53,24 @@ pub struct ControlLoop {
     /// press it started, and (exact jogs) the time the drive's shortfalls
     /// have cost it.
     jog_start: PerAxis<(f64, f64, f64)>,
+    /// Per axis, during an exact jog: the command and the leader's told
+    /// velocity each through the acceleration limit, as the instrument
+    /// follows them (see `count_exact_loss`).
+    exact_ramps: PerAxis<(f64, f64)>,
 }
 
 const WORST_WINDOW_S: f64 = 5.0;
+
+/// An axis at `v0` told `target` for `dt`, at the acceleration limit `a`:
+/// it moves towards the target at `a` until there, then holds it. Its mean
+/// velocity over `dt`, and its velocity at the end.
+fn follow(v0: f64, target: f64, a: f64, dt: f64) -> (f64, f64) {
+    let dv = target - v0;
+    let ramp_s = (dv.abs() / a).min(dt);
+    let end = v0 + dv.signum() * a * ramp_s;
+    let mean = (0.5 * (v0 + end) * ramp_s + end * (dt - ramp_s)) / dt;
+    (mean, end)
+}
 
 /// Room for the steps of `window_s` at `period_s` and a margin (a loop
 /// running up to twice as fast as configured), so that the windows never
@@ -97,6 +112,7 @@ impl ControlLoop {
             profiles: config.instruments.clone(),
             ideal: PerAxis::default(),
             jog_start: PerAxis::new((f64::NAN, 0.0, 0.0), (f64::NAN, 0.0, 0.0)),
+            exact_ramps: PerAxis::new((0.0, 0.0), (0.0, 0.0)),
         }
     }
 
@@ -118,6 +134,7 @@ impl ControlLoop {
                 *seen = j.since_s;
                 *delay = (now_s - j.since_s).clamp(0.0, self.period_s);
                 *lost = 0.0;
+                self.exact_ramps[axis] = (0.0, 0.0);
             }
             ideal.jog[axis].until_s += *delay;
             drive.jog[axis].until_s += *delay + if j.exact { *lost } else { 0.0 };
@@ -154,6 +171,7 @@ impl ControlLoop {
             profiles: self.profiles.clone(),
             ideal: self.ideal,
             jog_start: self.jog_start,
+            exact_ramps: self.exact_ramps,
         })
     }
 
@@ -365,6 +383,39 @@ impl ControlLoop {
         }
     }
 
+    /// Time an exact jog lost to the drive slowing it: its deadline moves
+    /// by as much. The loss is what the instrument covers less than it
+    /// would have: the command and the leader's told velocity each through
+    /// the acceleration limit (as the carts follow them), the difference
+    /// integrated. Counting the told velocity alone misses the leader's
+    /// ramp back up after a slowed handover (told the command at once, it
+    /// takes v/a to get there), and counting the measured velocity would
+    /// count the start's ramp, which the stop at the end gives back.
+    fn count_exact_loss(
+        &mut self,
+        now_s: f64,
+        command: &OperatorCommand,
+        out: &DriveOutput,
+        accel: PerAxis<f64>,
+    ) {
+        for axis in Axis::ALL {
+            let j = command.jog[axis];
+            let v = j.velocity.abs();
+            if !j.exact || v <= 0.0 || now_s >= j.until_s {
+                continue;
+            }
+            let c = out.commanded[axis];
+            let told = crate::drive::commanded_velocity(out.setpoint.carts[out.leader].axes[axis])
+                .unwrap_or(0.0);
+            let (c_ramp, told_ramp) = &mut self.exact_ramps[axis];
+            let (c_mean, c_end) = follow(*c_ramp, c, accel[axis], self.period_s);
+            let (told_mean, told_end) = follow(*told_ramp, told, accel[axis], self.period_s);
+            (*c_ramp, *told_ramp) = (c_end, told_end);
+            let lost_mm = (c_mean.abs() - told_mean.abs()).max(0.0) * self.period_s;
+            self.jog_start[axis].2 += lost_mm / v;
+        }
+    }
+
     /// The command as an intent, the drive's step on it, the setpoint
     /// written; the ideal advanced by what the operator asked.
     fn drive_and_write(
@@ -397,15 +448,7 @@ impl ControlLoop {
         if let Some(c) = out.reference_request {
             self.link.reference(c);
         }
-        // Time an exact jog lost to the drive slowing it: its deadline
-        // moves by as much.
-        for axis in Axis::ALL {
-            let j = command.jog[axis];
-            let v = j.velocity.abs();
-            if j.exact && v > 0.0 && now_s < j.until_s && out.shortfall[axis] > 0.0 {
-                self.jog_start[axis].2 += out.shortfall[axis] / v * self.period_s;
-            }
-        }
+        self.count_exact_loss(now_s, command, &out, accel);
         // A write that fails shows up as a link error on the next read.
         let _ = self.link.write(&out.setpoint, now_s);
         if !halt {

@@ -262,3 +262,45 @@ fn odometry_keeps_a_handover_inside_one_period() {
         "estimate moved {moved:?} mm"
     );
 }
+
+/// An exact step keeps its distance where the drive slows the instrument
+/// (the paper's algorithm at every handover, asked for more than it
+/// keeps up with): the
+/// time the slowing cost is added to the step, so it still covers exactly
+/// what was asked.
+#[test]
+fn an_exact_step_covers_its_distance_where_the_drive_slows_it() {
+    for v in [22.0, 30.0] {
+        let mut config = Config::default();
+        config.drive.strategy = crate::config::StrategyName::Paper;
+        // Faster than the paper's algorithm keeps up with.
+        config.translation.velocity_limit_mm_s = v;
+        for p in &mut config.instruments {
+            p.velocity_limit_mm_s = v;
+        }
+        let mut c = ControlLoop::new(&config, Box::new(SimLink::new(&config)));
+        // 20 mm, through several handovers, each slowed.
+        let cmd = jog(v, 20.0 / v, 0.0);
+        let mut t = 0.0;
+        let mut last = None;
+        let mut slowed = 0.0;
+        while t < 4.0 {
+            let mut cmd = cmd;
+            cmd.issued_s = t;
+            let r = c.tick(t, &cmd);
+            slowed += r.drive.map_or(0.0, |d| d.shortfall.trans) * 0.005;
+            last = Some(r);
+            t += 0.005;
+        }
+        let r = last.unwrap();
+        assert!(
+            slowed > 0.5,
+            "{v} mm/s: the drive never slowed the step ({slowed} mm)"
+        );
+        assert!(
+            (r.instrument.trans - 20.0).abs() < 1e-6,
+            "{v} mm/s: {} mm of 20 (the drive's told velocity fell {slowed:.3} mm short)",
+            r.instrument.trans
+        );
+    }
+}
