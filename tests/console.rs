@@ -955,8 +955,8 @@ mod exchange_and_assists {
         // The catheter has its own depth; the guidewire keeps its own.
         assert_eq!(app.depth(), 0.0);
         snapshot_both(&mut app, "exchange_done");
-        // Enter alone: the catheter's tip is at the grippers.
-        app.key(KeyCode::Enter);
+        // 0: the catheter's tip is at the grippers.
+        app.key(KeyCode::Char('0')).key(KeyCode::Enter);
         app.hold_key(KeyCode::Up, 0.4);
         assert!(app.depth() > 1.0);
         app.run_to(app.now + 0.5)
@@ -1298,13 +1298,19 @@ fn the_readme_walkthrough() {
     });
     app.key(KeyCode::Char('2')).key(KeyCode::Enter);
     app.run_until(1.0, |m| m.exchange.is_none());
-    // The console asks where the catheter is; Enter alone: its tip at the
-    // grippers.
+    // The console asks where the catheter is. Enter alone states nothing
+    // (no length is assumed); 0: its tip at the grippers.
     assert_eq!(
         app.model.pending,
         Some(roboevi::console::model::Pending::InsertedLength)
     );
     app.key(KeyCode::Enter);
+    assert_eq!(
+        app.model.pending,
+        Some(roboevi::console::model::Pending::InsertedLength)
+    );
+    app.key(KeyCode::Char('0')).key(KeyCode::Enter);
+    assert_eq!(app.model.pending, None);
     app.run_to(app.now + 0.05);
     // The catheter starts where it was loaded, its tip at the grippers: it
     // cannot retract from there. Insert it a little, then mark.

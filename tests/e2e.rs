@@ -161,7 +161,7 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let mut fw = FirmwareSim::start(&[]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     assert!(c.screen().contains(&fw.path));
     c.send(b"\t\t");
@@ -199,7 +199,7 @@ fn over_serial_the_console_drives_the_firmware_and_holds_when_it_vanishes() {
 fn an_exchange_over_serial_opens_both_grippers_with_the_firmwares_consent() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&[]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.send(b"x");
     c.wait_for("Enter", Duration::from_secs(5));
@@ -236,7 +236,7 @@ fn an_exchange_over_serial_opens_both_grippers_with_the_firmwares_consent() {
 fn a_robot_that_boots_unreferenced_moves_only_after_the_operator_references_it() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start_as_booted(&[]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for("NOT REFERENCED", Duration::from_secs(20));
     c.send(b"w");
     c.wait_for(
@@ -268,7 +268,7 @@ fn a_robot_that_boots_unreferenced_moves_only_after_the_operator_references_it()
 fn referencing_stopped_by_an_e_stop_starts_again_after_the_reset() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start_as_booted(&[]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for("NOT REFERENCED", Duration::from_secs(20));
     c.send(b"e");
     c.wait_for("Reference the carts?", Duration::from_secs(5));
@@ -332,7 +332,7 @@ fn grips(screen: &str) -> Vec<&str> {
 fn a_stalled_firmware_trips_its_watchdog_and_the_console_holds_with_grips_kept() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--stall-after-s", "8"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
 
     c.wait_for_mode("READY", Duration::from_secs(20));
     // At rest the follower, once home, is held clamped as well.
@@ -360,7 +360,7 @@ fn a_stalled_firmware_trips_its_watchdog_and_the_console_holds_with_grips_kept()
 fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--reboot-after-s", "8"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     let screen = c.wait_for("boot id", Duration::from_secs(10));
     assert!(screen.contains("firmware restarted"), "{screen}");
@@ -382,7 +382,7 @@ fn a_firmware_restart_is_a_fault_until_the_operator_re_arms() {
 fn a_lost_air_supply_holds_until_it_is_back_and_the_operator_re_arms() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--air-loss-after-s", "8", "--air-restore-after-s", "14"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     let screen = c.wait_for("air supply lost", Duration::from_secs(10));
     assert_eq!(c.mode(), "HOLD", "{screen}");
@@ -416,7 +416,7 @@ fn telemetry_older_than_100_ms_holds_and_younger_does_not() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     for (delay_ms, holds) in [("60", false), ("150", true)] {
         let fw = FirmwareSim::start(&["--delay-ms", delay_ms]);
-        let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+        let mut c = Console::start_on_robot(&fw.path);
         if holds {
             c.wait_for_mode("HOLD", Duration::from_secs(20));
             let screen = c.screen();
@@ -447,7 +447,7 @@ fn telemetry_older_than_100_ms_holds_and_younger_does_not() {
 fn corrupted_and_delayed_telemetry_is_counted_and_motion_goes_on() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--corrupt-every", "25", "--delay-ms", "15"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.hold_key(b"w", Duration::from_millis(1500));
     c.pump(Duration::from_millis(400));
@@ -482,7 +482,7 @@ fn a_firmware_speaking_another_protocol_version_is_refused() {
 fn an_e_stop_over_serial_disarms_the_firmware_and_its_reset_arms_it() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&[]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.hold_key(b"w", Duration::from_millis(600));
     c.pump(Duration::from_millis(300));
@@ -525,7 +525,7 @@ fn an_e_stop_over_serial_disarms_the_firmware_and_its_reset_arms_it() {
 fn the_firmware_cycle_is_told_in_the_handshake_and_used() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let fw = FirmwareSim::start(&["--cycle-ms", "2"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.pump(Duration::from_millis(1500));
     let screen = c.screen();
@@ -535,7 +535,7 @@ fn the_firmware_cycle_is_told_in_the_handshake_and_used() {
     c.wait_for("roboevi exited", Duration::from_secs(10));
     drop(fw);
     let fw = FirmwareSim::start(&["--cycle-ms", "10"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.pump(Duration::from_millis(1500));
     let screen = c.screen();
@@ -989,7 +989,7 @@ fn telemetry_that_cannot_be_true_holds_the_robot_and_says_why() {
         ),
     ] {
         let fw = FirmwareSim::start(&["--lie", lie, "--lie-after-s", "2"]);
-        let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+        let mut c = Console::start_on_robot(&fw.path);
         c.wait_for_mode("READY", Duration::from_secs(20));
         c.send(b"\t\t");
         c.hold_key(b"w", Duration::from_secs(3));
@@ -1031,7 +1031,7 @@ fn faults_over_serial_are_the_faults_the_robot_suffers() {
     // can keep the carts off their ends. The console sees it from telemetry
     // alone, as the firmware simulator's own robot does.
     let fw = FirmwareSim::start(&["--weak-acceleration", "0.05"]);
-    let mut c = Console::start(&format!("--key-release repeat --port {}", fw.path));
+    let mut c = Console::start_on_robot(&fw.path);
     c.wait_for_mode("READY", Duration::from_secs(20));
     c.send(b"\t\t");
     c.wait_for("P3 100%", Duration::from_secs(5));

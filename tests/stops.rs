@@ -795,6 +795,10 @@ fn loading_asks_where_the_instrument_is_and_its_length_stops_count_from_there() 
     app.key(KeyCode::Enter);
     assert!(app.logged("must be a number of mm from 0 to 950"));
     assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    // Nothing typed states nothing: no length is assumed.
+    app.key(KeyCode::Enter);
+    assert!(app.logged("inserted length: type it in mm"));
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
     // A stop stops and keeps the question.
     app.key(KeyCode::Char(' '));
     assert_eq!(app.model.pending, Some(Pending::InsertedLength));
@@ -1043,4 +1047,57 @@ fn after_an_e_stop_reset_every_axis_rests_until_the_operator_acts() {
             .any(|s| !s.rests()),
         "the operator's jog did not move anything"
     );
+}
+
+/// A console started on a real robot (one that may hold an instrument
+/// already inserted) asks how far, and nothing reaches the robot but rest
+/// until the operator types it; the depth then counts from there.
+#[test]
+fn a_console_started_on_a_robot_asks_the_inserted_length_before_any_motion() {
+    use roboevi::console::model::Pending;
+    let config = Config::default();
+    let (tap, sent) = common::Tap::new(Box::new(Wire::serial(SimLink::new(&config))));
+    let mut app = App::with_link(config, Box::new(tap));
+    app.model.ask_inserted_length_at_start();
+    assert_eq!(app.model.pending, Some(Pending::InsertedLength));
+    app.run_to(0.2).hold_key(KeyCode::Up, 1.0);
+    assert!(app.logged("state how far the instrument is inserted first"));
+    // Nothing that holds the instrument moves (a released cart may still
+    // go where the drive keeps it).
+    let asked = setpoints_between(&sent, 0.0, app.now);
+    assert!(asked.len() > 150);
+    let still = roboevi::robot::PerAxis::new(
+        roboevi::robot::AxisCommand::Velocity(0.0),
+        roboevi::robot::AxisCommand::Velocity(0.0),
+    );
+    for s in &asked {
+        let common::Sent::Setpoint { setpoint, .. } = s else {
+            continue;
+        };
+        for c in roboevi::robot::CartId::ALL {
+            let cart = setpoint.carts[c];
+            if cart.grip == roboevi::robot::GripCommand::Clamp {
+                assert_eq!(
+                    cart.axes, still,
+                    "a clamped cart moved before the length was stated: {s:?}"
+                );
+            }
+        }
+    }
+    assert_eq!(app.depth(), 0.0);
+    for c in "940".chars() {
+        app.key(KeyCode::Char(c));
+    }
+    app.key(KeyCode::Enter).wait(0.05);
+    assert_eq!(app.model.pending, None);
+    assert!(app.logged("inserted 940.0 mm past the grippers"));
+    assert!((app.depth() - 940.0).abs() < 1e-9, "{}", app.depth());
+    let stated_at = app.now;
+    app.hold_key(KeyCode::Up, 0.5);
+    assert!(
+        setpoints_between(&sent, stated_at, app.now)
+            .iter()
+            .any(|s| !s.rests())
+    );
+    assert!(app.depth() > 940.0);
 }

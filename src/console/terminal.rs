@@ -502,6 +502,9 @@ pub fn run_console(
     };
     // The bedside console's control loop in this process, or a robot
     // node's behind the same seam.
+    // A real robot in this process may hold an instrument whose depth
+    // nobody told this console (a node keeps its own).
+    let serial = matches!(choice, LinkChoice::Serial { .. });
     let control: Box<dyn ControlSeam> = match (control, choice) {
         (Some(control), _) => {
             Box::new(ControlThread::spawn(control, clock, latch.clone(), deliver))
@@ -542,6 +545,9 @@ pub fn run_console(
     }
     spawn_input_thread(tx, keymap.clone(), latch.clone(), clock);
     let mut model = Model::new(config, keymap, mode, Theme::from_env(), link_name);
+    if serial {
+        model.ask_inserted_length_at_start();
+    }
     if let Ok((cols, rows)) = terminal::size() {
         model.update(Msg::Input(Input::Size { cols, rows }), clock.now_s());
     }

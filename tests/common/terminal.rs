@@ -67,6 +67,16 @@ impl Console {
         c
     }
 
+    /// The console on the robot at `port` (`--key-release repeat`), the
+    /// inserted length it asks at start stated as 0 (the firmware
+    /// simulator's instrument starts with its tip at the grippers).
+    pub fn start_on_robot(port: &str) -> Console {
+        let mut c = Console::start(&format!("--key-release repeat --port {port}"));
+        c.wait_for("past the grippers?", Duration::from_secs(20));
+        c.send(b"0\r");
+        c
+    }
+
     /// The binary itself on the terminal, so that it can be killed.
     pub fn start_direct(args: &[&str]) -> Console {
         let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_roboevi"));

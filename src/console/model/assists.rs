@@ -146,11 +146,17 @@ impl Model {
             }
             _ if action == Some(Action::Confirm) => {
                 let typed = self.length_typed.trim();
-                let value = if typed.is_empty() {
-                    Some(0.0)
-                } else {
-                    typed.parse::<f64>().ok().filter(|v| v.is_finite())
-                };
+                if typed.is_empty() {
+                    // No default: a length assumed is a length stop moved.
+                    self.log(
+                        now_s,
+                        Severity::Warning,
+                        "inserted length: type it in mm (0 if the tip is at the grippers), then confirm"
+                            .into(),
+                    );
+                    return;
+                }
+                let value = typed.parse::<f64>().ok().filter(|v| v.is_finite());
                 let max = self.profile().max_travel_mm().unwrap_or(f64::INFINITY);
                 match value {
                     Some(v) if (0.0..=max).contains(&v) => {

@@ -310,6 +310,24 @@ impl Model {
         m
     }
 
+    /// A console started on a robot that may hold an instrument already (a
+    /// real one: the console may have been restarted mid-procedure) does
+    /// not assume the tip is at the grippers: where the instrument has
+    /// length stops, it asks, and nothing moves until the operator types
+    /// the length (0 included).
+    pub fn ask_inserted_length_at_start(&mut self) {
+        if self.profile().max_travel_mm().is_some() {
+            self.length_typed.clear();
+            self.pending = Some(Pending::InsertedLength);
+            let name = self.profile().name.clone();
+            self.log(
+                0.0,
+                Severity::Warning,
+                format!("{name}: how far is it inserted past the grippers? Type mm, then confirm"),
+            );
+        }
+    }
+
     pub fn mode(&self) -> Mode {
         if self.stops.estop {
             Mode::EStop

@@ -305,7 +305,7 @@ impl Model {
                 )
             }
             Pending::InsertedLength => format!(
-                "{}: inserted {}_ mm past the grippers? {} confirms (alone: 0)",
+                "{}: inserted {}_ mm past the grippers? (0: tip there) {}",
                 self.profile().name,
                 self.length_typed,
                 self.keymap.label(Action::Confirm)
