@@ -355,3 +355,84 @@ fn a_robot_without_an_air_sensor_says_so_where_its_link_is_named() {
         link.firmware
     );
 }
+
+/// Jogs at `v` mm/s for `distance` mm over the firmware core behind a wire
+/// of `wire_ms` each way: (travel, the simulated robot's faults, every
+/// link error the console saw, the refusals among them).
+fn jog_over_a_slow_link(
+    cycle_ms: u16,
+    wire_ms: f64,
+    v: f64,
+    distance: f64,
+) -> (f64, Vec<String>, Vec<String>) {
+    use roboevi::control::{AxisJog, OperatorCommand};
+    let config = Config::default();
+    let mut fw = FirmwareSim::new(&config, 1);
+    fw.cycle_ms = cycle_ms;
+    let wire = InProcess::new(fw, wire_ms / 1000.0, 0.0);
+    let link = SerialLink::in_process(wire, &config).unwrap();
+    let mut control = roboevi::control::ControlLoop::new(&config, Box::new(link));
+    let period = config.control_period_s();
+    let (start, end) = (0.5, 0.5 + distance / v);
+    let mut errors = Vec::new();
+    let mut first = None;
+    let mut last = 0.0;
+    let mut t = 0.0;
+    while t < end + 1.0 {
+        let mut command = OperatorCommand::halt(t);
+        command.halt = false;
+        command.inserted = (1, 1.0);
+        if t >= start {
+            command.jog.trans = AxisJog {
+                velocity: v,
+                since_s: start,
+                until_s: end,
+                exact: false,
+            };
+        }
+        let r = control.tick(t, &command);
+        if let Some(e) = &r.link_error {
+            errors.push(format!("{:.3} s: {e}", t));
+        }
+        if t >= start {
+            first.get_or_insert(r.instrument.trans);
+            last = r.instrument.trans;
+        }
+        t += period;
+    }
+    let faults = control
+        .link()
+        .simulator()
+        .map(|s| {
+            s.faults()
+                .iter()
+                .map(|f| format!("{:?} {:.2}", f.kind, f.magnitude))
+                .collect()
+        })
+        .unwrap_or_default();
+    (last - first.unwrap_or(0.0), faults, errors)
+}
+
+/// The drive plans with the link delay it measures: over the firmware
+/// core with a wire of 0.5 to 25 ms each way, at a 5 and a 10 ms cycle, at
+/// the instrument's limit and below, no fault and no refusal ever (a drive
+/// planning for a fixed 10 ms drove carts into the hard ends at 3-7 mm/s
+/// and clamped at a 4-7 mm/s mismatch); a slower link costs speed instead.
+#[test]
+fn a_link_slower_than_planned_costs_speed_never_a_fault() {
+    let mut report = Vec::new();
+    let mut wrong = false;
+    for cycle_ms in [5u16, 10] {
+        for wire_ms in [0.5, 6.0, 10.0, 20.0, 25.0] {
+            for v in [10.0, 19.0] {
+                let (travel, faults, errors) = jog_over_a_slow_link(cycle_ms, wire_ms, v, 60.0);
+                wrong |= !faults.is_empty() || !errors.is_empty() || travel < 30.0;
+                report.push(format!(
+                    "cycle {cycle_ms} ms, wire {wire_ms} ms each way, {v} mm/s: travel {travel:.2} mm, faults {faults:?}, link errors {errors:?}"
+                ));
+            }
+        }
+    }
+    assert!(!wrong, "{}", report.join("\n"));
+    println!("{}", report.join("\n"));
+}

@@ -229,6 +229,9 @@ impl ControlLoop {
         self.take_in_instrument(&command);
         self.tell_link(&command);
         let (telemetry, link_error) = self.read_telemetry(now_s);
+        // The delay the drive plans with is the link's as it is measured
+        // now (a serial link's high round trip), never only the stated one.
+        self.drive.set_latency(self.link.latency_s());
         // The ideal as of now, the telemetry's time: what the operator's
         // command has covered up to the period this tick begins.
         let ideal_now = self.ideal;

@@ -62,6 +62,12 @@ pub struct SerialLink {
     sent: VecDeque<(u32, f64)>,
     /// Round trips over the last second: (arrival, rtt).
     rtts: VecDeque<(f64, f64)>,
+    /// The round trips of the window, sorted in place to find a high one
+    /// (room for all of them, so that finding it never allocates).
+    rtt_scratch: Vec<f64>,
+    /// The delay the drive plans with: the stated minimum, or the high
+    /// round trip the window measured, whichever is longer.
+    planned_latency_s: f64,
     last_applied: u32,
     /// Per cart, the grip state last reported and since when (console time).
     grips: [(GripState, f64); 2],
@@ -377,6 +383,8 @@ impl SerialLink {
             boot_id: 0,
             sent: VecDeque::with_capacity(WINDOW_ROOM),
             rtts: VecDeque::with_capacity(WINDOW_ROOM),
+            rtt_scratch: Vec::with_capacity(WINDOW_ROOM),
+            planned_latency_s: LATENCY_S,
             last_applied: 0,
             grips: [(GripState::Released, 0.0); 2],
             monitor: super::monitor::TelemetryMonitor::new(config),
@@ -561,6 +569,22 @@ impl SerialLink {
 }
 
 impl SerialLink {
+    /// The 95th percentile of the last second's round trips (setpoint
+    /// written to the telemetry that shows it applied), 0 with none: what
+    /// a setpoint takes to act and its effect to be seen, as this link
+    /// and this host really are, with room for their jitter.
+    fn high_round_trip_s(&mut self) -> f64 {
+        self.rtt_scratch.clear();
+        self.rtt_scratch.extend(self.rtts.iter().map(|&(_, r)| r));
+        let n = self.rtt_scratch.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let k = ((n - 1) as f64 * 0.95).round() as usize;
+        let (_, high, _) = self.rtt_scratch.select_nth_unstable_by(k, f64::total_cmp);
+        *high
+    }
+
     /// The round trips of the last second: (arrival time, seconds).
     pub fn round_trips(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
         self.rtts.iter().copied()
@@ -620,7 +644,8 @@ impl Link for SerialLink {
         // disarmed state there is not believed, for at most the telemetry
         // timeout. From the first frame that shows the arm taken, and after
         // that deadline (an arm lost on the line), the state is believed.
-        let arm_taken = |applied: u32| applied >= self.arm_seq;
+        let arm_seq = self.arm_seq;
+        let arm_taken = |applied: u32| applied >= arm_seq;
         let Some((
             Message::Telemetry {
                 carts,
@@ -658,6 +683,7 @@ impl Link for SerialLink {
         while self.rtts.front().is_some_and(|&(t, _)| t < now_s - 1.0) {
             self.rtts.pop_front();
         }
+        self.planned_latency_s = self.latency_s.max(self.high_round_trip_s());
         // Frames that arrive steadily but late are as old as their round
         // trip says, however fresh their arrival.
         if let Some(&(_, rtt)) = self.rtts.back()
@@ -792,7 +818,7 @@ impl Link for SerialLink {
     }
 
     fn latency_s(&self) -> f64 {
-        self.latency_s
+        self.planned_latency_s
     }
 
     fn set_enabled(&mut self, enabled: bool) {
