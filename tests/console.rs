@@ -1395,6 +1395,7 @@ fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
         bad_frames_out: 1,
         out_of_order: 5,
         age_ms: 4.0,
+        slow_link_planned_ms: None,
     }));
     let link = WiredSim {
         inner: SimLink::new(&config),
@@ -1441,6 +1442,15 @@ fn a_serial_link_shows_its_health_and_an_old_telemetry_age_as_an_alarm() {
         Some(Color::Red),
         "old telemetry is an alarm"
     );
+    assert!(!text(buf).contains("SLOW LINK"));
+    // Round trips longer than the link's stated delay: the drive plans for
+    // them and slows; the screen says so.
+    health.lock().unwrap().slow_link_planned_ms = Some(52.4);
+    app.run_to(0.4);
+    let t = app.render(140, 30);
+    let buf = t.backend().buffer();
+    let (x, y) = find(buf, "SLOW LINK: planned for 52 ms").expect("the slow link shown");
+    assert_eq!(buf[(x, y)].style().bg, Some(Color::Red));
 }
 
 /// A navigation trial: the target prompt, then the trial on the status bar

@@ -356,43 +356,45 @@ fn a_robot_without_an_air_sensor_says_so_where_its_link_is_named() {
     );
 }
 
-/// Jogs at `v` mm/s for `distance` mm over the firmware core behind a wire
-/// of `wire_ms` each way: (travel, the simulated robot's faults, every
-/// link error the console saw, the refusals among them).
-fn jog_over_a_slow_link(
+/// Jogs at (`v_mm_s`, `w_deg_s`) for `duration_s` over the firmware core
+/// behind `wire` (its cycle `cycle_ms`): (translation travelled, the
+/// simulated robot's faults, every link error the console saw).
+fn jog_over(
+    wire: impl FnOnce(FirmwareSim) -> InProcess,
     cycle_ms: u16,
-    wire_ms: f64,
-    v: f64,
-    distance: f64,
+    v_mm_s: f64,
+    w_deg_s: f64,
+    duration_s: f64,
 ) -> (f64, Vec<String>, Vec<String>) {
     use roboevi::control::{AxisJog, OperatorCommand};
     let config = Config::default();
     let mut fw = FirmwareSim::new(&config, 1);
     fw.cycle_ms = cycle_ms;
-    let wire = InProcess::new(fw, wire_ms / 1000.0, 0.0);
-    let link = SerialLink::in_process(wire, &config).unwrap();
+    let link = SerialLink::in_process(wire(fw), &config).unwrap();
     let mut control = roboevi::control::ControlLoop::new(&config, Box::new(link));
     let period = config.control_period_s();
-    let (start, end) = (0.5, 0.5 + distance / v);
+    let (start, end) = (0.5, 0.5 + duration_s);
     let mut errors = Vec::new();
     let mut first = None;
     let mut last = 0.0;
     let mut t = 0.0;
+    let jog = |velocity| AxisJog {
+        velocity,
+        since_s: start,
+        until_s: end,
+        exact: false,
+    };
     while t < end + 1.0 {
         let mut command = OperatorCommand::halt(t);
         command.halt = false;
         command.inserted = (1, 1.0);
         if t >= start {
-            command.jog.trans = AxisJog {
-                velocity: v,
-                since_s: start,
-                until_s: end,
-                exact: false,
-            };
+            command.jog.trans = jog(v_mm_s);
+            command.jog.rot = jog(w_deg_s);
         }
         let r = control.tick(t, &command);
         if let Some(e) = &r.link_error {
-            errors.push(format!("{:.3} s: {e}", t));
+            errors.push(format!("{t:.3} s: {e}"));
         }
         if t >= start {
             first.get_or_insert(r.instrument.trans);
@@ -411,6 +413,72 @@ fn jog_over_a_slow_link(
         })
         .unwrap_or_default();
     (last - first.unwrap_or(0.0), faults, errors)
+}
+
+fn jog_over_a_slow_link(
+    cycle_ms: u16,
+    wire_ms: f64,
+    v: f64,
+    distance: f64,
+) -> (f64, Vec<String>, Vec<String>) {
+    jog_over(
+        |fw| InProcess::new(fw, wire_ms / 1000.0, 0.0),
+        cycle_ms,
+        v,
+        0.0,
+        distance / v,
+    )
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 48, ..Default::default() })]
+
+    /// Any link delay up to 35 ms each way, with up to 5 ms of jitter
+    /// both ways, changing once during the run, at any firmware cycle,
+    /// at every speed preset on both axes at once: no fault and no
+    /// refusal; the drive plans with what it measures.
+    #[test]
+    fn no_link_delay_up_to_35_ms_each_way_makes_a_fault_or_a_refusal(
+        cycle_ms in proptest::sample::select(vec![1u16, 2, 5, 10]),
+        wire_ms in 0.0..35.0f64,
+        then_ms in 0.0..35.0f64,
+        change_s in 0.5..3.0f64,
+        jitter_ms in 0.0..5.0f64,
+        preset in proptest::sample::select(vec![0.25, 0.5, 0.75, 1.0]),
+        rotate in proptest::bool::ANY,
+        seed in 0u64..1000,
+    ) {
+        let (v, w) = (19.0 * preset, if rotate { 52.0 * preset } else { 0.0 });
+        let (travel, faults, errors) = jog_over(
+            |fw| {
+                InProcess::new(fw, wire_ms / 1000.0, 0.0)
+                    .with_jitter(jitter_ms / 1000.0, seed)
+                    .with_wire_changes(&[(change_s, then_ms / 1000.0)])
+            },
+            cycle_ms,
+            v,
+            w,
+            3.0,
+        );
+        proptest::prop_assert!(faults.is_empty(), "faults {faults:?}");
+        proptest::prop_assert!(errors.is_empty(), "link errors {errors:?}");
+        // It drives: slower at worst, never to a stop.
+        proptest::prop_assert!(travel > 0.5 * v * 3.0, "travel {travel:.2} mm at {v} mm/s for 3 s");
+    }
+}
+
+/// A link too slow to drive at all (its round trips above 100 ms) holds
+/// with the reason before anything faults.
+#[test]
+fn a_link_too_slow_to_drive_holds_naming_its_round_trip() {
+    let (_, faults, errors) = jog_over(|fw| InProcess::new(fw, 0.06, 0.0), 5, 19.0, 0.0, 2.0);
+    assert!(faults.is_empty(), "{faults:?}");
+    assert!(
+        errors
+            .iter()
+            .any(|e| e.contains("round trip") || e.contains("late")),
+        "{errors:?}"
+    );
 }
 
 /// The drive plans with the link delay it measures: over the firmware

@@ -259,6 +259,14 @@ fn link_health_line(m: &Model, h: &crate::link::LinkHealth, area: Rect, buf: &mu
             if errors > 0 { t.leader() } else { Style::new() },
         ),
     ];
+    let mut spans = spans;
+    if let Some(planned) = h.slow_link_planned_ms {
+        // The drive slows for it: say why the instrument is slower.
+        spans.push(Span::styled(
+            format!(" SLOW LINK: planned for {planned:.0} ms "),
+            t.alarm(),
+        ));
+    }
     Paragraph::new(Line::from(spans)).render(area, buf);
 }
 

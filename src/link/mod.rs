@@ -145,4 +145,10 @@ pub struct LinkHealth {
     pub out_of_order: u64,
     /// Age of the last valid telemetry.
     pub age_ms: f64,
+    /// The delay the drive plans with, where the measured round trips made
+    /// it longer than the link's stated minimum (the drive then slows the
+    /// instrument as that delay needs). Recordings from before it read as
+    /// none.
+    #[serde(default)]
+    pub slow_link_planned_ms: Option<f64>,
 }

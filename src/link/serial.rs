@@ -80,8 +80,8 @@ pub struct SerialLink {
     exchange: bool,
     /// The firmware's count of refused setpoints when first seen.
     refused_seen: Option<u16>,
-    /// The delay the drive plans for, from the firmware's cycle.
-    latency_s: f64,
+    /// The least delay the drive plans for, from the firmware's cycle.
+    stated_latency_s: f64,
     /// The instrument's speed limits (mm/s, deg/s), told to the firmware
     /// at every arm: it refuses to move an engaged cart faster.
     instrument_limits: [f32; 2],
@@ -391,7 +391,7 @@ impl SerialLink {
             ttl_ms: (super::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16,
             exchange: false,
             refused_seen: None,
-            latency_s: LATENCY_S,
+            stated_latency_s: LATENCY_S,
             instrument_limits: instrument_limits(config),
             references: [crate::protocol::reference::UNREFERENCED; 2],
             air_sensor: false,
@@ -429,7 +429,7 @@ impl SerialLink {
                 })
             }),
             Port::InProcess(w) => {
-                w.to_firmware.push_back((w.now_s + w.wire_s, frame));
+                w.send(frame);
                 Ok(())
             }
         }
@@ -527,7 +527,8 @@ impl SerialLink {
         );
         self.boot_id = boot_id;
         self.air_sensor = air_sensor;
-        self.latency_s = link_latency_s(cycle_ms);
+        self.stated_latency_s = link_latency_s(cycle_ms);
+        self.planned_latency_s = self.stated_latency_s;
         {
             // Frames the firmware sent before anyone listened are not lost
             // from this session.
@@ -683,7 +684,7 @@ impl Link for SerialLink {
         while self.rtts.front().is_some_and(|&(t, _)| t < now_s - 1.0) {
             self.rtts.pop_front();
         }
-        self.planned_latency_s = self.latency_s.max(self.high_round_trip_s());
+        self.planned_latency_s = self.stated_latency_s.max(self.high_round_trip_s());
         // Frames that arrive steadily but late are as old as their round
         // trip says, however fresh their arrival.
         if let Some(&(_, rtt)) = self.rtts.back()
@@ -867,6 +868,8 @@ impl Link for SerialLink {
             bad_frames_out: bad_out,
             out_of_order: s.out_of_order,
             age_ms: age_s.max(0.0) * 1000.0,
+            slow_link_planned_ms: (self.planned_latency_s > self.stated_latency_s + 1e-3)
+                .then_some(self.planned_latency_s * 1000.0),
         })
     }
 

@@ -155,6 +155,7 @@ impl Link for Wire {
             bad_frames_out: 0,
             out_of_order: 0,
             age_ms: lost_since.map_or(2.0, |a| (now_s - a) * 1e3),
+            slow_link_planned_ms: None,
         })
     }
 }
