@@ -7,29 +7,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// The real-time priority asked for (SCHED_FIFO, 1 to 99): above the
-/// kernel's threaded interrupt handlers' default of 50 would starve them,
-/// so just below it.
-const REALTIME_PRIORITY: u8 = 40;
-
 /// Asks, for the calling thread, real-time scheduling, and for the process
 /// locked memory, each where the system grants it (root; or CAP_SYS_NICE,
 /// and an unlimited RLIMIT_MEMLOCK).
 pub fn keep_time() -> Timing {
     #[cfg(target_os = "linux")]
     {
-        use thread_priority::{
-            RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue,
-            ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
-        };
-        let realtime = ThreadPriorityValue::try_from(REALTIME_PRIORITY).is_ok_and(|p| {
-            set_thread_priority_and_policy(
-                thread_native_id(),
-                ThreadPriority::Crossplatform(p),
-                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
-            )
-            .is_ok()
-        });
+        let realtime = crate::link::ask_realtime();
         use nix::sys::mman::{MlockAllFlags, mlockall};
         use nix::sys::resource::{RLIM_INFINITY, Resource, getrlimit};
         // Future allocations are locked too only where no limit can make

@@ -15,7 +15,7 @@ mod sim_link;
 
 pub use crate::protocol;
 pub use crate::protocol::setpoint_ttl_s;
-pub use clock::Clock;
+pub use clock::{Clock, ask_realtime};
 pub use sim_link::SimLink;
 
 use crate::robot::{PerAxis, Setpoint, Telemetry};

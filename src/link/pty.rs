@@ -76,8 +76,23 @@ pub fn serve(
         fw.boot_unreferenced(config, u64::from(boot_id));
     }
     let cycle = Duration::from_millis(u64::from(args.cycle_ms));
+    // A robot's firmware runs on its own microcontroller, which no load
+    // on the host delays: ahead of every normal process, where granted,
+    // so that a busy machine does not starve the robot it stands in for.
+    let realtime = super::clock::ask_realtime();
     writeln!(out, "roboevi firmware simulator on {path}")
         .and_then(|_| writeln!(out, "drive it with: roboevi --port {path}"))
+        .and_then(|_| {
+            writeln!(
+                out,
+                "{}",
+                if realtime {
+                    "real-time scheduling granted: a loaded machine does not delay its cycle"
+                } else {
+                    "real-time scheduling not granted (run as root or with CAP_SYS_NICE): a loaded machine may delay its cycle"
+                }
+            )
+        })
         .and_then(|_| out.flush())
         .map_err(|e| format!("cannot write the output: {e}"))?;
     // The slave stays open here too, so the device exists before and
