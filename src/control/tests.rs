@@ -304,3 +304,94 @@ fn an_exact_step_covers_its_distance_where_the_drive_slows_it() {
         );
     }
 }
+
+/// A link that records each setpoint written: (console time, enabled,
+/// every axis told to rest).
+struct Written {
+    inner: SimLink,
+    enabled: bool,
+    writes: std::sync::Arc<Mutex<Vec<(f64, bool, bool)>>>,
+}
+impl Link for Written {
+    fn name(&self) -> String {
+        "WRITTEN".into()
+    }
+    fn read(&mut self, now_s: f64) -> Result<Telemetry, crate::link::LinkError> {
+        self.inner.read(now_s)
+    }
+    fn write(
+        &mut self,
+        sp: &crate::robot::Setpoint,
+        now_s: f64,
+    ) -> Result<(), crate::link::LinkError> {
+        let rests = crate::robot::CartId::ALL.iter().all(|&c| {
+            let a = sp.carts[c].axes;
+            a.trans == crate::robot::AxisCommand::Velocity(0.0)
+                && a.rot == crate::robot::AxisCommand::Velocity(0.0)
+        });
+        self.writes
+            .lock()
+            .unwrap()
+            .push((now_s, self.enabled, rests));
+        self.inner.write(sp, now_s)
+    }
+    fn set_enabled(&mut self, enabled: bool) {
+        self.enabled = enabled;
+    }
+}
+
+/// An E-STOP read from a device (the input thread's latch) halts and
+/// disables the robot from the control thread's next period on, while the
+/// console, which has not taken it in (a busy or frozen event loop), still
+/// sends its jog: the latch's head start, watched where the setpoints go.
+#[test]
+fn an_e_stop_read_halts_the_control_thread_before_the_console_takes_it_in() {
+    let config = Config::default();
+    let writes = std::sync::Arc::new(Mutex::new(Vec::new()));
+    let link = Written {
+        inner: SimLink::new(&config),
+        enabled: true,
+        writes: writes.clone(),
+    };
+    let control = ControlLoop::new(&config, Box::new(link));
+    let clock = crate::link::Clock::start();
+    let latch = thread::StopLatch::new();
+    let t = ControlThread::spawn_with(control, clock, latch.clone(), false, |_| true);
+    let jog_for = |t: &ControlThread, s: f64| {
+        let end = clock.now_s() + s;
+        while clock.now_s() < end {
+            let now = clock.now_s();
+            t.send(jog(10.0, now + 100.0, now));
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    };
+    jog_for(&t, 0.5);
+    let tripped_at = clock.now_s();
+    latch.estop_read();
+    jog_for(&t, 0.3);
+    t.shutdown();
+    let w = writes.lock().unwrap().clone();
+    assert!(
+        w.iter().any(|&(at, _, rests)| at < tripped_at && !rests),
+        "the jog never moved anything"
+    );
+    // The period under way when the latch was set may still write its
+    // setpoint; every one after it halts and disables.
+    let after: Vec<_> = w
+        .iter()
+        .filter(|&&(at, ..)| at > tripped_at)
+        .skip(1)
+        .collect();
+    assert!(
+        after.len() > 20,
+        "{} setpoints after the E-STOP",
+        after.len()
+    );
+    for &&(at, enabled, rests) in &after {
+        assert!(
+            rests && !enabled,
+            "{:.1} ms after the E-STOP was read: enabled {enabled}, rests {rests}",
+            (at - tripped_at) * 1e3
+        );
+    }
+}

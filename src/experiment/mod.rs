@@ -397,7 +397,13 @@ impl Pacer {
     pub(crate) fn new(pace: Pace, period_s: f64) -> Self {
         let now_s = match &pace {
             Pace::Virtual => 0.0,
-            Pace::RealTime(c) => c.now_s(),
+            Pace::RealTime(c) => {
+                // A control loop at the wall clock keeps its period as the
+                // console's does: ahead of every normal process, where
+                // granted.
+                crate::link::ask_realtime();
+                c.now_s()
+            }
         };
         Pacer {
             pace,
