@@ -47,7 +47,7 @@ fn jog_hand_over_quit_and_the_terminal_is_restored() {
     c.wait_for("E-STOP reset", Duration::from_secs(5));
 
     c.send(b"q");
-    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    let after = c.wait_for_exit(Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");
     assert!(after.contains("session ended at depth"), "{after}");
     // Recorded by default, in the data directory, and closed whole.
@@ -663,7 +663,7 @@ fn a_recording_replays_in_the_terminal() {
         c.screen()
     );
     c.send(b"q");
-    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    let after = c.wait_for_exit(Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");
     assert!(
         after.contains(" icanon") && !after.contains("-icanon"),
@@ -838,7 +838,7 @@ fn terminating_signals_halt_close_the_recording_and_restore_the_terminal() {
         c.wait_for("P3 100%", Duration::from_secs(5));
         c.hold_key(b"w", Duration::from_millis(500));
         c.signal(signal);
-        let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+        let after = c.wait_for_exit(Duration::from_secs(10));
         assert!(
             after.contains(&format!("roboevi exited {code}")),
             "{signal}: {after}"
@@ -930,7 +930,7 @@ fn a_job_control_stop_halts_gives_the_terminal_back_and_continue_holds() {
     c.send(b"\x1b");
     c.wait_for_mode("E-STOP", Duration::from_secs(2));
     c.send(b"q");
-    let after = c.wait_for("roboevi exited", Duration::from_secs(10));
+    let after = c.wait_for_exit(Duration::from_secs(10));
     assert!(after.contains("roboevi exited 0"), "{after}");
     assert!(!after.contains("-icanon"), "{after}");
 }

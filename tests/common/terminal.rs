@@ -77,6 +77,14 @@ impl Console {
         c
     }
 
+    /// The console's exit, and after it the terminal's settings the start
+    /// script prints (`stty -a`): the screen once both are on it (on a
+    /// loaded machine the settings come a moment after the exit line).
+    pub fn wait_for_exit(&mut self, timeout: Duration) -> String {
+        self.wait_for("roboevi exited", timeout);
+        self.wait_for("icanon", timeout)
+    }
+
     /// The binary itself on the terminal, so that it can be killed.
     pub fn start_direct(args: &[&str]) -> Console {
         let mut cmd = CommandBuilder::new(env!("CARGO_BIN_EXE_roboevi"));

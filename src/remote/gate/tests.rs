@@ -401,3 +401,53 @@ fn a_command_frame_is_the_json_the_spec_gives() {
     let f: CommandFrame = serde_json::from_str(minimal).unwrap();
     assert!(f.command.estop && f.role == Role::Observer && !f.release);
 }
+
+/// An observer is never granted control, not even while nobody holds it:
+/// its frames, resume and jog alike, move nothing.
+#[test]
+fn an_observer_is_never_granted_control_even_when_nobody_holds_it() {
+    let mut gate = Gate::new(GateConfig::default());
+    let mut o = Console::new("watcher", Role::Observer);
+    let mut t = 1.0;
+    run(&mut gate, &mut o, &mut t, 4, 0.0, 0.0);
+    o.resume_seq += 1;
+    run(&mut gate, &mut o, &mut t, 4, 0.0, 0.0);
+    let out = run(&mut gate, &mut o, &mut t, 20, 5.0, 0.0);
+    assert!(gate.holder().is_none(), "{:?}", gate.holder());
+    assert!(!moving(&out));
+}
+
+/// A frame of an earlier lease of the same console (its old epoch, still
+/// on its way when the console released and was granted again) neither
+/// resumes the new lease nor moves the robot.
+#[test]
+fn a_frame_of_an_earlier_lease_neither_resumes_nor_moves() {
+    let mut gate = Gate::new(GateConfig::default());
+    let mut a = Console::new("a", Role::Remote);
+    let mut t = 1.0;
+    granted_and_resumed(&mut gate, &mut a, &mut t);
+    let old_epoch = a.epoch;
+    let mut f = a.frame(t, 0.0, gate.state_sent(t));
+    f.release = true;
+    gate.receive(f, t);
+    assert!(gate.holder().is_none());
+    // Asked again: a new lease, held until its own resume.
+    run(&mut gate, &mut a, &mut t, 4, 0.0, 0.0);
+    assert!(a.epoch > old_epoch && gate.hold().is_some());
+    // The old lease's frames, newer seqs: a released resume, then a jog.
+    let mut out = gate.step(t);
+    for i in 0..24 {
+        let v = if i < 4 { 0.0 } else { 5.0 };
+        let mut f = a.frame(t, v, gate.state_sent(t));
+        f.epoch = old_epoch;
+        f.command.resume_seq = a.resume_seq + 1;
+        gate.receive(f, t);
+        t += 0.005;
+        out = gate.step(t);
+    }
+    assert!(
+        gate.hold().is_some(),
+        "an old lease's frame resumed the new one"
+    );
+    assert!(!moving(&out));
+}
