@@ -24,40 +24,13 @@ fn jog(trans_mm_s: f64, until_s: f64, now_s: f64) -> OperatorCommand {
     }
 }
 
-/// A link that tells, per write, whether it went out enabled.
-struct Told {
-    inner: SimLink,
-    enabled: bool,
-    writes: std::sync::Arc<Mutex<Vec<bool>>>,
-}
-impl Link for Told {
-    fn name(&self) -> String {
-        "TOLD".into()
-    }
-    fn read(&mut self, now_s: f64) -> Result<Telemetry, crate::link::LinkError> {
-        self.inner.read(now_s)
-    }
-    fn write(
-        &mut self,
-        sp: &crate::robot::Setpoint,
-        now_s: f64,
-    ) -> Result<(), crate::link::LinkError> {
-        self.writes.lock().unwrap().push(self.enabled);
-        self.inner.write(sp, now_s)
-    }
-    fn set_enabled(&mut self, enabled: bool) {
-        self.enabled = enabled;
-        self.inner.set_enabled(enabled);
-    }
-}
-
 /// A disabling stop goes out as enable = 0 on every setpoint while it
 /// lasts, from the first; a plain halt (stale input, Space) does not.
 #[test]
 fn a_disabling_stop_sends_enable_0_throughout_and_a_halt_does_not() {
     let config = Config::default();
     let writes = std::sync::Arc::new(Mutex::new(Vec::new()));
-    let link = Told {
+    let link = Written {
         inner: SimLink::new(&config),
         enabled: true,
         writes: writes.clone(),
@@ -86,7 +59,7 @@ fn a_disabling_stop_sends_enable_0_throughout_and_a_halt_does_not() {
     run(&mut c, disabled, 2.0, &mut t);
     let during = writes.lock().unwrap().len();
     run(&mut c, jog(10.0, 100.0, 0.0), 2.5, &mut t);
-    let w = writes.lock().unwrap().clone();
+    let w: Vec<bool> = writes.lock().unwrap().iter().map(|&(_, e, _)| e).collect();
     assert!(
         w[..stop_at].iter().all(|&e| e),
         "a halt is no disabling stop"
@@ -337,6 +310,7 @@ impl Link for Written {
     }
     fn set_enabled(&mut self, enabled: bool) {
         self.enabled = enabled;
+        self.inner.set_enabled(enabled);
     }
 }
 

@@ -765,4 +765,59 @@ mod tests {
             }
         }
     }
+
+    /// The clamp gate waits while any setpoint still on its way told the
+    /// two carts apart by more than the match tolerance, even where they
+    /// measure alike (a follower ramping through the leader's velocity):
+    /// here by twice the tolerance. With the setpoints in flight alike, it
+    /// clamps.
+    #[test]
+    fn a_clamp_waits_while_a_setpoint_in_flight_told_the_carts_apart() {
+        let config = Config::default();
+        let mut drive = Drive::new(&config);
+        drive.set_latency(0.010);
+        let tol = drive.params.axes.trans.match_tolerance;
+        let cart = |v: f64, grip| CartTelemetry {
+            axes: PerAxis::new(
+                AxisTelemetry {
+                    position: 0.0,
+                    velocity: v,
+                },
+                AxisTelemetry {
+                    position: 0.0,
+                    velocity: 0.0,
+                },
+            ),
+            grip,
+            grip_since_s: 0.0,
+            reference: crate::robot::Reference::default(),
+        };
+        let measured = Telemetry {
+            time_s: 1.0,
+            carts: PerCart([
+                cart(10.0, GripState::Clamped),
+                cart(10.0, GripState::Released),
+            ]),
+        };
+        let told = |b: f64, b_grip| Setpoint {
+            carts: PerCart([
+                velocities(PerAxis::new(10.0, 0.0), GripCommand::Clamp),
+                velocities(PerAxis::new(b, 0.0), b_grip),
+            ]),
+        };
+        for (in_flight_b, clamps) in [(10.0 + 2.0 * tol, false), (10.0, true)] {
+            drive.predictor.clear();
+            drive
+                .predictor
+                .record(0.995, told(in_flight_b, GripCommand::Release));
+            drive.last = told(10.0, GripCommand::Release);
+            let mut sp = told(10.0, GripCommand::Clamp);
+            drive.clamp_only_when_matched_as_measured(&mut sp, &measured);
+            assert_eq!(
+                sp.carts[CartId::B].grip == GripCommand::Clamp,
+                clamps,
+                "cart B told {in_flight_b} mm/s in flight beside A's 10"
+            );
+        }
+    }
 }
