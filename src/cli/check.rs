@@ -62,6 +62,18 @@ pub fn run(config: &Config, args: &FirmwareCheckArgs, out: &mut dyn Write) -> Re
         confirm(&args.port)?;
     }
     let mut wire = check::port::PortWire::open(&args.port, args.baud).map_err(CliError::Runtime)?;
+    // Ctrl-C and the other terminating signals stop the robot (enable 0)
+    // before the check ends, rather than leaving it to the watchdog.
+    let interrupt = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [
+        signal_hook::consts::SIGINT,
+        signal_hook::consts::SIGTERM,
+        signal_hook::consts::SIGHUP,
+        signal_hook::consts::SIGQUIT,
+    ] {
+        signal_hook::flag::register(signal, interrupt.clone())
+            .map_err(|e| CliError::Runtime(format!("cannot handle signals: {e}")))?;
+    }
     // The lines as each clause ends (a run takes seconds); JSON at the end.
     let mut printed = 0;
     let mut header = false;
@@ -95,6 +107,7 @@ pub fn run(config: &Config, args: &FirmwareCheckArgs, out: &mut dyn Write) -> Re
         config,
         Options {
             keep_reference: args.keep_reference,
+            interrupt: Some(interrupt),
         },
         &mut progress,
     );
@@ -110,6 +123,12 @@ pub fn run(config: &Config, args: &FirmwareCheckArgs, out: &mut dyn Write) -> Re
     writeln!(out, "{text}").map_err(io)?;
     if report.passed() {
         Ok(())
+    } else if report.count(check::Status::Fail) == 0 {
+        Err(CliError::Runtime(format!(
+            "firmware-check on {}: {}",
+            args.port,
+            report.stopped.as_deref().unwrap_or("stopped")
+        )))
     } else {
         Err(CliError::Runtime(format!(
             "firmware-check: {} of {} clauses FAIL on {}",

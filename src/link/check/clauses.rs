@@ -54,8 +54,10 @@ impl<'w> Check<'w> {
     ) -> Self {
         let ttl_ms =
             (crate::link::setpoint_ttl_s(config.control_period_s()) * 1000.0).ceil() as u16;
+        let mut probe = Probe::new(wire, config.control_period_s(), ttl_ms);
+        probe.interrupt = options.interrupt.clone();
         Check {
-            probe: Probe::new(wire, config.control_period_s(), ttl_ms),
+            probe,
             config: config.clone(),
             options,
             report: Report {
@@ -181,6 +183,16 @@ impl<'w> Check<'w> {
                 continue;
             }
             let v = step(&mut self);
+            // What a clause saw once a signal cut it short is no verdict.
+            if self.probe.interrupted() && !several {
+                self.skip(
+                    clause,
+                    section,
+                    "interrupted by a signal while it ran".into(),
+                );
+                stopped = self.probe.must_stop();
+                continue;
+            }
             // One step of several clauses records them itself.
             let ok = several || self.record(clause, section, v);
             if let Some(why) = self.probe.must_stop() {

@@ -69,8 +69,10 @@ impl Report {
         self.clauses.iter().filter(|o| o.status == status).count()
     }
 
+    /// No clause failed, and the check ran to its end (an interrupted one
+    /// passes nothing).
     pub fn passed(&self) -> bool {
-        self.count(Status::Fail) == 0 && !self.clauses.is_empty()
+        self.count(Status::Fail) == 0 && self.stopped.is_none() && !self.clauses.is_empty()
     }
 
     /// One line per clause, then the summary.
@@ -131,11 +133,15 @@ pub const TRAVEL_DEG: f32 = 10.0;
 pub const SPEED_MM_S: f32 = 25.0;
 pub const SPEED_DEG_S: f32 = 50.0;
 
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Options {
     /// Carts that report referenced at connect are taken as they are: the
     /// referencing clauses are skipped.
     pub keep_reference: bool,
+    /// Set by a terminating signal (Ctrl-C): the check stops everything
+    /// with enable 0 at once, as on an unsafe observation, rather than
+    /// leaving the robot to its firmware's watchdog.
+    pub interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// Runs every clause against the firmware on `wire`, named `port`;

@@ -128,6 +128,8 @@ pub(super) struct Probe<'w> {
     /// An arm went out: a stop must disarm.
     pub armed_ever: bool,
     pub envelope: Option<Envelope>,
+    /// Set by a terminating signal.
+    pub interrupt: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl<'w> Probe<'w> {
@@ -155,6 +157,7 @@ impl<'w> Probe<'w> {
             armed_from: None,
             armed_ever: false,
             envelope: None,
+            interrupt: None,
         }
     }
 
@@ -170,8 +173,19 @@ impl<'w> Probe<'w> {
         self.seen.last().copied()
     }
 
-    /// The check cannot go on: the port, the robot or its telemetry.
+    /// A terminating signal came.
+    pub fn interrupted(&self) -> bool {
+        self.interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst))
+    }
+
+    /// The check cannot go on: a signal, the port, the robot or its
+    /// telemetry.
     pub fn must_stop(&self) -> Option<String> {
+        if self.interrupted() {
+            return Some("interrupted by a signal".into());
+        }
         let w = &self.watch;
         w.unsafe_seen
             .clone()
@@ -244,7 +258,7 @@ impl<'w> Probe<'w> {
                 return Some(*s);
             }
             from = self.seen.len();
-            if self.now_s() >= end || self.watch.port.is_some() {
+            if self.now_s() >= end || self.watch.port.is_some() || self.interrupted() {
                 return None;
             }
             self.run_for(0.001);

@@ -15,6 +15,8 @@ struct InProcess {
     to_host: VecDeque<(f64, Vec<u8>)>,
     /// Telemetry reports a referenced cart A this far from where it is.
     shift_mm: f32,
+    /// A signal comes at this virtual time.
+    signal_at: Option<(f64, std::sync::Arc<std::sync::atomic::AtomicBool>)>,
 }
 
 impl InProcess {
@@ -27,6 +29,7 @@ impl InProcess {
             to_fw: VecDeque::new(),
             to_host: VecDeque::new(),
             shift_mm: 0.0,
+            signal_at: None,
         }
     }
 }
@@ -65,6 +68,11 @@ impl Wire for InProcess {
             }
         }
         self.now_s = end;
+        if let Some((at, flag)) = &self.signal_at
+            && end >= *at
+        {
+            flag.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
         let mut out = Vec::new();
         while self.to_host.front().is_some_and(|(t, _)| *t <= end) {
             out.extend(self.to_host.pop_front());
@@ -199,4 +207,38 @@ fn a_cart_outside_the_checks_limits_stops_everything() {
         assert!(t.carts[c].axes.trans.velocity.abs() < 1e-6, "{text}");
     }
     assert!(!report.passed());
+}
+
+/// A terminating signal in mid-referencing (the carts moving): the check
+/// stops everything with enable 0 at once and says why; the firmware ends
+/// disarmed, every axis at rest, rather than left to its watchdog.
+#[test]
+fn a_signal_stops_everything_with_enable_0() {
+    let config = Config::default();
+    let mut wire = InProcess::new(booted(&config));
+    let flag = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    wire.signal_at = Some((3.5, flag.clone()));
+    let options = Options {
+        interrupt: Some(flag),
+        ..Options::default()
+    };
+    let report = run(&mut wire, "in process", &config, options, &mut |_| {});
+    let text = report.text();
+    let stopped = report.stopped.clone().unwrap_or_default();
+    assert!(stopped.contains("interrupted by a signal"), "{text}");
+    assert!(stopped.contains("enable = 0"), "{text}");
+    assert!(!report.passed(), "{text}");
+    assert_eq!(wire.fw.state(), crate::protocol::state::DISARMED, "{text}");
+    let t = wire.fw.sim().telemetry();
+    for c in crate::robot::CartId::ALL {
+        assert!(t.carts[c].axes.trans.velocity.abs() < 1e-6, "{text}");
+    }
+    // It stopped where the signal came: referencing never finished.
+    assert!(
+        report
+            .clauses
+            .iter()
+            .any(|o| o.clause == "motion.velocity" && o.status == Status::Skip),
+        "{text}"
+    );
 }
